@@ -1,0 +1,51 @@
+"""Nodes of the ``simulate`` pipeline: thin wrappers around ``overproj_pipeline.simulation``."""
+
+from __future__ import annotations
+
+import logging
+import zlib
+
+import numpy as np
+import pandas as pd
+from tqdm.auto import tqdm
+
+from overproj_pipeline import coords_json, render, simulation
+from overproj_pipeline.config import Simulate, validate
+
+log = logging.getLogger(__name__)
+
+
+def set_seed(base_seed: int, set_name: str) -> int:
+    """A per-set seed derived from the base seed and the set's name (stable across runs)."""
+    return int(np.random.SeedSequence([base_seed, zlib.crc32(set_name.encode())]).generate_state(1)[0])
+
+
+def simulate_sets(simulate: dict) -> dict[str, pd.DataFrame]:
+    """Validate the parameters, then simulate every selected set; keys are ``<set>.<mode>``.
+
+    Nothing is returned (so nothing is written) unless every set succeeds.
+    """
+    cfg = validate(Simulate, simulate, "simulate")
+    tables = {}
+    for name in tqdm(cfg.selected_sets(), desc="simulate", unit="set"):
+        set_cfg = cfg.sets[name].model_dump()
+        try:
+            frames = simulation.simulate_set(set_cfg, set_seed(cfg.seed, name))
+        except ValueError as err:
+            raise ValueError(f"simulate.sets.{name}: {err}") from None
+        counts = frames[simulation.MODES[0]]["split"].value_counts()
+        log.info("%s: %d poses visible in every mode and kept; train %d, val %d, test %d, unused %d",
+                 name, len(frames[simulation.MODES[0]]),
+                 *(int(counts.get(s, 0)) for s in ("train", "val", "test", "unused")))
+        tables.update({f"{name}.{mode}": frames[mode] for mode in cfg.modes})
+    return tables
+
+
+def export_coordinates(poses: pd.DataFrame) -> tuple[dict, dict, dict]:
+    """The train, val and test splits in the public JSON format."""
+    return tuple(coords_json.to_coordinates(poses[poses["split"] == s]) for s in coords_json.SPLITS)
+
+
+def render_previews(poses: pd.DataFrame, set_cfg: dict, count: int, seed: int) -> dict[str, np.ndarray]:
+    """A few preview frames of test poses (prism, tight box, projection marker)."""
+    return render.render_previews(poses, set_cfg["camera"], set_cfg["object"], count, seed)

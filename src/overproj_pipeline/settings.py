@@ -1,0 +1,12 @@
+"""Kedro settings for overproj_pipeline."""
+
+from overproj_pipeline.hooks import ParameterCaptureHook
+
+HOOKS = (ParameterCaptureHook(),)
+
+CONFIG_LOADER_ARGS = {
+    "base_env": "base",
+    "default_run_env": "local",
+    # An env (e.g. conf/quick) overrides single keys instead of whole top-level blocks.
+    "merge_strategy": {"parameters": "soft"},
+}

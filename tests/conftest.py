@@ -1,0 +1,43 @@
+"""Shared fixtures: a throw-away copy of the Kedro project and a helper to run its pipelines."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("KEDRO_DISABLE_TELEMETRY", "true")
+os.environ.setdefault("DO_NOT_TRACK", "1")
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def project(tmp_path, monkeypatch) -> Path:
+    """A copy of the project's conf/ and pyproject.toml in a temporary folder (own data/ and MLflow store)."""
+    shutil.copytree(ROOT / "conf", tmp_path / "conf", ignore=shutil.ignore_patterns("local"))
+    (tmp_path / "conf" / "local").mkdir()
+    shutil.copy(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
+    (tmp_path / "data").mkdir()
+    (tmp_path / "src").mkdir()  # the package itself is imported from the installed project
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    yield tmp_path
+    from overproj_pipeline.pipelines import runtime
+
+    runtime.set_parameters(None)
+
+
+def run_pipeline(project: Path, name: str, params: dict | None = None, env: str | None = None) -> None:
+    """Run one pipeline of the project copy in a fresh KedroSession."""
+    import mlflow
+    from kedro.framework.session import KedroSession
+    from kedro.framework.startup import bootstrap_project
+
+    bootstrap_project(project)
+    with KedroSession.create(project_path=project, runtime_params=params or {}, env=env) as session:
+        session.run(pipeline_names=[name])
+    while mlflow.active_run():  # a failed run must not leak into the next test
+        mlflow.end_run()

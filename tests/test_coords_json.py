@@ -1,0 +1,80 @@
+"""The public JSON annotation format: round trip and every rejected input."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+from overproj_pipeline.coords_json import AnnotationError, read_coordinates, read_split, to_coordinates
+
+
+def _frame(box=(100.0, 50.0, 200.0, 150.0), proj=(150.0, 300.0), size=(1280, 720), obj_id=0):
+    return {
+        "image_path": "frames/x.png",
+        "image_dimensions": {"width": size[0], "height": size[1]},
+        "objects": [{"id": obj_id, "bbox_coords": dict(zip(("x_l", "y_t", "x_r", "y_b"), box)),
+                     "projection": {"x": proj[0], "y": proj[1]}}],
+        "any_labelled": True,
+    }
+
+
+def _write(folder, train, val=None, test=None):
+    for split, frames in (("train", train), ("val", val or {"v": _frame()}), ("test", test or {"t": _frame()})):
+        (folder / f"coordinates_{split}.json").write_text(json.dumps(frames) if isinstance(frames, dict) else frames)
+
+
+def test_round_trip(tmp_path):
+    table = pd.DataFrame({"x_l": [10.0, 20.5], "y_t": [5.0, 6.0], "x_r": [30.0, 40.0], "y_b": [50.0, 60.0],
+                          "proj_x": [25.0, 33.0], "proj_y": [100.0, 200.0], "width": 1280, "height": 720})
+    for split in ("train", "val", "test"):
+        (tmp_path / f"coordinates_{split}.json").write_text(json.dumps(to_coordinates(table)))
+    back = read_coordinates(tmp_path)
+    assert len(back) == 6 and set(back["split"]) == {"train", "val", "test"}
+    cols = ["x_l", "y_t", "x_r", "y_b", "proj_x", "proj_y"]
+    assert (back[back["split"] == "train"][cols].to_numpy() == table[cols].to_numpy()).all()
+
+
+def test_unlabelled_objects_are_skipped_and_logged(tmp_path, caplog):
+    frames = {"a": _frame(), "b": _frame(proj=(-1, -1))}
+    (tmp_path / "coordinates_train.json").write_text(json.dumps(frames))
+    with caplog.at_level("INFO"):
+        table = read_split(tmp_path / "coordinates_train.json", "train")
+    assert list(table["frame"]) == ["a"]
+    assert "skipped 1 unlabelled object" in caplog.text
+
+
+@pytest.mark.parametrize("content, message", [
+    ("{not json", "not valid JSON"),
+    ('{"f1": ' + json.dumps(_frame(box=(float("nan"), 1, 2, 3))).replace("NaN", "NaN") + "}", "NaN is not allowed"),
+    (json.dumps({"f1": {k: v for k, v in _frame().items() if k != "objects"}}), "frame 'f1': missing key 'objects'"),
+    (json.dumps({"f1": _frame(box=(200.0, 50.0, 100.0, 150.0))}), "frame 'f1', object 0: box must have x_r > x_l"),
+    (json.dumps({"f1": _frame(box=(100.0, 150.0, 200.0, 50.0))}), "frame 'f1', object 0: box must have x_r > x_l and y_b > y_t"),
+    (json.dumps({"f1": _frame(box=(100.0, 50.0, 1300.0, 150.0))}), "frame 'f1', object 0: box (100.0, 50.0, 1300.0, 150.0) lies outside"),
+    (json.dumps({"f1": _frame(proj=(150.0, 800.0))}), "frame 'f1', object 0: projection (150.0, 800.0) lies outside"),
+    (json.dumps({"f1": _frame(), "f2": _frame(size=(1920, 1080))}), "frame 'f2': image size 1920x1080 differs"),
+    (json.dumps({"f1": _frame(box=(100.0, "a", 200.0, 150.0))}), "'y_t' must be a finite number, got 'a'"),
+    (json.dumps([1, 2]), "expected a JSON object keyed by frame name"),
+])
+def test_malformed_files_name_file_and_frame(tmp_path, content, message):
+    _write(tmp_path, content)
+    with pytest.raises(AnnotationError) as info:
+        read_coordinates(tmp_path)
+    assert message in str(info.value)
+    assert "coordinates_train.json" in str(info.value)
+
+
+def test_inf_is_rejected(tmp_path):
+    _write(tmp_path, '{"f1": ' + json.dumps(_frame()).replace('"x": 150.0', '"x": Infinity') + "}")
+    with pytest.raises(AnnotationError, match="Infinity is not allowed"):
+        read_coordinates(tmp_path)
+
+
+def test_mixed_sizes_across_splits_and_missing_split(tmp_path):
+    _write(tmp_path, {"a": _frame()}, val={"v": _frame(box=(1, 1, 5, 5), proj=(3, 300), size=(1920, 1080))})
+    with pytest.raises(AnnotationError, match="splits have mixed image sizes"):
+        read_coordinates(tmp_path)
+    (tmp_path / "coordinates_test.json").unlink()
+    with pytest.raises(AnnotationError, match="missing coordinates_test.json"):
+        read_coordinates(tmp_path)
