@@ -19,8 +19,12 @@ def project(tmp_path, monkeypatch) -> Path:
     """A copy of the project's conf/ and pyproject.toml in a temporary folder (own data/ and MLflow store)."""
     shutil.copytree(ROOT / "conf", tmp_path / "conf", ignore=shutil.ignore_patterns("local"))
     (tmp_path / "conf" / "local").mkdir()
+    # an absolute URI: MLflow caches one store per URI string, so a relative one would outlive the chdir
+    (tmp_path / "conf/local/mlflow.yml").write_text(
+        f"server:\n  mlflow_tracking_uri: sqlite:///{tmp_path / 'mlflow.db'}\n")
     shutil.copy(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
-    (tmp_path / "data").mkdir()
+    (tmp_path / "data/01_raw").mkdir(parents=True)
+    shutil.copy(ROOT / "data/01_raw/paper_tables.json", tmp_path / "data/01_raw/paper_tables.json")
     (tmp_path / "src").mkdir()  # the package itself is imported from the installed project
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)

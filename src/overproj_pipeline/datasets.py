@@ -137,3 +137,25 @@ class ImageFolderDataset(AbstractDataset):
 
     def _describe(self) -> dict[str, Any]:
         return {"path": str(self._path), "artifact_path": self._artifact_path}
+
+
+class CoordinatesDataset(AbstractDataset):
+    """A folder of ``coordinates_{train,val,test}.json`` files (public format), loaded as one table."""
+
+    def __init__(self, path: str, metadata: dict | None = None):
+        self._path = Path(path)
+        self.metadata = metadata
+
+    def load(self) -> pd.DataFrame:
+        from overproj_pipeline.coords_json import read_coordinates
+
+        return read_coordinates(self._path)
+
+    def save(self, data) -> None:
+        raise DatasetError(f"{self._path}: annotation folders are read-only inputs")
+
+    def _exists(self) -> bool:
+        return self._path.is_dir()
+
+    def _describe(self) -> dict[str, Any]:
+        return {"path": str(self._path)}

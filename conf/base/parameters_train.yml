@@ -1,0 +1,28 @@
+# The Table 4 experiment: five OverheadSimIntenseye sets x XS-XL, both_dev, with the coordinate transform.
+# Axes of `grid` form a Cartesian product (a list of such mappings is their union). Paper fidelity: 5000 epochs.
+train:
+  epochs: 5000
+  training_split: train          # or train+unused: every pose outside val/test (data-rich ceiling)
+  max_stack: 64                  # most runs trained together in one stack
+  progress: true
+  history_stride: 10             # validation history logged to MLflow every N epochs
+  grid:
+    set: [Set01, Set02, Set03, Set04, Set05]
+    mode: [both_dev]
+    arch: [XS, S, M, L, XL]
+    transform: [true]
+    loss: [mse]
+    batch_norm: [false]
+    dropout: [0.0]
+    seed: [0]
+  overrides: {}                  # hyperparameters applied to every run, e.g. {lr: 1.0e-3}
+  tables:
+    table4:
+      kind: grid
+      title: "Table 4: test accuracy, mean and max pixel error (both_dev, with CT)"
+      paper: table4_main_both_dev_with_ct
+    table5:
+      kind: best_arch
+      title: "Table 5: best architecture per set, mean pixel error and mean metric error (m)"
+      paper: table5_best_arch_metric_error_m
+      metrics: [acc, ME, MME]

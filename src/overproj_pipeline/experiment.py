@@ -1,0 +1,131 @@
+"""An experiment is data: a grid of run specs declared in YAML.
+
+``grid`` is one mapping of axes (their Cartesian product) or a list of such mappings (the union of their products).
+Each run takes its hyperparameters from the presets (paper Table 3; ``"<arch>/<loss>"`` before ``"<arch>"``),
+then from the experiment's ``overrides``.
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import Annotated, Literal
+
+import pandas as pd
+from pydantic import Field
+
+from overproj_pipeline.config import ConfigError, Mode, Strict, validate
+from overproj_pipeline.models import ARCHITECTURES
+from overproj_pipeline.training.schedules import SCHEDULERS
+
+Arch = Literal[tuple(ARCHITECTURES)]  # type: ignore[valid-type]
+Loss = Literal["mse", "mhoe"]
+Scheduler = Literal[tuple(SCHEDULERS)]  # type: ignore[valid-type]
+STACK_KEYS = ["arch", "batch_size", "scheduler", "loss", "batch_norm", "dropout", "epochs"]
+
+
+class Hyperparameters(Strict):
+    batch_size: Annotated[int, Field(ge=1, le=65536)]
+    lr: Annotated[float, Field(gt=0, le=1)]
+    scheduler: Scheduler
+    eps: Annotated[float, Field(gt=0, le=1e-2)]
+    weight_decay: Annotated[float, Field(ge=0, le=1)]
+
+
+class Overrides(Strict):
+    batch_size: Annotated[int, Field(ge=1, le=65536)] | None = None
+    lr: Annotated[float, Field(gt=0, le=1)] | None = None
+    scheduler: Scheduler | None = None
+    eps: Annotated[float, Field(gt=0, le=1e-2)] | None = None
+    weight_decay: Annotated[float, Field(ge=0, le=1)] | None = None
+
+
+class Axes(Strict):
+    set: Annotated[list[str], Field(min_length=1)]
+    mode: Annotated[list[Mode], Field(min_length=1)] = ["both_dev"]
+    arch: Annotated[list[Arch], Field(min_length=1)]
+    transform: Annotated[list[bool], Field(min_length=1)] = [True]
+    loss: Annotated[list[Loss], Field(min_length=1)] = ["mse"]
+    batch_norm: Annotated[list[bool], Field(min_length=1)] = [False]
+    dropout: Annotated[list[Annotated[float, Field(ge=0, lt=1)]], Field(min_length=1)] = [0.0]
+    seed: Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=1)] = [0]
+
+
+class TableLayout(Strict):
+    kind: Literal["grid", "best_arch"]
+    title: str
+    paper: str | None = None  # key in paper_tables.json
+    row: str = "set"
+    col: str = "arch"
+    metrics: list[Literal["acc", "ME", "MXE", "MME"]] = ["acc", "ME", "MXE"]
+
+
+class Experiment(Strict):
+    epochs: Annotated[int, Field(ge=1, le=100000)]
+    training_split: Literal["train", "train+unused"] = "train"
+    max_stack: Annotated[int, Field(ge=1)] = 64
+    progress: bool = True
+    grid: Annotated[list[Axes], Field(min_length=1)]
+    overrides: Overrides = Overrides()
+    history_stride: Annotated[int, Field(ge=1)] = 10
+    tables: dict[str, TableLayout] = {}
+
+
+def validate_experiment(name: str, experiment: dict) -> Experiment:
+    """Validate an experiment block; a single ``grid`` mapping is the one-element list of grids."""
+    data = dict(experiment or {})
+    single = isinstance(data.get("grid"), dict)
+    if single:
+        data["grid"] = [data["grid"]]
+    try:
+        return validate(Experiment, data, name)
+    except ConfigError as err:
+        if not single:
+            raise
+        raise ConfigError(str(err).replace(f"{name}.grid.0.", f"{name}.grid.")) from None
+
+
+def preset(presets: dict[str, Hyperparameters], arch: str, loss: str) -> Hyperparameters:
+    """The hyperparameters of an architecture trained with a loss."""
+    return presets.get(f"{arch}/{loss}") or presets[arch]
+
+
+def run_specs(name: str, experiment: dict, presets: dict, known_sets: list[str]) -> pd.DataFrame:
+    """Validate an experiment and expand its grid into one row per run (errors name the YAML path)."""
+    exp = validate_experiment(name, experiment)
+    hps = {key: validate(Hyperparameters, value, f"hyperparameters.{key}") for key, value in (presets or {}).items()}
+    rows = []
+    for g, axes in enumerate(exp.grid):
+        where = f"{name}.grid" + (f".{g}" if isinstance(experiment.get("grid"), list) else "")
+        for i, s in enumerate(axes.set):
+            if s not in known_sets:
+                raise ConfigError(f"{where}.set.{i} names unknown set {s!r}; known: {', '.join(known_sets)}")
+        for arch in axes.arch:
+            for loss in axes.loss:
+                if f"{arch}/{loss}" not in hps and arch not in hps:
+                    raise ConfigError(f"{where}.arch: no hyperparameters for {arch!r} "
+                                      f"(add hyperparameters.{arch} or hyperparameters.{arch}/{loss})")
+        fields = axes.model_dump()
+        for combo in itertools.product(*fields.values()):
+            spec = dict(zip(fields, combo))
+            hp = preset(hps, spec["arch"], spec["loss"]).model_dump()
+            hp.update({k: v for k, v in exp.overrides.model_dump().items() if v is not None})
+            rows.append({"experiment": name, **spec, **hp, "epochs": exp.epochs})
+    specs = pd.DataFrame(rows).drop_duplicates(ignore_index=True)
+    specs.insert(0, "run_name", [_run_name(r) for r in specs.itertuples()])
+    return specs
+
+
+def _run_name(r) -> str:
+    extras = "".join([
+        "" if r.transform else "-noCT", "" if r.loss == "mse" else f"-{r.loss}",
+        "-bn" if r.batch_norm else "", f"-do{r.dropout:g}" if r.dropout else "",
+    ])
+    return f"{r.set}-{r.mode}-{r.arch}{extras}-s{r.seed}"
+
+
+def stacks(specs: pd.DataFrame, max_stack: int) -> list[pd.DataFrame]:
+    """Groups of runs that can train together (same architecture, batch size, scheduler, loss, BN, dropout)."""
+    groups = []
+    for _, group in specs.groupby(STACK_KEYS, sort=False):
+        groups += [group.iloc[i:i + max_stack] for i in range(0, len(group), max_stack)]
+    return groups

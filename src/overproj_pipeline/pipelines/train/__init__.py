@@ -1,0 +1,5 @@
+"""The ``train`` pipeline."""
+
+from overproj_pipeline.pipelines.train.pipeline import create_pipeline
+
+__all__ = ["create_pipeline"]

@@ -1,0 +1,96 @@
+"""Tables of our results beside the paper's values (CSV, long format, and Markdown)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+METRICS = ("acc", "ME", "MXE")
+DECIMALS = {"acc": 3, "ME": 2, "MXE": 2, "MME": 2}
+
+
+def paper_key(set_name: str) -> str:
+    """Our set name as the paper's table key: ``Set01`` -> ``OSI/Set01``, ``CRI_Set01`` -> ``CRI/Set01``."""
+    return set_name.replace("_", "/", 1) if set_name.startswith("CRI_") else f"OSI/{set_name}"
+
+
+def _lookup(table: dict, *keys):
+    for key in keys:
+        if not isinstance(table, dict) or key not in table:
+            return np.nan
+        table = table[key]
+    return table
+
+
+def aggregate(results: pd.DataFrame, by: list[str], metrics=METRICS) -> pd.DataFrame:
+    """Mean, std and count over seeds (and any other axis not in ``by``) of the ok runs' test metrics."""
+    ok = results[results["status"] == "ok"]
+    cols = {f"test_{m}": m for m in metrics}
+    agg = ok.groupby(by, sort=False)[list(cols)].agg(["mean", "std", "count"])
+    agg.columns = [f"{cols[c]}_{stat}" for c, stat in agg.columns]
+    return agg.reset_index()
+
+
+def grid_table(results: pd.DataFrame, paper: dict, row: str = "set", col: str = "arch",
+               metrics=METRICS) -> pd.DataFrame:
+    """Long table: one line per (row, col, metric) with ours (mean, std, n), the paper's value and the difference."""
+    agg = aggregate(results, [row, col], metrics)
+    lines = []
+    for r in agg.itertuples(index=False):
+        r = r._asdict()
+        for m in metrics:
+            ref = _lookup(paper, paper_key(r[row]) if row == "set" else r[row], r[col], m)
+            ours = r[f"{m}_mean"]
+            lines.append({row: r[row], col: r[col], "metric": m, "ours": ours, "ours_std": r[f"{m}_std"],
+                          "n_seeds": int(r[f"{m}_count"]), "paper": ref, "diff": ours - ref})
+    return pd.DataFrame(lines)
+
+
+def best_arch_table(results: pd.DataFrame, paper: dict) -> pd.DataFrame:
+    """Table 5: per set, our best architecture (highest mean test accuracy) with its ME and MME beside the paper's."""
+    agg = aggregate(results, ["set", "arch"], ("acc", "ME", "MME"))
+    lines = []
+    for set_name, group in agg.groupby("set", sort=False):
+        best = group.loc[group["acc_mean"].idxmax()]
+        ref = paper.get(paper_key(set_name), {})
+        archs = list(ref.get("BPA", []))
+        i = archs.index(best["arch"]) if best["arch"] in archs else 0
+        ref_me = ref["ME"][i] if archs else np.nan
+        ref_mme = ref["MME"][i] if archs else np.nan
+        lines.append({"set": set_name, "arch": best["arch"], "acc": best["acc_mean"],
+                      "ME": best["ME_mean"], "ME_std": best["ME_std"], "MME": best["MME_mean"],
+                      "MME_std": best["MME_std"], "paper_arch": "/".join(archs) or np.nan,
+                      "paper_ME": ref_me, "paper_MME": ref_mme,
+                      "diff_ME": best["ME_mean"] - ref_me, "diff_MME": best["MME_mean"] - ref_mme})
+    return pd.DataFrame(lines)
+
+
+def _cell(value, std, ref, decimals: int) -> str:
+    if value != value:
+        return "n/a"
+    text = f"{value:.{decimals}f}" + (f" ± {std:.{decimals}f}" if std == std else "")
+    if ref == ref:
+        text += f" ({ref:.{decimals}f}, {value - ref:+.{decimals}f})"
+    return text
+
+
+def grid_markdown(table: pd.DataFrame, title: str, row: str = "set", col: str = "arch") -> str:
+    """One Markdown table per metric: rows x columns, cells ``ours ± std (paper, diff)``."""
+    parts = [f"## {title}", "", "Cells: ours (± std over seeds when several) (paper, ours − paper)."]
+    for metric, group in table.groupby("metric", sort=False):
+        decimals = DECIMALS.get(metric, 3)
+        group = group.assign(cell=[_cell(r.ours, r.ours_std, r.paper, decimals) for r in group.itertuples()])
+        wide = group.pivot(index=row, columns=col, values="cell")
+        wide = wide.reindex(index=list(dict.fromkeys(group[row])), columns=list(dict.fromkeys(group[col])))
+        parts += ["", f"### {metric}", "", wide.fillna("").to_markdown()]
+    return "\n".join(parts) + "\n"
+
+
+def best_arch_markdown(table: pd.DataFrame, title: str) -> str:
+    """Markdown of :func:`best_arch_table`."""
+    rows = [{"set": r.set, "best arch (paper)": f"{r.arch} ({r.paper_arch})" if r.paper_arch == r.paper_arch else r.arch,
+             "ME px": _cell(r.ME, r.ME_std, r.paper_ME, 2), "MME m": _cell(r.MME, r.MME_std, r.paper_MME, 2)}
+            for r in table.itertuples()]
+    note = ("MME back-projects undistorted pixels onto the floor; the reference implementation did not undistort "
+            "before back-projecting, which matters most for the wide-angle, strongly distorted Set02.")
+    return f"## {title}\n\nCells: ours (paper, ours − paper).\n\n{pd.DataFrame(rows).to_markdown(index=False)}\n\n{note}\n"

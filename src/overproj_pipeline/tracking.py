@@ -1,0 +1,76 @@
+"""MLflow child runs: one per trained model, nested under the active (parent) run."""
+
+from __future__ import annotations
+
+import time
+from contextlib import contextmanager
+
+import mlflow
+import pandas as pd
+from mlflow.entities import Metric, Param, RunTag
+from mlflow.tracking import MlflowClient
+
+PARAM_FIELDS = ["set", "mode", "arch", "transform", "loss", "batch_norm", "dropout", "seed", "batch_size", "lr",
+                "scheduler", "eps", "weight_decay", "epochs"]
+TAG_FIELDS = ["experiment", "set", "mode", "arch", "transform", "loss", "batch_norm", "dropout", "seed"]
+
+
+def open_runs(specs: pd.DataFrame, extra_tags: dict | None = None) -> list[str]:
+    """Create a RUNNING child run per spec row (params and tags logged); returns the run ids."""
+    client, parent = MlflowClient(), mlflow.active_run()
+    experiment_id = parent.info.experiment_id if parent else _default_experiment()
+    ids = []
+    for spec in specs.to_dict("records"):
+        tags = {"mlflow.runName": spec["run_name"], **{f: str(spec[f]) for f in TAG_FIELDS}, **(extra_tags or {})}
+        if parent:
+            tags["mlflow.parentRunId"] = parent.info.run_id
+        run = client.create_run(experiment_id, tags=tags, run_name=spec["run_name"])
+        client.log_batch(run.info.run_id, params=[Param(f, str(spec[f])) for f in PARAM_FIELDS])
+        ids.append(run.info.run_id)
+    return ids
+
+
+def _default_experiment() -> str:
+    return mlflow.get_experiment_by_name("Default").experiment_id
+
+
+@contextmanager
+def closing_on_error(run_ids: list[str]):
+    """End still-open runs as KILLED (interrupt) or FAILED (error) if the block raises."""
+    try:
+        yield
+    except BaseException as err:
+        status = "KILLED" if isinstance(err, KeyboardInterrupt) else "FAILED"
+        client = MlflowClient()
+        for rid in run_ids:
+            if client.get_run(rid).info.status == "RUNNING":
+                client.set_tag(rid, "failure", f"{type(err).__name__}: {err}"[:5000])
+                client.set_terminated(rid, status)
+        raise
+
+
+def log_history(run_id: str, history: pd.DataFrame, stride: int) -> None:
+    """Per-epoch validation accuracy / loss and training loss, every ``stride`` epochs (and the last)."""
+    keep = history[(history["epoch"] % stride == 0) | (history["epoch"] == history["epoch"].max())]
+    now = int(time.time() * 1000)
+    metrics = [Metric(f"history_{key}", float(row[key]), now, int(row["epoch"]))
+               for _, row in keep.iterrows() for key in ("val_acc", "val_loss", "train_loss", "lr")]
+    client = MlflowClient()
+    for i in range(0, len(metrics), 1000):
+        client.log_batch(run_id, metrics=metrics[i:i + 1000])
+
+
+def finish_run(run_id: str, metrics: dict[str, float], status: str, reason: str | None, log_model=None) -> None:
+    """Log final metrics (and the model, through ``log_model()`` inside the resumed run) and end the run."""
+    client = MlflowClient()
+    finite = {k: float(v) for k, v in metrics.items() if v is not None and v == v}
+    client.log_batch(run_id, metrics=[Metric(k, v, int(time.time() * 1000), 0) for k, v in finite.items()])
+    if status != "ok":
+        client.set_tag(run_id, "failure", reason or "unknown")
+        client.set_terminated(run_id, "FAILED")
+        return
+    if log_model is not None:
+        with mlflow.start_run(run_id=run_id, nested=True):
+            log_model()
+    else:
+        client.set_terminated(run_id, "FINISHED")

@@ -1,0 +1,47 @@
+"""Timing helpers for the stacked trainer (the CLI lives elsewhere)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..models import ARCHITECTURES
+from .stacked import RunConfig, StackedTrainer
+
+#: Table 3 hyperparameters of the benchmarked architectures (MSE, no BN/dropout).
+BENCH_HP = {
+    "M": {"batch_size": 8, "lr": 1e-3, "scheduler": "one_cycle", "eps": 1.3e-10, "weight_decay": 3.26e-7},
+    "XS": {"batch_size": 16, "lr": 5.81e-3, "scheduler": "one_cycle", "eps": 1.43e-10, "weight_decay": 1.52e-5},
+    "XL": {"batch_size": 8, "lr": 3.86e-4, "scheduler": "one_cycle", "eps": 7.14e-9, "weight_decay": 2.66e-5},
+}
+
+
+def synthetic_set(n_train: int = 298, n_val: int = 747, seed: int = 0):
+    """Random data of Set01's shapes: normalised boxes [n, 4] -> projection near the box bottom [n, 2]."""
+    rng = np.random.default_rng(seed)
+
+    def make(n):
+        x0, y0 = rng.uniform(0.0, 0.8, n), rng.uniform(0.0, 0.8, n)
+        w, h = rng.uniform(0.02, 0.2, n), rng.uniform(0.02, 0.2, n)
+        X = np.stack([x0, y0, x0 + w, y0 + h], 1)
+        Y = np.stack([x0 + w / 2, y0 + h + 0.05 * h], 1) + rng.normal(0, 0.002, (n, 2))
+        return X.astype(np.float32), Y.astype(np.float32)
+
+    return (*make(n_train), *make(n_val))
+
+
+def benchmark_training(arch: str, runs: int, epochs: int, X_train, Y_train, X_val, Y_val, hp: dict) -> float:
+    """Train ``runs`` seeds of one configuration as one stack; return wall ms per model-epoch.
+
+    ``hp`` holds batch_size, lr, scheduler, eps, weight_decay and optionally loss, batch_norm, dropout.
+    The timing includes building the stack and the per-epoch validation.
+    """
+    configs = [RunConfig(seed=s, lr=hp["lr"], eps=hp["eps"], weight_decay=hp["weight_decay"],
+                         X_train=X_train, Y_train=Y_train, X_val=X_val, Y_val=Y_val) for s in range(runs)]
+    start = time.perf_counter()
+    trainer = StackedTrainer(configs, ARCHITECTURES[arch], hp["batch_size"], hp["scheduler"],
+                             loss=hp.get("loss", "mse"), epochs=epochs, batch_norm=hp.get("batch_norm", False),
+                             dropout=hp.get("dropout", 0.0))
+    trainer.fit()
+    return (time.perf_counter() - start) * 1e3 / (runs * epochs)

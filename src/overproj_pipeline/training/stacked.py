@@ -1,0 +1,578 @@
+"""Stacked trainer: K OverProjNet runs trained together in one process.
+
+All runs of a stack share the architecture, batch size, scheduler type, loss, BatchNorm and dropout settings.
+Each run keeps its own data, seed (initialisation and shuffling), learning rate, AdamW eps and weight decay,
+lr schedule and best-validation-accuracy checkpoint; the arithmetic equals training each run on its own with
+``torch.nn`` layers and ``torch.optim.AdamW``.
+
+Implementation: the parameters of run k are row k of one flat ``[K, P]`` buffer; every layer is a strided
+``[K, out, in]`` view of it, so a layer of all runs is one batched matrix product. Forward and backward are
+written by hand (no autograd). Runs with fewer samples are padded with a zero row and masked: a run that has
+no batch left in an epoch does not step (its parameters, AdamW state and step counter stay untouched).
+
+A run whose training loss becomes NaN/inf is detected at the end of the epoch (the per-step losses are kept,
+so the reason names the exact step); it is then frozen: its parameters and BatchNorm statistics are reset
+to its best checkpoint so far (initial weights if it has none) and it takes no further steps.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+import torch
+from torch.nn.utils import vector_to_parameters
+from tqdm.auto import tqdm
+
+from ..models import OverProjNet
+from .losses import LOSS_POWERS
+from .schedules import SCHEDULERS, PlateauLR, step_lr
+
+BETA1, BETA2 = 0.9, 0.999
+BN_EPS, BN_MOMENTUM = 1e-5, 0.1
+FUSED_ADAMW_MIN_ELEMENTS = 1 << 20  # from K * P elements on, torch's fused AdamW (per run) is faster
+DIRECT_GRAD_MIN_ELEMENTS = 1 << 14  # weight gradients of at least this many elements per run use bmm(out=)
+_threshold_backward = torch.ops.aten.threshold_backward.default
+_FLT_MIN = float(torch.finfo(torch.float32).tiny)
+
+
+@dataclass
+class RunConfig:
+    """One run of a stack: its seed, optimiser hyperparameters and data (float32 arrays [n, 4] / [n, 2])."""
+
+    seed: int
+    lr: float
+    eps: float
+    weight_decay: float
+    X_train: np.ndarray
+    Y_train: np.ndarray
+    X_val: np.ndarray
+    Y_val: np.ndarray
+
+
+@dataclass
+class RunResult:
+    """Outcome of one run; ``model`` holds the best-validation weights (eval mode).
+
+    ``best_epoch`` is 1-based; 0 means no epoch completed (``model`` then has the initial weights).
+    ``history`` has one row per completed epoch: epoch, train_loss, val_loss, val_acc, lr (last lr used).
+    """
+
+    model: OverProjNet
+    best_epoch: int
+    best_val_acc: float
+    best_val_loss: float
+    history: pd.DataFrame
+    status: str = "ok"
+    reason: str | None = None
+    steps: int = field(default=0)
+
+
+@contextmanager
+def _num_threads(n: int | None):
+    """Temporarily run torch's intra-op pool with n threads (None: leave as is)."""
+    old = torch.get_num_threads()
+    if n is None or n == old:
+        yield
+        return
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
+
+
+def _pad_stack(arrays: Sequence[np.ndarray], rows: int) -> torch.Tensor:
+    """Stack [n_k, d] arrays into a zero-padded [K, rows, d] float32 tensor."""
+    out = torch.zeros(len(arrays), rows, arrays[0].shape[1])
+    for k, a in enumerate(arrays):
+        out[k, : len(a)] = torch.from_numpy(a)
+    return out
+
+
+def _as_matrix(a, cols: int, what: str) -> np.ndarray:
+    a = np.ascontiguousarray(a, dtype=np.float32)
+    if a.ndim != 2 or a.shape[1] != cols or len(a) == 0:
+        raise ValueError(f"{what} must be a non-empty [n, {cols}] array, got shape {a.shape}")
+    return a
+
+
+class StackedMLP:
+    """Stacked parameters of K OverProjNets plus hand-written training forward/backward and eval forward."""
+
+    def __init__(self, models: Sequence[OverProjNet]) -> None:
+        t = models[0]
+        self.K, self.bn, self.dropout = len(models), t.batch_norm, t.dropout
+        self.n_hidden = len(t.hidden)
+        self.flat = torch.stack([torch.cat([p.detach().reshape(-1) for p in m.parameters()]) for m in models])
+        self.gflat = torch.zeros_like(self.flat)
+        bn_layers = [m for m in t.net if isinstance(m, torch.nn.BatchNorm1d)]
+        bufs = [[b for bn in (x for x in m.net if isinstance(x, torch.nn.BatchNorm1d))
+                 for b in (bn.running_mean, bn.running_var)] for m in models]
+        self.buf = torch.stack([torch.cat(b) for b in bufs]) if bn_layers else torch.zeros(self.K, 0)
+
+        views = self._views(self.flat, t)
+        linears = [i for i, m in enumerate(t.net) if isinstance(m, torch.nn.Linear)]
+        self.W = [views[f"net.{i}.weight"] for i in linears]  # [K, out, in]
+        self.Wt = [w.transpose(1, 2) for w in self.W]  # [K, in, out]
+        self.b = [views.get(f"net.{i}.bias") for i in linears]  # [K, 1, out] or None (BN)
+        bn_idx = [i for i, m in enumerate(t.net) if isinstance(m, torch.nn.BatchNorm1d)]
+        self.gamma = [views[f"net.{i}.weight"] for i in bn_idx]
+        self.beta = [views[f"net.{i}.bias"] for i in bn_idx]
+        self.rm, self.rv, off = [], [], 0
+        for bn in bn_layers:
+            c = bn.num_features
+            self.rm.append(self.buf[:, off : off + c].view(self.K, 1, c))
+            self.rv.append(self.buf[:, off + c : off + 2 * c].view(self.K, 1, c))
+            off += 2 * c
+        gviews = self._views(self.gflat, t)
+        self.gW = [gviews[f"net.{i}.weight"] for i in linears]
+        self.gb = [gviews.get(f"net.{i}.bias") for i in linears]
+        self.ggamma = [gviews[f"net.{i}.weight"] for i in bn_idx]
+        self.gbeta = [gviews[f"net.{i}.bias"] for i in bn_idx]
+        # bmm writes large gradients straight into their strided view; small ones are faster via a copy
+        self.gW_direct = [w.shape[1] * w.shape[2] >= DIRECT_GRAD_MIN_ELEMENTS for w in self.W]
+
+    @staticmethod
+    def _views(flat: torch.Tensor, template: OverProjNet) -> dict[str, torch.Tensor]:
+        """Per-parameter views of a flat [K, P] buffer: weights [K, out, in], vectors [K, 1, n]."""
+        views, off = {}, 0
+        for name, p in template.named_parameters():
+            shape = tuple(p.shape) if p.dim() == 2 else (1, p.shape[0])
+            views[name] = flat[:, off : off + p.numel()].view(len(flat), *shape)
+            off += p.numel()
+        return views
+
+    # ---- training -------------------------------------------------------------------------------------
+    def forward_train(self, x, mask, inv_cnt, mom, unbias, dmask):
+        """Training-mode forward of a [K, B, n_in] batch; returns the output and the cache for backward."""
+        acts, relus, bn_cache = [], [], []
+        h = x
+        for i in range(self.n_hidden):
+            acts.append(h)
+            z = torch.bmm(h, self.Wt[i])
+            if self.bn:
+                z, xhat, invstd = self._bn_train(z, i, mask, inv_cnt, mom, unbias)
+                bn_cache.append((xhat, invstd))
+            else:
+                z.add_(self.b[i])
+            h = z.relu_()
+            relus.append(h)
+        if dmask is not None:
+            h = h * dmask
+        acts.append(h)
+        out = torch.bmm(h, self.Wt[-1]).add_(self.b[-1])
+        return out, (acts, relus, bn_cache)
+
+    def _bn_train(self, z, i, mask, inv_cnt, mom, unbias):
+        """BatchNorm over each run's real samples (masked); updates that run's running statistics."""
+        mean = (z * mask).sum(1, keepdim=True).mul_(inv_cnt)
+        zc = z.sub_(mean)
+        sq = zc * mask
+        var = sq.mul_(sq).sum(1, keepdim=True).mul_(inv_cnt)
+        invstd = (var + BN_EPS).rsqrt_()
+        self.rm[i].lerp_(mean, mom)
+        self.rv[i].lerp_(var.mul_(unbias), mom)
+        xhat = zc.mul_(invstd)
+        return torch.addcmul(self.beta[i], xhat, self.gamma[i]), xhat, invstd
+
+    def backward(self, dout, cache, mask, inv_cnt, dmask) -> None:
+        """Backpropagate d(loss)/d(out) [K, B, n_out]; writes all gradients into ``gflat``."""
+        acts, relus, bn_cache = cache
+        dz = dout
+        for i in range(self.n_hidden, -1, -1):
+            if i < self.n_hidden:  # hidden layer i: ReLU (and BN) backward first
+                if dmask is not None and i == self.n_hidden - 1:
+                    dh.mul_(dmask)
+                dz = _threshold_backward(dh, relus[i], 0.0)
+                if self.bn:
+                    dz = self._bn_backward(dz, i, bn_cache[i], mask, inv_cnt)
+            if self.gW_direct[i]:
+                torch.bmm(dz.transpose(1, 2), acts[i], out=self.gW[i])
+            else:
+                self.gW[i].copy_(torch.bmm(dz.transpose(1, 2), acts[i]))
+            if self.gb[i] is not None:
+                torch.sum(dz, 1, keepdim=True, out=self.gb[i])
+            if i > 0:
+                dh = torch.bmm(dz, self.W[i])
+
+    def _bn_backward(self, dy, i, cached, mask, inv_cnt):
+        xhat, invstd = cached
+        dbeta = torch.sum(dy, 1, keepdim=True, out=self.gbeta[i])
+        dgamma = torch.sum(dy * xhat, 1, keepdim=True, out=self.ggamma[i])
+        dz = (dy - dbeta * inv_cnt).sub_(xhat * (dgamma * inv_cnt))
+        return dz.mul_(self.gamma[i] * invstd).mul_(mask)
+
+    # ---- evaluation -----------------------------------------------------------------------------------
+    @torch.no_grad()
+    def forward_eval(self, x: torch.Tensor, bufs: Sequence[torch.Tensor] | None = None) -> torch.Tensor:
+        """Eval-mode forward (running BN statistics, no dropout) of [K, N, n_in] inputs.
+
+        ``bufs`` (from :meth:`eval_buffers`) receive the layer outputs, saving large allocations.
+        """
+        h = x
+        for i in range(self.n_hidden + 1):
+            z = torch.bmm(h, self.Wt[i]) if bufs is None else torch.bmm(h, self.Wt[i], out=bufs[i])
+            if i == self.n_hidden:
+                return z.add_(self.b[i])
+            if self.bn:
+                scale = (self.rv[i] + BN_EPS).rsqrt_().mul_(self.gamma[i])
+                z.sub_(self.rm[i]).mul_(scale).add_(self.beta[i])
+            else:
+                z.add_(self.b[i])
+            h = z.relu_()
+
+    def eval_buffers(self, n: int) -> list[torch.Tensor]:
+        """Output buffers of every layer for :meth:`forward_eval` on n samples per run."""
+        return [torch.empty(self.K, n, w.shape[1]) for w in self.W]
+
+    def load_into(self, model: OverProjNet, k: int, flat=None, buf=None, steps: int = 0) -> OverProjNet:
+        """Copy run k's weights (from ``flat``/``buf``, default the current ones) into ``model``."""
+        flat = self.flat if flat is None else flat
+        buf = self.buf if buf is None else buf
+        with torch.no_grad():
+            vector_to_parameters(flat[k].clone(), model.parameters())
+            off = 0
+            for bn in (m for m in model.net if isinstance(m, torch.nn.BatchNorm1d)):
+                c = bn.num_features
+                bn.running_mean.copy_(buf[k, off : off + c])
+                bn.running_var.copy_(buf[k, off + c : off + 2 * c])
+                bn.num_batches_tracked.fill_(steps)
+                off += 2 * c
+        return model
+
+
+class _VectorAdamW:
+    """AdamW on the flat [K, P] buffer with per-run lr/eps/weight decay, as a few whole-buffer ops.
+
+    Per step it applies torch's single-tensor AdamW update (same operations and factors); runs that do not step get neutral factors
+    (decay 1, lerp weight 0, beta2 factor 1, step 0) so their parameters and moments stay unchanged.
+    """
+
+    def __init__(self, flat, gflat, eps, weight_decay) -> None:
+        self.p, self.g = flat, gflat
+        self.m, self.v = torch.zeros_like(flat), torch.zeros_like(flat)
+        self.denom, self.tmp = torch.empty_like(flat), torch.empty_like(flat)  # reused: no per-step allocation
+        self.eps = torch.tensor(eps, dtype=torch.float32).view(-1, 1)
+        self.wd = np.asarray(weight_decay, np.float64)
+
+    def prepare_epoch(self, lr: np.ndarray, t0: np.ndarray, active: np.ndarray) -> None:
+        """lr [S, K] per step, t0 [K] steps already taken, active [S, K] bool."""
+        n = t0[None, :] + np.arange(1, lr.shape[0] + 1)[:, None]
+        bc1, bc2 = 1 - BETA1**n, 1 - BETA2**n
+        f = np.stack([
+            np.where(active, 1 - lr * self.wd, 1.0),
+            np.where(active, 1 - BETA1, 0.0),
+            np.where(active, BETA2, 1.0),
+            np.where(active, bc2**0.5, 1.0),
+            np.where(active, -lr / bc1, 0.0),
+        ], axis=1)
+        self.table = torch.from_numpy(f.astype(np.float32)).unsqueeze(-1)  # [S, 5, K, 1]
+
+    def step(self, s: int) -> None:
+        decay, w1, b2, bc2_sqrt, neg_step = self.table[s]
+        p, g, m, v = self.p, self.g, self.m, self.v
+        p.mul_(decay)
+        m.lerp_(g, w1)
+        v.mul_(b2).addcmul_(g, g, value=1 - BETA2)
+        # sqrt is ~20x slower on exact zeros/denormals (dead units); clamping to FLT_MIN changes denom
+        # by <= 1e-19 / bc2_sqrt, invisible next to eps (and where v == 0, m == 0 so no update anyway)
+        denom = torch.clamp_min(v, _FLT_MIN, out=self.denom).sqrt_().div_(bc2_sqrt).add_(self.eps)
+        p.addcdiv_(torch.mul(m, neg_step, out=self.tmp), denom)
+
+    def reset(self, k: int) -> None:
+        self.m[k] = 0
+        self.v[k] = 0
+
+
+class _FusedAdamW:
+    """torch.optim.AdamW(fused=True) with one param group per run (row k of the flat buffer)."""
+
+    def __init__(self, flat, gflat, eps, weight_decay) -> None:
+        self.rows = [flat[k] for k in range(len(flat))]
+        self.grows = [gflat[k] for k in range(len(flat))]
+        groups = [{"params": [r], "lr": 0.0, "eps": float(e), "weight_decay": float(w)}
+                  for r, e, w in zip(self.rows, eps, weight_decay)]
+        self.opt = torch.optim.AdamW(groups, betas=(BETA1, BETA2), fused=True)
+
+    def prepare_epoch(self, lr: np.ndarray, t0: np.ndarray, active: np.ndarray) -> None:
+        self.lr, self.active = lr.tolist(), active.tolist()
+
+    def step(self, s: int) -> None:
+        lr, active = self.lr[s], self.active[s]
+        for k, group in enumerate(self.opt.param_groups):
+            if active[k]:
+                group["lr"] = lr[k]
+                self.rows[k].grad = self.grows[k]
+            else:
+                self.rows[k].grad = None
+        self.opt.step()
+
+    def reset(self, k: int) -> None:
+        self.rows[k].grad = None
+
+
+class StackedTrainer:
+    """Train K runs together; see the module docstring. ``fit()`` runs all epochs and returns results."""
+
+    def __init__(
+        self,
+        runs: Sequence[RunConfig],
+        hidden: Sequence[int],
+        batch_size: int,
+        scheduler: str,
+        loss: str = "mse",
+        epochs: int = 5000,
+        batch_norm: bool = False,
+        dropout: float = 0.0,
+        acc_threshold: float = 0.005,
+        optimizer: str = "auto",
+        num_threads: int | None = None,
+    ) -> None:
+        if not runs:
+            raise ValueError("a stack needs at least one run")
+        if scheduler not in SCHEDULERS:
+            raise ValueError(f"unknown scheduler {scheduler!r}; valid: {', '.join(SCHEDULERS)}")
+        if loss not in LOSS_POWERS:
+            raise ValueError(f"unknown loss {loss!r}; valid: {', '.join(LOSS_POWERS)}")
+        if batch_size < 1 or epochs < 1:
+            raise ValueError("batch_size and epochs must be >= 1")
+        self.runs, self.K = list(runs), len(runs)
+        self.hidden, self.batch_norm, self.dropout = tuple(hidden), batch_norm, dropout
+        self.B, self.scheduler, self.power, self.epochs = batch_size, scheduler, LOSS_POWERS[loss], epochs
+        self.acc_threshold = acc_threshold
+
+        models = [self._new_model(r.seed) for r in self.runs]
+        self.n_in, self.n_out = models[0].n_in, models[0].n_out
+        self.net = StackedMLP(models)
+        self._set_data()
+        self.lr = np.array([r.lr for r in self.runs], np.float64)
+        eps = [r.eps for r in self.runs]
+        wd = [r.weight_decay for r in self.runs]
+        if (self.lr <= 0).any() or min(eps) <= 0 or min(wd) < 0:
+            raise ValueError("lr and eps must be > 0 and weight_decay >= 0")
+        use_fused = optimizer == "fused" or (
+            optimizer == "auto" and self.net.flat.numel() >= FUSED_ADAMW_MIN_ELEMENTS
+        )
+        self.opt = (_FusedAdamW if use_fused else _VectorAdamW)(self.net.flat, self.net.gflat, eps, wd)
+        self.plateau = PlateauLR(self.lr) if scheduler == "reduce_on_plateau" else None
+        # small stacks are overhead-bound: one thread avoids OpenMP hand-offs (and suffers less from load)
+        self.num_threads = num_threads if num_threads is not None else (None if use_fused else 1)
+
+        self.shuffle_gen = [torch.Generator().manual_seed(r.seed) for r in self.runs]
+        self.dropout_gen = [torch.Generator().manual_seed(r.seed + 0x5EED) for r in self.runs]
+        self.steps_done = np.zeros(self.K, np.int64)
+        self.alive = np.ones(self.K, bool)
+        self.reasons: list[str | None] = [None] * self.K
+        self.epoch = 0
+        self.best_flat, self.best_buf = self.net.flat.clone(), self.net.buf.clone()
+        self.best_epoch = np.zeros(self.K, np.int64)
+        self.best_acc = np.full(self.K, -np.inf)
+        self.best_loss = np.full(self.K, np.inf)
+        self.last_lr = self.lr.copy()
+        self._history: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def _new_model(self, seed: int) -> OverProjNet:
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            return OverProjNet(self.hidden, batch_norm=self.batch_norm, dropout=self.dropout)
+
+    def _set_data(self) -> None:
+        xs = [_as_matrix(r.X_train, self.n_in, "X_train") for r in self.runs]
+        ys = [_as_matrix(r.Y_train, self.n_out, "Y_train") for r in self.runs]
+        xv = [_as_matrix(r.X_val, self.n_in, "X_val") for r in self.runs]
+        yv = [_as_matrix(r.Y_val, self.n_out, "Y_val") for r in self.runs]
+        for x, y, a, b in zip(xs, ys, xv, yv):
+            if len(x) != len(y) or len(a) != len(b):
+                raise ValueError("X and Y of a run must have the same number of samples")
+        self.n_train = np.array([len(x) for x in xs])
+        self.pad = int(self.n_train.max())  # index of an all-zero row shared by every run
+        self.X, self.Y = _pad_stack(xs, self.pad + 1), _pad_stack(ys, self.pad + 1)
+        self.steps_per_epoch = -(-self.n_train // self.B)
+        self.total_steps = self.epochs * self.steps_per_epoch
+        self.n_val = np.array([len(x) for x in xv])
+        self.Xv, self.Yv = _pad_stack(xv, self.n_val.max()), _pad_stack(yv, self.n_val.max())
+        self.val_mask = torch.arange(self.n_val.max())[None, :] < torch.from_numpy(self.n_val)[:, None]
+        self._kidx = torch.arange(self.K).view(1, self.K, 1)
+        self._val_bufs: list[torch.Tensor] | None = None
+
+    # ---- one epoch ------------------------------------------------------------------------------------
+    def _epoch_lrs(self, n_act: np.ndarray, S: int) -> np.ndarray:
+        """Lr of every step of this epoch, [S, K]."""
+        if self.plateau is not None:
+            return np.repeat(self.plateau.lr[None, :], S, axis=0)
+        t = self.steps_done[None, :] + np.arange(S)[:, None]
+        t = np.minimum(t, self.total_steps[None, :] - 1)
+        return step_lr(self.scheduler, self.lr[None, :], t, self.total_steps[None, :])
+
+    def _batch_indices(self, n_act: np.ndarray, S: int) -> torch.Tensor:
+        """[S, K, B] sample indices: each stepping run's fresh randperm, padded with the zero row."""
+        idx = torch.full((self.K, S * self.B), self.pad, dtype=torch.int64)
+        for k in np.flatnonzero(n_act):
+            perm = torch.randperm(int(self.n_train[k]), generator=self.shuffle_gen[k])[: n_act[k] * self.B]
+            idx[k, : len(perm)] = perm
+        return idx.view(self.K, S, self.B).transpose(0, 1)
+
+    def _dropout_masks(self, n_act: np.ndarray, S: int) -> torch.Tensor | None:
+        """[S, K, B, width] inverted-dropout masks, drawn from each run's own generator."""
+        if self.dropout <= 0:
+            return None
+        masks = torch.zeros(S, self.K, self.B, self.hidden[-1])
+        for k in np.flatnonzero(n_act):
+            shape = (int(n_act[k]), self.B, self.hidden[-1])
+            masks[: n_act[k], k] = torch.empty(shape).bernoulli_(1 - self.dropout, generator=self.dropout_gen[k])
+        return masks.div_(1 - self.dropout)
+
+    def train_epoch(self, step_limit: int | None = None) -> np.ndarray:
+        """Train one epoch (each run at most until ``step_limit`` total steps); return per-run mean loss."""
+        limit = np.iinfo(np.int64).max if step_limit is None else step_limit
+        n_act = np.where(self.alive, np.clip(np.minimum(self.steps_per_epoch, limit - self.steps_done), 0, None), 0)
+        S = int(n_act.max())
+        self.epoch += 1
+        if S == 0:
+            return np.full(self.K, np.nan)
+        idx = self._batch_indices(n_act, S)
+        X, Y = self.X[self._kidx, idx], self.Y[self._kidx, idx]
+        mask = (idx != self.pad).unsqueeze(-1).float()  # [S, K, B, 1]
+        cnt = mask.sum(2, keepdim=True)  # [S, K, 1, 1]
+        inv_cnt = 1.0 / cnt.clamp(min=1)
+        gscale = inv_cnt * (self.power / self.n_out)
+        mom = (cnt > 0).float() * BN_MOMENTUM
+        unbias = torch.where(cnt > 1, cnt / (cnt - 1).clamp(min=1), torch.ones_like(cnt))
+        dmasks = self._dropout_masks(n_act, S)
+        active = np.arange(S)[:, None] < n_act[None, :]
+        lrs = self._epoch_lrs(n_act, S)
+        self.opt.prepare_epoch(lrs, self.steps_done, active)
+        loss_sum = torch.zeros(S, self.K)
+        net, power = self.net, self.power
+        for s in range(S):
+            mk, ic, dm = mask[s], inv_cnt[s], None if dmasks is None else dmasks[s]
+            out, cache = net.forward_train(X[s], mk, ic, mom[s], unbias[s], dm)
+            d = out.sub_(Y[s]).mul_(mk)
+            if power == 2:
+                torch.sum(d * d, (1, 2), out=loss_sum[s])
+                dout = d.mul_(gscale[s])
+            else:
+                d2 = d * d
+                torch.sum(d2 * d2, (1, 2), out=loss_sum[s])
+                dout = d2.mul_(d).mul_(gscale[s])
+            net.backward(dout, cache, mk, ic, dm)
+            self.opt.step(s)
+        self.steps_done += n_act
+        self.last_lr = np.where(n_act > 0, lrs[np.maximum(n_act - 1, 0), np.arange(self.K)], self.last_lr)
+        losses = (loss_sum * (inv_cnt.view(S, self.K) / self.n_out)).numpy().astype(np.float64)
+        return self._check_losses(losses, n_act)
+
+    def _check_losses(self, losses: np.ndarray, n_act: np.ndarray) -> np.ndarray:
+        """Mean batch loss per run; freeze runs whose loss went non-finite."""
+        mean = np.full(self.K, np.nan)
+        for k in np.flatnonzero(n_act):
+            row = losses[: n_act[k], k]
+            bad = ~np.isfinite(row)
+            if bad.any():
+                s = int(np.argmax(bad))
+                self._fail(k, f"loss became {row[s]} at epoch {self.epoch} step {s + 1}")
+            else:
+                mean[k] = row.mean()
+        return mean
+
+    def _fail(self, k: int, reason: str) -> None:
+        self.alive[k] = False
+        self.reasons[k] = reason
+        self.net.flat[k] = self.best_flat[k]
+        self.net.buf[k] = self.best_buf[k]
+        self.opt.reset(k)
+
+    def train_steps(self, n_steps: int) -> None:
+        """Take exactly ``n_steps`` optimizer steps per live run (no validation); for tests/benchmarks."""
+        with _num_threads(self.num_threads):
+            while (self.alive & (self.steps_done < n_steps)).any():
+                self.train_epoch(step_limit=n_steps)
+
+    @torch.no_grad()
+    def validate(self) -> tuple[np.ndarray, np.ndarray]:
+        """Validation loss and accuracy per run (eval mode)."""
+        if self._val_bufs is None:
+            self._val_bufs = self.net.eval_buffers(self.Xv.shape[1])
+        d = self.net.forward_eval(self.Xv, self._val_bufs).sub_(self.Yv)
+        vm = self.val_mask
+        loss = (d.abs().pow_(self.power).sum(-1) * vm).sum(1) / (self.n_out * torch.from_numpy(self.n_val))
+        hit = (d.square().sum(-1).sqrt() <= self.acc_threshold) & vm
+        acc = hit.sum(1).double() / torch.from_numpy(self.n_val)
+        return loss.double().numpy(), acc.numpy()
+
+    def end_epoch(self, train_loss: np.ndarray, val_loss: np.ndarray, val_acc: np.ndarray) -> None:
+        """Record history, update best checkpoints and the plateau scheduler for the live runs."""
+        live = self.alive.copy()
+        self._history.append((self.epoch, live, train_loss, val_loss, val_acc, self.last_lr.copy()))
+        better = (val_acc > self.best_acc) | ((val_acc == self.best_acc) & (val_loss < self.best_loss))
+        improved = np.flatnonzero(live & better)
+        if len(improved):
+            ii = torch.from_numpy(improved)
+            self.best_flat[ii] = self.net.flat[ii]
+            self.best_buf[ii] = self.net.buf[ii]
+            self.best_acc[improved], self.best_loss[improved] = val_acc[improved], val_loss[improved]
+            self.best_epoch[improved] = self.epoch
+        if self.plateau is not None:
+            self.plateau.step(val_loss, active=live)
+
+    def fit(self, progress: bool = False, desc: str = "") -> list[RunResult]:
+        """Train up to ``epochs`` epochs with per-epoch validation; return one result per run."""
+        with _num_threads(self.num_threads), tqdm(total=self.epochs, desc=desc, disable=not progress) as bar:
+            while self.epoch < self.epochs and self.alive.any():
+                train_loss = self.train_epoch()
+                self.end_epoch(train_loss, *self.validate())
+                bar.update(1)
+                if progress:
+                    bar.set_postfix(best_val_acc=f"{self.best_acc.max():.4f}",
+                                    failed=int((~self.alive).sum()), refresh=False)
+        return self.results()
+
+    def current_model(self, k: int) -> OverProjNet:
+        """Run k's current (not best) weights as a plain OverProjNet in eval mode."""
+        return self.net.load_into(self._new_model(0), k, steps=int(self.steps_done[k])).eval()
+
+    def history(self, k: int) -> pd.DataFrame:
+        rows = [(e, tl[k], vl[k], va[k], lr[k]) for e, live, tl, vl, va, lr in self._history if live[k]]
+        return pd.DataFrame(rows, columns=["epoch", "train_loss", "val_loss", "val_acc", "lr"])
+
+    def results(self) -> list[RunResult]:
+        out = []
+        for k in range(self.K):
+            model = self.net.load_into(self._new_model(0), k, self.best_flat, self.best_buf,
+                                       steps=int(self.steps_done[k])).eval()
+            has_best = self.best_epoch[k] > 0
+            out.append(RunResult(
+                model=model,
+                best_epoch=int(self.best_epoch[k]),
+                best_val_acc=float(self.best_acc[k]) if has_best else math.nan,
+                best_val_loss=float(self.best_loss[k]) if has_best else math.nan,
+                history=self.history(k),
+                status="ok" if self.alive[k] else "failed",
+                reason=self.reasons[k],
+                steps=int(self.steps_done[k]),
+            ))
+        return out
+
+
+def train_stack(
+    runs: Sequence[RunConfig],
+    hidden: Sequence[int],
+    batch_size: int,
+    scheduler: str,
+    loss: str = "mse",
+    epochs: int = 5000,
+    batch_norm: bool = False,
+    dropout: float = 0.0,
+    acc_threshold: float = 0.005,
+    progress: bool = False,
+    desc: str = "",
+) -> list[RunResult]:
+    """Train a stack of runs (see :class:`StackedTrainer`) and return one :class:`RunResult` per run."""
+    trainer = StackedTrainer(runs, hidden, batch_size, scheduler, loss=loss, epochs=epochs,
+                             batch_norm=batch_norm, dropout=dropout, acc_threshold=acc_threshold)
+    return trainer.fit(progress=progress, desc=desc)

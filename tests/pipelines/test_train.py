@@ -1,0 +1,126 @@
+"""The ``train`` pipeline on a reduced grid: results, report tables, MLflow child runs and served models."""
+
+from __future__ import annotations
+
+import mlflow
+import numpy as np
+import pandas as pd
+import pytest
+
+from tests.conftest import run_pipeline
+
+SIM = {"simulate": {"generate": ["Set01", "Set02"], "preview_frames": 0,
+                    "sets": {"Set01": {"grid": {"z": {"count": 12}}}, "Set02": {"grid": {"z": {"count": 12}}}}}}
+GRID = {"set": ["Set01", "Set02"], "mode": ["both_dev"], "arch": ["XS", "M"], "seed": [0, 1]}
+
+
+def _train_params(**extra):
+    return {**SIM, "train": {"epochs": 4, "progress": False, "grid": GRID, **extra}}
+
+
+def _runs(project):
+    mlflow.set_tracking_uri(f"sqlite:///{project / 'mlflow.db'}")
+    return mlflow.search_runs(experiment_names=["overproj_pipeline"])
+
+
+@pytest.fixture
+def simulated(project):
+    run_pipeline(project, "simulate", SIM)
+    return project
+
+
+def test_train_grid_tracks_every_run_and_writes_tables(simulated):
+    project = simulated
+    run_pipeline(project, "train", _train_params())
+    results = pd.read_csv(project / "data/07_model_output/train/results.csv")
+    assert len(results) == 8 and set(results["status"]) == {"ok"}
+    assert results[["test_acc", "test_ME", "test_MXE"]].notna().all().all()
+    # MME is NaN only when a (4-epoch) model predicts a pixel above the horizon, which has no floor point
+    assert (results["test_MME"].dropna() > 0).all() and results["test_MME"].notna().any()
+    assert (results["n_train"] > 10).all() and (results["best_epoch"] >= 1).all()
+
+    table4 = pd.read_csv(project / "data/08_reporting/train/table4.csv")
+    cell = table4[(table4["set"] == "Set01") & (table4["arch"] == "M") & (table4["metric"] == "acc")].iloc[0]
+    assert cell["paper"] == 0.894 and cell["n_seeds"] == 2
+    ours = results[(results["set"] == "Set01") & (results["arch"] == "M")]["test_acc"]
+    assert cell["ours"] == pytest.approx(ours.mean()) and cell["ours_std"] == pytest.approx(ours.std())
+    assert cell["diff"] == pytest.approx(cell["ours"] - 0.894)
+    md = (project / "data/08_reporting/train/table4.md").read_text()
+    assert "| Set01 |" in md and "(0.894, " in md
+    table5 = pd.read_csv(project / "data/08_reporting/train/table5.csv")
+    assert list(table5["set"]) == ["Set01", "Set02"] and table5["ME"].notna().all()
+
+    runs = _runs(project)
+    parent = runs[runs["tags.mlflow.parentRunId"].isna()]
+    children = runs[runs["tags.mlflow.parentRunId"].notna()]
+    train_parent = parent[parent["tags.mlflow.runName"] == "train"]
+    assert len(train_parent) == 1 and len(children) == 8
+    assert set(children["tags.mlflow.parentRunId"]) == set(train_parent["run_id"])
+    assert set(children["status"]) == {"FINISHED"}
+    for tag in ("set", "mode", "arch", "transform", "loss", "batch_norm", "dropout", "seed", "experiment"):
+        assert children[f"tags.{tag}"].notna().all()
+    assert children["params.lr"].notna().all() and children["metrics.test_acc"].notna().all()
+    client = mlflow.MlflowClient()
+    parent_artifacts = {a.path for a in client.list_artifacts(train_parent.run_id.iloc[0], "tables")}
+    assert {"tables/table4.csv", "tables/table4.md", "tables/table5.csv", "tables/table5.md"} <= parent_artifacts
+    history = client.get_metric_history(children.run_id.iloc[0], "history_val_acc")
+    assert len(history) >= 1
+
+    # the logged model takes raw box pixels and returns projection pixels
+    row = results.iloc[0]
+    model = mlflow.pyfunc.load_model(f"runs:/{row['run_id']}/model")
+    poses = pd.read_parquet(project / f"data/01_raw/OverheadSimIntenseye/{row['set']}/both_dev/poses.parquet")
+    test = poses[poses["split"] == "test"]
+    pred = model.predict(test[["x_l", "y_t", "x_r", "y_b"]])
+    assert list(pred.columns) == ["proj_x", "proj_y"]
+    err = np.linalg.norm(pred.to_numpy() - test[["proj_x", "proj_y"]].to_numpy(), axis=1)
+    assert err.mean() == pytest.approx(row["test_ME"], rel=1e-5)
+
+
+def test_same_seed_same_results(simulated):
+    params = _train_params(grid={**GRID, "set": ["Set01"], "arch": ["XS"], "seed": [3]})
+    run_pipeline(simulated, "train", params)
+    first = pd.read_csv(simulated / "data/07_model_output/train/results.csv")
+    run_pipeline(simulated, "train", params)
+    second = pd.read_csv(simulated / "data/07_model_output/train/results.csv")
+    cols = ["test_acc", "test_ME", "test_MXE", "test_MME", "best_epoch", "best_val_loss"]
+    pd.testing.assert_frame_equal(first[cols], second[cols])
+
+
+def test_interrupted_training_leaves_child_runs_killed_without_models(simulated, monkeypatch):
+    from overproj_pipeline import grid
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(grid, "train_stack", interrupted)
+    with pytest.raises(BaseException):
+        run_pipeline(simulated, "train", _train_params(grid={**GRID, "arch": ["XS"], "seed": [0]}))
+    children = _runs(simulated).dropna(subset=["tags.mlflow.parentRunId"])
+    assert len(children) == 2 and set(children["status"]) == {"KILLED"}
+    client = mlflow.MlflowClient()
+    assert all(not client.list_artifacts(rid) for rid in children["run_id"])
+    assert not (simulated / "data/07_model_output/train/results.csv").exists()
+
+
+@pytest.mark.parametrize("train, message", [
+    ({"grid": {**GRID, "set": ["Set01", "Set09"]}}, "train.grid.set.1 names unknown set 'Set09'"),
+    ({"grid": {**GRID, "mode": ["wild_dev"]}}, "train.grid.mode.0 must be 'no_dev', 'bbox_dev', 'proj_dev' or 'both_dev'"),
+    ({"grid": {**GRID, "arch": ["M", "XXL"]}}, "train.grid.arch.1 must be 'linear', 'XS', 'S', 'M', 'L' or 'XL'"),
+    ({"grid": {**GRID, "loss": ["l1"]}}, "train.grid.loss.0 must be 'mse' or 'mhoe'"),
+    ({"overrides": {"scheduler": "cosine"}}, "train.overrides.scheduler must be 'one_cycle', 'time_based_decay' or 'reduce_on_plateau'"),
+    ({"overrides": {"lr": -1.0}}, "train.overrides.lr must be greater than 0, got -1.0"),
+    ({"overrides": {"batchsize": 8}}, "train.overrides.batchsize is not a known parameter"),
+    ({"epochs": 0}, "train.epochs must be greater than or equal to 1, got 0"),
+])
+def test_invalid_grid_fails_before_training(project, train, message):
+    with pytest.raises(Exception) as info:
+        run_pipeline(project, "train", {**SIM, "train": train})
+    assert message in str(info.value)
+    assert not (project / "mlflow.db").exists() or _runs(project).dropna(subset=["tags.mlflow.parentRunId"]).empty
+
+
+def test_invalid_preset_names_its_key(project):
+    with pytest.raises(Exception) as info:
+        run_pipeline(project, "train", {**SIM, "hyperparameters": {"M": {"eps": 0.5}}})
+    assert "hyperparameters.M.eps must be less than or equal to 0.01, got 0.5" in str(info.value)

@@ -1,0 +1,63 @@
+"""Experiment grids: expansion into run specs, presets, overrides and errors with YAML paths."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from overproj_pipeline.config import ConfigError
+from overproj_pipeline.experiment import run_specs, stacks
+
+ROOT = Path(__file__).resolve().parents[1]
+PRESETS = yaml.safe_load((ROOT / "conf/base/parameters.yml").read_text())["hyperparameters"]
+SETS = ["Set01", "Set02"]
+
+
+def test_grid_is_a_product_with_table3_presets():
+    specs = run_specs("exp", {"epochs": 7, "grid": {"set": SETS, "arch": ["XS", "M"], "seed": [0, 1]}}, PRESETS, SETS)
+    assert len(specs) == 8 and specs["run_name"].is_unique
+    m = specs[specs["arch"] == "M"].iloc[0]
+    assert (m["batch_size"], m["lr"], m["scheduler"], m["eps"], m["weight_decay"]) == (8, 1e-3, "one_cycle", 1.3e-10, 3.26e-7)
+    assert set(specs["epochs"]) == {7} and set(specs["mode"]) == {"both_dev"} and specs["transform"].all()
+    assert [len(s) for s in stacks(specs, 64)] == [4, 4]
+    assert [len(s) for s in stacks(specs, 3)] == [3, 1, 3, 1]
+
+
+def test_loss_specific_preset_and_overrides():
+    specs = run_specs("exp", {"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"], "loss": ["mse", "mhoe"]},
+                              "overrides": {"weight_decay": 0.0}}, PRESETS, SETS)
+    mhoe = specs[specs["loss"] == "mhoe"].iloc[0]
+    assert mhoe["lr"] == 4.51e-4 and mhoe["eps"] == 3.07e-11 and mhoe["weight_decay"] == 0.0
+    assert specs[specs["loss"] == "mse"].iloc[0]["lr"] == 1e-3
+
+
+def test_list_of_grids_is_a_union():
+    grid = [{"set": ["Set01"], "arch": ["XS"]}, {"set": ["Set02"], "arch": ["linear"], "mode": ["no_dev", "both_dev"]}]
+    specs = run_specs("exp", {"epochs": 1, "grid": grid}, PRESETS, SETS)
+    assert sorted(specs["run_name"]) == ["Set01-both_dev-XS-s0", "Set02-both_dev-linear-s0", "Set02-no_dev-linear-s0"]
+    lin = specs[specs["arch"] == "linear"].iloc[0]
+    assert lin["scheduler"] == "time_based_decay" and lin["batch_size"] == 16
+
+
+@pytest.mark.parametrize("experiment, message", [
+    ({"epochs": 1, "grid": [{"set": ["Set01"], "arch": ["M"]}, {"set": ["Set01"], "arch": ["M"], "dropout": [1.5]}]},
+     "exp.grid.1.dropout.0 must be less than 1, got 1.5"),
+    ({"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"], "batch_norm": ["maybe"]}}, "exp.grid.batch_norm.0"),
+    ({"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"]}, "training_split": "all"}, "exp.training_split must be"),
+    ({"epochs": 1, "grid": {"set": ["Set01"]}}, "exp.grid.arch is missing"),
+    ({"grid": {"set": ["Set01"], "arch": ["M"]}}, "exp.epochs is missing"),
+    ({"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"]}, "tables": {"t": {"kind": "pie", "title": "x"}}},
+     "exp.tables.t.kind must be 'grid' or 'best_arch'"),
+])
+def test_errors_name_the_yaml_path(experiment, message):
+    with pytest.raises(ConfigError) as info:
+        run_specs("exp", experiment, PRESETS, SETS)
+    assert message in str(info.value)
+
+
+def test_missing_preset_is_reported():
+    presets = {k: v for k, v in PRESETS.items() if k != "XL"}
+    with pytest.raises(ConfigError, match=r"exp.grid.arch: no hyperparameters for 'XL'"):
+        run_specs("exp", {"epochs": 1, "grid": {"set": ["Set01"], "arch": ["XL"]}}, presets, SETS)
