@@ -19,8 +19,12 @@ def _data(n, seed):
     return X, Y
 
 
-def _runs(sizes=(40, 29, 58), val_sizes=(20, 31, 17)):
-    """Runs with different seeds, lr, eps, weight decay and train/val sizes."""
+def _runs(sizes=(40, 29, 61), val_sizes=(20, 31, 17)):
+    """Runs with different seeds, lr, eps, weight decay and train/val sizes (5, 4 and 8 batches of 8).
+
+    No last batch of 1 or 2 samples: torch's BatchNorm rejects 1, and with 2 the normalised output is
+    +-1 whatever the input, so lower-layer gradients are pure rounding noise that AdamW then amplifies.
+    """
     hps = [(1e-3, 1e-8, 1e-2), (5e-3, 1e-10, 0.0), (3e-4, 1e-6, 3e-5), (2e-3, 1e-9, 1e-4)]
     runs = []
     for k, (n, nv) in enumerate(zip(sizes, val_sizes)):

@@ -28,13 +28,14 @@ import torch
 from torch.nn.utils import vector_to_parameters
 from tqdm.auto import tqdm
 
-from ..models import OverProjNet
+from ..models import ARCHITECTURES, OverProjNet
 from .losses import LOSS_POWERS
 from .schedules import SCHEDULERS, PlateauLR, step_lr
 
 BETA1, BETA2 = 0.9, 0.999
 BN_EPS, BN_MOMENTUM = 1e-5, 0.1
 FUSED_ADAMW_MIN_ELEMENTS = 1 << 20  # from K * P elements on, torch's fused AdamW (per run) is faster
+SINGLE_THREAD_MAX_ELEMENTS = 1 << 18  # smaller stacks (K * P) train with one intra-op thread
 DIRECT_GRAD_MIN_ELEMENTS = 1 << 14  # weight gradients of at least this many elements per run use bmm(out=)
 _threshold_backward = torch.ops.aten.threshold_backward.default
 _FLT_MIN = float(torch.finfo(torch.float32).tiny)
@@ -249,8 +250,9 @@ class StackedMLP:
 class _VectorAdamW:
     """AdamW on the flat [K, P] buffer with per-run lr/eps/weight decay, as a few whole-buffer ops.
 
-    Per step it applies torch's single-tensor AdamW update (same operations and factors); runs that do not step get neutral factors
-    (decay 1, lerp weight 0, beta2 factor 1, step 0) so their parameters and moments stay unchanged.
+    Each step applies torch's single-tensor AdamW update (same operations, factors in float64 cast to
+    float32). Runs that do not step get neutral factors (decay 1, lerp weight 0, beta2 factor 1, step 0),
+    so their parameters and moments stay unchanged.
     """
 
     def __init__(self, flat, gflat, eps, weight_decay) -> None:
@@ -317,12 +319,17 @@ class _FusedAdamW:
 
 
 class StackedTrainer:
-    """Train K runs together; see the module docstring. ``fit()`` runs all epochs and returns results."""
+    """Train K runs together; see the module docstring. ``fit()`` runs all epochs and returns results.
+
+    ``optimizer``: "vector" (whole-buffer AdamW ops, for small nets), "fused" (torch's fused AdamW, one
+    param group per run, for large nets) or "auto". ``num_threads``: torch threads during training
+    (default: 1 for small stacks, unchanged otherwise); it is restored afterwards.
+    """
 
     def __init__(
         self,
         runs: Sequence[RunConfig],
-        hidden: Sequence[int],
+        hidden: Sequence[int] | str,
         batch_size: int,
         scheduler: str,
         loss: str = "mse",
@@ -341,6 +348,12 @@ class StackedTrainer:
             raise ValueError(f"unknown loss {loss!r}; valid: {', '.join(LOSS_POWERS)}")
         if batch_size < 1 or epochs < 1:
             raise ValueError("batch_size and epochs must be >= 1")
+        if optimizer not in ("auto", "vector", "fused"):
+            raise ValueError(f"unknown optimizer implementation {optimizer!r}; valid: auto, vector, fused")
+        if isinstance(hidden, str):
+            if hidden not in ARCHITECTURES:
+                raise ValueError(f"unknown architecture {hidden!r}; valid: {', '.join(ARCHITECTURES)}")
+            hidden = ARCHITECTURES[hidden]
         self.runs, self.K = list(runs), len(runs)
         self.hidden, self.batch_norm, self.dropout = tuple(hidden), batch_norm, dropout
         self.B, self.scheduler, self.power, self.epochs = batch_size, scheduler, LOSS_POWERS[loss], epochs
@@ -361,7 +374,8 @@ class StackedTrainer:
         self.opt = (_FusedAdamW if use_fused else _VectorAdamW)(self.net.flat, self.net.gflat, eps, wd)
         self.plateau = PlateauLR(self.lr) if scheduler == "reduce_on_plateau" else None
         # small stacks are overhead-bound: one thread avoids OpenMP hand-offs (and suffers less from load)
-        self.num_threads = num_threads if num_threads is not None else (None if use_fused else 1)
+        small = self.net.flat.numel() < SINGLE_THREAD_MAX_ELEMENTS
+        self.num_threads = num_threads if num_threads is not None else (1 if small else None)
 
         self.shuffle_gen = [torch.Generator().manual_seed(r.seed) for r in self.runs]
         self.dropout_gen = [torch.Generator().manual_seed(r.seed + 0x5EED) for r in self.runs]
@@ -371,6 +385,7 @@ class StackedTrainer:
         self.epoch = 0
         self.best_flat, self.best_buf = self.net.flat.clone(), self.net.buf.clone()
         self.best_epoch = np.zeros(self.K, np.int64)
+        self.best_steps = np.zeros(self.K, np.int64)
         self.best_acc = np.full(self.K, -np.inf)
         self.best_loss = np.full(self.K, np.inf)
         self.last_lr = self.lr.copy()
@@ -401,7 +416,7 @@ class StackedTrainer:
         self._val_bufs: list[torch.Tensor] | None = None
 
     # ---- one epoch ------------------------------------------------------------------------------------
-    def _epoch_lrs(self, n_act: np.ndarray, S: int) -> np.ndarray:
+    def _epoch_lrs(self, S: int) -> np.ndarray:
         """Lr of every step of this epoch, [S, K]."""
         if self.plateau is not None:
             return np.repeat(self.plateau.lr[None, :], S, axis=0)
@@ -445,7 +460,7 @@ class StackedTrainer:
         unbias = torch.where(cnt > 1, cnt / (cnt - 1).clamp(min=1), torch.ones_like(cnt))
         dmasks = self._dropout_masks(n_act, S)
         active = np.arange(S)[:, None] < n_act[None, :]
-        lrs = self._epoch_lrs(n_act, S)
+        lrs = self._epoch_lrs(S)
         self.opt.prepare_epoch(lrs, self.steps_done, active)
         loss_sum = torch.zeros(S, self.K)
         net, power = self.net, self.power
@@ -512,11 +527,12 @@ class StackedTrainer:
         better = (val_acc > self.best_acc) | ((val_acc == self.best_acc) & (val_loss < self.best_loss))
         improved = np.flatnonzero(live & better)
         if len(improved):
-            ii = torch.from_numpy(improved)
-            self.best_flat[ii] = self.net.flat[ii]
-            self.best_buf[ii] = self.net.buf[ii]
+            for k in improved:  # row copies: no gather temporaries (XL rows are 2 MB each)
+                self.best_flat[k].copy_(self.net.flat[k])
+                self.best_buf[k].copy_(self.net.buf[k])
             self.best_acc[improved], self.best_loss[improved] = val_acc[improved], val_loss[improved]
             self.best_epoch[improved] = self.epoch
+            self.best_steps[improved] = self.steps_done[improved]
         if self.plateau is not None:
             self.plateau.step(val_loss, active=live)
 
@@ -544,7 +560,7 @@ class StackedTrainer:
         out = []
         for k in range(self.K):
             model = self.net.load_into(self._new_model(0), k, self.best_flat, self.best_buf,
-                                       steps=int(self.steps_done[k])).eval()
+                                       steps=int(self.best_steps[k])).eval()
             has_best = self.best_epoch[k] > 0
             out.append(RunResult(
                 model=model,
@@ -561,7 +577,7 @@ class StackedTrainer:
 
 def train_stack(
     runs: Sequence[RunConfig],
-    hidden: Sequence[int],
+    hidden: Sequence[int] | str,
     batch_size: int,
     scheduler: str,
     loss: str = "mse",
@@ -572,7 +588,10 @@ def train_stack(
     progress: bool = False,
     desc: str = "",
 ) -> list[RunResult]:
-    """Train a stack of runs (see :class:`StackedTrainer`) and return one :class:`RunResult` per run."""
+    """Train a stack of runs (see :class:`StackedTrainer`) and return one :class:`RunResult` per run.
+
+    ``hidden`` is a tuple of hidden widths or an architecture name of :data:`ARCHITECTURES`.
+    """
     trainer = StackedTrainer(runs, hidden, batch_size, scheduler, loss=loss, epochs=epochs,
                              batch_norm=batch_norm, dropout=dropout, acc_threshold=acc_threshold)
     return trainer.fit(progress=progress, desc=desc)
