@@ -1,3 +1,3 @@
 # Light profile (`--env quick`): the same grid with fewer epochs, for a laptop-class CPU.
 train:
-  epochs: 300
+  epochs: 1000
