@@ -5,12 +5,15 @@ A library without Kedro; every step is vectorised over poses.
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
 import pandas as pd
 
 from .geometry import Camera, dehomogenise, distort
+
+log = logging.getLogger(__name__)
 
 MODES = ("no_dev", "bbox_dev", "proj_dev", "both_dev")
 BOX_COLUMNS = ["x_l", "y_t", "x_r", "y_b"]
@@ -182,6 +185,7 @@ def simulate_set(set_cfg: dict, seed: int, modes=MODES) -> dict[str, pd.DataFram
             )
 
     idx = np.flatnonzero(keep)
+    log.info("%d grid poses, %d visible in every deviation mode and kept", n, len(idx))
     labels = _split_labels(len(idx), set_cfg["split"], rng)
     base = {c: v[idx] for c, v in zip(POSE_COLUMNS, cols)}
     box, proj = box[idx], proj[idx]

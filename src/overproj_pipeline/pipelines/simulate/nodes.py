@@ -34,7 +34,7 @@ def simulate_sets(simulate: dict) -> dict[str, pd.DataFrame]:
         except ValueError as err:
             raise ValueError(f"simulate.sets.{name}: {err}") from None
         counts = frames[simulation.MODES[0]]["split"].value_counts()
-        log.info("%s: %d poses visible in every mode and kept; train %d, val %d, test %d, unused %d",
+        log.info("%s: %d poses kept; split train %d, val %d, test %d, unused %d",
                  name, len(frames[simulation.MODES[0]]),
                  *(int(counts.get(s, 0)) for s in ("train", "val", "test", "unused")))
         tables.update({f"{name}.{mode}": frames[mode] for mode in cfg.modes})
