@@ -1,4 +1,4 @@
-"""Timing helpers for the stacked trainer (the CLI lives elsewhere)."""
+"""Timing helpers for the stacked trainer (used by ``python -m overproj_pipeline.bench train``)."""
 
 from __future__ import annotations
 
@@ -8,13 +8,6 @@ import numpy as np
 
 from ..models import ARCHITECTURES
 from .stacked import RunConfig, StackedTrainer
-
-#: Table 3 hyperparameters of the benchmarked architectures (MSE, no BN/dropout).
-BENCH_HP = {
-    "M": {"batch_size": 8, "lr": 1e-3, "scheduler": "one_cycle", "eps": 1.3e-10, "weight_decay": 3.26e-7},
-    "XS": {"batch_size": 16, "lr": 5.81e-3, "scheduler": "one_cycle", "eps": 1.43e-10, "weight_decay": 1.52e-5},
-    "XL": {"batch_size": 8, "lr": 3.86e-4, "scheduler": "one_cycle", "eps": 7.14e-9, "weight_decay": 2.66e-5},
-}
 
 
 def synthetic_set(n_train: int = 298, n_val: int = 747, seed: int = 0):
