@@ -1,0 +1,58 @@
+"""MLflow child runs: nesting, params/tags, and how failed runs end."""
+
+from __future__ import annotations
+
+import mlflow
+import pandas as pd
+import pytest
+
+from overproj_pipeline import tracking
+from overproj_pipeline.experiment import run_specs
+
+PRESETS = {"M": {"batch_size": 8, "lr": 1e-3, "scheduler": "one_cycle", "eps": 1.3e-10, "weight_decay": 3.26e-7}}
+
+
+@pytest.fixture
+def store(tmp_path):
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    mlflow.set_experiment("t")
+    yield mlflow.MlflowClient()
+    while mlflow.active_run():
+        mlflow.end_run()
+
+
+def _specs():
+    return run_specs("exp", {"epochs": 3, "grid": {"set": ["Set01"], "arch": ["M"], "seed": [0, 1]}}, PRESETS, ["Set01"])
+
+
+def test_child_runs_nest_and_fail_cleanly(store):
+    with mlflow.start_run(run_name="parent") as parent:
+        ids = tracking.open_runs(_specs())
+        run = store.get_run(ids[0])
+        assert run.data.tags["mlflow.parentRunId"] == parent.info.run_id and run.info.status == "RUNNING"
+        assert run.data.tags["arch"] == "M" and run.data.tags["seed"] == "0" and run.data.params["lr"] == "0.001"
+        tracking.finish_run(ids[0], {"test_acc": float("nan"), "best_epoch": 0}, "failed", "loss became nan at epoch 2")
+        tracking.finish_run(ids[1], {"test_acc": 0.5}, "ok", None)
+    failed, ok = store.get_run(ids[0]), store.get_run(ids[1])
+    assert failed.info.status == "FAILED" and failed.data.tags["failure"].startswith("loss became nan")
+    assert not store.list_artifacts(ids[0])
+    assert ok.info.status == "FINISHED" and ok.data.metrics["test_acc"] == 0.5
+
+
+def test_errors_end_open_runs_as_failed(store):
+    with mlflow.start_run():
+        ids = tracking.open_runs(_specs())
+        with pytest.raises(RuntimeError):
+            with tracking.closing_on_error(ids):
+                raise RuntimeError("disk full")
+    assert {store.get_run(i).info.status for i in ids} == {"FAILED"}
+    assert store.get_run(ids[0]).data.tags["failure"] == "RuntimeError: disk full"
+
+
+def test_history_is_logged_at_a_stride(store):
+    with mlflow.start_run():
+        rid = tracking.open_runs(_specs())[0]
+        history = pd.DataFrame({"epoch": range(1, 26), "train_loss": 1.0, "val_loss": 2.0, "val_acc": 0.5, "lr": 1e-3})
+        tracking.log_history(rid, history, stride=10)
+    steps = [m.step for m in store.get_metric_history(rid, "history_val_acc")]
+    assert sorted(steps) == [10, 20, 25]
