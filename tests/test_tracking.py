@@ -49,6 +49,21 @@ def test_errors_end_open_runs_as_failed(store):
     assert store.get_run(ids[0]).data.tags["failure"] == "RuntimeError: disk full"
 
 
+def test_sigterm_ends_runs_as_killed(store):
+    import os
+    import signal
+
+    with mlflow.start_run() as parent:
+        ids = tracking.open_runs(_specs())
+        with pytest.raises(KeyboardInterrupt, match="SIGTERM"):
+            with tracking.closing_on_error(ids):
+                os.kill(os.getpid(), signal.SIGTERM)
+                signal.pause() if hasattr(signal, "pause") else None
+    assert {store.get_run(i).info.status for i in ids} == {"KILLED"}
+    assert store.get_run(parent.info.run_id).info.status == "KILLED"
+    assert signal.getsignal(signal.SIGTERM) is not tracking._interrupt
+
+
 def test_history_is_logged_at_a_stride(store):
     with mlflow.start_run():
         rid = tracking.open_runs(_specs())[0]

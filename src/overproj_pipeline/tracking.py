@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import signal
+import threading
 import time
 from contextlib import contextmanager
 
@@ -34,19 +36,33 @@ def _default_experiment() -> str:
     return mlflow.get_experiment_by_name("Default").experiment_id
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt(f"terminated by signal {signal.Signals(signum).name}")
+
+
 @contextmanager
 def closing_on_error(run_ids: list[str]):
-    """End still-open runs as KILLED (interrupt) or FAILED (error) if the block raises."""
+    """End still-open runs as KILLED (interrupt, SIGTERM included) or FAILED (error) if the block raises.
+
+    On an interrupt the enclosing (parent) runs are ended as KILLED too, as the process is going down.
+    """
+    in_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _interrupt) if in_main else None
     try:
         yield
     except BaseException as err:
-        status = "KILLED" if isinstance(err, KeyboardInterrupt) else "FAILED"
+        killed = isinstance(err, KeyboardInterrupt)
         client = MlflowClient()
         for rid in run_ids:
             if client.get_run(rid).info.status == "RUNNING":
                 client.set_tag(rid, "failure", f"{type(err).__name__}: {err}"[:5000])
-                client.set_terminated(rid, status)
+                client.set_terminated(rid, "KILLED" if killed else "FAILED")
+        while killed and mlflow.active_run():
+            mlflow.end_run("KILLED")
         raise
+    finally:
+        if in_main:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def log_history(run_id: str, history: pd.DataFrame, stride: int) -> None:

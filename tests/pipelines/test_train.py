@@ -23,6 +23,11 @@ def _runs(project):
     return mlflow.search_runs(experiment_names=["overproj_pipeline"])
 
 
+def _children(project):
+    runs = _runs(project)
+    return runs.iloc[0:0] if "tags.mlflow.parentRunId" not in runs else runs.dropna(subset=["tags.mlflow.parentRunId"])
+
+
 @pytest.fixture
 def simulated(project):
     run_pipeline(project, "simulate", SIM)
@@ -96,8 +101,9 @@ def test_interrupted_training_leaves_child_runs_killed_without_models(simulated,
     monkeypatch.setattr(grid, "train_stack", interrupted)
     with pytest.raises(BaseException):
         run_pipeline(simulated, "train", _train_params(grid={**GRID, "arch": ["XS"], "seed": [0]}))
-    children = _runs(simulated).dropna(subset=["tags.mlflow.parentRunId"])
+    children = _children(simulated)
     assert len(children) == 2 and set(children["status"]) == {"KILLED"}
+    assert set(_runs(simulated)["status"]) == {"FINISHED", "KILLED"}  # simulate finished; train's parent killed
     client = mlflow.MlflowClient()
     assert all(not client.list_artifacts(rid) for rid in children["run_id"])
     assert not (simulated / "data/07_model_output/train/results.csv").exists()
@@ -117,7 +123,7 @@ def test_invalid_grid_fails_before_training(project, train, message):
     with pytest.raises(Exception) as info:
         run_pipeline(project, "train", {**SIM, "train": train})
     assert message in str(info.value)
-    assert not (project / "mlflow.db").exists() or _runs(project).dropna(subset=["tags.mlflow.parentRunId"]).empty
+    assert not (project / "mlflow.db").exists() or _children(project).empty
 
 
 def test_invalid_preset_names_its_key(project):
