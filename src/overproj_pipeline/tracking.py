@@ -9,7 +9,7 @@ from contextlib import contextmanager
 
 import mlflow
 import pandas as pd
-from mlflow.entities import Metric, Param, RunTag
+from mlflow.entities import Metric, Param
 from mlflow.tracking import MlflowClient
 
 PARAM_FIELDS = ["set", "mode", "arch", "transform", "loss", "batch_norm", "dropout", "seed", "batch_size", "lr",

@@ -184,7 +184,7 @@ class StackedMLP:
     def backward(self, dout, cache, mask, inv_cnt, dmask) -> None:
         """Backpropagate d(loss)/d(out) [K, B, n_out]; writes all gradients into ``gflat``."""
         acts, relus, bn_cache = cache
-        dz = dout
+        dz, dh = dout, None  # dh: gradient w.r.t. the current layer's input, set by the layer above
         for i in range(self.n_hidden, -1, -1):
             if i < self.n_hidden:  # hidden layer i: ReLU (and BN) backward first
                 if dmask is not None and i == self.n_hidden - 1:
