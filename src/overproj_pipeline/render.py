@@ -7,6 +7,7 @@ import numpy as np
 import pandas as pd
 
 from overproj_pipeline.geometry import Camera, distort, project
+from overproj_pipeline.simulation import corner_offsets
 
 FLOOR, GRID, PRISM, BOX, TARGET = (60, 60, 60), (90, 90, 90), (255, 200, 0), (0, 220, 0), (0, 0, 255)
 # Corner order of the footprint: (dx, dz) = (-l,-w), (-l,+w), (+l,-w), (+l,+w); top face first.
@@ -16,13 +17,9 @@ _EDGES = _FACE + [(a + 4, b + 4) for a, b in _FACE] + [(i, i + 4) for i in range
 
 def prism_corners(obj: dict, pose) -> np.ndarray:
     """World coordinates `[8, 3]` of the object's corners (top face, then bottom face)."""
-    xi = np.radians(pose.rot_deg)
-    dx = np.array([-1, -1, 1, 1]) * obj["length"] / 2
-    dz = np.array([-1, 1, -1, 1]) * obj["width"] / 2
-    ox, oz = dx * np.cos(xi) + dz * np.sin(xi), -dx * np.sin(xi) + dz * np.cos(xi)
-    top = np.stack([pose.x + ox, np.full(4, pose.y - obj["height"] / 2), pose.z + oz], axis=1)
-    bottom = top + [0.0, obj["height"], 0.0]
-    return np.concatenate([top, bottom])
+    ox, oz, dy = corner_offsets(obj, np.array([pose.rot_deg]))
+    face = np.stack([pose.x + ox[0], np.zeros(4), pose.z + oz[0]], axis=1)
+    return np.concatenate([face + [0.0, pose.y + dy[0], 0.0], face + [0.0, pose.y + dy[1], 0.0]])
 
 
 def _pixels(camera: Camera, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -48,7 +48,7 @@ def pose_grid(grid: dict, obj: dict, rng: np.random.Generator) -> pd.DataFrame:
     return pd.DataFrame({"x": xx.ravel(), "y": -hh.ravel(), "z": zz.ravel(), "rot_deg": rot})
 
 
-def _corner_offsets(obj: dict, rot_deg: np.ndarray):
+def corner_offsets(obj: dict, rot_deg: np.ndarray):
     """Rotated footprint offsets (dx, dz) `[N, 4]` each, and the (top, bottom) dy."""
     half_l, half_w = obj["length"] / 2.0, obj["width"] / 2.0
     dx = np.array([-half_l, -half_l, half_l, half_l])
@@ -83,7 +83,7 @@ def _project_block(camera: Camera, obj: dict, x, y, z, rot_deg):
     """
     P = camera.P
     centre = np.stack([x, y, z], axis=-1) - camera.C
-    ox, oz, dy = _corner_offsets(obj, rot_deg)
+    ox, oz, dy = corner_offsets(obj, rot_deg)
     offsets = np.zeros((len(x), 9, 3))
     offsets[:, :4, 0] = ox  # top face corners
     offsets[:, :4, 1] = dy[0]
