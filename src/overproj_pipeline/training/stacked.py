@@ -75,16 +75,21 @@ class RunResult:
 
 @contextmanager
 def _num_threads(n: int | None):
-    """Temporarily run torch's intra-op pool with n threads (None: leave as is)."""
+    """Temporarily run torch's intra-op pool with n threads (None: leave as is) and flush subnormal floats.
+
+    Adam moments of parameters whose gradient is zero (dead ReLUs) decay geometrically into the subnormal
+    range (< 1.2e-38), where CPU arithmetic is ~30x slower; flushing them to zero changes no result visibly.
+    """
     old = torch.get_num_threads()
-    if n is None or n == old:
-        yield
-        return
-    torch.set_num_threads(n)
+    flush = torch.set_flush_denormal(True)
+    if n is not None and n != old:
+        torch.set_num_threads(n)
     try:
         yield
     finally:
         torch.set_num_threads(old)
+        if flush:
+            torch.set_flush_denormal(False)
 
 
 def _pad_stack(arrays: Sequence[np.ndarray], rows: int) -> torch.Tensor:
