@@ -34,6 +34,7 @@ from .schedules import SCHEDULERS, PlateauLR, step_lr
 
 BETA1, BETA2 = 0.9, 0.999
 BN_EPS, BN_MOMENTUM = 1e-5, 0.1
+TINY_MOMENT = 1e-30  # Adam moments below this are zeroed once per epoch (see _zero_tiny)
 FUSED_ADAMW_MIN_ELEMENTS = 1 << 20  # from K * P elements on, torch's fused AdamW (per run) is faster
 SINGLE_THREAD_MAX_ELEMENTS = 1 << 18  # smaller stacks (K * P) train with one intra-op thread
 DIRECT_GRAD_MIN_ELEMENTS = 1 << 14  # weight gradients of at least this many elements per run use bmm(out=)
@@ -252,6 +253,18 @@ class StackedMLP:
         return model
 
 
+def _zero_tiny(*moments: torch.Tensor) -> None:
+    """Zero Adam moments below TINY_MOMENT in place.
+
+    Moments of parameters whose gradient is exactly zero (dead ReLUs) decay geometrically and would reach
+    the subnormal range, where CPU arithmetic is ~30x slower (worker threads do not honour
+    ``torch.set_flush_denormal``). Called once per epoch; a moment of 1e-30 cannot go subnormal within one
+    epoch, and its update (m / (sqrt(v) + eps), eps >= 1e-12) is far below float32 resolution of any weight.
+    """
+    for t in moments:
+        t.masked_fill_(t.abs() < TINY_MOMENT, 0.0)
+
+
 class _VectorAdamW:
     """AdamW on the flat [K, P] buffer with per-run lr/eps/weight decay, as a few whole-buffer ops.
 
@@ -295,6 +308,9 @@ class _VectorAdamW:
         self.m[k] = 0
         self.v[k] = 0
 
+    def flush_tiny(self) -> None:
+        _zero_tiny(self.m, self.v)
+
 
 class _FusedAdamW:
     """torch.optim.AdamW(fused=True) with one param group per run (row k of the flat buffer)."""
@@ -321,6 +337,10 @@ class _FusedAdamW:
 
     def reset(self, k: int) -> None:
         self.rows[k].grad = None
+
+    def flush_tiny(self) -> None:
+        for state in self.opt.state.values():
+            _zero_tiny(state["exp_avg"], state["exp_avg_sq"])
 
 
 class StackedTrainer:
@@ -482,6 +502,7 @@ class StackedTrainer:
                 dout = d2.mul_(d).mul_(gscale[s])
             net.backward(dout, cache, mk, ic, dm)
             self.opt.step(s)
+        self.opt.flush_tiny()
         self.steps_done += n_act
         self.last_lr = np.where(n_act > 0, lrs[np.maximum(n_act - 1, 0), np.arange(self.K)], self.last_lr)
         losses = (loss_sum * (inv_cnt.view(S, self.K) / self.n_out)).numpy().astype(np.float64)
