@@ -1,3 +1,3 @@
 # Light profile (`--env quick`): the same grid with fewer epochs, for a laptop-class CPU.
 train:
-  epochs: 1000
+  epochs: 2000
