@@ -1,4 +1,4 @@
-"""Geometry conventions of SPEC section 1: a wrong sign or order fails here."""
+"""Geometry conventions (README, Conventions): a wrong sign or order fails here."""
 
 import numpy as np
 import pytest
@@ -22,7 +22,7 @@ SET03_CAMERA = dict(SET01_CAMERA, position=[10.0, -12.0, 0.0], roll_deg=5.0, pit
 
 
 def _spec_matrices(a):
-    """The SPEC's elementary rotations, written out by hand."""
+    """The elementary rotations of the convention, written out by hand."""
     c, s = np.cos(a), np.sin(a)
     rx = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
     ry = np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]])
@@ -47,7 +47,7 @@ def test_rotation_is_spec_product():
 
 def test_single_axis_rotations():
     c, s = np.cos(np.radians(30)), np.sin(np.radians(30))
-    # yaw only: Ry(-30) with the SPEC's sign pattern
+    # yaw only: Ry(-30) with the convention sign pattern
     np.testing.assert_allclose(rotation(0, 0, 30), [[c, 0, s], [0, 1, 0], [-s, 0, c]], atol=1e-15)
     # pitch only: Rx(-30)
     np.testing.assert_allclose(rotation(0, 30, 0), [[1, 0, 0], [0, c, s], [0, -s, c]], atol=1e-15)

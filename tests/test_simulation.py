@@ -1,4 +1,4 @@
-"""Simulator behaviour of SPEC section 1: grid, visibility, deviations, split."""
+"""Simulator behaviour: grid, visibility, deviations, split."""
 
 import copy
 from pathlib import Path
@@ -12,7 +12,7 @@ from overproj_pipeline.geometry import Camera, distort, project
 from overproj_pipeline.simulation import MODES, pose_grid, project_poses, simulate_set
 
 PARAMS = Path(__file__).resolve().parents[1] / "conf" / "base" / "parameters_simulate.yml"
-# Visible grid poses with rotation 0 and no deviation (SPEC section 1).
+# Visible grid poses with rotation 0 and no deviation.
 EXPECTED_VISIBLE = {"Set01": 74_700, "Set02": 66_900, "Set03": 74_800, "Set04": 215_000, "Set05": 74_700}
 
 

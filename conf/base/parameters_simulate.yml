@@ -1,4 +1,4 @@
-# OverheadSimIntenseye simulation sets (paper Table 1, conventions of SPEC section 1).
+# OverheadSimIntenseye simulation sets (paper Table 1; conventions in the README).
 # Add a camera of your own by adding an entry under `sets`.
 simulate:
   seed: 2023

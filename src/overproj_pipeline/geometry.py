@@ -1,4 +1,4 @@
-"""Camera geometry of the OverheadSimIntenseye simulator (SPEC section 1).
+"""Camera geometry of the OverheadSimIntenseye simulator.
 
 World frame: X right, Y down, Z forward; the ground is the plane Y = 0.
 All functions are vectorised over leading array dimensions.
@@ -29,7 +29,7 @@ def rot_x(a: float) -> np.ndarray:
 
 
 def rot_y(a: float) -> np.ndarray:
-    """Elementary rotation about Y with the SPEC's sign pattern (radians)."""
+    """Elementary rotation about Y with the dataset convention's sign pattern (radians)."""
     c, s = np.cos(a), np.sin(a)
     return np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
 

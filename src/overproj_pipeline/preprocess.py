@@ -1,4 +1,4 @@
-"""Model inputs and targets from boxes and projections (SPEC section 2).
+"""Model inputs and targets from boxes and projections.
 
 With the coordinate transform (CT) the inputs are (bottom-centre x, bottom y, width, height) and the target is
 the projection minus the bottom-centre point; without it, the raw box and the absolute projection. Inputs are

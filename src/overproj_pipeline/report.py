@@ -91,6 +91,6 @@ def best_arch_markdown(table: pd.DataFrame, title: str) -> str:
     rows = [{"set": r.set, "best arch (paper)": f"{r.arch} ({r.paper_arch})" if r.paper_arch == r.paper_arch else r.arch,
              "ME px": _cell(r.ME, r.ME_std, r.paper_ME, 2), "MME m": _cell(r.MME, r.MME_std, r.paper_MME, 2)}
             for r in table.itertuples()]
-    note = ("MME back-projects undistorted pixels onto the floor; the reference implementation did not undistort "
-            "before back-projecting, which matters most for the wide-angle, strongly distorted Set02.")
+    note = ("MME back-projects undistorted pixels onto the floor; the paper's values were computed without undistorting "
+            "first, which matters most for the wide-angle, strongly distorted Set02.")
     return f"## {title}\n\nCells: ours (paper, ours − paper).\n\n{pd.DataFrame(rows).to_markdown(index=False)}\n\n{note}\n"

@@ -1,4 +1,4 @@
-"""OverheadSimIntenseye simulator: pose grid, projection, deviations, split (SPEC section 1).
+"""OverheadSimIntenseye simulator: pose grid, projection, deviations, split.
 
 A library without Kedro; every step is vectorised over poses.
 """
