@@ -130,3 +130,21 @@ def test_invalid_preset_names_its_key(project):
     with pytest.raises(Exception) as info:
         run_pipeline(project, "train", {**SIM, "hyperparameters": {"M": {"eps": 0.5}}})
     assert "hyperparameters.M.eps must be less than or equal to 0.01, got 0.5" in str(info.value)
+
+
+def test_sets_in_the_public_json_format_train_too(simulated):
+    """An annotation folder (e.g. CraneIntenseye or your own camera) is a set like any simulated one."""
+    import shutil
+
+    folder = simulated / "data/01_raw/annotations/MyCam"
+    folder.mkdir(parents=True)
+    for split in ("train", "val", "test"):
+        name = f"coordinates_{split}.json"
+        shutil.copy(simulated / "data/01_raw/OverheadSimIntenseye/Set01/both_dev" / name, folder / name)
+    grid = {"set": ["MyCam", "Set01"], "arch": ["XS"], "seed": [0]}
+    run_pipeline(simulated, "train", {**_train_params(grid=grid), "annotation_sets": ["MyCam"]})
+    results = pd.read_csv(simulated / "data/07_model_output/train/results.csv").set_index("set")
+    # same samples, same seed: the JSON set trains exactly like the simulated one, but has no camera for MME
+    assert results.loc["MyCam", "n_train"] == results.loc["Set01", "n_train"]
+    assert results.loc["MyCam", "test_ME"] == pytest.approx(results.loc["Set01", "test_ME"], rel=1e-6)
+    assert np.isnan(results.loc["MyCam", "test_MME"]) and not np.isnan(results.loc["Set01", "test_MME"])
