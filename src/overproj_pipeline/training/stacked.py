@@ -601,23 +601,11 @@ class StackedTrainer:
         return out
 
 
-def train_stack(
-    runs: Sequence[RunConfig],
-    hidden: Sequence[int] | str,
-    batch_size: int,
-    scheduler: str,
-    loss: str = "mse",
-    epochs: int = 5000,
-    batch_norm: bool = False,
-    dropout: float = 0.0,
-    acc_threshold: float = 0.005,
-    progress: bool = False,
-    desc: str = "",
-) -> list[RunResult]:
-    """Train a stack of runs (see :class:`StackedTrainer`) and return one :class:`RunResult` per run.
+def train_stack(runs: Sequence[RunConfig], hidden: Sequence[int] | str, batch_size: int, scheduler: str, *,
+                progress: bool = False, desc: str = "", **options) -> list[RunResult]:
+    """Train a stack of runs and return one :class:`RunResult` per run.
 
+    ``options`` are those of :class:`StackedTrainer` (loss, epochs, batch_norm, dropout, acc_threshold, ...);
     ``hidden`` is a tuple of hidden widths or an architecture name of :data:`ARCHITECTURES`.
     """
-    trainer = StackedTrainer(runs, hidden, batch_size, scheduler, loss=loss, epochs=epochs,
-                             batch_norm=batch_norm, dropout=dropout, acc_threshold=acc_threshold)
-    return trainer.fit(progress=progress, desc=desc)
+    return StackedTrainer(runs, hidden, batch_size, scheduler, **options).fit(progress=progress, desc=desc)
