@@ -76,21 +76,16 @@ class RunResult:
 
 @contextmanager
 def _num_threads(n: int | None):
-    """Temporarily run torch's intra-op pool with n threads (None: leave as is) and flush subnormal floats.
-
-    Adam moments of parameters whose gradient is zero (dead ReLUs) decay geometrically into the subnormal
-    range (< 1.2e-38), where CPU arithmetic is ~30x slower; flushing them to zero changes no result visibly.
-    """
+    """Temporarily run torch's intra-op pool with n threads (None: leave as is)."""
     old = torch.get_num_threads()
-    flush = torch.set_flush_denormal(True)
-    if n is not None and n != old:
-        torch.set_num_threads(n)
+    if n is None or n == old:
+        yield
+        return
+    torch.set_num_threads(n)
     try:
         yield
     finally:
         torch.set_num_threads(old)
-        if flush:
-            torch.set_flush_denormal(False)
 
 
 def _pad_stack(arrays: Sequence[np.ndarray], rows: int) -> torch.Tensor:
@@ -257,9 +252,8 @@ def _zero_tiny(*moments: torch.Tensor) -> None:
     """Zero Adam moments below TINY_MOMENT in place.
 
     Moments of parameters whose gradient is exactly zero (dead ReLUs) decay geometrically and would reach
-    the subnormal range, where CPU arithmetic is ~30x slower (worker threads do not honour
-    ``torch.set_flush_denormal``). Called once per epoch; a moment of 1e-30 cannot go subnormal within one
-    epoch, and its update (m / (sqrt(v) + eps), eps >= 1e-12) is far below float32 resolution of any weight.
+    the subnormal range, where CPU arithmetic is ~30x slower. Called once per epoch; a moment of 1e-30
+    cannot go subnormal within one epoch, and its update (m / (sqrt(v) + eps), eps >= 1e-12) is far below float32 resolution of any weight.
     """
     for t in moments:
         t.masked_fill_(t.abs() < TINY_MOMENT, 0.0)
