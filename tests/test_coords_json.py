@@ -10,9 +10,9 @@ import pytest
 from overproj_pipeline.coords_json import AnnotationError, read_coordinates, read_split, to_coordinates
 
 
-def _frame(box=(100.0, 50.0, 200.0, 150.0), proj=(150.0, 300.0), size=(1280, 720), obj_id=0):
+def _frame(box=(100.0, 50.0, 200.0, 150.0), proj=(150.0, 300.0), size=(1280, 720), obj_id=0, image=None):
     return {
-        "image_path": "frames/x.png",
+        "image_path": image or f"frames/{box}-{proj}-{size}.png",
         "image_dimensions": {"width": size[0], "height": size[1]},
         "objects": [{"id": obj_id, "bbox_coords": dict(zip(("x_l", "y_t", "x_r", "y_b"), box)),
                      "projection": {"x": proj[0], "y": proj[1]}}],
@@ -21,17 +21,21 @@ def _frame(box=(100.0, 50.0, 200.0, 150.0), proj=(150.0, 300.0), size=(1280, 720
 
 
 def _write(folder, train, val=None, test=None):
-    for split, frames in (("train", train), ("val", val or {"v": _frame()}), ("test", test or {"t": _frame()})):
+    val = val or {"v": _frame(image="frames/v.png")}
+    test = test or {"t": _frame(image="frames/t.png")}
+    for split, frames in (("train", train), ("val", val), ("test", test)):
         (folder / f"coordinates_{split}.json").write_text(json.dumps(frames) if isinstance(frames, dict) else frames)
 
 
 def test_round_trip(tmp_path):
     table = pd.DataFrame({"x_l": [10.0, 20.5], "y_t": [5.0, 6.0], "x_r": [30.0, 40.0], "y_b": [50.0, 60.0],
                           "proj_x": [25.0, 33.0], "proj_y": [100.0, 200.0], "width": 1280, "height": 720})
-    for split in ("train", "val", "test"):
-        (tmp_path / f"coordinates_{split}.json").write_text(json.dumps(to_coordinates(table)))
+    for i, split in enumerate(("train", "val", "test")):  # one pose table, split by its rows
+        part = table.set_axis([2 * i, 2 * i + 1])
+        (tmp_path / f"coordinates_{split}.json").write_text(json.dumps(to_coordinates(part)))
     back = read_coordinates(tmp_path)
     assert len(back) == 6 and set(back["split"]) == {"train", "val", "test"}
+    assert list(back["frame"]) == [f"frame_{i:06d}" for i in range(6)]  # named after the pose table's rows
     cols = ["x_l", "y_t", "x_r", "y_b", "proj_x", "proj_y"]
     assert (back[back["split"] == "train"][cols].to_numpy() == table[cols].to_numpy()).all()
 
@@ -78,3 +82,39 @@ def test_mixed_sizes_across_splits_and_missing_split(tmp_path):
     (tmp_path / "coordinates_test.json").unlink()
     with pytest.raises(AnnotationError, match="missing coordinates_test.json"):
         read_coordinates(tmp_path)
+
+
+def test_duplicate_keys_in_one_file_are_errors(tmp_path):
+    one = json.dumps(_frame())
+    _write(tmp_path, '{"f1": ' + one + ', "f2": ' + one.replace("x.png", "y.png") + ', "f1": ' + one + "}")
+    with pytest.raises(AnnotationError) as info:
+        read_coordinates(tmp_path)
+    assert "coordinates_train.json: frame 'f1' appears more than once" in str(info.value)
+    _write(tmp_path, '{"f1": ' + one.replace('"x_r": 200.0', '"x_r": 200.0, "x_r": 300.0') + "}")
+    with pytest.raises(AnnotationError, match=r"coordinates_train.json, frame 'f1', object 0: key 'x_r' appears more"):
+        read_coordinates(tmp_path)
+
+
+@pytest.mark.parametrize("val, message", [
+    ({"a": _frame(image="frames/other.png")}, "frame 'a' appears in both"),
+    ({"b": _frame(image="frames/a.png")}, "image_path 'frames/a.png' (frame 'b') appears in both"),
+])
+def test_a_frame_in_two_splits_is_a_leak(tmp_path, val, message):
+    _write(tmp_path, {"a": _frame(image="frames/a.png")}, val=val)
+    with pytest.raises(AnnotationError) as info:
+        read_coordinates(tmp_path)
+    text = str(info.value)
+    assert message in text and "coordinates_train.json" in text and "coordinates_val.json" in text
+    assert "train/test leak" in text
+
+
+@pytest.mark.parametrize("frames", [{}, {"u": _frame(proj=(-1, -1), image="frames/u.png")}])
+def test_a_split_without_labelled_objects_names_set_and_split(tmp_path, frames):
+    folder = tmp_path / "MyCam"
+    folder.mkdir()
+    _write(folder, {"a": _frame(image="frames/a.png")}, test=frames or None)
+    if not frames:  # _write's default test split is not empty: write {} explicitly
+        (folder / "coordinates_test.json").write_text("{}")
+    with pytest.raises(AnnotationError) as info:
+        read_coordinates(folder)
+    assert "coordinates_test.json: set 'MyCam' has no labelled object in its test split" in str(info.value)
