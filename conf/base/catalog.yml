@@ -2,31 +2,47 @@
 # Datasets of overproj_pipeline.datasets write to a temporary file and rename it into place.
 
 # --- simulate ---------------------------------------------------------------
-"{set}.{mode}.poses":
-  type: overproj_pipeline.datasets.ParquetDataset
-  filepath: data/01_raw/OverheadSimIntenseye/{set}/{mode}/poses.parquet
-
-"{set}.{mode}.coordinates_{split}":
-  type: overproj_pipeline.datasets.JSONDataset
-  filepath: data/01_raw/OverheadSimIntenseye/{set}/{mode}/coordinates_{split}.json
-
-"{set}.previews":
-  type: overproj_pipeline.datasets.ImageFolderDataset
-  path: data/08_reporting/previews/{set}
+# A set is one folder written whole by the simulate pipeline (every mode's poses.parquet and
+# coordinates_{train,val,test}.json, camera.json, previews/, manifest.json with each file's sha256).
+# The per-mode readers check the manifest, so no step reads a set mixed from two simulate runs.
+"OverheadSimIntenseye.{set}":
+  type: overproj_pipeline.datasets.SimulatedSetDataset
+  path: data/01_raw/OverheadSimIntenseye/{set}
   artifact_path: previews/{set}
+  metadata: {produced_by: "kedro run --pipelines=simulate --params simulate.generate=[{set}]"}
 
-"{set}.annotations":
+_poses: &poses
+  type: overproj_pipeline.datasets.SimulatedPosesDataset
+  path: data/01_raw/OverheadSimIntenseye/{set}
+  mode: "{mode}"
+  metadata: {produced_by: "kedro run --pipelines=simulate --params simulate.generate=[{set}]"}
+
+"{set}.{mode}.poses": *poses
+"{set}__{mode}__poses": *poses  # the same, without dots (Kedro reserves them for namespaces)
+
+"{set}.{mode}.coordinates":
+  type: overproj_pipeline.datasets.SimulatedCoordinatesDataset
+  path: data/01_raw/OverheadSimIntenseye/{set}
+  mode: "{mode}"
+  metadata: {produced_by: "kedro run --pipelines=simulate --params simulate.generate=[{set}]"}
+
+_annotations: &annotations
   type: overproj_pipeline.datasets.CoordinatesDataset
   path: data/01_raw/annotations/{set}
+
+"{set}.annotations": *annotations
+"{set}__annotations": *annotations
 
 paper_tables:
   type: overproj_pipeline.datasets.JSONDataset
   filepath: data/01_raw/paper_tables.json
+  metadata: {produced_by: "git checkout -- data/01_raw/paper_tables.json"}
 
 # --- experiments (train and the ablations) -----------------------------------
 "{experiment}.run_specs":
   type: overproj_pipeline.datasets.CSVDataset
   filepath: data/05_model_input/{experiment}/run_specs.csv
+  metadata: {produced_by: "kedro run --pipelines={experiment}"}
 
 "{experiment}.results":
   type: kedro_mlflow.io.artifacts.MlflowArtifactDataset
@@ -34,6 +50,7 @@ paper_tables:
   dataset:
     type: overproj_pipeline.datasets.CSVDataset
     filepath: data/07_model_output/{experiment}/results.csv
+    metadata: {produced_by: "kedro run --pipelines={experiment}"}
 
 "{experiment}.table_{table}_md":
   type: kedro_mlflow.io.artifacts.MlflowArtifactDataset

@@ -1,15 +1,22 @@
 """Kedro datasets that never leave a half-written file behind.
 
-Each dataset writes next to its target under a temporary name and renames it into place
-(an atomic replace on POSIX), so an interrupted run leaves either the old file or none.
+Each dataset writes next to its target under a temporary name that carries the writer's pid
+(``.<name>.<pid>.<token>.partial``) and renames it into place (an atomic replace on POSIX), so
+an interrupted run leaves either the old file or none; :func:`remove_stale_partials` removes
+what a killed writer left. A simulated set is one folder, written whole and swapped in, with a
+``manifest.json`` of its files' hashes that every reader checks.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
+import logging
 import os
+import re
+import secrets
 import shutil
-import tempfile
 from pathlib import Path, PurePosixPath
 from typing import Any
 
@@ -18,9 +25,101 @@ import numpy as np
 import pandas as pd
 from kedro.io import AbstractDataset, DatasetError
 
+log = logging.getLogger(__name__)
+
+_TEMP_NAME = re.compile(r"^\.(?P<target>.+)\.(?P<pid>\d+)\.[0-9a-f]{8}\.(?P<kind>partial|old)$")
+MANIFEST = "manifest.json"
+CAMERA = "camera.json"
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether a process with this id exists on this host."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _temp_path(path: Path, kind: str = "partial") -> Path:
+    return path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.{kind}")
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        path.unlink(missing_ok=True)
+
+
+def remove_stale_partials(root: str | Path) -> list[Path]:
+    """Remove the temporary files and folders that dead writers left under ``root``; returns them.
+
+    A folder a writer had moved aside (``.old``) is moved back if its target is missing.
+    Temporary names of live processes (a run going on beside this one) are left alone.
+    """
+    root, found = Path(root), []
+    if not root.is_dir():
+        return found
+    for dirpath, dirnames, filenames in os.walk(root):
+        for name in [*dirnames, *filenames]:
+            match = _TEMP_NAME.match(name)
+            if match is None or pid_alive(int(match["pid"])):
+                continue
+            path, target = Path(dirpath) / name, Path(dirpath) / match["target"]
+            if match["kind"] == "old" and not target.exists():
+                os.replace(path, target)
+                log.warning("restored %s, which an interrupted run had moved aside", target)
+            else:
+                _remove(path)
+                log.info("removed %s, left by an interrupted run", path)
+            found.append(path)
+        dirnames[:] = [d for d in dirnames if not _TEMP_NAME.match(d)]
+    return found
+
+
+def _swap_in(tmp: Path, path: Path) -> None:
+    """Replace the folder ``path`` by ``tmp``: two renames, undone if interrupted in between."""
+    old = _temp_path(path, "old")
+    try:
+        if path.exists():
+            os.replace(path, old)
+        os.replace(tmp, path)
+    except BaseException:
+        if old.exists() and not path.exists():
+            os.replace(old, path)
+        raise
+    finally:
+        if old.exists() and path.exists():
+            shutil.rmtree(old, ignore_errors=True)
+
+
+def _write_folder(path: Path, write) -> None:
+    """Build a folder with ``write(tmp)`` under a temporary name, then swap it in whole."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _temp_path(path)
+    try:
+        tmp.mkdir()
+        write(tmp)
+        _swap_in(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _missing(path: Path, metadata: dict | None) -> DatasetError:
+    command = (metadata or {}).get("produced_by")
+    hint = f"run `{command}`" if command else "run the pipeline that produces it first"
+    return DatasetError(f"{path} does not exist; {hint}")
+
 
 class _AtomicFileDataset(AbstractDataset):
-    """Base class: subclasses define ``_read(path)`` and ``_write(data, path)``."""
+    """Base class: subclasses define ``_read(path)`` and ``_write(data, path)``.
+
+    ``metadata: {produced_by: <command>}`` names the command that creates a missing file.
+    """
 
     def __init__(self, filepath: str, metadata: dict[str, Any] | None = None):
         self._filepath = PurePosixPath(filepath)
@@ -29,19 +128,18 @@ class _AtomicFileDataset(AbstractDataset):
     def load(self) -> Any:
         path = Path(self._filepath)
         if not path.exists():
-            raise DatasetError(f"{path} does not exist; run the step that produces it first")
+            raise _missing(path, self.metadata)
         return self._read(path)
 
     def save(self, data: Any) -> None:
         path = Path(self._filepath)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".partial")
-        os.close(fd)
+        tmp = _temp_path(path)  # created by the writer, so with the umask's mode
         try:
-            self._write(data, Path(tmp))
+            self._write(data, tmp)
             os.replace(tmp, path)
         except BaseException:
-            Path(tmp).unlink(missing_ok=True)
+            tmp.unlink(missing_ok=True)
             raise
 
     def _exists(self) -> bool:
@@ -91,6 +189,24 @@ class TextDataset(_AtomicFileDataset):
         path.write_text(data)
 
 
+def _write_images(folder: Path, images: dict[str, np.ndarray]) -> None:
+    folder.mkdir(exist_ok=True)
+    for name, image in images.items():
+        if not cv2.imwrite(str(folder / f"{name}.png"), image):
+            raise DatasetError(f"could not encode image {name!r} for {folder}")
+
+
+def _read_images(folder: Path) -> dict[str, np.ndarray]:
+    return {p.stem: cv2.imread(str(p)) for p in sorted(folder.glob("*.png"))}
+
+
+def _log_artifacts(folder: Path, artifact_path: str | None) -> None:
+    import mlflow
+
+    if artifact_path is not None and folder.is_dir() and mlflow.active_run() is not None:
+        mlflow.log_artifacts(str(folder), artifact_path)
+
+
 class ImageFolderDataset(AbstractDataset):
     """A dict ``{name: BGR uint8 image}`` saved as ``<path>/<name>.png``.
 
@@ -105,38 +221,160 @@ class ImageFolderDataset(AbstractDataset):
 
     def load(self) -> dict[str, np.ndarray]:
         if not self._path.is_dir():
-            raise DatasetError(f"{self._path} does not exist; run the step that produces it first")
-        return {p.stem: cv2.imread(str(p)) for p in sorted(self._path.glob("*.png"))}
+            raise _missing(self._path, self.metadata)
+        return _read_images(self._path)
 
     def save(self, data: dict[str, np.ndarray]) -> None:
-        self._path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(dir=self._path.parent, prefix=f".{self._path.name}."))
-        try:
-            for name, image in data.items():
-                if not cv2.imwrite(str(tmp / f"{name}.png"), image):
-                    raise DatasetError(f"could not encode image {name!r} for {self._path}")
-            old = self._path.with_name(f".{self._path.name}.old")
-            if self._path.exists():
-                shutil.rmtree(old, ignore_errors=True)
-                os.replace(self._path, old)
-            os.replace(tmp, self._path)
-            shutil.rmtree(old, ignore_errors=True)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
-        self._log_to_mlflow()
-
-    def _log_to_mlflow(self) -> None:
-        import mlflow
-
-        if self._artifact_path is not None and mlflow.active_run() is not None:
-            mlflow.log_artifacts(str(self._path), self._artifact_path)
+        _write_folder(self._path, lambda tmp: _write_images(tmp, data))
+        _log_artifacts(self._path, self._artifact_path)
 
     def _exists(self) -> bool:
         return self._path.is_dir()
 
     def _describe(self) -> dict[str, Any]:
         return {"path": str(self._path), "artifact_path": self._artifact_path}
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+class SimulatedSetDataset(AbstractDataset):
+    """One simulated set as a folder, replaced as one unit.
+
+    Saves ``{"camera": dict, "poses": {mode: table}, "coordinates": {mode: {split: dict}},
+    "previews": {name: image}}`` as ``<mode>/poses.parquet``, ``<mode>/coordinates_<split>.json``,
+    ``camera.json``, ``previews/<name>.png`` and ``manifest.json`` (seed, config hash, every file's
+    sha256), built in a temporary sibling folder and swapped in. Previews are also logged to the
+    active MLflow run under ``artifact_path``.
+    """
+
+    def __init__(self, path: str, artifact_path: str | None = None, metadata: dict | None = None):
+        self._path = Path(path)
+        self._artifact_path = artifact_path
+        self.metadata = metadata
+
+    def load(self) -> dict[str, Any]:
+        manifest = read_manifest(self._path, self.metadata)
+
+        def read(rel: str) -> bytes:
+            return verified_bytes(self._path, rel, self.metadata, manifest)
+
+        modes, previews = manifest["modes"], [r for r in manifest["files"] if r.startswith("previews/")]
+        return {
+            "camera": json.loads(read(CAMERA)),
+            "poses": {m: pd.read_parquet(io.BytesIO(read(f"{m}/poses.parquet"))) for m in modes},
+            "coordinates": {m: {s: json.loads(read(f"{m}/coordinates_{s}.json")) for s in manifest["splits"]}
+                            for m in modes},
+            "previews": {Path(r).stem: cv2.imdecode(np.frombuffer(read(r), np.uint8), cv2.IMREAD_COLOR)
+                         for r in previews},
+        }
+
+    def save(self, data: dict[str, Any]) -> None:
+        _write_folder(self._path, lambda tmp: self._write(tmp, data))
+        _log_artifacts(self._path / "previews", self._artifact_path)
+
+    def _write(self, folder: Path, data: dict[str, Any]) -> None:
+        camera = json.dumps(data["camera"], indent=1, sort_keys=True, allow_nan=False).encode()
+        files = {CAMERA: camera}
+        for mode, table in data["poses"].items():
+            buffer = io.BytesIO()
+            table.to_parquet(buffer, index=False)
+            files[f"{mode}/poses.parquet"] = buffer.getvalue()
+            for split, frames in data["coordinates"][mode].items():
+                files[f"{mode}/coordinates_{split}.json"] = json.dumps(frames, indent=1, allow_nan=False).encode()
+        for name, image in data["previews"].items():
+            ok, png = cv2.imencode(".png", image)
+            if not ok:
+                raise DatasetError(f"could not encode preview {name!r} for {self._path}")
+            files[f"previews/{name}.png"] = png.tobytes()
+        for rel, content in files.items():
+            (folder / rel).parent.mkdir(exist_ok=True)
+            (folder / rel).write_bytes(content)
+        splits = sorted({s for frames in data["coordinates"].values() for s in frames})
+        manifest = {"set": self._path.name, "seed": data["camera"].get("seed"), "config_sha256": _sha256(camera),
+                    "modes": list(data["poses"]), "splits": splits,
+                    "files": {rel: _sha256(content) for rel, content in sorted(files.items())}}
+        (folder / MANIFEST).write_text(json.dumps(manifest, indent=1))
+
+    def _exists(self) -> bool:
+        return (self._path / MANIFEST).is_file()
+
+    def _describe(self) -> dict[str, Any]:
+        return {"path": str(self._path), "artifact_path": self._artifact_path}
+
+
+def _rerun(metadata: dict | None) -> str:
+    return f"rerun `{(metadata or {}).get('produced_by') or 'kedro run --pipelines=simulate'}`"
+
+
+def read_manifest(folder: Path, metadata: dict | None = None, wanted: str = "") -> dict:
+    """The ``manifest.json`` of a simulated set folder, or a clear error naming the fix.
+
+    A missing folder is reported as its file ``wanted`` (what the caller was about to read).
+    """
+    path = folder / MANIFEST
+    if not folder.is_dir():
+        raise _missing(folder / wanted, metadata)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DatasetError(f"{path} does not exist: the files in {folder} come from an older or interrupted "
+                           f"simulate run; {_rerun(metadata)}") from None
+    except json.JSONDecodeError as err:
+        raise DatasetError(f"{path} is not valid JSON ({err}); {_rerun(metadata)}") from None
+
+
+def verified_bytes(folder: Path, rel: str, metadata: dict | None, manifest: dict) -> bytes:
+    """The content of ``folder/rel`` if its sha256 is the one ``manifest`` records, else a clear error."""
+    path = folder / rel
+    if not path.is_file():
+        raise _missing(path, metadata)
+    content = path.read_bytes()
+    if manifest.get("files", {}).get(rel) != _sha256(content):
+        raise DatasetError(f"{path} does not match {folder / MANIFEST}: the files of {folder} come from different "
+                           f"simulate runs; {_rerun(metadata)}")
+    return content
+
+
+class _SimulatedPart(AbstractDataset):
+    """A read-only view of one deviation mode of a simulated set, checked against its manifest."""
+
+    def __init__(self, path: str, mode: str, metadata: dict | None = None):
+        self._path = Path(path)
+        self._mode = mode
+        self.metadata = metadata
+
+    def save(self, data) -> None:
+        raise DatasetError(f"{self._path / self._mode} is written whole by the simulate pipeline; "
+                           f"run `kedro run --pipelines=simulate`")
+
+    def _exists(self) -> bool:
+        return (self._path / MANIFEST).is_file()
+
+    def _describe(self) -> dict[str, Any]:
+        return {"path": str(self._path), "mode": self._mode}
+
+
+class SimulatedPosesDataset(_SimulatedPart):
+    """``<set>/<mode>/poses.parquet`` of a simulated set."""
+
+    def load(self) -> pd.DataFrame:
+        rel = f"{self._mode}/poses.parquet"
+        manifest = read_manifest(self._path, self.metadata, rel)
+        return pd.read_parquet(io.BytesIO(verified_bytes(self._path, rel, self.metadata, manifest)))
+
+
+class SimulatedCoordinatesDataset(_SimulatedPart):
+    """``<set>/<mode>/coordinates_{train,val,test}.json`` of a simulated set, as one table."""
+
+    def load(self) -> pd.DataFrame:
+        from overproj_pipeline.coords_json import SPLITS, read_coordinates
+
+        manifest = read_manifest(self._path, self.metadata, self._mode)
+        for split in SPLITS:
+            verified_bytes(self._path, f"{self._mode}/coordinates_{split}.json", self.metadata, manifest)
+        return read_coordinates(self._path / self._mode)
 
 
 class CoordinatesDataset(AbstractDataset):
@@ -149,6 +387,9 @@ class CoordinatesDataset(AbstractDataset):
     def load(self) -> pd.DataFrame:
         from overproj_pipeline.coords_json import read_coordinates
 
+        if not self._path.is_dir():
+            raise DatasetError(f"{self._path} does not exist; put the set's coordinates_train.json, "
+                               f"coordinates_val.json and coordinates_test.json (public annotation format) there")
         return read_coordinates(self._path)
 
     def save(self, data) -> None:

@@ -1,8 +1,8 @@
 """Kedro settings for overproj_pipeline."""
 
-from overproj_pipeline.hooks import ParameterCaptureHook
+from overproj_pipeline.hooks import InterruptedRunsHook, ParameterCaptureHook
 
-HOOKS = (ParameterCaptureHook(),)
+HOOKS = (ParameterCaptureHook(), InterruptedRunsHook())
 
 CONFIG_LOADER_ARGS = {
     "base_env": "base",

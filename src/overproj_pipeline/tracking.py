@@ -1,11 +1,18 @@
-"""MLflow child runs: one per trained model, nested under the active (parent) run."""
+"""MLflow child runs: one per trained model, nested under the active (parent) run.
+
+Every run carries the ``host``, ``pid`` and ``pid_start`` of the process that opened it, so a later
+run can end the runs of a killed process (:func:`end_orphaned_runs`).
+"""
 
 from __future__ import annotations
 
+import os
 import signal
+import socket
 import threading
 import time
 from contextlib import contextmanager
+from pathlib import Path
 
 import mlflow
 import pandas as pd
@@ -23,13 +30,72 @@ def open_runs(specs: pd.DataFrame, extra_tags: dict | None = None) -> list[str]:
     experiment_id = parent.info.experiment_id if parent else _default_experiment()
     ids = []
     for spec in specs.to_dict("records"):
-        tags = {"mlflow.runName": spec["run_name"], **{f: str(spec[f]) for f in TAG_FIELDS}, **(extra_tags or {})}
+        tags = {"mlflow.runName": spec["run_name"], **{f: str(spec[f]) for f in TAG_FIELDS}, **process_tags(),
+                **(extra_tags or {})}
         if parent:
             tags["mlflow.parentRunId"] = parent.info.run_id
         run = client.create_run(experiment_id, tags=tags, run_name=spec["run_name"])
         client.log_batch(run.info.run_id, params=[Param(f, str(spec[f])) for f in PARAM_FIELDS])
         ids.append(run.info.run_id)
     return ids
+
+
+def process_start(pid: int) -> str:
+    """An id of the process's start (boot id and start tick, from /proc); "" where unknown.
+
+    With the pid it tells a process apart from a later one that reuses the pid.
+    """
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        boot = Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        return ""
+    return f"{boot}:{stat.rsplit(')', 1)[1].split()[19]}"
+
+
+def process_tags() -> dict[str, str]:
+    """The tags that name this process: ``host``, ``pid`` and ``pid_start``."""
+    return {"host": socket.gethostname(), "pid": str(os.getpid()), "pid_start": process_start(os.getpid())}
+
+
+def process_alive(pid: int, start: str) -> bool:
+    """Whether the process ``pid`` that started at ``start`` (see :func:`process_start`) still runs here."""
+    from overproj_pipeline.datasets import pid_alive
+
+    return pid_alive(pid) and (not start or process_start(pid) in ("", start))
+
+
+def end_orphaned_runs(experiment_id: str) -> list[str]:
+    """End as KILLED the RUNNING runs of ``experiment_id`` opened on this host by processes that are gone.
+
+    Runs of live processes, of other hosts, or without process tags are left alone. Returns the run ids.
+    """
+    client, host, ended = MlflowClient(), socket.gethostname(), []
+    runs = client.search_runs([experiment_id], f"attributes.status = 'RUNNING' and tags.host = '{host}'",
+                              max_results=50000)
+    for run in runs:
+        tags = run.data.tags
+        if not tags.get("pid", "").isdigit() or process_alive(int(tags["pid"]), tags.get("pid_start", "")):
+            continue
+        client.set_tag(run.info.run_id, "failure", f"killed: process {tags['pid']} on {host} ended without "
+                                                   f"closing this run (found by process {os.getpid()})")
+        client.set_terminated(run.info.run_id, "KILLED")
+        ended.append(run.info.run_id)
+    return ended
+
+
+def end_interrupted(parent_id: str, reason: str) -> None:
+    """End ``parent_id``, its RUNNING children and this thread's active runs as KILLED (an interrupted run)."""
+    client = MlflowClient()
+    parent = client.get_run(parent_id)
+    children = client.search_runs([parent.info.experiment_id], f"tags.mlflow.parentRunId = '{parent_id}' and "
+                                                               "attributes.status = 'RUNNING'", max_results=50000)
+    for run in [*children, parent]:
+        if client.get_run(run.info.run_id).info.status == "RUNNING":
+            client.set_tag(run.info.run_id, "failure", reason)
+            client.set_terminated(run.info.run_id, "KILLED")
+    while mlflow.active_run():
+        mlflow.end_run("KILLED")
 
 
 def _default_experiment() -> str:

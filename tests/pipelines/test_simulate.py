@@ -38,7 +38,7 @@ def test_simulate_writes_tables_json_and_previews(project):
         a = back[back["split"] == split][["x_l", "y_t", "x_r", "y_b", "proj_x", "proj_y"]].to_numpy()
         b = kept[kept["split"] == split][["x_l", "y_t", "x_r", "y_b", "proj_x", "proj_y"]].to_numpy()
         assert (a == b).all()
-    previews = sorted((project / "data/08_reporting/previews/Set01").glob("*.png"))
+    previews = sorted((project / "data/01_raw/OverheadSimIntenseye/Set01/previews").glob("*.png"))
     assert len(previews) == 2
     # the run is tracked in MLflow with the previews as artifacts
     mlflow.set_tracking_uri(f"sqlite:///{project / 'mlflow.db'}")
