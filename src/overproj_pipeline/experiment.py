@@ -13,7 +13,7 @@ from typing import Annotated, Literal
 import pandas as pd
 from pydantic import Field
 
-from overproj_pipeline.config import ConfigError, Mode, Strict, validate
+from overproj_pipeline.config import ConfigError, Float, Int, Mode, Strict, validate
 from overproj_pipeline.models import ARCHITECTURES
 from overproj_pipeline.training.schedules import SCHEDULERS
 
@@ -23,20 +23,26 @@ Scheduler = Literal[tuple(SCHEDULERS)]  # type: ignore[valid-type]
 STACK_KEYS = ["arch", "batch_size", "scheduler", "loss", "batch_norm", "dropout", "epochs"]
 
 
+BatchSize = Annotated[Int, Field(ge=1, le=65536)]
+LearningRate = Annotated[Float, Field(gt=0, le=1)]
+Epsilon = Annotated[Float, Field(gt=0, le=1e-2)]
+WeightDecay = Annotated[Float, Field(ge=0, le=1)]
+
+
 class Hyperparameters(Strict):
-    batch_size: Annotated[int, Field(ge=1, le=65536)]
-    lr: Annotated[float, Field(gt=0, le=1)]
+    batch_size: BatchSize
+    lr: LearningRate
     scheduler: Scheduler
-    eps: Annotated[float, Field(gt=0, le=1e-2)]
-    weight_decay: Annotated[float, Field(ge=0, le=1)]
+    eps: Epsilon
+    weight_decay: WeightDecay
 
 
 class Overrides(Strict):
-    batch_size: Annotated[int, Field(ge=1, le=65536)] | None = None
-    lr: Annotated[float, Field(gt=0, le=1)] | None = None
+    batch_size: BatchSize | None = None
+    lr: LearningRate | None = None
     scheduler: Scheduler | None = None
-    eps: Annotated[float, Field(gt=0, le=1e-2)] | None = None
-    weight_decay: Annotated[float, Field(ge=0, le=1)] | None = None
+    eps: Epsilon | None = None
+    weight_decay: WeightDecay | None = None
 
 
 class Axes(Strict):
@@ -46,8 +52,8 @@ class Axes(Strict):
     transform: Annotated[list[bool], Field(min_length=1)] = [True]
     loss: Annotated[list[Loss], Field(min_length=1)] = ["mse"]
     batch_norm: Annotated[list[bool], Field(min_length=1)] = [False]
-    dropout: Annotated[list[Annotated[float, Field(ge=0, lt=1)]], Field(min_length=1)] = [0.0]
-    seed: Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=1)] = [0]
+    dropout: Annotated[list[Annotated[Float, Field(ge=0, lt=1)]], Field(min_length=1)] = [0.0]
+    seed: Annotated[list[Annotated[Int, Field(ge=0)]], Field(min_length=1)] = [0]
 
 
 class TableLayout(Strict):
@@ -60,19 +66,20 @@ class TableLayout(Strict):
 
 
 class Experiment(Strict):
-    epochs: Annotated[int, Field(ge=1, le=100000)]
+    epochs: Annotated[Int, Field(ge=1, le=100000)]
     training_split: Literal["train", "train+unused"] = "train"
-    max_stack: Annotated[int, Field(ge=1)] = 64
+    max_stack: Annotated[Int, Field(ge=1)] = 64
     progress: bool = True
     grid: Annotated[list[Axes], Field(min_length=1)]
     overrides: Overrides = Overrides()
-    history_stride: Annotated[int, Field(ge=1)] = 10
+    history_stride: Annotated[Int, Field(ge=1)] = 10
     tables: dict[str, TableLayout] = {}
 
 
 def validate_experiment(name: str, experiment: dict) -> Experiment:
     """Validate an experiment block; a single ``grid`` mapping is the one-element list of grids."""
     data = dict(experiment or {})
+    _check_not_empty(name, data.get("grid"))
     single = isinstance(data.get("grid"), dict)
     if single:
         data["grid"] = [data["grid"]]
@@ -82,6 +89,25 @@ def validate_experiment(name: str, experiment: dict) -> Experiment:
         if not single:
             raise
         raise ConfigError(str(err).replace(f"{name}.grid.0.", f"{name}.grid.")) from None
+
+
+def _check_not_empty(name: str, grid) -> None:
+    """An empty grid, or an axis that lists no values, would run nothing: say which key and what to do."""
+    if grid is None:
+        return  # reported as missing by the schema
+    if grid == {} or grid == []:
+        raise ConfigError(f"{name}.grid is empty ({grid!r}): give it axes, e.g. {{set: [Set01], arch: [M]}}, "
+                          "or a list of such mappings")
+    for g, axes in (enumerate(grid) if isinstance(grid, list) else [(None, grid)]):
+        where = f"{name}.grid" + ("" if g is None else f".{g}")
+        if axes == {}:
+            raise ConfigError(f"{where} is empty ({{}}): give it axes, e.g. {{set: [Set01], arch: [M]}}")
+        for axis, values in (axes.items() if isinstance(axes, dict) else []):
+            if values == []:
+                field = Axes.model_fields.get(axis)
+                default = f", or remove it to use the default {field.default}" if field and not field.is_required() else ""
+                raise ConfigError(f"{where}.{axis} is an empty list, so the grid has no runs: list at least one "
+                                  f"value{default}")
 
 
 def preset(presets: dict[str, Hyperparameters], arch: str, loss: str) -> Hyperparameters:
