@@ -1,6 +1,7 @@
 """Benchmarks: ``python -m overproj_pipeline.bench simulate`` and ``... bench train --arch M``.
 
-Each prints its measurements and, as its last line, ``<metric>=<float>``.
+Each prints its measurements and, as its last line, ``<metric>=<float>``. ``bench train --busy N`` measures
+while N competing multi-threaded PyTorch processes run (how training holds up on a shared machine).
 """
 
 from __future__ import annotations
@@ -8,7 +9,10 @@ from __future__ import annotations
 import argparse
 import resource
 import statistics
+import subprocess
+import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import yaml
@@ -38,8 +42,9 @@ def bench_simulate(set_name: str, repeats: int) -> float:
     return statistics.median(times)
 
 
-def bench_train(arch: str, runs: int, epochs: int) -> float:
+def bench_train(arch: str, runs: int, epochs: int, threads: int | None = None, report_every: int = 0) -> float:
     """ms per model-epoch for ``runs`` runs of Set01 both_dev trained as one stack (Table 3 hyperparameters)."""
+    from overproj_pipeline import cpu
     from overproj_pipeline.grid import split_tables
     from overproj_pipeline.pipelines.simulate.nodes import set_seed
     from overproj_pipeline.preprocess import model_arrays
@@ -52,8 +57,58 @@ def bench_train(arch: str, runs: int, epochs: int) -> float:
     (X_train, Y_train), (X_val, Y_val) = model_arrays(parts["train"], True), model_arrays(parts["val"], True)
     hp = yaml.safe_load((ROOT / "conf/base/parameters.yml").read_text())["hyperparameters"][arch]
     print(f"Set01 both_dev: {len(X_train)} train / {len(X_val)} val samples; {arch} {hp}; "
-          f"{runs} runs x {epochs} epochs, torch threads={__import__('torch').get_num_threads()}")
-    return benchmark_training(arch, runs, epochs, X_train, Y_train, X_val, Y_val, hp)
+          f"{runs} runs x {epochs} epochs; {cpu.describe()}; --threads {threads}")
+    timing = benchmark_training(arch, runs, epochs, X_train, Y_train, X_val, Y_val, hp, num_threads=threads)
+    if report_every:
+        for i, ms in enumerate(timing.block_ms_per_model_epoch(report_every)):
+            print(f"epochs {i * report_every + 1}-{min((i + 1) * report_every, epochs)}: {ms:.3f} ms per model-epoch")
+    return timing.ms_per_model_epoch
+
+
+COMPETITOR = """
+import sys, torch
+widths = [4, 64, 256, 1024, 256, 64, 2]
+layers = []
+for a, b in zip(widths, widths[1:]):
+    layers += [torch.nn.Linear(a, b), torch.nn.ReLU()]
+net = torch.nn.Sequential(*layers[:-1])
+opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
+x, y = torch.randn(64, 4), torch.randn(64, 2)
+print("ready", torch.get_num_threads(), flush=True)
+while True:
+    loss = (net(x) - y).pow(2).mean()
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+"""
+
+
+@contextmanager
+def competitors(n: int):
+    """``n`` busy processes for the duration of the block: each a multi-threaded PyTorch training loop with
+    torch's default threading and the user's own OpenMP settings (like a second ``kedro run`` of old)."""
+    from overproj_pipeline import cpu
+
+    env = cpu.user_environment()
+    procs = [subprocess.Popen([sys.executable, "-c", COMPETITOR], env=env, stdout=subprocess.PIPE, text=True)
+             for _ in range(n)]
+    try:
+        for p in procs:  # wait until each is importing nothing and training
+            line = p.stdout.readline()
+            if not line.startswith("ready"):
+                raise RuntimeError(f"competitor process {p.pid} did not start (exit code {p.poll()})")
+            print(f"competitor pid {p.pid}: torch threads {line.split()[1]}, "
+                  f"{cpu.WAIT_POLICY_VAR}={env.get(cpu.WAIT_POLICY_VAR, '(unset)')}")
+        yield procs
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -66,11 +121,20 @@ def main(argv: list[str] | None = None) -> None:
     train.add_argument("--arch", default="M")
     train.add_argument("--runs", type=int, default=40)
     train.add_argument("--epochs", type=int, default=20)
+    train.add_argument("--busy", type=int, default=0, metavar="N",
+                       help="start N competing multi-threaded PyTorch processes during the measurement")
+    train.add_argument("--threads", type=int, default=None, help="training threads (default: the CPU policy)")
+    train.add_argument("--report-every", type=int, default=0, metavar="E",
+                       help="also print ms per model-epoch for every block of E epochs (drift check)")
     args = parser.parse_args(argv)
     if args.what == "simulate":
         print(f"seconds={bench_simulate(args.set, args.repeats):.4f}")
-    else:
-        print(f"ms_per_model_epoch={bench_train(args.arch, args.runs, args.epochs):.3f}")
+        return
+    if args.busy < 0 or args.runs < 1 or args.epochs < 1 or args.report_every < 0:
+        parser.error("--busy and --report-every must be >= 0, --runs and --epochs >= 1")
+    with competitors(args.busy):
+        ms = bench_train(args.arch, args.runs, args.epochs, args.threads, args.report_every)
+    print(f"ms_per_model_epoch={ms:.3f}")
 
 
 if __name__ == "__main__":

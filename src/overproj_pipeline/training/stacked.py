@@ -28,6 +28,7 @@ import torch
 from torch.nn.utils import vector_to_parameters
 from tqdm.auto import tqdm
 
+from .. import cpu
 from ..models import ARCHITECTURES, OverProjNet
 from .losses import LOSS_POWERS
 from .schedules import SCHEDULERS, PlateauLR, step_lr
@@ -342,7 +343,8 @@ class StackedTrainer:
 
     ``optimizer``: "vector" (whole-buffer AdamW ops, for small nets), "fused" (torch's fused AdamW, one
     param group per run, for large nets) or "auto". ``num_threads``: torch threads during training
-    (default: 1 for small stacks, unchanged otherwise); it is restored afterwards.
+    (default: 1 for small stacks, :func:`overproj_pipeline.cpu.training_threads` otherwise); the previous
+    count is restored afterwards.
     """
 
     def __init__(
@@ -394,7 +396,7 @@ class StackedTrainer:
         self.plateau = PlateauLR(self.lr) if scheduler == "reduce_on_plateau" else None
         # small stacks are overhead-bound: one thread avoids OpenMP hand-offs (and suffers less from load)
         small = self.net.flat.numel() < SINGLE_THREAD_MAX_ELEMENTS
-        self.num_threads = num_threads if num_threads is not None else (1 if small else None)
+        self.num_threads = num_threads if num_threads is not None else (1 if small else cpu.training_threads())
 
         self.shuffle_gen = [torch.Generator().manual_seed(r.seed) for r in self.runs]
         self.dropout_gen = [torch.Generator().manual_seed(r.seed + 0x5EED) for r in self.runs]
@@ -556,12 +558,17 @@ class StackedTrainer:
         if self.plateau is not None:
             self.plateau.step(val_loss, active=live)
 
+    def fit_epoch(self) -> None:
+        """Train one epoch, validate, and update the best checkpoints (under the trainer's thread count)."""
+        with _num_threads(self.num_threads):
+            train_loss = self.train_epoch()
+            self.end_epoch(train_loss, *self.validate())
+
     def fit(self, progress: bool = False, desc: str = "") -> list[RunResult]:
         """Train up to ``epochs`` epochs with per-epoch validation; return one result per run."""
         with _num_threads(self.num_threads), tqdm(total=self.epochs, desc=desc, disable=not progress) as bar:
             while self.epoch < self.epochs and self.alive.any():
-                train_loss = self.train_epoch()
-                self.end_epoch(train_loss, *self.validate())
+                self.fit_epoch()
                 bar.update(1)
                 if progress:
                     bar.set_postfix(best_val_acc=f"{self.best_acc.max():.4f}",

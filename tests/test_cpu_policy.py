@@ -1,0 +1,109 @@
+"""The CPU policy: passive OpenMP waiting set before torch loads, explicit thread counts, the busy benchmark."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from overproj_pipeline import cpu
+from overproj_pipeline.training.bench_utils import TrainingTiming, benchmark_training, synthetic_set
+from overproj_pipeline.training.stacked import RunConfig, StackedTrainer
+
+HP = {"batch_size": 16, "lr": 5.81e-3, "scheduler": "one_cycle", "eps": 1.43e-10, "weight_decay": 1.52e-5}
+
+
+def _spin_count_seen_by_libgomp(code: str, env: dict) -> int:
+    """How long idle OpenMP threads spin, as libgomp reports it at its start, in a fresh interpreter.
+
+    0 means passive waiting; libgomp's default is 300000 and ACTIVE is far larger.
+    """
+    env = {**env, "OMP_DISPLAY_ENV": "VERBOSE"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    line = next(ln for ln in out.stderr.splitlines() if "GOMP_SPINCOUNT" in ln)
+    return int(line.split("=")[1].strip().strip("'"))
+
+
+def test_package_import_makes_libgomp_wait_passively():
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    code = "import overproj_pipeline, torch; torch.ones(2, 2) @ torch.ones(2, 2)"
+    assert _spin_count_seen_by_libgomp(code, env) == 0
+    # without the package, libgomp keeps its default (spin, then sleep): the policy is ours, not the machine's
+    assert _spin_count_seen_by_libgomp("import torch; torch.ones(2, 2) @ torch.ones(2, 2)", env) > 0
+
+
+def test_a_users_wait_policy_is_kept():
+    env = {**os.environ, "OMP_WAIT_POLICY": "ACTIVE"}
+    assert _spin_count_seen_by_libgomp("import overproj_pipeline, torch; torch.ones(1)", env) > 300000
+
+
+def test_late_import_warns(monkeypatch):
+    monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
+    with pytest.warns(RuntimeWarning, match="torch was imported before overproj_pipeline"):
+        cpu.set_wait_policy()  # torch is loaded in this test process
+    assert os.environ["OMP_WAIT_POLICY"] == "PASSIVE"
+
+
+def test_user_environment_drops_only_our_policy(monkeypatch):
+    monkeypatch.setattr(cpu, "_USER_WAIT_POLICY", None)
+    monkeypatch.setenv("OMP_WAIT_POLICY", "PASSIVE")
+    assert "OMP_WAIT_POLICY" not in cpu.user_environment()
+    monkeypatch.setattr(cpu, "_USER_WAIT_POLICY", "ACTIVE")
+    assert cpu.user_environment()["OMP_WAIT_POLICY"] == "ACTIVE"
+
+
+def test_training_threads(monkeypatch):
+    monkeypatch.delenv(cpu.THREADS_VAR, raising=False)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 3, 5})
+    assert cpu.training_threads() == 3
+    assert cpu.training_threads(1) == 1
+    monkeypatch.setenv(cpu.THREADS_VAR, "2")
+    assert cpu.training_threads() == 2
+    monkeypatch.setenv(cpu.THREADS_VAR, "two")
+    with pytest.raises(ValueError, match="OVERPROJ_NUM_THREADS must be a positive integer, got 'two'"):
+        cpu.training_threads()
+    with pytest.raises(ValueError, match="num_threads must be >= 1"):
+        cpu.training_threads(0)
+
+
+def test_large_stacks_use_the_policy_threads_small_ones_one(monkeypatch):
+    monkeypatch.setenv(cpu.THREADS_VAR, "3")
+    X, Y, Xv, Yv = synthetic_set(20, 10)
+    runs = [RunConfig(seed=0, lr=1e-3, eps=1e-8, weight_decay=0.0, X_train=X, Y_train=Y, X_val=Xv, Y_val=Yv)]
+    assert StackedTrainer(runs, "XL", 8, "one_cycle").num_threads == 3
+    assert StackedTrainer(runs, "XS", 8, "one_cycle").num_threads == 1
+    assert StackedTrainer(runs, "XS", 8, "one_cycle", num_threads=2).num_threads == 2
+
+
+def test_benchmark_timing_covers_every_epoch():
+    timing = benchmark_training("XS", 2, 5, *synthetic_set(40, 30), HP)
+    assert len(timing.epoch_s) == 5 and timing.runs == 2
+    total_ms = (timing.setup_s + sum(timing.epoch_s)) * 1e3
+    assert timing.ms_per_model_epoch == pytest.approx(total_ms / 10)
+    blocks = timing.block_ms_per_model_epoch(2)  # epochs 1-2, 3-4, 5
+    assert len(blocks) == 3 and blocks[2] == pytest.approx(timing.epoch_s[4] * 1e3 / 2)
+
+
+def test_block_means():
+    t = TrainingTiming(runs=2, setup_s=1.0, epoch_s=[0.2, 0.4, 0.6])
+    assert t.block_ms_per_model_epoch(2) == pytest.approx([150.0, 300.0])
+    assert t.ms_per_model_epoch == pytest.approx(2200 / 6)
+
+
+def test_bench_busy_starts_and_stops_competitors():
+    """``bench train --busy 1`` runs a default-threaded competitor and leaves no process behind."""
+    out = subprocess.run([sys.executable, "-m", "overproj_pipeline.bench", "train", "--arch", "XS", "--runs", "2",
+                          "--epochs", "3", "--busy", "1", "--report-every", "2"],
+                         capture_output=True, text=True, check=True, timeout=300,
+                         env={k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"})
+    lines = out.stdout.splitlines()
+    competitor = next(ln for ln in lines if ln.startswith("competitor pid"))
+    assert "OMP_WAIT_POLICY=(unset)" in competitor  # the competitor spins as a default-threaded process does
+    assert "OMP_WAIT_POLICY=PASSIVE" in next(ln for ln in lines if ln.startswith("Set01"))  # the bench does not
+    pid = int(competitor.split()[2].rstrip(":"))
+    assert [ln.split(":")[0] for ln in lines if ln.startswith("epochs ")] == ["epochs 1-2", "epochs 3-3"]
+    assert lines[-1].startswith("ms_per_model_epoch=") and float(lines[-1].split("=")[1]) > 0
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)
