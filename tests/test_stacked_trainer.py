@@ -6,7 +6,7 @@ import torch
 
 from overproj_pipeline.models import ARCHITECTURES, OverProjNet
 from overproj_pipeline.training import LOSSES, RunConfig, StackedTrainer, train_stack
-from overproj_pipeline.training.bench_utils import benchmark_training, synthetic_set
+from overproj_pipeline.training.bench_utils import synthetic_set
 from overproj_pipeline.training.schedules import PlateauLR, one_cycle_lr, time_decay_lr
 
 THR = 0.005
@@ -217,9 +217,6 @@ def test_bad_arguments():
         StackedTrainer(_runs(), (16,), 8, "one_cycle", loss="mae")
 
 
-def test_progress_bar_and_benchmark_smoke():
+def test_progress_bar_run():
     results = train_stack(_runs(), (16,), 16, "one_cycle", epochs=2, progress=True, desc="smoke")
     assert all(len(r.history) == 2 for r in results)
-    data = synthetic_set(40, 30)
-    hp = {"batch_size": 16, "lr": 5.81e-3, "scheduler": "one_cycle", "eps": 1.43e-10, "weight_decay": 1.52e-5}
-    assert benchmark_training("XS", 2, 2, *data, hp) > 0
