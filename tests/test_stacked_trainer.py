@@ -6,7 +6,6 @@ import torch
 
 from overproj_pipeline.models import ARCHITECTURES, OverProjNet
 from overproj_pipeline.training import LOSSES, RunConfig, StackedTrainer, train_stack
-from overproj_pipeline.training.bench_utils import synthetic_set
 from overproj_pipeline.training.schedules import PlateauLR, one_cycle_lr, time_decay_lr
 
 THR = 0.005
