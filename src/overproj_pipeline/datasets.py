@@ -255,19 +255,14 @@ class SimulatedSetDataset(AbstractDataset):
         self.metadata = metadata
 
     def load(self) -> dict[str, Any]:
-        manifest = read_manifest(self._path, self.metadata)
-
-        def read(rel: str) -> bytes:
-            return verified_bytes(self._path, rel, self.metadata, manifest)
-
-        modes, previews = manifest["modes"], [r for r in manifest["files"] if r.startswith("previews/")]
+        manifest, files = verified_set(self._path, self.metadata, MANIFEST)
         return {
-            "camera": json.loads(read(CAMERA)),
-            "poses": {m: pd.read_parquet(io.BytesIO(read(f"{m}/poses.parquet"))) for m in modes},
-            "coordinates": {m: {s: json.loads(read(f"{m}/coordinates_{s}.json")) for s in manifest["splits"]}
-                            for m in modes},
-            "previews": {Path(r).stem: cv2.imdecode(np.frombuffer(read(r), np.uint8), cv2.IMREAD_COLOR)
-                         for r in previews},
+            "camera": json.loads(files[CAMERA]),
+            "poses": {m: pd.read_parquet(io.BytesIO(files[f"{m}/poses.parquet"])) for m in manifest["modes"]},
+            "coordinates": {m: {s: json.loads(files[f"{m}/coordinates_{s}.json"]) for s in manifest["splits"]}
+                            for m in manifest["modes"]},
+            "previews": {Path(r).stem: cv2.imdecode(np.frombuffer(c, np.uint8), cv2.IMREAD_COLOR)
+                         for r, c in files.items() if r.startswith("previews/")},
         }
 
     def save(self, data: dict[str, Any]) -> None:
@@ -337,6 +332,15 @@ def verified_bytes(folder: Path, rel: str, metadata: dict | None, manifest: dict
     return content
 
 
+def verified_set(folder: Path, metadata: dict | None, wanted: str) -> tuple[dict, dict[str, bytes]]:
+    """The manifest and every file of a simulated set (by relative path), each checked against the manifest.
+
+    One file from another run makes the whole set unreadable, whichever part a step wants.
+    """
+    manifest = read_manifest(folder, metadata, wanted)
+    return manifest, {rel: verified_bytes(folder, rel, metadata, manifest) for rel in manifest.get("files", {})}
+
+
 class _SimulatedPart(AbstractDataset):
     """A read-only view of one deviation mode of a simulated set, checked against its manifest."""
 
@@ -344,6 +348,12 @@ class _SimulatedPart(AbstractDataset):
         self._path = Path(path)
         self._mode = mode
         self.metadata = metadata
+
+    def _files(self, wanted: str) -> dict[str, bytes]:
+        files = verified_set(self._path, self.metadata, wanted)[1]
+        if not any(rel.startswith(f"{self._mode}/") for rel in files):
+            raise _missing(self._path / wanted, self.metadata)
+        return files
 
     def save(self, data) -> None:
         raise DatasetError(f"{self._path / self._mode} is written whole by the simulate pipeline; "
@@ -361,19 +371,16 @@ class SimulatedPosesDataset(_SimulatedPart):
 
     def load(self) -> pd.DataFrame:
         rel = f"{self._mode}/poses.parquet"
-        manifest = read_manifest(self._path, self.metadata, rel)
-        return pd.read_parquet(io.BytesIO(verified_bytes(self._path, rel, self.metadata, manifest)))
+        return pd.read_parquet(io.BytesIO(self._files(rel)[rel]))
 
 
 class SimulatedCoordinatesDataset(_SimulatedPart):
     """``<set>/<mode>/coordinates_{train,val,test}.json`` of a simulated set, as one table."""
 
     def load(self) -> pd.DataFrame:
-        from overproj_pipeline.coords_json import SPLITS, read_coordinates
+        from overproj_pipeline.coords_json import read_coordinates
 
-        manifest = read_manifest(self._path, self.metadata, self._mode)
-        for split in SPLITS:
-            verified_bytes(self._path, f"{self._mode}/coordinates_{split}.json", self.metadata, manifest)
+        self._files(self._mode)
         return read_coordinates(self._path / self._mode)
 
 
