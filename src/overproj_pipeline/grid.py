@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import sys
 import time
 
 import pandas as pd
@@ -45,20 +46,24 @@ def run_grid(specs: pd.DataFrame, tables: dict[str, pd.DataFrame], cameras: dict
              history_stride: int = 10) -> pd.DataFrame:
     """Train every spec row (``tables`` keyed ``<set>.<mode>``) and return one result row per run."""
     results = []
-    for stack in stacks(specs, max_stack):
+    todo = stacks(specs, max_stack)
+    for number, stack in enumerate(todo, 1):
         first = stack.iloc[0]
         parts = [split_tables(tables[f"{s.set}.{s.mode}"], training_split) for s in stack.itertuples(index=False)]
         configs = [_run_config(s, p) for s, p in zip(stack.itertuples(index=False), parts)]
         run_ids = tracking.open_runs(stack)
         desc = f"{first.arch} x{len(stack)} {first.loss}{' bn' if first.batch_norm else ''}"
+        log.info("stack %d/%d (%s): training %d runs x %d epochs", number, len(todo), desc, len(stack), first.epochs)
         start = time.perf_counter()
         with tracking.closing_on_error(run_ids):
             trained = train_stack(
                 configs, ARCHITECTURES[first.arch], int(first.batch_size), first.scheduler, loss=first.loss,
                 epochs=int(first.epochs), batch_norm=bool(first.batch_norm), dropout=float(first.dropout),
-                acc_threshold=metrics.ACC_SHARE, progress=progress, desc=desc)
+                acc_threshold=metrics.ACC_SHARE, desc=desc,
+                progress=progress and sys.stderr.isatty())  # a bar redrawn into a log file is noise
             seconds = time.perf_counter() - start
-            log.info("%s: trained %d runs x %d epochs in %.1f s", desc, len(stack), first.epochs, seconds)
+            log.info("stack %d/%d (%s): trained %d runs x %d epochs in %.1f s", number, len(todo), desc, len(stack),
+                     first.epochs, seconds)
             for spec, part, result, run_id in zip(stack.itertuples(index=False), parts, trained, run_ids):
                 results.append(_finish(spec, part, result, run_id, cameras.get(spec.set), history_stride,
                                        seconds / len(stack)))

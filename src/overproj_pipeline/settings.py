@@ -1,8 +1,11 @@
 """Kedro settings for overproj_pipeline."""
 
 from overproj_pipeline.hooks import InterruptedRunsHook, ParameterCaptureHook
+from overproj_pipeline.run_tags import RunTagsHook, quiet_upstream
 
-HOOKS = (ParameterCaptureHook(), InterruptedRunsHook())
+quiet_upstream()  # upstream warnings and progress bars: see overproj_pipeline.run_tags
+
+HOOKS = (ParameterCaptureHook(), InterruptedRunsHook(), RunTagsHook())
 
 CONFIG_LOADER_ARGS = {
     "base_env": "base",

@@ -1,0 +1,79 @@
+"""Readable tags on each ``kedro run``'s parent MLflow run, and the upstream log noise the project opts out of.
+
+kedro-mlflow tags the parent run with ``kedro_command`` rebuilt from a few run parameters (it drops ``--env``,
+``--params``, ``--runner`` ...) and with ``runner`` as the runner object's repr. :class:`RunTagsHook` runs after
+it and sets ``kedro_command`` to the command line as typed and ``runner`` to the runner's class name.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shlex
+import sys
+import warnings
+from pathlib import Path
+
+from kedro.framework.hooks import hook_impl
+
+_OBJECT_REPR = re.compile(r"<(?:[\w.]+\.)?(\w+) object at 0x[0-9a-fA-F]+>")
+
+
+def kedro_command(argv: list[str]) -> str | None:
+    """The command line ``argv`` as typed, when it is a ``kedro`` command (``kedro`` or ``python -m kedro``)."""
+    if not argv:
+        return None
+    program = Path(argv[0])
+    if program.name == "kedro" or (program.name == "__main__.py" and program.parent.name == "kedro"):
+        return shlex.join(["kedro", *argv[1:]])
+    return None
+
+
+def runner_name(runner: str) -> str:
+    """``SequentialRunner`` for ``<kedro.runner.sequential_runner.SequentialRunner object at 0x7f...>``."""
+    match = _OBJECT_REPR.fullmatch(runner)
+    return match.group(1) if match else runner
+
+
+class RunTagsHook:
+    """Sets ``kedro_command`` (the real command line, with ``--env`` and ``--params``) and ``runner`` (a class
+    name) on the parent run. Outside the ``kedro`` CLI (a KedroSession in Python) ``kedro_command`` stays
+    kedro-mlflow's."""
+
+    @hook_impl(trylast=True)  # after kedro-mlflow's before_pipeline_run has opened the parent run
+    def before_pipeline_run(self, run_params: dict) -> None:
+        import mlflow
+
+        if mlflow.active_run() is None:  # tracking disabled for this pipeline
+            return
+        tags = {"runner": runner_name(str(run_params.get("runner") or "SequentialRunner"))}
+        command = kedro_command(sys.argv)
+        if command:
+            tags["kedro_command"] = command
+        mlflow.set_tags(tags)
+
+
+def quiet_upstream() -> None:
+    """Silence upstream warnings and progress bars that repeat on every start or every model.
+
+    Called from ``settings.py``, which Kedro imports before it loads the plugins' CLI commands.
+
+    - ``register_new_resolver() is deprecated``: OmegaConf deprecates the call that kedro 1.7
+      (``OmegaConfigLoader``) and kedro-mlflow 2.0.3 (``MlflowHook.after_context_created``) make; nothing to fix here.
+    - ``Add type hints to the `predict` method``: MLflow checks every ``PythonModel`` subclass when it is defined,
+      under its own ``simplefilter("once")`` that overrides any filter; kedro-mlflow's ``KedroPipelineModel`` has
+      no hints (ours has). So its module is imported here with that one warning dropped.
+    - ``Downloading artifacts`` bars: ``mlflow.pyfunc.log_model`` downloads each model back to validate its input
+      example, drawing two progress bars per model.
+    - MLflow's own usage telemetry (``MLFLOW_DISABLE_TELEMETRY``), as ``.telemetry`` opts out of Kedro's.
+
+    Environment variables the user has set win.
+    """
+    warnings.filterwarnings("ignore", message=r"register_new_resolver\(\) is deprecated", category=UserWarning)
+    with warnings.catch_warnings(record=True) as caught:
+        import kedro_mlflow.mlflow  # noqa: F401
+    for w in caught:
+        if "Add type hints to the `predict` method" not in str(w.message):
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+    os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
