@@ -3,9 +3,14 @@
 from __future__ import annotations
 
 import copy
+import os
+import subprocess
+import sys
 from pathlib import Path
 
+import click
 import numpy as np
+import pandas as pd
 import pytest
 import yaml
 
@@ -113,3 +118,126 @@ def test_empty_grids_and_axes_and_strict_experiment_numbers(experiment, message)
     with pytest.raises(ConfigError) as info:
         validate_experiment("train", experiment)
     assert message in str(info.value)
+
+
+# --- overrides: runtime parameters, envs and the project's `kedro run --params` ---------------------------------
+
+BASE = {"train": {"epochs": 5, "grid": {"set": ["Set01"], "arch": ["M"], "seed": [0]}, "overrides": {}}}
+
+
+def _loader(tmp_path, env_params=None, runtime=None):
+    from overproj_pipeline.config_loader import ProjectConfigLoader
+    from overproj_pipeline.settings import CONFIG_LOADER_ARGS
+
+    for env, params in (("base", BASE), ("quick", env_params or {"train": {"epochs": 2}})):
+        (tmp_path / "conf" / env).mkdir(parents=True, exist_ok=True)
+        (tmp_path / "conf" / env / "parameters_train.yml").write_text(yaml.safe_dump(params))
+    return ProjectConfigLoader(str(tmp_path / "conf"), env="quick", runtime_params=runtime, **CONFIG_LOADER_ARGS)
+
+
+def test_settings_use_the_project_loader():
+    from overproj_pipeline import settings
+    from overproj_pipeline.config_loader import ProjectConfigLoader
+
+    assert settings.CONFIG_LOADER_CLASS is ProjectConfigLoader
+
+
+def test_dotted_and_nested_runtime_params_both_apply(tmp_path):
+    train = _loader(tmp_path, runtime={"train.grid.seed": [0, 1, 2], "train": {"grid": {"arch": ["XS"]}}})["parameters"]["train"]
+    assert train["grid"] == {"set": ["Set01"], "arch": ["XS"], "seed": [0, 1, 2]} and train["epochs"] == 2
+    with pytest.raises(ConfigError, match=r"train.grid.seed is given twice \(\[1\] and \[2\]\)"):
+        _loader(tmp_path, runtime={"train.grid.seed": [1], "train": {"grid": {"seed": [2]}}})
+
+
+@pytest.mark.parametrize("runtime, message", [
+    ({"train": {"grid": []}}, "runtime parameter train.grid=[] cannot replace train.grid, which the parameter files "
+     "define as a mapping"),
+    ({"train": {"grid": [{"set": ["Set01"], "arch": ["M"]}]}}, "a list does not merge with a mapping"),
+    ({"train": {"grid": {}}}, "runtime parameter train.grid={} would change nothing"),
+    ({"train": {"grid": {"seed": {}}}}, "train.grid.seed={} cannot replace train.grid.seed, which the parameter "
+     "files define as a list"),
+])
+def test_runtime_params_that_would_crash_or_do_nothing(tmp_path, runtime, message):
+    with pytest.raises(ConfigError) as info:
+        _loader(tmp_path, runtime=runtime)["parameters"]
+    assert message in str(info.value) and "--params train.grid" in str(info.value)
+
+
+@pytest.mark.parametrize("env_params, message", [
+    ({"train": {"grid": {}}}, "quick: train.grid: {} would change nothing"),
+    ({"train": {"grid": [{"set": ["Set01"], "arch": ["M"]}]}}, "quick: train.grid: [{'arch': ['M'], 'set': "
+     "['Set01']}] cannot replace train.grid, which the parameter files define as a mapping"),
+])
+def test_env_overrides_that_would_crash_or_do_nothing(tmp_path, env_params, message):
+    with pytest.raises(ConfigError) as info:
+        _loader(tmp_path, env_params=env_params)["parameters"]
+    assert message in str(info.value) and "train.grid.seed: [0, 1]" in str(info.value)
+
+
+def test_an_empty_mapping_is_fine_where_base_is_empty_too(tmp_path):
+    params = _loader(tmp_path, env_params={"train": {"overrides": {}}}, runtime={"train": {"overrides": {}}})
+    assert params["parameters"]["train"]["overrides"] == {}
+
+
+def _invoke(args, default_map=None):
+    from click.testing import CliRunner
+
+    from overproj_pipeline.cli import params_option
+
+    seen = {}
+    command = click.Command("run", params=[params_option()], callback=lambda params: seen.update(params=params))
+    result = CliRunner().invoke(command, args, default_map=default_map)
+    return result, seen.get("params")
+
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--params", "train.grid.seed=[0,1,2]"], {"train": {"grid": {"seed": [0, 1, 2]}}}),
+    (["--params", "simulate.generate=[Set02],train.epochs=1"], {"simulate": {"generate": ["Set02"]},
+                                                               "train": {"epochs": 1}}),
+    (["--params", "train.grid.seed=[0,1]", "--params", "train.epochs=3"],
+     {"train": {"grid": {"seed": [0, 1]}, "epochs": 3}}),
+    (["--params", "a={b: 1, c: [2, 3]},d='x,y'"], {"a": {"b": 1, "c": [2, 3]}, "d": "x,y"}),
+    ([], {}),
+])
+def test_params_take_lists_and_repeat(args, expected):
+    result, params = _invoke(args)
+    assert result.exit_code == 0, result.output
+    assert params == expected
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--params", "train.epochs=1", "--params", "train.epochs=2"], "train.epochs is given twice (1 and 2)"),
+    (["--params", "train.epochs=1,train.epochs=2"], "train.epochs is given twice"),
+    (["--params", "train.grid=[],train.grid.seed=[1]"], "train.grid is given twice"),
+    (["--params", "train.grid.seed=[0,1"], "unclosed bracket in 'train.grid.seed=[0,1'"),
+    (["--params", "train.epochs"], "item 'train.epochs' must be key=value"),
+])
+def test_bad_or_conflicting_params_fail_loudly(args, message):
+    result, params = _invoke(args)
+    assert result.exit_code == 2 and params is None
+    assert message in result.output
+
+
+def test_command_line_params_override_the_config_file_key_by_key():
+    file_params = {"params": {"train.grid.seed": [0, 1, 2], "train.epochs": 7}}
+    result, params = _invoke(["--params", "train.epochs=1"], default_map=file_params)
+    assert result.exit_code == 0, result.output
+    assert params == {"train": {"grid": {"seed": [0, 1, 2]}, "epochs": 1}}
+    result, params = _invoke([], default_map={"params": "train.grid.seed=[4,5],train.epochs=2"})
+    assert params == {"train": {"grid": {"seed": [4, 5]}, "epochs": 2}}
+
+
+def test_the_documented_list_command_trains_three_seeds(project):
+    """`kedro run --pipeline=train --env quick --params train.grid.seed=[0,1,2]`, on one small set and arch."""
+    kedro = [sys.executable, "-m", "kedro", "run"]
+    env = {**os.environ, "KEDRO_DISABLE_TELEMETRY": "true", "OMP_NUM_THREADS": "1"}
+    small = "simulate.generate=[Set02],simulate.preview_frames=0,simulate.sets.Set02.grid.z.count=8"
+    for args in (["--pipeline=simulate", "--params", small],
+                 ["--pipeline=train", "--env", "quick", "--params", "train.grid.seed=[0,1,2]",
+                  "--params", "train.grid.set=[Set02],train.grid.arch=[XS],train.epochs=1,train.progress=false"]):
+        done = subprocess.run(kedro + args, cwd=project, env=env, capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    specs = pd.read_csv(project / "data/05_model_input/train/run_specs.csv")
+    assert sorted(specs["seed"]) == [0, 1, 2] and set(specs["set"]) == {"Set02"} and set(specs["arch"]) == {"XS"}
+    assert set(specs["epochs"]) == {1}

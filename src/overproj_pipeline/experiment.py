@@ -105,7 +105,8 @@ def _check_not_empty(name: str, grid) -> None:
         for axis, values in (axes.items() if isinstance(axes, dict) else []):
             if values == []:
                 field = Axes.model_fields.get(axis)
-                default = f", or remove it to use the default {field.default}" if field and not field.is_required() else ""
+                has_default = field is not None and not field.is_required()
+                default = f", or remove it to use the default {field.default}" if has_default else ""
                 raise ConfigError(f"{where}.{axis} is an empty list, so the grid has no runs: list at least one "
                                   f"value{default}")
 

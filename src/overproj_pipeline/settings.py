@@ -2,6 +2,7 @@
 
 from overproj_pipeline.hooks import InterruptedRunsHook, ParameterCaptureHook
 from overproj_pipeline.run_tags import RunTagsHook, quiet_upstream
+from overproj_pipeline.config_loader import ProjectConfigLoader as CONFIG_LOADER_CLASS  # noqa: F401
 
 quiet_upstream()  # upstream warnings and progress bars: see overproj_pipeline.run_tags
 
