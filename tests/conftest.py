@@ -23,6 +23,7 @@ def project(tmp_path, monkeypatch) -> Path:
     (tmp_path / "conf/local/mlflow.yml").write_text(
         f"server:\n  mlflow_tracking_uri: sqlite:///{tmp_path / 'mlflow.db'}\n")
     shutil.copy(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
+    shutil.copy(ROOT / ".telemetry", tmp_path / ".telemetry")  # the project's telemetry opt-out
     (tmp_path / "data/01_raw").mkdir(parents=True)
     shutil.copy(ROOT / "data/01_raw/paper_tables.json", tmp_path / "data/01_raw/paper_tables.json")
     (tmp_path / "src").mkdir()  # the package itself is imported from the installed project
