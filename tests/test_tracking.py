@@ -71,3 +71,35 @@ def test_history_is_logged_at_a_stride(store):
         tracking.log_history(rid, history, stride=10)
     steps = [m.step for m in store.get_metric_history(rid, "history_val_acc")]
     assert sorted(steps) == [10, 20, 25]
+
+
+def test_runs_of_dead_processes_end_as_killed_and_live_ones_stay(store):
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    me, host, exp = str(os.getpid()), socket.gethostname(), store.get_experiment_by_name("t").experiment_id
+    cases = {  # name: (tags, expected status)
+        "live": ({"host": host, "pid": me, "pid_start": tracking.process_start(os.getpid())}, "RUNNING"),
+        "dead": ({"host": host, "pid": str(dead.pid), "pid_start": "x:1"}, "KILLED"),
+        "reused_pid": ({"host": host, "pid": me, "pid_start": "another-boot:1"}, "KILLED"),
+        "other_host": ({"host": host + "-elsewhere", "pid": str(dead.pid)}, "RUNNING"),
+        "untagged": ({}, "RUNNING"),
+    }
+    ids = {name: store.create_run(exp, tags=tags, run_name=name).info.run_id for name, (tags, _) in cases.items()}
+    assert set(tracking.end_orphaned_runs(exp)) == {ids["dead"], ids["reused_pid"]}
+    for name, (_, status) in cases.items():
+        assert store.get_run(ids[name]).info.status == status, name
+    assert store.get_run(ids["dead"]).data.tags["failure"].startswith(f"killed: process {dead.pid} on {host}")
+
+
+def test_child_runs_carry_the_process_tags(store):
+    import os
+
+    with mlflow.start_run():
+        run = store.get_run(tracking.open_runs(_specs())[0])
+    assert run.data.tags["pid"] == str(os.getpid()) and run.data.tags["host"]
+    assert run.data.tags["pid_start"] == tracking.process_start(os.getpid()) != ""
