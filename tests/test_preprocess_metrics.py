@@ -70,9 +70,9 @@ def test_grid_table_beside_paper():
     table = report.grid_table(_results(), paper)
     m_acc = table[(table["arch"] == "M") & (table["metric"] == "acc")].iloc[0]
     assert m_acc["ours"] == pytest.approx(0.89) and m_acc["ours_std"] == pytest.approx(np.std([0.9, 0.88], ddof=1))
-    assert m_acc["n_seeds"] == 2 and m_acc["diff"] == pytest.approx(0.89 - 0.894)
+    assert m_acc["n_runs"] == 2 and m_acc["diff"] == pytest.approx(0.89 - 0.894)
     xs_acc = table[(table["arch"] == "XS") & (table["metric"] == "acc")].iloc[0]
-    assert xs_acc["n_seeds"] == 1  # the failed run is not averaged in
+    assert xs_acc["n_runs"] == 1  # the failed run is not averaged in
     md = report.grid_markdown(table, "T4")
     assert "0.890 ± 0.014 (0.894, -0.004)" in md and "0.950 (0.891, +0.059)" in md
 

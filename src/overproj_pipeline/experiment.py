@@ -8,10 +8,10 @@ then from the experiment's ``overrides``.
 from __future__ import annotations
 
 import itertools
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import pandas as pd
-from pydantic import Field
+from pydantic import Field, create_model, model_validator
 
 from overproj_pipeline.config import ConfigError, Float, Int, Mode, Strict, validate
 from overproj_pipeline.models import ARCHITECTURES
@@ -29,20 +29,18 @@ Epsilon = Annotated[Float, Field(gt=0, le=1e-2)]
 WeightDecay = Annotated[Float, Field(ge=0, le=1)]
 
 
-class Hyperparameters(Strict):
-    batch_size: BatchSize
-    lr: LearningRate
-    scheduler: Scheduler
-    eps: Epsilon
-    weight_decay: WeightDecay
-
-
-class Overrides(Strict):
-    batch_size: BatchSize | None = None
-    lr: LearningRate | None = None
-    scheduler: Scheduler | None = None
-    eps: Epsilon | None = None
-    weight_decay: WeightDecay | None = None
+# The one definition of the hyperparameter fields: a preset needs all of them, an override may set any.
+HYPERPARAMETER_TYPES = {
+    "batch_size": BatchSize, "lr": LearningRate, "scheduler": Scheduler, "eps": Epsilon, "weight_decay": WeightDecay,
+}
+Hyperparameters = create_model(
+    "Hyperparameters", __base__=Strict, __module__=__name__,
+    **{name: (kind, ...) for name, kind in HYPERPARAMETER_TYPES.items()},
+)
+Overrides = create_model(
+    "Overrides", __base__=Strict, __module__=__name__,
+    **{name: (kind | None, None) for name, kind in HYPERPARAMETER_TYPES.items()},
+)
 
 
 class Axes(Strict):
@@ -57,12 +55,30 @@ class Axes(Strict):
 
 
 class TableLayout(Strict):
+    """A report table: which runs (``where``), laid out as rows x columns, beside a paper table.
+
+    ``paper`` is a dotted path into paper_tables.json (``table7_without_ct.both_dev``). Axes other than the row
+    and the column must have one value in the selected runs unless listed in ``average`` (seeds by default).
+    """
+
     kind: Literal["grid", "best_arch"]
     title: str
-    paper: str | None = None  # key in paper_tables.json
+    paper: str | None = None
+    where: dict[str, Any] = {}
+    average: list[str] = ["seed"]
     row: str = "set"
     col: str = "arch"
-    metrics: list[Literal["acc", "ME", "MXE", "MME"]] = ["acc", "ME", "MXE"]
+    metrics: list[Literal["acc", "ME", "MXE", "MME", "MME_ref"]] = ["acc", "ME", "MXE"]
+
+    @model_validator(mode="after")
+    def _known_axes(self):
+        axes = list(Axes.model_fields)
+        for field, names in (("row", [self.row]), ("col", [self.col]), ("where", list(self.where)),
+                             ("average", self.average)):
+            unknown = [n for n in names if n not in axes]
+            if unknown:
+                raise ValueError(f"{field} names unknown axis {unknown}; axes: {', '.join(axes)}")
+        return self
 
 
 class Experiment(Strict):

@@ -22,6 +22,50 @@ def _lookup(table: dict, *keys):
     return table
 
 
+def paper_table(paper_tables: dict, path: str | None) -> dict:
+    """The paper table at a dotted ``path`` (``table7_without_ct.both_dev``); keys may hold dots (``0.10``)."""
+    if not path:
+        return {}
+    parts, table, done = path.split("."), paper_tables, []
+    while parts:
+        for n in range(len(parts), 0, -1):  # the longest key that matches at this level
+            key = ".".join(parts[:n])
+            if isinstance(table, dict) and key in table:
+                table, parts = table[key], parts[n:]
+                done.append(key)
+                break
+        else:
+            where = ".".join(done) or "the paper's tables"
+            known = sorted(table) if isinstance(table, dict) else []
+            raise KeyError(f"paper table {path!r}: no key {parts[0]!r} in {where}; known: {known}")
+    if not isinstance(table, dict):
+        raise KeyError(f"paper table {path!r} is a value, not a table")
+    return table
+
+
+def select_runs(results: pd.DataFrame, where: dict | None, name: str) -> pd.DataFrame:
+    """The result rows whose axes match ``where`` (a value or a list of values per axis)."""
+    rows = results
+    for axis, wanted in (where or {}).items():
+        if axis not in results.columns:
+            raise ValueError(f"table {name}: where names unknown axis {axis!r}")
+        values = wanted if isinstance(wanted, list) else [wanted]
+        rows = rows[rows[axis].isin(values)]
+    if rows.empty:
+        raise ValueError(f"table {name}: no runs match where={where}")
+    return rows
+
+
+def check_averaging(results: pd.DataFrame, keep: list[str], averaged: list[str], axes: list[str], name: str) -> None:
+    """Refuse to average over an axis that varies in ``results`` unless the layout lists it as averaged."""
+    mixed = [a for a in axes if a not in keep and a not in averaged and a in results.columns
+             and results[a].nunique(dropna=False) > 1]
+    if mixed:
+        values = {a: sorted(map(str, results[a].unique())) for a in mixed}
+        raise ValueError(f"table {name} would average over {', '.join(mixed)} ({values}); filter them with `where`, "
+                         f"make one of them the row or column, or list them under `average`")
+
+
 def aggregate(results: pd.DataFrame, by: list[str], metrics=METRICS) -> pd.DataFrame:
     """Mean, std and count over seeds (and any other axis not in ``by``) of the ok runs' test metrics."""
     ok = results[results["status"] == "ok"]
@@ -42,7 +86,7 @@ def grid_table(results: pd.DataFrame, paper: dict, row: str = "set", col: str = 
             ref = _lookup(paper, paper_key(r[row]) if row == "set" else r[row], r[col], m)
             ours = r[f"{m}_mean"]
             lines.append({row: r[row], col: r[col], "metric": m, "ours": ours, "ours_std": r[f"{m}_std"],
-                          "n_seeds": int(r[f"{m}_count"]), "paper": ref, "diff": ours - ref})
+                          "n_runs": int(r[f"{m}_count"]), "paper": ref, "diff": ours - ref})
     return pd.DataFrame(lines)
 
 

@@ -46,7 +46,7 @@ def test_train_grid_tracks_every_run_and_writes_tables(simulated):
 
     table4 = pd.read_csv(project / "data/08_reporting/train/table4.csv")
     cell = table4[(table4["set"] == "Set01") & (table4["arch"] == "M") & (table4["metric"] == "acc")].iloc[0]
-    assert cell["paper"] == 0.894 and cell["n_seeds"] == 2
+    assert cell["paper"] == 0.894 and cell["n_runs"] == 2
     ours = results[(results["set"] == "Set01") & (results["arch"] == "M")]["test_acc"]
     assert cell["ours"] == pytest.approx(ours.mean()) and cell["ours_std"] == pytest.approx(ours.std())
     assert cell["diff"] == pytest.approx(cell["ours"] - 0.894)

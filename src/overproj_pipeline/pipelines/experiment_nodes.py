@@ -5,7 +5,8 @@ from __future__ import annotations
 import pandas as pd
 
 from overproj_pipeline import grid, report
-from overproj_pipeline.experiment import run_specs, validate_experiment
+from overproj_pipeline.config import validate
+from overproj_pipeline.experiment import Axes, TableLayout, run_specs, validate_experiment
 
 
 def known_sets(simulate: dict, annotation_sets: list[str] | None) -> list[str]:
@@ -29,12 +30,15 @@ def train_and_evaluate(name: str, specs: pd.DataFrame, experiment: dict, simulat
                          exp.history_stride)
 
 
-def make_table(results: pd.DataFrame, paper_tables: dict, layout: dict) -> tuple[pd.DataFrame, str]:
-    """One report table (CSV frame and Markdown) from the results and the paper's values."""
-    paper = paper_tables.get(layout["paper"], {}) if layout.get("paper") else {}
-    if layout["kind"] == "best_arch":
-        table = report.best_arch_table(results, paper)
-        return table, report.best_arch_markdown(table, layout["title"])
-    table = report.grid_table(results, paper, layout.get("row", "set"), layout.get("col", "arch"),
-                              tuple(layout.get("metrics", report.METRICS)))
-    return table, report.grid_markdown(table, layout["title"], layout.get("row", "set"), layout.get("col", "arch"))
+def make_table(results: pd.DataFrame, paper_tables: dict, layout: dict, name: str = "") -> tuple[pd.DataFrame, str]:
+    """One report table (CSV frame and Markdown) from the selected results and the paper's values."""
+    spec = validate(TableLayout, layout, f"tables.{name}" if name else "table")
+    paper = report.paper_table(paper_tables, spec.paper)
+    runs = report.select_runs(results, spec.where, name)
+    keep = ["set", "arch"] if spec.kind == "best_arch" else [spec.row, spec.col]
+    report.check_averaging(runs, keep, spec.average, list(Axes.model_fields), name)
+    if spec.kind == "best_arch":
+        table = report.best_arch_table(runs, paper)
+        return table, report.best_arch_markdown(table, spec.title)
+    table = report.grid_table(runs, paper, spec.row, spec.col, tuple(spec.metrics))
+    return table, report.grid_markdown(table, spec.title, spec.row, spec.col)

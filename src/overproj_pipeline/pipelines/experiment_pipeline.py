@@ -40,6 +40,6 @@ def experiment_pipeline(name: str) -> Pipeline:
              f"{name}.results", name="train_and_evaluate", namespace=name),
     ]
     for table in params[name].get("tables", {}):
-        steps.append(node(nodes.make_table, [f"{name}.results", "paper_tables", f"params:{name}.tables.{table}"],
+        steps.append(node(_named(nodes.make_table, name=f"{name}.{table}"), [f"{name}.results", "paper_tables", f"params:{name}.tables.{table}"],
                           [f"{name}.table_{table}", f"{name}.table_{table}_md"], name=f"report_{table}", namespace=name))
     return Pipeline(steps, tags=name)
