@@ -50,9 +50,9 @@ def umask():
 def test_files_get_the_mode_the_umask_gives(tmp_path, umask, mask):
     umask(mask)
     table = pd.DataFrame({"a": [1, 2]})
-    for dataset, data in [(ParquetDataset(str(tmp_path / "t.parquet")), table), (CSVDataset(str(tmp_path / "t.csv")), table),
-                          (JSONDataset(str(tmp_path / "t.json")), {"a": 1}), (TextDataset(str(tmp_path / "t.md")), "x")]:
-        dataset.save(data)
+    for kind, name, data in [(ParquetDataset, "t.parquet", table), (CSVDataset, "t.csv", table),
+                             (JSONDataset, "t.json", {"a": 1}), (TextDataset, "t.md", "x")]:
+        kind(str(tmp_path / name)).save(data)
     SimulatedSetDataset(str(tmp_path / "Set01")).save(_set(1))
     files = [p for p in tmp_path.rglob("*") if p.is_file()]
     assert len(files) == 4 + 2 * 4 + 3  # 4 single files; 2 modes x 4; camera, preview, manifest
@@ -67,14 +67,14 @@ def test_a_set_round_trips_with_its_manifest(tmp_path):
     SimulatedSetDataset(str(tmp_path / "Set01")).save(data)
     manifest = json.loads((tmp_path / "Set01/manifest.json").read_text())
     assert manifest["seed"] == 1 and manifest["modes"] == list(MODES) and len(manifest["config_sha256"]) == 64
-    assert set(manifest["files"]) == {"camera.json", "previews/frame_1.png",
-                                      *(f"{m}/{f}" for m in MODES for f in ("poses.parquet", "coordinates_train.json",
-                                                                            "coordinates_val.json", "coordinates_test.json"))}
+    per_mode = ("poses.parquet", "coordinates_train.json", "coordinates_val.json", "coordinates_test.json")
+    assert set(manifest["files"]) == {"camera.json", "previews/frame_1.png", *(f"{m}/{f}" for m in MODES for f in per_mode)}
     back = SimulatedSetDataset(str(tmp_path / "Set01")).load()
     assert back["camera"] == data["camera"] and (back["previews"]["frame_1"] == 1).all()
     pd.testing.assert_frame_equal(back["poses"]["both_dev"], data["poses"]["both_dev"])
     assert back["coordinates"]["no_dev"]["val"] == data["coordinates"]["no_dev"]["val"]
-    pd.testing.assert_frame_equal(SimulatedPosesDataset(str(tmp_path / "Set01"), "both_dev").load(), data["poses"]["both_dev"])
+    poses = SimulatedPosesDataset(str(tmp_path / "Set01"), "both_dev").load()
+    pd.testing.assert_frame_equal(poses, data["poses"]["both_dev"])
     assert len(SimulatedCoordinatesDataset(str(tmp_path / "Set01"), "no_dev").load()) == 3
 
 

@@ -6,7 +6,7 @@ simulate:
   modes: [no_dev, bbox_dev, proj_dev, both_dev]
   # Sets to generate (null: every set below).
   generate: null
-  # Preview frames rendered per set under data/08_reporting/previews/<set>/.
+  # Preview frames rendered per set under data/01_raw/OverheadSimIntenseye/<set>/previews/ (also MLflow artifacts).
   preview_frames: 4
   sets:
     Set01:

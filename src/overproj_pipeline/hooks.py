@@ -58,7 +58,9 @@ class InterruptedRunsHook:
             atexit.register(self._end_unfinished)
             self._atexit = True
         if threading.current_thread() is threading.main_thread():
-            self._previous_handler = signal.signal(signal.SIGTERM, self._terminate)
+            previous = signal.signal(signal.SIGTERM, self._terminate)
+            if previous != self._terminate:  # still ours after an interrupted run in this process
+                self._previous_handler = previous
 
     @hook_impl
     def after_pipeline_run(self) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 
 import mlflow
 import pandas as pd
@@ -40,6 +41,11 @@ def test_simulate_writes_tables_json_and_previews(project):
         assert (a == b).all()
     previews = sorted((project / "data/01_raw/OverheadSimIntenseye/Set01/previews").glob("*.png"))
     assert len(previews) == 2
+    # the set's record and its manifest (every file's hash) live beside the tables
+    camera = json.loads((_raw(project).parent / "camera.json").read_text())
+    assert camera["seed"] == 2023 and camera["camera"]["hfov_deg"] == 60.0 and camera["grid"]["z"]["count"] == 10
+    manifest = json.loads((_raw(project).parent / "manifest.json").read_text())
+    assert len(manifest["files"]) == 1 + 4 * 4 + 2 and manifest["seed"] == 2023
     # the run is tracked in MLflow with the previews as artifacts
     mlflow.set_tracking_uri(f"sqlite:///{project / 'mlflow.db'}")
     runs = mlflow.search_runs(experiment_names=["overproj_pipeline"])
