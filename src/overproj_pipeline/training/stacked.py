@@ -5,10 +5,10 @@ Each run keeps its own data, seed (initialisation and shuffling), learning rate,
 lr schedule and best-validation-accuracy checkpoint; the arithmetic equals training each run on its own with
 ``torch.nn`` layers and ``torch.optim.AdamW``.
 
-Implementation: the parameters of run k are row k of one flat ``[K, P]`` buffer; every layer is a strided
-``[K, out, in]`` view of it, so a layer of all runs is one batched matrix product. Forward and backward are
-written by hand (no autograd). Runs with fewer samples are padded with a zero row and masked: a run that has
-no batch left in an epoch does not step (its parameters, AdamW state and step counter stay untouched).
+Implementation: the parameters of run k are row k of one flat ``[K, P]`` buffer (forward and backward by hand
+in :mod:`.stacked_net`, AdamW in :mod:`.adamw`). Runs with fewer samples are padded with a zero row and masked:
+a run that has no batch left in an epoch does not step (its parameters, AdamW state and step counter stay
+untouched).
 
 A run whose training loss becomes NaN/inf is detected at the end of the epoch (the per-step losses are kept,
 so the reason names the exact step); it is then frozen: its parameters and BatchNorm statistics are reset
@@ -25,22 +25,18 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 import torch
-from torch.nn.utils import vector_to_parameters
 from tqdm.auto import tqdm
 
 from .. import cpu
+from ..metrics import ACC_SHARE
 from ..models import ARCHITECTURES, OverProjNet
+from .adamw import FusedAdamW, VectorAdamW
 from .losses import LOSS_POWERS
 from .schedules import SCHEDULERS, PlateauLR, step_lr
+from .stacked_net import BN_MOMENTUM, StackedMLP
 
-BETA1, BETA2 = 0.9, 0.999
-BN_EPS, BN_MOMENTUM = 1e-5, 0.1
-TINY_MOMENT = 1e-30  # Adam moments below this are zeroed once per epoch (see _zero_tiny)
 FUSED_ADAMW_MIN_ELEMENTS = 1 << 20  # from K * P elements on, torch's fused AdamW (per run) is faster
 SINGLE_THREAD_MAX_ELEMENTS = 1 << 18  # smaller stacks (K * P) train with one intra-op thread
-DIRECT_GRAD_MIN_ELEMENTS = 1 << 14  # weight gradients of at least this many elements per run use bmm(out=)
-_threshold_backward = torch.ops.aten.threshold_backward.default
-_FLT_MIN = float(torch.finfo(torch.float32).tiny)
 
 
 @dataclass
@@ -104,240 +100,6 @@ def _as_matrix(a, cols: int, what: str) -> np.ndarray:
     return a
 
 
-class StackedMLP:
-    """Stacked parameters of K OverProjNets plus hand-written training forward/backward and eval forward."""
-
-    def __init__(self, models: Sequence[OverProjNet]) -> None:
-        t = models[0]
-        self.K, self.bn, self.dropout = len(models), t.batch_norm, t.dropout
-        self.n_hidden = len(t.hidden)
-        self.flat = torch.stack([torch.cat([p.detach().reshape(-1) for p in m.parameters()]) for m in models])
-        self.gflat = torch.zeros_like(self.flat)
-        bn_layers = [m for m in t.net if isinstance(m, torch.nn.BatchNorm1d)]
-        bufs = [[b for bn in (x for x in m.net if isinstance(x, torch.nn.BatchNorm1d))
-                 for b in (bn.running_mean, bn.running_var)] for m in models]
-        self.buf = torch.stack([torch.cat(b) for b in bufs]) if bn_layers else torch.zeros(self.K, 0)
-
-        views = self._views(self.flat, t)
-        linears = [i for i, m in enumerate(t.net) if isinstance(m, torch.nn.Linear)]
-        self.W = [views[f"net.{i}.weight"] for i in linears]  # [K, out, in]
-        self.Wt = [w.transpose(1, 2) for w in self.W]  # [K, in, out]
-        self.b = [views.get(f"net.{i}.bias") for i in linears]  # [K, 1, out] or None (BN)
-        bn_idx = [i for i, m in enumerate(t.net) if isinstance(m, torch.nn.BatchNorm1d)]
-        self.gamma = [views[f"net.{i}.weight"] for i in bn_idx]
-        self.beta = [views[f"net.{i}.bias"] for i in bn_idx]
-        self.rm, self.rv, off = [], [], 0
-        for bn in bn_layers:
-            c = bn.num_features
-            self.rm.append(self.buf[:, off : off + c].view(self.K, 1, c))
-            self.rv.append(self.buf[:, off + c : off + 2 * c].view(self.K, 1, c))
-            off += 2 * c
-        gviews = self._views(self.gflat, t)
-        self.gW = [gviews[f"net.{i}.weight"] for i in linears]
-        self.gb = [gviews.get(f"net.{i}.bias") for i in linears]
-        self.ggamma = [gviews[f"net.{i}.weight"] for i in bn_idx]
-        self.gbeta = [gviews[f"net.{i}.bias"] for i in bn_idx]
-        # bmm writes large gradients straight into their strided view; small ones are faster via a copy
-        self.gW_direct = [w.shape[1] * w.shape[2] >= DIRECT_GRAD_MIN_ELEMENTS for w in self.W]
-
-    @staticmethod
-    def _views(flat: torch.Tensor, template: OverProjNet) -> dict[str, torch.Tensor]:
-        """Per-parameter views of a flat [K, P] buffer: weights [K, out, in], vectors [K, 1, n]."""
-        views, off = {}, 0
-        for name, p in template.named_parameters():
-            shape = tuple(p.shape) if p.dim() == 2 else (1, p.shape[0])
-            views[name] = flat[:, off : off + p.numel()].view(len(flat), *shape)
-            off += p.numel()
-        return views
-
-    # ---- training -------------------------------------------------------------------------------------
-    def forward_train(self, x, mask, inv_cnt, mom, unbias, dmask):
-        """Training-mode forward of a [K, B, n_in] batch; returns the output and the cache for backward."""
-        acts, relus, bn_cache = [], [], []
-        h = x
-        for i in range(self.n_hidden):
-            acts.append(h)
-            z = torch.bmm(h, self.Wt[i])
-            if self.bn:
-                z, xhat, invstd = self._bn_train(z, i, mask, inv_cnt, mom, unbias)
-                bn_cache.append((xhat, invstd))
-            else:
-                z.add_(self.b[i])
-            h = z.relu_()
-            relus.append(h)
-        if dmask is not None:
-            h = h * dmask
-        acts.append(h)
-        out = torch.bmm(h, self.Wt[-1]).add_(self.b[-1])
-        return out, (acts, relus, bn_cache)
-
-    def _bn_train(self, z, i, mask, inv_cnt, mom, unbias):
-        """BatchNorm over each run's real samples (masked); updates that run's running statistics."""
-        mean = (z * mask).sum(1, keepdim=True).mul_(inv_cnt)
-        zc = z.sub_(mean)
-        sq = zc * mask
-        var = sq.mul_(sq).sum(1, keepdim=True).mul_(inv_cnt)
-        invstd = (var + BN_EPS).rsqrt_()
-        self.rm[i].lerp_(mean, mom)
-        self.rv[i].lerp_(var.mul_(unbias), mom)
-        xhat = zc.mul_(invstd)
-        return torch.addcmul(self.beta[i], xhat, self.gamma[i]), xhat, invstd
-
-    def backward(self, dout, cache, mask, inv_cnt, dmask) -> None:
-        """Backpropagate d(loss)/d(out) [K, B, n_out]; writes all gradients into ``gflat``."""
-        acts, relus, bn_cache = cache
-        dz, dh = dout, None  # dh: gradient w.r.t. the current layer's input, set by the layer above
-        for i in range(self.n_hidden, -1, -1):
-            if i < self.n_hidden:  # hidden layer i: ReLU (and BN) backward first
-                if dmask is not None and i == self.n_hidden - 1:
-                    dh.mul_(dmask)
-                dz = _threshold_backward(dh, relus[i], 0.0)
-                if self.bn:
-                    dz = self._bn_backward(dz, i, bn_cache[i], mask, inv_cnt)
-            if self.gW_direct[i]:
-                torch.bmm(dz.transpose(1, 2), acts[i], out=self.gW[i])
-            else:
-                self.gW[i].copy_(torch.bmm(dz.transpose(1, 2), acts[i]))
-            if self.gb[i] is not None:
-                torch.sum(dz, 1, keepdim=True, out=self.gb[i])
-            if i > 0:
-                dh = torch.bmm(dz, self.W[i])
-
-    def _bn_backward(self, dy, i, cached, mask, inv_cnt):
-        xhat, invstd = cached
-        dbeta = torch.sum(dy, 1, keepdim=True, out=self.gbeta[i])
-        dgamma = torch.sum(dy * xhat, 1, keepdim=True, out=self.ggamma[i])
-        dz = (dy - dbeta * inv_cnt).sub_(xhat * (dgamma * inv_cnt))
-        return dz.mul_(self.gamma[i] * invstd).mul_(mask)
-
-    # ---- evaluation -----------------------------------------------------------------------------------
-    @torch.no_grad()
-    def forward_eval(self, x: torch.Tensor, bufs: Sequence[torch.Tensor] | None = None) -> torch.Tensor:
-        """Eval-mode forward (running BN statistics, no dropout) of [K, N, n_in] inputs.
-
-        ``bufs`` (from :meth:`eval_buffers`) receive the layer outputs, saving large allocations.
-        """
-        h = x
-        for i in range(self.n_hidden + 1):
-            z = torch.bmm(h, self.Wt[i]) if bufs is None else torch.bmm(h, self.Wt[i], out=bufs[i])
-            if i == self.n_hidden:
-                return z.add_(self.b[i])
-            if self.bn:
-                scale = (self.rv[i] + BN_EPS).rsqrt_().mul_(self.gamma[i])
-                z.sub_(self.rm[i]).mul_(scale).add_(self.beta[i])
-            else:
-                z.add_(self.b[i])
-            h = z.relu_()
-
-    def eval_buffers(self, n: int) -> list[torch.Tensor]:
-        """Output buffers of every layer for :meth:`forward_eval` on n samples per run."""
-        return [torch.empty(self.K, n, w.shape[1]) for w in self.W]
-
-    def load_into(self, model: OverProjNet, k: int, flat=None, buf=None, steps: int = 0) -> OverProjNet:
-        """Copy run k's weights (from ``flat``/``buf``, default the current ones) into ``model``."""
-        flat = self.flat if flat is None else flat
-        buf = self.buf if buf is None else buf
-        with torch.no_grad():
-            vector_to_parameters(flat[k].clone(), model.parameters())
-            off = 0
-            for bn in (m for m in model.net if isinstance(m, torch.nn.BatchNorm1d)):
-                c = bn.num_features
-                bn.running_mean.copy_(buf[k, off : off + c])
-                bn.running_var.copy_(buf[k, off + c : off + 2 * c])
-                bn.num_batches_tracked.fill_(steps)
-                off += 2 * c
-        return model
-
-
-def _zero_tiny(*moments: torch.Tensor) -> None:
-    """Zero Adam moments below TINY_MOMENT in place.
-
-    Moments of parameters whose gradient is exactly zero (dead ReLUs) decay geometrically and would reach
-    the subnormal range, where CPU arithmetic is ~30x slower. Called once per epoch; a moment of 1e-30
-    cannot go subnormal within one epoch, and its update (m / (sqrt(v) + eps), eps >= 1e-12) is far below float32 resolution of any weight.
-    """
-    for t in moments:
-        t.masked_fill_(t.abs() < TINY_MOMENT, 0.0)
-
-
-class _VectorAdamW:
-    """AdamW on the flat [K, P] buffer with per-run lr/eps/weight decay, as a few whole-buffer ops.
-
-    Each step applies torch's single-tensor AdamW update (same operations, factors in float64 cast to
-    float32). Runs that do not step get neutral factors (decay 1, lerp weight 0, beta2 factor 1, step 0),
-    so their parameters and moments stay unchanged.
-    """
-
-    def __init__(self, flat, gflat, eps, weight_decay) -> None:
-        self.p, self.g = flat, gflat
-        self.m, self.v = torch.zeros_like(flat), torch.zeros_like(flat)
-        self.denom, self.tmp = torch.empty_like(flat), torch.empty_like(flat)  # reused: no per-step allocation
-        self.eps = torch.tensor(eps, dtype=torch.float32).view(-1, 1)
-        self.wd = np.asarray(weight_decay, np.float64)
-
-    def prepare_epoch(self, lr: np.ndarray, t0: np.ndarray, active: np.ndarray) -> None:
-        """lr [S, K] per step, t0 [K] steps already taken, active [S, K] bool."""
-        n = t0[None, :] + np.arange(1, lr.shape[0] + 1)[:, None]
-        bc1, bc2 = 1 - BETA1**n, 1 - BETA2**n
-        f = np.stack([
-            np.where(active, 1 - lr * self.wd, 1.0),
-            np.where(active, 1 - BETA1, 0.0),
-            np.where(active, BETA2, 1.0),
-            np.where(active, bc2**0.5, 1.0),
-            np.where(active, -lr / bc1, 0.0),
-        ], axis=1)
-        self.table = torch.from_numpy(f.astype(np.float32)).unsqueeze(-1)  # [S, 5, K, 1]
-
-    def step(self, s: int) -> None:
-        decay, w1, b2, bc2_sqrt, neg_step = self.table[s]
-        p, g, m, v = self.p, self.g, self.m, self.v
-        p.mul_(decay)
-        m.lerp_(g, w1)
-        v.mul_(b2).addcmul_(g, g, value=1 - BETA2)
-        # sqrt is ~20x slower on exact zeros/denormals (dead units); clamping to FLT_MIN changes denom
-        # by <= 1e-19 / bc2_sqrt, invisible next to eps (and where v == 0, m == 0 so no update anyway)
-        denom = torch.clamp_min(v, _FLT_MIN, out=self.denom).sqrt_().div_(bc2_sqrt).add_(self.eps)
-        p.addcdiv_(torch.mul(m, neg_step, out=self.tmp), denom)
-
-    def reset(self, k: int) -> None:
-        self.m[k] = 0
-        self.v[k] = 0
-
-    def flush_tiny(self) -> None:
-        _zero_tiny(self.m, self.v)
-
-
-class _FusedAdamW:
-    """torch.optim.AdamW(fused=True) with one param group per run (row k of the flat buffer)."""
-
-    def __init__(self, flat, gflat, eps, weight_decay) -> None:
-        self.rows = [flat[k] for k in range(len(flat))]
-        self.grows = [gflat[k] for k in range(len(flat))]
-        groups = [{"params": [r], "lr": 0.0, "eps": float(e), "weight_decay": float(w)}
-                  for r, e, w in zip(self.rows, eps, weight_decay)]
-        self.opt = torch.optim.AdamW(groups, betas=(BETA1, BETA2), fused=True)
-
-    def prepare_epoch(self, lr: np.ndarray, t0: np.ndarray, active: np.ndarray) -> None:
-        self.lr, self.active = lr.tolist(), active.tolist()
-
-    def step(self, s: int) -> None:
-        lr, active = self.lr[s], self.active[s]
-        for k, group in enumerate(self.opt.param_groups):
-            if active[k]:
-                group["lr"] = lr[k]
-                self.rows[k].grad = self.grows[k]
-            else:
-                self.rows[k].grad = None
-        self.opt.step()
-
-    def reset(self, k: int) -> None:
-        self.rows[k].grad = None
-
-    def flush_tiny(self) -> None:
-        for state in self.opt.state.values():
-            _zero_tiny(state["exp_avg"], state["exp_avg_sq"])
-
-
 class StackedTrainer:
     """Train K runs together; see the module docstring. ``fit()`` runs all epochs and returns results.
 
@@ -357,7 +119,7 @@ class StackedTrainer:
         epochs: int = 5000,
         batch_norm: bool = False,
         dropout: float = 0.0,
-        acc_threshold: float = 0.005,
+        acc_threshold: float = ACC_SHARE,
         optimizer: str = "auto",
         num_threads: int | None = None,
     ) -> None:
@@ -392,7 +154,7 @@ class StackedTrainer:
         use_fused = optimizer == "fused" or (
             optimizer == "auto" and self.net.flat.numel() >= FUSED_ADAMW_MIN_ELEMENTS
         )
-        self.opt = (_FusedAdamW if use_fused else _VectorAdamW)(self.net.flat, self.net.gflat, eps, wd)
+        self.opt = (FusedAdamW if use_fused else VectorAdamW)(self.net.flat, self.net.gflat, eps, wd)
         self.plateau = PlateauLR(self.lr) if scheduler == "reduce_on_plateau" else None
         # small stacks are overhead-bound: one thread avoids OpenMP hand-offs (and suffers less from load)
         small = self.net.flat.numel() < SINGLE_THREAD_MAX_ELEMENTS
