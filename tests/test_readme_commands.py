@@ -239,6 +239,11 @@ def test_bench_train(tmp_path):
     assert re.fullmatch(r"ms_per_model_epoch=\d+(\.\d+)?", out.strip().splitlines()[-1]), out
 
 
-def test_params_list_of_seeds():
-    pytest.skip("placeholder: `--params train.grid.seed=[0,1,2]` is split on its commas by Kedro (kedro #2552); "
-                "the README's list syntax is being changed, and this test will run its small form")
+@pytest.mark.slow
+def test_params_list_of_seeds(trained):
+    """A list with commas in ``--params`` (the project's ``run`` command; Kedro's own splits it, kedro #2552)."""
+    project = trained["project"]
+    _run(["kedro", "run", "--pipelines=train", "--env", "quick", "--params", f"{SMALL_TRAIN},train.grid.seed=[0,1]"],
+         project)
+    with open(project / "data/07_model_output/train/results.csv") as f:
+        assert sorted(int(r["seed"]) for r in csv.DictReader(f)) == [0, 1]
