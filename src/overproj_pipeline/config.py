@@ -22,7 +22,7 @@ Float = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Positive = Annotated[Float, Field(gt=0)]
 Finite = Float
 Share = Annotated[Float, Field(gt=0, le=1)]
-Mode = Literal["no_dev", "bbox_dev", "proj_dev", "both_dev"]
+Mode = Literal[MODES]  # type: ignore[valid-type]
 
 
 class ConfigError(ValueError):

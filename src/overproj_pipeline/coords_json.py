@@ -18,8 +18,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-SPLITS = ("train", "val", "test")
-COLUMNS = ["frame", "object_id", "x_l", "y_t", "x_r", "y_b", "proj_x", "proj_y", "width", "height", "split"]
+from overproj_pipeline.preprocess import BOX, PROJ, SPLITS
+
+COLUMNS = ["frame", "object_id", *BOX, *PROJ, "width", "height", "split"]  # bbox_coords keys are BOX
 
 log = logging.getLogger(__name__)
 
@@ -142,8 +143,8 @@ def to_coordinates(table: pd.DataFrame, image_prefix: str = "frames") -> dict:
             "image_dimensions": {"width": int(r.width), "height": int(r.height)},
             "objects": [{
                 "id": 0,
-                "bbox_coords": {"x_l": float(r.x_l), "y_t": float(r.y_t), "x_r": float(r.x_r), "y_b": float(r.y_b)},
-                "projection": {"x": float(r.proj_x), "y": float(r.proj_y)},
+                "bbox_coords": {key: float(getattr(r, key)) for key in BOX},
+                "projection": dict(zip(("x", "y"), (float(getattr(r, c)) for c in PROJ))),
             }],
             "any_labelled": True,
         }
@@ -183,10 +184,9 @@ def _object_row(obj, where: str, width: int, height: int) -> dict | None:
     if px == -1:
         return None
     box = _get(obj, "bbox_coords", dict, where)
-    x_l, y_t, x_r, y_b = (_get(box, k, float, where) for k in ("x_l", "y_t", "x_r", "y_b"))
-    for _, problem in check_boxes([x_l, y_t, x_r, y_b], width, height):
+    coords = [_get(box, key, float, where) for key in BOX]
+    for _, problem in check_boxes(coords, width, height):
         raise AnnotationError(f"{where}: {problem}")
     if not (0 <= px < width and 0 <= py < height):
         raise AnnotationError(f"{where}: projection {(px, py)} lies outside the {width}x{height} image")
-    return {"object_id": _get(obj, "id", int, where), "x_l": x_l, "y_t": y_t, "x_r": x_r, "y_b": y_b,
-            "proj_x": px, "proj_y": py}
+    return {"object_id": _get(obj, "id", int, where), **dict(zip(BOX, coords)), **dict(zip(PROJ, (px, py)))}

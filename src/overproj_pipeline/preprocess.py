@@ -10,8 +10,11 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+# The columns and splits of every pose / annotation table (simulated or read from the public JSON format).
 BOX = ["x_l", "y_t", "x_r", "y_b"]
 PROJ = ["proj_x", "proj_y"]
+SPLITS = ("train", "val", "test")
+UNUSED = "unused"  # simulated poses in no split (the shares of Split sum to less than 1)
 
 
 def diagonal(width: float, height: float) -> float:

@@ -12,18 +12,17 @@ import numpy as np
 import pandas as pd
 
 from .geometry import Camera, dehomogenise, distort
+from .preprocess import BOX, PROJ, SPLITS, UNUSED
 
 log = logging.getLogger(__name__)
 
 MODES = ("no_dev", "bbox_dev", "proj_dev", "both_dev")
-BOX_COLUMNS = ["x_l", "y_t", "x_r", "y_b"]
-PROJ_COLUMNS = ["proj_x", "proj_y"]
 POSE_COLUMNS = ["x", "y", "z", "rot_deg"]
-SPLITS = ("test", "val", "train")  # order in which the shuffled poses are dealt out
+DEAL_ORDER = SPLITS[::-1]  # test, val, train: the order in which the shuffled poses are dealt out
 MIN_SPLIT_SIZE = 10
 CHUNK = 16384  # poses per block in the projection
 
-# Noise column order is (top, left, bottom, right); this maps it onto BOX_COLUMNS order.
+# Noise column order is (top, left, bottom, right); this maps it onto BOX order.
 _BOX_NOISE_ORDER = [1, 0, 3, 2]
 
 
@@ -126,7 +125,7 @@ def project_poses(camera: dict, obj: dict, poses: pd.DataFrame) -> pd.DataFrame:
     box, proj, valid = _project_arrays(cam, obj, *cols)
     with np.errstate(invalid="ignore"):
         visible = valid & _in_image(box, proj, cam.width, cam.height)
-    out = pd.DataFrame(np.concatenate([box, proj], axis=1), columns=BOX_COLUMNS + PROJ_COLUMNS, index=poses.index)
+    out = pd.DataFrame(np.concatenate([box, proj], axis=1), columns=BOX + PROJ, index=poses.index)
     out["visible"] = visible
     return out
 
@@ -142,17 +141,17 @@ def _mode_noise(mode: str, box_noise: np.ndarray, proj_noise: np.ndarray):
 
 def _split_labels(n_kept: int, shares: dict, rng: np.random.Generator) -> np.ndarray:
     """Random disjoint test / val / train labels for the kept poses; the rest 'unused'."""
-    sizes = {name: int(float(shares[name]) * n_kept) for name in SPLITS}
+    sizes = {name: int(float(shares[name]) * n_kept) for name in DEAL_ORDER}
     for name, size in sizes.items():
         if size < MIN_SPLIT_SIZE:
             raise ValueError(
                 f"split {name!r} would have {size} samples (share {shares[name]} of {n_kept} visible poses); "
                 f"at least {MIN_SPLIT_SIZE} are needed"
             )
-    labels = np.full(n_kept, "unused", dtype=object)
+    labels = np.full(n_kept, UNUSED, dtype=object)
     order = rng.permutation(n_kept)
     start = 0
-    for name in SPLITS:
+    for name in DEAL_ORDER:
         labels[order[start:start + sizes[name]]] = name
         start += sizes[name]
     return labels
@@ -197,8 +196,8 @@ def simulate_set(set_cfg: dict, seed: int, modes=MODES) -> dict[str, pd.DataFram
         b = box if dbox is None else box + dbox
         p = proj if dproj is None else proj + dproj
         data = dict(base)
-        data.update(zip(BOX_COLUMNS, b.T))
-        data.update(zip(PROJ_COLUMNS, p.T))
+        data.update(zip(BOX, b.T))
+        data.update(zip(PROJ, p.T))
         data["width"] = np.full(len(idx), cam.width, dtype=np.int64)
         data["height"] = np.full(len(idx), cam.height, dtype=np.int64)
         data["split"] = labels
