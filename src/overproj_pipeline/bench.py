@@ -15,22 +15,47 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-import yaml
-
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _simulate_params() -> dict:
-    return yaml.safe_load((ROOT / "conf/base/parameters_simulate.yml").read_text())["simulate"]
+def project_parameters(env: str | None = None) -> dict:
+    """The parameters as the pipelines get them: the project's config loader and settings on its ``conf/``."""
+    from kedro.framework.project import configure_project, settings
+
+    configure_project(__package__)
+    loader = settings.CONFIG_LOADER_CLASS(conf_source=str(ROOT / settings.CONF_SOURCE), env=env,
+                                          **settings.CONFIG_LOADER_ARGS)
+    return loader["parameters"]
 
 
-def bench_simulate(set_name: str, repeats: int) -> float:
-    """Seconds to generate all four modes of one set (grid, visibility, deviations, split)."""
+def simulated_set(params: dict, set_name: str) -> tuple[dict, int]:
+    """One set's validated configuration (as the simulate pipeline passes it on) and its seed."""
+    from overproj_pipeline.config import ConfigError, Simulate, validate
     from overproj_pipeline.pipelines.simulate.nodes import set_seed
+
+    cfg = validate(Simulate, params.get("simulate"), "simulate")
+    if set_name not in cfg.sets:
+        raise ConfigError(f"simulate.sets has no set {set_name!r}; known: {', '.join(cfg.sets)}")
+    return cfg.sets[set_name].model_dump(), set_seed(cfg.seed, set_name)
+
+
+def hyperparameters(params: dict, arch: str) -> dict:
+    """The preset of an architecture trained with MSE, every preset validated as the train pipeline does."""
+    from overproj_pipeline.config import ConfigError, validate
+    from overproj_pipeline.experiment import Hyperparameters, preset
+
+    presets = {key: validate(Hyperparameters, value, f"hyperparameters.{key}")
+               for key, value in (params.get("hyperparameters") or {}).items()}
+    if arch not in presets and f"{arch}/mse" not in presets:
+        raise ConfigError(f"hyperparameters has no preset for {arch!r}; known: {', '.join(presets)}")
+    return preset(presets, arch, "mse").model_dump()
+
+
+def bench_simulate(set_name: str, repeats: int, env: str | None = None) -> float:
+    """Seconds to generate all four modes of one set (grid, visibility, deviations, split)."""
     from overproj_pipeline.simulation import simulate_set
 
-    params = _simulate_params()
-    set_cfg, seed = params["sets"][set_name], set_seed(params["seed"], set_name)
+    set_cfg, seed = simulated_set(project_parameters(env), set_name)
     times = []
     for i in range(repeats):
         start = time.perf_counter()
@@ -42,20 +67,20 @@ def bench_simulate(set_name: str, repeats: int) -> float:
     return statistics.median(times)
 
 
-def bench_train(arch: str, runs: int, epochs: int, threads: int | None = None, report_every: int = 0) -> float:
+def bench_train(arch: str, runs: int, epochs: int, threads: int | None = None, report_every: int = 0,
+                env: str | None = None) -> float:
     """ms per model-epoch for ``runs`` runs of Set01 both_dev trained as one stack (Table 3 hyperparameters)."""
     from overproj_pipeline import cpu
     from overproj_pipeline.grid import split_tables
-    from overproj_pipeline.pipelines.simulate.nodes import set_seed
     from overproj_pipeline.preprocess import model_arrays
     from overproj_pipeline.simulation import simulate_set
     from overproj_pipeline.training.bench_utils import benchmark_training
 
-    params = _simulate_params()
-    poses = simulate_set(params["sets"]["Set01"], set_seed(params["seed"], "Set01"))["both_dev"]
+    params = project_parameters(env)
+    hp = hyperparameters(params, arch)
+    poses = simulate_set(*simulated_set(params, "Set01"))["both_dev"]
     parts = split_tables(poses, "train")
     (X_train, Y_train), (X_val, Y_val) = model_arrays(parts["train"], True), model_arrays(parts["val"], True)
-    hp = yaml.safe_load((ROOT / "conf/base/parameters.yml").read_text())["hyperparameters"][arch]
     print(f"Set01 both_dev: {len(X_train)} train / {len(X_val)} val samples; {arch} {hp}; "
           f"{runs} runs x {epochs} epochs; {cpu.describe()}; --threads {threads}")
     timing = benchmark_training(arch, runs, epochs, X_train, Y_train, X_val, Y_val, hp, num_threads=threads)
@@ -114,10 +139,12 @@ def competitors(n: int):
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m overproj_pipeline.bench", description=__doc__)
     sub = parser.add_subparsers(dest="what", required=True)
-    sim = sub.add_parser("simulate", help="time the simulator on one set, all four modes")
+    conf = argparse.ArgumentParser(add_help=False)
+    conf.add_argument("--env", default=None, help="Kedro configuration environment (as kedro run --env)")
+    sim = sub.add_parser("simulate", parents=[conf], help="time the simulator on one set, all four modes")
     sim.add_argument("--set", default="Set01")
     sim.add_argument("--repeats", type=int, default=5)
-    train = sub.add_parser("train", help="time the stacked trainer on Set01 both_dev")
+    train = sub.add_parser("train", parents=[conf], help="time the stacked trainer on Set01 both_dev")
     train.add_argument("--arch", default="M")
     train.add_argument("--runs", type=int, default=40)
     train.add_argument("--epochs", type=int, default=20)
@@ -128,12 +155,12 @@ def main(argv: list[str] | None = None) -> None:
                        help="also print ms per model-epoch for every block of E epochs (drift check)")
     args = parser.parse_args(argv)
     if args.what == "simulate":
-        print(f"seconds={bench_simulate(args.set, args.repeats):.4f}")
+        print(f"seconds={bench_simulate(args.set, args.repeats, args.env):.4f}")
         return
     if args.busy < 0 or args.runs < 1 or args.epochs < 1 or args.report_every < 0:
         parser.error("--busy and --report-every must be >= 0, --runs and --epochs >= 1")
     with competitors(args.busy):
-        ms = bench_train(args.arch, args.runs, args.epochs, args.threads, args.report_every)
+        ms = bench_train(args.arch, args.runs, args.epochs, args.threads, args.report_every, args.env)
     print(f"ms_per_model_epoch={ms:.3f}")
 
 
