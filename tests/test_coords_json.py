@@ -49,9 +49,17 @@ def test_unlabelled_objects_are_skipped_and_logged(tmp_path, caplog):
     assert "skipped 1 unlabelled object" in caplog.text
 
 
+def _raw_x_l(token: str) -> str:
+    """A split file whose first box's x_l is the bare JSON token (NaN, Infinity: not strict JSON)."""
+    text = json.dumps({"f1": _frame(box=(123.25, 50.0, 200.0, 150.0))})
+    assert text.count('"x_l": 123.25') == 1
+    return text.replace('"x_l": 123.25', f'"x_l": {token}')
+
+
 @pytest.mark.parametrize("content, message", [
     ("{not json", "not valid JSON"),
-    ('{"f1": ' + json.dumps(_frame(box=(float("nan"), 1, 2, 3))).replace("NaN", "NaN") + "}", "NaN is not allowed"),
+    (_raw_x_l("NaN"), "NaN is not allowed"),
+    (_raw_x_l("-Infinity"), "-Infinity is not allowed"),
     (json.dumps({"f1": {k: v for k, v in _frame().items() if k != "objects"}}), "frame 'f1': missing key 'objects'"),
     (json.dumps({"f1": _frame(box=(200.0, 50.0, 100.0, 150.0))}), "frame 'f1', object 0: box must have x_r > x_l"),
     (json.dumps({"f1": _frame(box=(100.0, 150.0, 200.0, 50.0))}), "frame 'f1', object 0: box must have x_r > x_l and y_b > y_t"),

@@ -35,6 +35,25 @@ def test_batch_norm_layers_have_no_bias():
     assert kinds[:3] == ["Linear", "BatchNorm1d", "ReLU"]
 
 
+def test_eval_batch_norm_uses_running_statistics():
+    torch.manual_seed(0)
+    model = OverProjNet((16, 8), batch_norm=True)
+    bns = [m for m in model.net if isinstance(m, torch.nn.BatchNorm1d)]
+    with torch.no_grad():
+        for bn in bns:  # non-trivial statistics and affine parameters
+            bn.running_mean.uniform_(-1, 1), bn.running_var.uniform_(0.5, 2)
+            bn.weight.uniform_(0.5, 1.5), bn.bias.uniform_(-0.5, 0.5)
+    x = torch.randn(6, 4)
+    h = x
+    for lin, bn in zip(_linears(model)[:-1], bns):
+        z = h @ lin.weight.T
+        h = ((z - bn.running_mean) / torch.sqrt(bn.running_var + 1e-5) * bn.weight + bn.bias).clamp(min=0)
+    expected = h @ model.net[-1].weight.T + model.net[-1].bias
+    with torch.no_grad():
+        torch.testing.assert_close(model.eval()(x), expected)
+        assert not torch.allclose(model.train()(x), expected, atol=1e-3)  # train mode uses batch statistics
+
+
 def test_dropout_only_after_last_hidden_relu():
     model = OverProjNet((16, 64, 16), dropout=0.25)
     drops = [i for i, m in enumerate(model.net) if isinstance(m, torch.nn.Dropout)]

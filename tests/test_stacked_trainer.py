@@ -3,6 +3,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
 from overproj_pipeline.models import ARCHITECTURES, OverProjNet
 from overproj_pipeline.training import LOSSES, RunConfig, StackedTrainer, train_stack
@@ -158,8 +159,12 @@ def test_dropout_runs_are_independent_and_eval_is_deterministic():
     _assert_same_weights(alone.current_model(0), stacked.current_model(0), atol=1e-6)
     model = stacked.current_model(1)
     x = torch.from_numpy(runs[1].X_val)
+    no_dropout = OverProjNet((16, 64, 16))
+    vector_to_parameters(parameters_to_vector(model.parameters()), no_dropout.parameters())
     with torch.no_grad():
-        assert torch.equal(model(x), model(x))
+        assert torch.equal(model(x), no_dropout(x))  # eval: dropout is the identity
+        assert not torch.allclose(model.train()(x), no_dropout(x))  # train: it is not
+        model.eval()
         torch.testing.assert_close(stacked.net.forward_eval(stacked.Xv)[1, : len(x)], model(x))
     plain = StackedTrainer(runs[:1], (16, 64, 16), 8, "one_cycle", epochs=5)
     plain.train_steps(20)
@@ -169,8 +174,9 @@ def test_dropout_runs_are_independent_and_eval_is_deterministic():
 
 def test_losses():
     pred, target = torch.tensor([[1.0, 2.0], [0.0, -1.0]]), torch.tensor([[0.0, 0.0], [0.5, 1.0]])
-    err = pred - target
-    assert LOSSES["mse"](pred, target).item() == pytest.approx((err**2).mean().item())
+    # errors 1, 2, -0.5, -2
+    assert LOSSES["mse"](pred, target).item() == pytest.approx((1 + 4 + 0.25 + 4) / 4)
+    assert LOSSES["mse"](pred, target).item() == pytest.approx(torch.nn.functional.mse_loss(pred, target).item())
     assert LOSSES["mhoe"](pred, target).item() == pytest.approx((1 + 16 + 0.0625 + 16) / 4)
 
 
