@@ -30,9 +30,6 @@ def project(tmp_path, monkeypatch) -> Path:
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     yield tmp_path
-    from overproj_pipeline.pipelines import runtime
-
-    runtime.set_parameters(None)
 
 
 def run_pipeline(project: Path, name: str, params: dict | None = None, env: str | None = None) -> None:

@@ -2,15 +2,24 @@
 # Datasets of overproj_pipeline.datasets write to a temporary file and rename it into place.
 
 # --- simulate ---------------------------------------------------------------
-# A set is one folder written whole by the simulate pipeline (every mode's poses.parquet and
-# coordinates_{train,val,test}.json, camera.json, previews/, manifest.json with each file's sha256).
-# The per-mode readers check the manifest, so no step reads a set mixed from two simulate runs.
-"OverheadSimIntenseye.{set}":
-  type: overproj_pipeline.datasets.SimulatedSetDataset
-  path: data/01_raw/OverheadSimIntenseye/{set}
-  artifact_path: previews/{set}
+# Every simulated set under one dataset. `simulate` saves each selected set as one folder written whole
+# (every mode's poses.parquet and coordinates_{train,val,test}.json, camera.json, previews/, manifest.json with
+# each file's sha256) and swapped in; sets it did not select are left alone. Loading gives {"<set>/<mode>": loader}
+# (lazy, like a PartitionedDataset); a loader checks the whole set against its manifest, so no step reads a set
+# mixed from two simulate runs.
+simulated_sets:
+  type: overproj_pipeline.datasets.SimulatedSetsDataset
+  path: data/01_raw/OverheadSimIntenseye
+  artifact_path: previews
   metadata: {produced_by: "kedro run --pipelines=simulate --params simulate.generate=[{set}]"}
 
+# Sets in the public JSON format, one folder each (named in `annotation_sets`); {"<set>": loader}.
+# An optional camera.json in the folder gives the set's metric error (MME).
+annotations:
+  type: overproj_pipeline.datasets.AnnotationSetsDataset
+  path: data/01_raw/annotations
+
+# One set / mode on its own, for notebooks (`catalog.load("Set01__both_dev__poses")`); no pipeline uses them.
 _poses: &poses
   type: overproj_pipeline.datasets.SimulatedPosesDataset
   path: data/01_raw/OverheadSimIntenseye/{set}
@@ -18,7 +27,7 @@ _poses: &poses
   metadata: {produced_by: "kedro run --pipelines=simulate --params simulate.generate=[{set}]"}
 
 "{set}.{mode}.poses": *poses
-"{set}__{mode}__poses": *poses  # the same, without dots (Kedro reserves them for namespaces)
+"{set}__{mode}__poses": *poses
 
 "{set}.{mode}.coordinates":
   type: overproj_pipeline.datasets.SimulatedCoordinatesDataset
@@ -38,10 +47,31 @@ paper_tables:
   filepath: data/01_raw/paper_tables.json
   metadata: {produced_by: "git checkout -- data/01_raw/paper_tables.json"}
 
-# --- experiments (train and the ablations) -----------------------------------
+# --- experiments (train and the ablations): one entry per stage's output ------
 "{experiment}.run_specs":
   type: overproj_pipeline.datasets.CSVDataset
   filepath: data/05_model_input/{experiment}/run_specs.csv
+  metadata: {produced_by: "kedro run --pipelines={experiment}"}
+
+# preprocess: one .npz per (set, mode, transform): <set>/<mode>/{ct,raw}.npz with X_/Y_{train,val,test},
+# the test boxes, true pixels and sample ids, and `meta` (JSON: width, height, diagonal, camera, data digest).
+"{experiment}.model_inputs":
+  type: overproj_pipeline.datasets.PartitionsDataset
+  path: data/05_model_input/{experiment}
+  dataset: overproj_pipeline.datasets.NpzDataset
+  filename_suffix: ".npz"
+
+# train: one checkpoint per run, <run_name>.pt (best-validation weights, history, scores, MLflow run ids).
+"{experiment}.models":
+  type: overproj_pipeline.datasets.PartitionsDataset
+  path: data/06_models/{experiment}
+  dataset: overproj_pipeline.datasets.TorchDataset
+  filename_suffix: ".pt"
+
+# evaluate: per-sample test predictions, and one result row per run (also an artifact of the parent run).
+"{experiment}.predictions":
+  type: overproj_pipeline.datasets.ParquetDataset
+  filepath: data/07_model_output/{experiment}/predictions.parquet
   metadata: {produced_by: "kedro run --pipelines={experiment}"}
 
 "{experiment}.results":
@@ -52,16 +82,8 @@ paper_tables:
     filepath: data/07_model_output/{experiment}/results.csv
     metadata: {produced_by: "kedro run --pipelines={experiment}"}
 
-"{experiment}.table_{table}_md":
-  type: kedro_mlflow.io.artifacts.MlflowArtifactDataset
+# report: <table>.csv and <table>.md per table of the experiment (also artifacts of the parent run, tables/).
+"{experiment}.tables":
+  type: overproj_pipeline.datasets.ReportTablesDataset
+  path: data/08_reporting/{experiment}
   artifact_path: tables
-  dataset:
-    type: overproj_pipeline.datasets.TextDataset
-    filepath: data/08_reporting/{experiment}/{table}.md
-
-"{experiment}.table_{table}":
-  type: kedro_mlflow.io.artifacts.MlflowArtifactDataset
-  artifact_path: tables
-  dataset:
-    type: overproj_pipeline.datasets.CSVDataset
-    filepath: data/08_reporting/{experiment}/{table}.csv

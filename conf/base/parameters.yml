@@ -14,3 +14,7 @@ hyperparameters:
 # Sets read from the public JSON format in data/01_raw/annotations/<name>/coordinates_{train,val,test}.json
 # (e.g. CraneIntenseye, available from the paper's authors on request, as CRI_Set01 and CRI_Set02).
 annotation_sets: []
+
+# Reuse runs already trained: a run whose key (spec, data hash, training code version) has a FINISHED MLflow run
+# is not trained again (`--params reuse=false`, or `<experiment>.reuse: false`, trains every run).
+reuse: true

@@ -6,6 +6,7 @@ train:
   max_stack: 64                  # most runs trained together in one stack
   progress: true
   history_stride: 10             # validation history logged to MLflow every N epochs
+  reuse: true                    # false: train every run again, even those already trained
   grid:
     set: [Set01, Set02, Set03, Set04, Set05]
     mode: [both_dev]
@@ -25,4 +26,4 @@ train:
       kind: best_arch
       title: "Table 5: best architecture per set, mean pixel error and mean metric error (m)"
       paper: table5_best_arch_metric_error_m
-      metrics: [acc, ME, MME]
+      metrics: [acc, ME, MME, MME_ref]

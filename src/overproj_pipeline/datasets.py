@@ -407,3 +407,219 @@ class CoordinatesDataset(AbstractDataset):
 
     def _describe(self) -> dict[str, Any]:
         return {"path": str(self._path)}
+
+
+# --- datasets of the staged experiment pipeline ----------------------------------------------------------------
+
+
+def _digest(*parts: bytes | str) -> str:
+    """A content hash (32 hex characters, the length MLflow keeps for a dataset digest)."""
+    h = hashlib.sha256()
+    for part in parts:
+        h.update(part.encode() if isinstance(part, str) else part)
+        h.update(b"\0")
+    return h.hexdigest()[:32]
+
+
+def _hint(metadata: dict | None, **names) -> dict:
+    """``metadata`` with ``produced_by`` formatted for one set (``{set}`` in the command)."""
+    command = (metadata or {}).get("produced_by")
+    return {**(metadata or {}), "produced_by": command.format(**names)} if command else (metadata or {})
+
+
+class LazyParts(dict):
+    """``{key: loader}`` like Kedro's PartitionedDataset load; a missing key raises ``missing(key)``."""
+
+    def __init__(self, loaders: dict, missing):
+        super().__init__(loaders)
+        self._missing = missing
+
+    def __missing__(self, key):
+        raise self._missing(key)
+
+
+def _simulated_part(folder: Path, mode: str, metadata: dict | None) -> dict[str, Any]:
+    """One mode of a simulated set, every file of the set checked against its manifest."""
+    manifest, files = verified_set(folder, metadata, f"{mode}/poses.parquet")
+    rel = f"{mode}/poses.parquet"
+    if rel not in files:
+        raise _missing(folder / rel, metadata)
+    record = json.loads(files[CAMERA])
+    return {"table": pd.read_parquet(io.BytesIO(files[rel])), "camera": record.get("camera"), "record": record,
+            "digest": _digest(manifest["files"][rel], manifest["files"][CAMERA]), "source": str(folder / rel)}
+
+
+class SimulatedSetsDataset(AbstractDataset):
+    """Every simulated set under ``path`` (``data/01_raw/OverheadSimIntenseye``).
+
+    ``save({set: data})`` writes each set as :class:`SimulatedSetDataset` does (its folder built aside and
+    swapped in, with its manifest); sets not in ``data`` are left alone. ``load()`` returns a mapping
+    ``{"<set>/<mode>": loader}``; a loader returns ``{"table", "camera", "record", "digest", "source"}`` after
+    checking the whole set against its manifest, and a missing ``<set>/<mode>`` raises an error naming the command
+    (``metadata.produced_by``, where ``{set}`` is the set).
+    """
+
+    def __init__(self, path: str, artifact_path: str | None = None, metadata: dict | None = None):
+        self._path = Path(path)
+        self._artifact_path = artifact_path
+        self.metadata = metadata
+
+    def _set(self, name: str) -> SimulatedSetDataset:
+        artifact = None if self._artifact_path is None else f"{self._artifact_path}/{name}"
+        return SimulatedSetDataset(str(self._path / name), artifact, _hint(self.metadata, set=name))
+
+    def save(self, data: dict[str, dict[str, Any]]) -> None:
+        for name, content in data.items():
+            self._set(name).save(content)
+
+    def load(self) -> LazyParts:
+        loaders = {}
+        for folder in sorted(p for p in self._path.glob("*") if p.is_dir() and not _TEMP_NAME.match(p.name)):
+            try:
+                modes = read_manifest(folder).get("modes", [])
+            except DatasetError:
+                continue  # reported when a step asks for this set
+            meta = _hint(self.metadata, set=folder.name)
+            for mode in modes:
+                loaders[f"{folder.name}/{mode}"] = lambda f=folder, m=mode, md=meta: _simulated_part(f, m, md)
+        return LazyParts(loaders, self._missing_part)
+
+    def _missing_part(self, key: str) -> Exception:
+        name, _, mode = key.partition("/")
+        meta = _hint(self.metadata, set=name)
+        folder = self._path / name
+        try:
+            read_manifest(folder, meta, f"{mode}/poses.parquet")
+        except DatasetError as err:
+            return err
+        return _missing(folder / mode / "poses.parquet", meta)
+
+    def _exists(self) -> bool:
+        return self._path.is_dir()
+
+    def _describe(self) -> dict[str, Any]:
+        return {"path": str(self._path), "artifact_path": self._artifact_path}
+
+
+def _annotation_part(folder: Path) -> dict[str, Any]:
+    from overproj_pipeline.coords_json import read_coordinates
+
+    table = read_coordinates(folder)
+    names = [f"coordinates_{s}.json" for s in ("train", "val", "test")]
+    camera_file = folder / CAMERA
+    record = json.loads(camera_file.read_text()) if camera_file.is_file() else None
+    camera = record.get("camera", record) if isinstance(record, dict) else None
+    extra = [camera_file.read_bytes()] if camera_file.is_file() else []
+    return {"table": table, "camera": camera, "record": record, "source": str(folder),
+            "digest": _digest(*[(folder / n).read_bytes() for n in names], *extra)}
+
+
+class AnnotationSetsDataset(AbstractDataset):
+    """Annotation sets in the public JSON format, one folder per set under ``path`` (``data/01_raw/annotations``).
+
+    ``load()`` returns ``{"<set>": loader}`` (read-only); a loader returns ``{"table", "camera", "record", "digest",
+    "source"}``. A set's ``camera.json`` (optional: a camera mapping as in ``simulate.sets.<set>.camera``, or a
+    record with such a ``camera`` key) gives its metric error; without one the set has no MME.
+    """
+
+    def __init__(self, path: str, metadata: dict | None = None):
+        self._path = Path(path)
+        self.metadata = metadata
+
+    def load(self) -> LazyParts:
+        folders = sorted(p for p in self._path.glob("*") if p.is_dir()) if self._path.is_dir() else []
+        return LazyParts({f.name: (lambda f=f: _annotation_part(f)) for f in folders}, self._missing_set)
+
+    def _missing_set(self, name: str) -> Exception:
+        return DatasetError(f"{self._path / name} does not exist; put the set's coordinates_train.json, "
+                            f"coordinates_val.json and coordinates_test.json (public annotation format) there")
+
+    def save(self, data) -> None:
+        raise DatasetError(f"{self._path}: annotation folders are read-only inputs")
+
+    def _exists(self) -> bool:
+        return self._path.is_dir()
+
+    def _describe(self) -> dict[str, Any]:
+        return {"path": str(self._path)}
+
+
+class NpzDataset(_AtomicFileDataset):
+    """A dict of numpy arrays as one ``.npz`` file (no pickled objects)."""
+
+    def _read(self, path: Path) -> dict[str, np.ndarray]:
+        with np.load(path, allow_pickle=False) as npz:
+            return {k: npz[k] for k in npz.files}
+
+    def _write(self, data: dict[str, np.ndarray], path: Path) -> None:
+        with open(path, "wb") as f:
+            np.savez(f, **data)
+
+
+class TorchDataset(_AtomicFileDataset):
+    """A checkpoint (nested dicts / lists of tensors, numbers and strings) as one ``torch.save`` file."""
+
+    def _read(self, path: Path) -> Any:
+        import torch
+
+        return torch.load(path, weights_only=True)
+
+    def _write(self, data: Any, path: Path) -> None:
+        import torch
+
+        torch.save(data, path)
+
+
+class ReportTablesDataset(AbstractDataset):
+    """``{name: (table, markdown)}`` as ``<path>/<name>.csv`` and ``<name>.md`` (each written atomically).
+
+    When an MLflow run is active, the files are also logged as its artifacts under ``artifact_path``.
+    """
+
+    def __init__(self, path: str, artifact_path: str | None = None, metadata: dict | None = None):
+        self._path = Path(path)
+        self._artifact_path = artifact_path
+        self.metadata = metadata
+
+    def save(self, data: dict[str, tuple[pd.DataFrame, str]]) -> None:
+        import mlflow
+
+        for name, (table, markdown) in data.items():
+            files = (CSVDataset(str(self._path / f"{name}.csv")), TextDataset(str(self._path / f"{name}.md")))
+            files[0].save(table)
+            files[1].save(markdown)
+            if self._artifact_path is not None and mlflow.active_run() is not None:
+                for f in files:
+                    mlflow.log_artifact(str(f._filepath), self._artifact_path)
+
+    def load(self) -> dict[str, tuple[pd.DataFrame, str]]:
+        if not self._path.is_dir():
+            raise _missing(self._path, self.metadata)
+        return {p.stem: (pd.read_csv(p), p.with_suffix(".md").read_text()) for p in sorted(self._path.glob("*.csv"))}
+
+    def _exists(self) -> bool:
+        return self._path.is_dir()
+
+    def _describe(self) -> dict[str, Any]:
+        return {"path": str(self._path), "artifact_path": self._artifact_path}
+
+
+def _partitioned():
+    from kedro_datasets.partitions import PartitionedDataset
+
+    return PartitionedDataset
+
+
+class PartitionsDataset(_partitioned()):
+    """Kedro's PartitionedDataset whose load gives ``{}`` (not an error) for a missing or empty folder, so the step
+    that needs a partition can say which one is missing and which command makes it."""
+
+    def load(self) -> dict:
+        if not Path(self._path).is_dir():
+            return {}
+        try:
+            return super().load()
+        except DatasetError as err:
+            if str(err).startswith("No partitions found"):
+                return {}
+            raise

@@ -8,6 +8,8 @@ then from the experiment's ``overrides``.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
 import pandas as pd
@@ -20,7 +22,6 @@ from overproj_pipeline.training.schedules import SCHEDULERS
 Arch = Literal[tuple(ARCHITECTURES)]  # type: ignore[valid-type]
 Loss = Literal["mse", "mhoe"]
 Scheduler = Literal[tuple(SCHEDULERS)]  # type: ignore[valid-type]
-STACK_KEYS = ["arch", "batch_size", "scheduler", "loss", "batch_norm", "dropout", "epochs"]
 
 
 BatchSize = Annotated[Int, Field(ge=1, le=65536)]
@@ -43,15 +44,50 @@ Overrides = create_model(
 )
 
 
-class Axes(Strict):
-    set: Annotated[list[str], Field(min_length=1)]
-    mode: Annotated[list[Mode], Field(min_length=1)] = ["both_dev"]
-    arch: Annotated[list[Arch], Field(min_length=1)]
-    transform: Annotated[list[bool], Field(min_length=1)] = [True]
-    loss: Annotated[list[Loss], Field(min_length=1)] = ["mse"]
-    batch_norm: Annotated[list[bool], Field(min_length=1)] = [False]
-    dropout: Annotated[list[Annotated[Float, Field(ge=0, lt=1)]], Field(min_length=1)] = [0.0]
-    seed: Annotated[list[Annotated[Int, Field(ge=0)]], Field(min_length=1)] = [0]
+@dataclass(frozen=True)
+class Axis:
+    """One axis of a run grid: its value type and default (``...``: required), whether runs of one stack must share
+    it (``stack``), and how it reads in a run name (``label(value)``, "" for nothing). Every axis is an MLflow tag
+    and param of its child run and a column of the run specs and results."""
+
+    name: str
+    kind: Any
+    default: Any
+    stack: bool
+    label: Callable[[Any], str]
+
+
+# The one definition of the run axes, in the order of the grid's Cartesian product (and the run specs' columns).
+AXES: tuple[Axis, ...] = (
+    Axis("set", str, ..., False, str),
+    Axis("mode", Mode, "both_dev", False, str),
+    Axis("arch", Arch, ..., True, str),
+    Axis("transform", bool, True, False, lambda v: "" if v else "noCT"),
+    Axis("loss", Loss, "mse", True, lambda v: "" if v == "mse" else str(v)),
+    Axis("batch_norm", bool, False, True, lambda v: "bn" if v else ""),
+    Axis("dropout", Annotated[Float, Field(ge=0, lt=1)], 0.0, True, lambda v: f"do{v:g}" if v else ""),
+    Axis("seed", Annotated[Int, Field(ge=0)], 0, False, lambda v: f"s{v}"),
+)
+AXIS_NAMES = [a.name for a in AXES]
+NAME_ORDER = ["arch", "set", "mode", "transform", "loss", "batch_norm", "dropout", "seed"]  # the UI truncates names
+# Hyperparameters the runs of one stack share (the trainer steps them together); the others are per run.
+STACKED_HYPERPARAMETERS = ["batch_size", "scheduler", "epochs"]
+STACK_KEYS = [a.name for a in AXES if a.stack] + STACKED_HYPERPARAMETERS
+# A child run's params: the axes, every hyperparameter and the epochs; its tags: the experiment and the axes.
+PARAM_FIELDS = AXIS_NAMES + list(HYPERPARAMETER_TYPES) + ["epochs"]
+TAG_FIELDS = ["experiment"] + AXIS_NAMES
+
+Axes = create_model(
+    "Axes", __base__=Strict, __module__=__name__,
+    **{a.name: (Annotated[list[a.kind], Field(min_length=1)], ... if a.default is ... else [a.default]) for a in AXES},
+)
+
+
+def run_name(spec) -> str:
+    """``<arch>-<set>-<mode>[-noCT][-<loss>][-bn][-do<p>]-s<seed>`` from a spec row (mapping or named tuple)."""
+    get = spec.get if isinstance(spec, dict) else lambda k: getattr(spec, k)
+    labels = {a.name: a.label for a in AXES}
+    return "-".join(part for part in (labels[n](get(n)) for n in NAME_ORDER) if part)
 
 
 class TableLayout(Strict):
@@ -89,6 +125,7 @@ class Experiment(Strict):
     grid: Annotated[list[Axes], Field(min_length=1)]
     overrides: Overrides = Overrides()
     history_stride: Annotated[Int, Field(ge=1)] = 10
+    reuse: bool = True
     tables: dict[str, TableLayout] = {}
 
 
@@ -154,16 +191,8 @@ def run_specs(name: str, experiment: dict, presets: dict, known_sets: list[str])
             hp.update({k: v for k, v in exp.overrides.model_dump().items() if v is not None})
             rows.append({"experiment": name, **spec, **hp, "epochs": exp.epochs})
     specs = pd.DataFrame(rows).drop_duplicates(ignore_index=True)
-    specs.insert(0, "run_name", [_run_name(r) for r in specs.itertuples()])
+    specs.insert(0, "run_name", [run_name(r) for r in specs.itertuples()])
     return specs
-
-
-def _run_name(r) -> str:
-    extras = "".join([
-        "" if r.transform else "-noCT", "" if r.loss == "mse" else f"-{r.loss}",
-        "-bn" if r.batch_norm else "", f"-do{r.dropout:g}" if r.dropout else "",
-    ])
-    return f"{r.set}-{r.mode}-{r.arch}{extras}-s{r.seed}"
 
 
 def stacks(specs: pd.DataFrame, max_stack: int) -> list[pd.DataFrame]:

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 
 METRICS = ("acc", "ME", "MXE")
-DECIMALS = {"acc": 3, "ME": 2, "MXE": 2, "MME": 2}
+DECIMALS = {"acc": 3, "ME": 2, "MXE": 2, "MME": 2, "MME_ref": 2}
 
 
 def paper_key(set_name: str) -> str:
@@ -90,9 +90,15 @@ def grid_table(results: pd.DataFrame, paper: dict, row: str = "set", col: str = 
     return pd.DataFrame(lines)
 
 
-def best_arch_table(results: pd.DataFrame, paper: dict) -> pd.DataFrame:
-    """Table 5: per set, our best architecture (highest mean test accuracy) with its ME and MME beside the paper's."""
-    agg = aggregate(results, ["set", "arch"], ("acc", "ME", "MME"))
+def best_arch_table(results: pd.DataFrame, paper: dict, metrics=("acc", "ME", "MME")) -> pd.DataFrame:
+    """Table 5: per set, our best architecture (highest mean test accuracy) with its ME and metric errors beside
+    the paper's (MME, and MME_ref where listed in ``metrics``: both are compared with the paper's MME column).
+
+    ``camera`` says whether the set's data has a camera (no camera: no metric error).
+    """
+    metrics = tuple(dict.fromkeys(["acc", "ME", *metrics]))
+    agg = aggregate(results, ["set", "arch"], metrics)
+    cameras = results.groupby("set")["camera"].all() if "camera" in results.columns else None
     lines = []
     for set_name, group in agg.groupby("set", sort=False):
         best = group.loc[group["acc_mean"].idxmax()]
@@ -101,11 +107,18 @@ def best_arch_table(results: pd.DataFrame, paper: dict) -> pd.DataFrame:
         i = archs.index(best["arch"]) if best["arch"] in archs else 0
         ref_me = ref["ME"][i] if archs else np.nan
         ref_mme = ref["MME"][i] if archs else np.nan
-        lines.append({"set": set_name, "arch": best["arch"], "acc": best["acc_mean"],
-                      "ME": best["ME_mean"], "ME_std": best["ME_std"], "MME": best["MME_mean"],
-                      "MME_std": best["MME_std"], "paper_arch": "/".join(archs) or np.nan,
-                      "paper_ME": ref_me, "paper_MME": ref_mme,
-                      "diff_ME": best["ME_mean"] - ref_me, "diff_MME": best["MME_mean"] - ref_mme})
+        line = {"set": set_name, "arch": best["arch"], "acc": best["acc_mean"], "ME": best["ME_mean"],
+                "ME_std": best["ME_std"]}
+        for m in ("MME", "MME_ref"):
+            if m in metrics:
+                line.update({m: best[f"{m}_mean"], f"{m}_std": best[f"{m}_std"]})
+        line.update({"paper_arch": "/".join(archs) or np.nan, "paper_ME": ref_me, "paper_MME": ref_mme,
+                     "diff_ME": best["ME_mean"] - ref_me})
+        for m in ("MME", "MME_ref"):
+            if m in metrics:
+                line[f"diff_{m}"] = best[f"{m}_mean"] - ref_mme
+        line["camera"] = bool(cameras[set_name]) if cameras is not None else True
+        lines.append(line)
     return pd.DataFrame(lines)
 
 
@@ -131,10 +144,27 @@ def grid_markdown(table: pd.DataFrame, title: str, row: str = "set", col: str = 
 
 
 def best_arch_markdown(table: pd.DataFrame, title: str) -> str:
-    """Markdown of :func:`best_arch_table`."""
-    rows = [{"set": r.set, "best arch (paper)": f"{r.arch} ({r.paper_arch})" if r.paper_arch == r.paper_arch else r.arch,
-             "ME px": _cell(r.ME, r.ME_std, r.paper_ME, 2), "MME m": _cell(r.MME, r.MME_std, r.paper_MME, 2)}
-            for r in table.itertuples()]
-    note = ("MME back-projects undistorted pixels onto the floor; the paper's values were computed without undistorting "
-            "first, which matters most for the wide-angle, strongly distorted Set02.")
-    return f"## {title}\n\nCells: ours (paper, ours − paper).\n\n{pd.DataFrame(rows).to_markdown(index=False)}\n\n{note}\n"
+    """Markdown of :func:`best_arch_table`, with a note on how each metric error is computed."""
+    columns = {"MME": "MME m", "MME_ref": "MME_ref m"}
+    shown = [m for m in columns if m in table.columns]
+    rows = []
+    for r in table.to_dict("records"):
+        row = {"set": r["set"], "best arch (paper)": (f"{r['arch']} ({r['paper_arch']})"
+                                                      if r["paper_arch"] == r["paper_arch"] else r["arch"]),
+               "ME px": _cell(r["ME"], r["ME_std"], r["paper_ME"], 2)}
+        for m in shown:
+            row[columns[m]] = (_cell(r[m], r[f"{m}_std"], r["paper_MME"], 2) if r.get("camera", True)
+                               else "n/a (no camera)")
+        rows.append(row)
+    notes = ["MME back-projects undistorted pixels onto the floor (closed-form ray-plane intersection through the "
+             "set's camera): the project's metric error."]
+    if "MME_ref" in shown:
+        notes.append("MME_ref is the reference trainer's map-based distance: predicted and true pixels are looked "
+                     "up as round((o + q) * (H, W)) in a per-pixel floor map of the camera without undistortion. It "
+                     "reproduces the paper's MME column and understates the error; both are compared with the "
+                     "paper's MME.")
+    missing = [r["set"] for r in table.to_dict("records") if not r.get("camera", True)]
+    if missing:
+        notes.append(f"No metric error for {', '.join(missing)}: the set's data has no camera.json.")
+    body = pd.DataFrame(rows).to_markdown(index=False)
+    return f"## {title}\n\nCells: ours (paper, ours − paper).\n\n{body}\n\n" + "\n\n".join(notes) + "\n"

@@ -32,13 +32,26 @@ SIGNATURE = ModelSignature(
 MAX_LISTED = 5  # bad rows named in one error
 
 
-def predict_pixels(model: OverProjNet, boxes: np.ndarray, width: int, height: int, transform: bool) -> np.ndarray:
-    """Projection pixels `[n, 2]` for raw boxes `[n, 4]`."""
-    inputs = torch.from_numpy(encode_boxes(boxes, width, height, transform))
+def predict(model: OverProjNet, boxes: np.ndarray, width: int, height: int,
+            transform: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(normalised inputs `[n, 4]`, normalised outputs `[n, 2]`, projection pixels `[n, 2]`) for raw boxes."""
+    inputs = encode_boxes(boxes, width, height, transform)
     model.eval()
     with torch.no_grad():
-        out = model(inputs).numpy()
-    return decode_targets(boxes, out, width, height, transform)
+        out = model(torch.from_numpy(inputs)).numpy()
+    return inputs, out, decode_targets(boxes, out, width, height, transform)
+
+
+def predict_pixels(model: OverProjNet, boxes: np.ndarray, width: int, height: int, transform: bool) -> np.ndarray:
+    """Projection pixels `[n, 2]` for raw boxes `[n, 4]`."""
+    return predict(model, boxes, width, height, transform)[2]
+
+
+def model_from_weights(settings: dict, state_dict: dict) -> OverProjNet:
+    """An OverProjNet in eval mode from its settings (``hidden``, ``batch_norm``, ``dropout``) and weights."""
+    model = OverProjNet(settings["hidden"], batch_norm=settings["batch_norm"], dropout=settings["dropout"])
+    model.load_state_dict(state_dict)
+    return model.eval()
 
 
 class OverProjPyfunc(mlflow.pyfunc.PythonModel):
@@ -46,10 +59,7 @@ class OverProjPyfunc(mlflow.pyfunc.PythonModel):
 
     def load_context(self, context) -> None:
         self.settings = json.loads(Path(context.artifacts["settings"]).read_text())
-        s = self.settings
-        self.model = OverProjNet(s["hidden"], batch_norm=s["batch_norm"], dropout=s["dropout"])
-        self.model.load_state_dict(torch.load(context.artifacts["weights"], weights_only=True))
-        self.model.eval()
+        self.model = model_from_weights(self.settings, torch.load(context.artifacts["weights"], weights_only=True))
 
     def predict(self, context, model_input: pd.DataFrame, params=None) -> pd.DataFrame:
         s = self.settings

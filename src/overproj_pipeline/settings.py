@@ -1,12 +1,12 @@
 """Kedro settings for overproj_pipeline."""
 
-from overproj_pipeline.hooks import InterruptedRunsHook, ParameterCaptureHook
+from overproj_pipeline.hooks import InterruptedRunsHook
 from overproj_pipeline.run_tags import RunTagsHook, quiet_upstream
 from overproj_pipeline.config_loader import ProjectConfigLoader as CONFIG_LOADER_CLASS  # noqa: F401
 
 quiet_upstream()  # upstream warnings and progress bars: see overproj_pipeline.run_tags
 
-HOOKS = (ParameterCaptureHook(), InterruptedRunsHook(), RunTagsHook())
+HOOKS = (InterruptedRunsHook(), RunTagsHook())
 
 CONFIG_LOADER_ARGS = {
     "base_env": "base",

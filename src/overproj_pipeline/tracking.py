@@ -1,6 +1,10 @@
-"""MLflow child runs: one per trained model, nested under the active (parent) run.
+"""Tracking of trained runs: a small protocol (:class:`Tracker`), a no-op tracker and MLflow child runs.
 
-Every run carries the ``host``, ``pid`` and ``pid_start`` of the process that opened it, so a later
+The library (``overproj_pipeline.runs``) trains and evaluates through a :class:`Tracker`: :class:`NullTracker`
+from Python and the benchmarks, :class:`MlflowTracker` inside Kedro nodes (one child run per model, nested
+under the active parent run that kedro-mlflow opens for each ``kedro run``).
+
+Every MLflow run carries the ``host``, ``pid`` and ``pid_start`` of the process that opened it, so a later
 run can end the runs of a killed process (:func:`end_orphaned_runs`).
 """
 
@@ -13,25 +17,31 @@ import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any, Protocol
 
 import mlflow
 import pandas as pd
 from mlflow.entities import Metric, Param
 from mlflow.tracking import MlflowClient
 
-PARAM_FIELDS = ["set", "mode", "arch", "transform", "loss", "batch_norm", "dropout", "seed", "batch_size", "lr",
-                "scheduler", "eps", "weight_decay", "epochs"]
-TAG_FIELDS = ["experiment", "set", "mode", "arch", "transform", "loss", "batch_norm", "dropout", "seed"]
+from overproj_pipeline.experiment import PARAM_FIELDS, TAG_FIELDS
+
+CHECKPOINT_ARTIFACT = "checkpoint/checkpoint.pt"  # the run's checkpoint (weights, history, scores), for reuse
 
 
-def open_runs(specs: pd.DataFrame, extra_tags: dict | None = None) -> list[str]:
-    """Create a RUNNING child run per spec row (params and tags logged); returns the run ids."""
+def open_runs(specs: pd.DataFrame, extra_tags: dict | list[dict] | None = None) -> list[str]:
+    """Create a RUNNING child run per spec row (params and tags logged); returns the run ids.
+
+    ``extra_tags`` is one mapping for every run or a list with one mapping per row.
+    """
     client, parent = MlflowClient(), mlflow.active_run()
-    experiment_id = parent.info.experiment_id if parent else _default_experiment()
+    experiment_id = _experiment_id()
     ids = []
-    for spec in specs.to_dict("records"):
+    records = specs.to_dict("records")
+    per_run = extra_tags if isinstance(extra_tags, list) else [extra_tags or {}] * len(records)
+    for spec, extra in zip(records, per_run):
         tags = {"mlflow.runName": spec["run_name"], **{f: str(spec[f]) for f in TAG_FIELDS}, **process_tags(),
-                **(extra_tags or {})}
+                **extra}
         if parent:
             tags["mlflow.parentRunId"] = parent.info.run_id
         run = client.create_run(experiment_id, tags=tags, run_name=spec["run_name"])
@@ -102,6 +112,15 @@ def _default_experiment() -> str:
     return mlflow.get_experiment_by_name("Default").experiment_id
 
 
+def _experiment_id() -> str:
+    """The active (parent) run's experiment, else MLflow's current experiment."""
+    parent = mlflow.active_run()
+    if parent:
+        return parent.info.experiment_id
+    experiment = mlflow.tracking.fluent._get_experiment_id()
+    return experiment or _default_experiment()
+
+
 def _interrupt(signum, frame):
     raise KeyboardInterrupt(f"terminated by signal {signal.Signals(signum).name}")
 
@@ -156,3 +175,151 @@ def finish_run(run_id: str, metrics: dict[str, float], status: str, reason: str 
             log_model()
     else:
         client.set_terminated(run_id, "FINISHED")
+
+
+# --- the tracker protocol -----------------------------------------------------------------------------------
+
+
+class Tracker(Protocol):
+    """What training and evaluation tell a tracker. Run ids are opaque (``None`` for an untracked run)."""
+
+    def open_runs(self, specs: pd.DataFrame, tags: list[dict], inputs: list[dict]) -> list[str | None]:
+        """Open one run per spec row (params, ``tags``, and its data: ``inputs`` items ``{name, digest, source,
+        features, targets}``)."""
+
+    def closing_on_error(self, run_ids: list[str | None]):
+        """A context that ends the still-open runs as KILLED (interrupt) or FAILED (error) if its block raises."""
+
+    def log_history(self, run_id: str | None, history: pd.DataFrame, stride: int) -> None: ...
+
+    def log_metrics(self, run_id: str | None, metrics: dict[str, float]) -> None: ...
+
+    def log_model(self, run_id: str | None, model, settings: dict, example: pd.DataFrame,
+                  checkpoint: bytes) -> None:
+        """Log the served model and the checkpoint (``checkpoint``: its ``torch.save`` bytes)."""
+
+    def finish(self, run_id: str | None, status: str, reason: str | None) -> None:
+        """End a run: FINISHED for status ``ok``, else FAILED with the reason."""
+
+    def find_finished(self, run_key: str) -> str | None:
+        """The id of a FINISHED run that trained the run ``run_key`` (not a reuse record), if any."""
+
+    def load_checkpoint(self, run_id: str) -> bytes | None:
+        """The checkpoint bytes logged by :meth:`log_model` on ``run_id``, ``None`` if it has none."""
+
+    def record_reuse(self, spec: dict, tags: dict, inputs: dict, metrics: dict[str, float],
+                     reused_from: str) -> str | None:
+        """Record in the current parent that a run was reused from ``reused_from``; returns the record's id."""
+
+
+class NullTracker:
+    """Tracks nothing and finds nothing to reuse (Python use, benchmarks, tests)."""
+
+    def open_runs(self, specs, tags=None, inputs=None):
+        return [None] * len(specs)
+
+    @contextmanager
+    def closing_on_error(self, run_ids):
+        yield
+
+    def log_history(self, run_id, history, stride):
+        pass
+
+    def log_metrics(self, run_id, metrics):
+        pass
+
+    def log_model(self, run_id, model, settings, example, checkpoint):
+        pass
+
+    def finish(self, run_id, status, reason):
+        pass
+
+    def find_finished(self, run_key):
+        return None
+
+    def load_checkpoint(self, run_id):
+        return None
+
+    def record_reuse(self, spec, tags, inputs, metrics, reused_from):
+        return None
+
+
+def _dataset_inputs(item: dict) -> list:
+    """One MLflow dataset input: name ``<set>/<mode>``, digest = the data's content hash (the run key's)."""
+    import numpy as np
+    from mlflow.entities import DatasetInput, InputTag
+
+    dataset = mlflow.data.from_numpy(np.asarray(item["features"]), targets=np.asarray(item["targets"]),
+                                     source=item["source"], name=item["name"], digest=item["digest"])
+    return [DatasetInput(dataset=dataset._to_mlflow_entity(),
+                         tags=[InputTag(key="mlflow.data.context", value="training")])]
+
+
+class MlflowTracker:
+    """MLflow child runs under the active run (kedro-mlflow's parent run of a ``kedro run``)."""
+
+    def __init__(self):
+        self.client = MlflowClient()
+
+    def open_runs(self, specs, tags=None, inputs=None):
+        ids = open_runs(specs, list(tags) if tags is not None else None)
+        for rid, item in zip(ids, inputs or []):
+            self.client.log_inputs(rid, datasets=_dataset_inputs(item))
+        return ids
+
+    def closing_on_error(self, run_ids):
+        return closing_on_error([r for r in run_ids if r])
+
+    def log_history(self, run_id, history, stride):
+        log_history(run_id, history, stride)
+
+    def log_metrics(self, run_id, metrics):
+        finite = {k: float(v) for k, v in metrics.items() if v is not None and v == v}
+        now = int(time.time() * 1000)
+        self.client.log_batch(run_id, metrics=[Metric(k, v, now, 0) for k, v in finite.items()])
+
+    def log_model(self, run_id, model, settings, example, checkpoint):
+        import tempfile
+
+        from overproj_pipeline import serving
+
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp, Path(CHECKPOINT_ARTIFACT).name)
+            path.write_bytes(checkpoint)
+            self.client.log_artifact(run_id, str(path), str(Path(CHECKPOINT_ARTIFACT).parent))
+        with mlflow.start_run(run_id=run_id, nested=True):
+            serving.log_model(model, settings, example)
+        # leaving the resumed run ends it as FINISHED
+
+    def finish(self, run_id, status, reason):
+        if status != "ok":
+            self.client.set_tag(run_id, "failure", reason or "unknown")
+            self.client.set_terminated(run_id, "FAILED")
+        elif self.client.get_run(run_id).info.status == "RUNNING":
+            self.client.set_terminated(run_id, "FINISHED")
+
+    def find_finished(self, run_key):
+        runs = self.client.search_runs(
+            [_experiment_id()], f"tags.run_key = '{run_key}' and attributes.status = 'FINISHED'",
+            order_by=["attributes.start_time DESC"], max_results=100)
+        trained = [r for r in runs if "reused_from" not in r.data.tags]
+        return trained[0].info.run_id if trained else None
+
+    def load_checkpoint(self, run_id):
+        import tempfile
+
+        try:
+            with tempfile.TemporaryDirectory() as tmp:
+                path = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=CHECKPOINT_ARTIFACT,
+                                                           dst_path=tmp)
+                return Path(path).read_bytes()
+        except Exception:  # no such artifact (an older run), or a store that lost it: train again
+            return None
+
+    def record_reuse(self, spec, tags, inputs, metrics, reused_from):
+        frame = pd.DataFrame([spec])
+        (rid,) = open_runs(frame, [{**tags, "reused_from": reused_from}])
+        self.client.log_inputs(rid, datasets=_dataset_inputs(inputs))
+        self.log_metrics(rid, metrics)
+        self.client.set_terminated(rid, "FINISHED")
+        return rid

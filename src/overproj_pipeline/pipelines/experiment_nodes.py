@@ -1,12 +1,16 @@
-"""Nodes shared by every experiment pipeline (``train`` and the ablations)."""
+"""Nodes shared by every experiment pipeline (``train`` and the ablations): thin wrappers around
+:mod:`overproj_pipeline.runs` and :mod:`overproj_pipeline.report`."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import pandas as pd
 
-from overproj_pipeline import grid, report
-from overproj_pipeline.config import validate
+from overproj_pipeline import report, runs
+from overproj_pipeline.config import Simulate, validate
 from overproj_pipeline.experiment import Axes, TableLayout, run_specs, validate_experiment
+from overproj_pipeline.tracking import MlflowTracker
 
 
 def known_sets(simulate: dict, annotation_sets: list[str] | None) -> list[str]:
@@ -20,25 +24,54 @@ def build_run_specs(name: str, experiment: dict, hyperparameters: dict, simulate
     return run_specs(name, experiment, hyperparameters, known_sets(simulate, annotation_sets))
 
 
-def train_and_evaluate(name: str, specs: pd.DataFrame, experiment: dict, simulate: dict,
-                       **tables: pd.DataFrame) -> pd.DataFrame:
-    """Train every run (stacked), evaluate it on its test split and track it as an MLflow child run."""
+def preprocess(name: str, specs: pd.DataFrame, experiment: dict, simulate: dict, annotation_sets: list[str] | None,
+               simulated_sets: Mapping, annotations: Mapping) -> dict[str, dict]:
+    """The model inputs of every (set, mode, transform) of the grid, from the simulated or annotation sets.
+
+    A simulated set's camera.json must hold the camera of ``simulate.sets.<set>.camera``.
+    """
     exp = validate_experiment(name, experiment)
-    cameras = {s: cfg["camera"] for s, cfg in simulate.get("sets", {}).items()}
-    by_key = {key.replace("__", "."): table for key, table in tables.items()}
-    return grid.run_grid(specs, by_key, cameras, exp.training_split, exp.max_stack, exp.progress,
-                         exp.history_stride)
+    annotated = set(annotation_sets or [])
+
+    def load(set_name: str, mode: str) -> dict:
+        return annotations[set_name]() if set_name in annotated else simulated_sets[f"{set_name}/{mode}"]()
+
+    cfg = validate(Simulate, simulate, "simulate")
+    cameras = {s: c.camera.model_dump() for s, c in cfg.sets.items() if s not in annotated}
+    return runs.preprocess(specs, load, exp.training_split, cameras)
+
+
+def train(name: str, specs: pd.DataFrame, model_inputs: Mapping, experiment: dict, reuse: bool = True) -> dict:
+    """Train the runs that need training (stacked), reuse the others; one checkpoint per run name."""
+    exp = validate_experiment(name, experiment)
+    return runs.train(specs, model_inputs, MlflowTracker(), exp.training_split, exp.max_stack, exp.progress,
+                      exp.history_stride, reuse=bool(reuse) and exp.reuse)
+
+
+def evaluate(name: str, specs: pd.DataFrame, model_inputs: Mapping, checkpoints: Mapping,
+             experiment: dict) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Per-sample test predictions and the results table; test metrics go to each run's MLflow child run."""
+    exp = validate_experiment(name, experiment)
+    return runs.evaluate(specs, model_inputs, checkpoints, MlflowTracker(), exp.training_split,
+                         produced_by=f"`kedro run --pipelines={name}`")
+
+
+def make_tables(name: str, results: pd.DataFrame, paper_tables: dict, experiment: dict) -> dict:
+    """Every report table of the experiment: ``{table: (CSV frame, Markdown)}``."""
+    exp = validate_experiment(name, experiment)
+    return {table: make_table(results, paper_tables, layout.model_dump(), f"{name}.{table}")
+            for table, layout in exp.tables.items()}
 
 
 def make_table(results: pd.DataFrame, paper_tables: dict, layout: dict, name: str = "") -> tuple[pd.DataFrame, str]:
     """One report table (CSV frame and Markdown) from the selected results and the paper's values."""
     spec = validate(TableLayout, layout, f"tables.{name}" if name else "table")
     paper = report.paper_table(paper_tables, spec.paper)
-    runs = report.select_runs(results, spec.where, name)
+    runs_ = report.select_runs(results, spec.where, name)
     keep = ["set", "arch"] if spec.kind == "best_arch" else [spec.row, spec.col]
-    report.check_averaging(runs, keep, spec.average, list(Axes.model_fields), name)
+    report.check_averaging(runs_, keep, spec.average, list(Axes.model_fields), name)
     if spec.kind == "best_arch":
-        table = report.best_arch_table(runs, paper)
+        table = report.best_arch_table(runs_, paper, tuple(spec.metrics))
         return table, report.best_arch_markdown(table, spec.title)
-    table = report.grid_table(runs, paper, spec.row, spec.col, tuple(spec.metrics))
+    table = report.grid_table(runs_, paper, spec.row, spec.col, tuple(spec.metrics))
     return table, report.grid_markdown(table, spec.title, spec.row, spec.col)

@@ -1,7 +1,10 @@
-"""The generic experiment pipeline: run specs -> stacked training + evaluation -> report tables.
+"""The generic experiment pipeline: run specs -> preprocess -> train (stacked) -> evaluate -> report tables.
 
-An experiment pipeline is its parameter block (a grid plus table layouts); ``experiment_pipeline(name)`` builds it
-in the namespace ``name`` with datasets ``<name>.run_specs``, ``<name>.results`` and ``<name>.table_<table>``.
+``experiment_pipeline(name)`` builds the same graph for every experiment (its parameter block ``name``: a grid plus
+table layouts), with nodes in the namespace ``name`` (``train.preprocess``, ``train.train``, ``train.evaluate``,
+``train.report``) and datasets ``<name>.run_specs``, ``.model_inputs``, ``.models``, ``.predictions``,
+``.results`` and ``.tables`` (``conf/base/catalog.yml``). The graph does not depend on the parameters: which sets,
+runs and tables exist is decided when the nodes run, so ``--env`` and ``--params`` apply as Kedro documents.
 """
 
 from __future__ import annotations
@@ -11,35 +14,34 @@ from functools import partial, update_wrapper
 from kedro.pipeline import Pipeline, node
 
 from overproj_pipeline.pipelines import experiment_nodes as nodes
-from overproj_pipeline.pipelines import runtime
 
 
 def _named(func, **bound):
     return update_wrapper(partial(func, **bound), func)
 
 
-def _data_inputs(params: dict, name: str) -> dict[str, str]:
-    """The dataset behind every (set, mode) of the grid: simulated poses or an annotation folder."""
-    specs = nodes.build_run_specs(name, params.get(name), params.get("hyperparameters"),
-                                  params.get("simulate", {}), params.get("annotation_sets"))
-    simulated = set(params.get("simulate", {}).get("sets", {}))
-    pairs = dict.fromkeys(zip(specs["set"], specs["mode"]))
-    return {f"{s}__{m}": f"{s}.{m}.poses" if s in simulated else f"{s}.annotations" for s, m in pairs}
-
-
 def experiment_pipeline(name: str) -> Pipeline:
-    params = runtime.parameters()
+    p = f"params:{name}"
     steps = [
         node(_named(nodes.build_run_specs, name=name),
-             {"experiment": f"params:{name}", "hyperparameters": "params:hyperparameters",
-              "simulate": "params:simulate", "annotation_sets": "params:annotation_sets"},
+             {"experiment": p, "hyperparameters": "params:hyperparameters", "simulate": "params:simulate",
+              "annotation_sets": "params:annotation_sets"},
              f"{name}.run_specs", name="build_run_specs", namespace=name),
-        node(_named(nodes.train_and_evaluate, name=name),
-             {"specs": f"{name}.run_specs", "experiment": f"params:{name}", "simulate": "params:simulate",
-              **_data_inputs(params, name)},
-             f"{name}.results", name="train_and_evaluate", namespace=name),
+        node(_named(nodes.preprocess, name=name),
+             {"specs": f"{name}.run_specs", "experiment": p, "simulate": "params:simulate",
+              "annotation_sets": "params:annotation_sets", "simulated_sets": "simulated_sets",
+              "annotations": "annotations"},
+             f"{name}.model_inputs", name="preprocess", namespace=name),
+        node(_named(nodes.train, name=name),
+             {"specs": f"{name}.run_specs", "model_inputs": f"{name}.model_inputs", "experiment": p,
+              "reuse": "params:reuse"},
+             f"{name}.models", name="train", namespace=name),
+        node(_named(nodes.evaluate, name=name),
+             {"specs": f"{name}.run_specs", "model_inputs": f"{name}.model_inputs",
+              "checkpoints": f"{name}.models", "experiment": p},
+             [f"{name}.predictions", f"{name}.results"], name="evaluate", namespace=name),
+        node(_named(nodes.make_tables, name=name),
+             {"results": f"{name}.results", "paper_tables": "paper_tables", "experiment": p},
+             f"{name}.tables", name="report", namespace=name),
     ]
-    for table in params[name].get("tables", {}):
-        steps.append(node(_named(nodes.make_table, name=f"{name}.{table}"), [f"{name}.results", "paper_tables", f"params:{name}.tables.{table}"],
-                          [f"{name}.table_{table}", f"{name}.table_{table}_md"], name=f"report_{table}", namespace=name))
     return Pipeline(steps, tags=name)
