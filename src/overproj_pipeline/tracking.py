@@ -249,8 +249,13 @@ def _dataset_inputs(item: dict) -> list:
     import numpy as np
     from mlflow.entities import DatasetInput, InputTag
 
+    from mlflow.data.dataset_source_registry import get_registered_sources
+
+    # the class itself: a plain path string matches two registered local sources (and MLflow warns)
+    local = next(s for s in get_registered_sources() if s.__name__ == "LocalArtifactDatasetSource")
     dataset = mlflow.data.from_numpy(np.asarray(item["features"]), targets=np.asarray(item["targets"]),
-                                     source=item["source"], name=item["name"], digest=item["digest"])
+                                     source=local(str(Path(item["source"]).resolve())), name=item["name"],
+                                     digest=item["digest"])
     return [DatasetInput(dataset=dataset._to_mlflow_entity(),
                          tags=[InputTag(key="mlflow.data.context", value="training")])]
 
