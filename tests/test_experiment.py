@@ -36,7 +36,7 @@ def test_loss_specific_preset_and_overrides():
 def test_list_of_grids_is_a_union():
     grid = [{"set": ["Set01"], "arch": ["XS"]}, {"set": ["Set02"], "arch": ["linear"], "mode": ["no_dev", "both_dev"]}]
     specs = run_specs("exp", {"epochs": 1, "grid": grid}, PRESETS, SETS)
-    assert sorted(specs["run_name"]) == ["Set01-both_dev-XS-s0", "Set02-both_dev-linear-s0", "Set02-no_dev-linear-s0"]
+    assert sorted(specs["run_name"]) == ["XS-Set01-both_dev-s0", "linear-Set02-both_dev-s0", "linear-Set02-no_dev-s0"]
     lin = specs[specs["arch"] == "linear"].iloc[0]
     assert lin["scheduler"] == "time_based_decay" and lin["batch_size"] == 16
 
@@ -61,3 +61,24 @@ def test_missing_preset_is_reported():
     presets = {k: v for k, v in PRESETS.items() if k != "XL"}
     with pytest.raises(ConfigError, match=r"exp.grid.arch: no hyperparameters for 'XL'"):
         run_specs("exp", {"epochs": 1, "grid": {"set": ["Set01"], "arch": ["XL"]}}, presets, SETS)
+
+
+def test_axes_are_defined_once_and_the_rest_is_derived():
+    from overproj_pipeline.experiment import AXES, PARAM_FIELDS, STACK_KEYS, TAG_FIELDS, Axes
+    from overproj_pipeline.tracking import PARAM_FIELDS as TRACKED_PARAMS, TAG_FIELDS as TRACKED_TAGS
+
+    names = [a.name for a in AXES]
+    assert list(Axes.model_fields) == names and TAG_FIELDS == ["experiment", *names]
+    assert PARAM_FIELDS[:len(names)] == names and {"lr", "eps", "epochs"} <= set(PARAM_FIELDS)
+    assert set(STACK_KEYS) == {"arch", "loss", "batch_norm", "dropout", "batch_size", "scheduler", "epochs"}
+    assert (TRACKED_PARAMS, TRACKED_TAGS) == (PARAM_FIELDS, TAG_FIELDS)
+    assert {a.name: a.default for a in AXES if a.default is not ...} == {
+        n: f.default[0] for n, f in Axes.model_fields.items() if not f.is_required()}
+
+
+def test_run_names_put_the_architecture_first():
+    grid = {"set": ["Set01"], "arch": ["M"], "transform": [True, False], "loss": ["mse", "mhoe"],
+            "batch_norm": [True], "dropout": [0.25], "seed": [3]}
+    specs = run_specs("exp", {"epochs": 1, "grid": grid}, PRESETS, SETS)
+    assert list(specs["run_name"]) == ["M-Set01-both_dev-bn-do0.25-s3", "M-Set01-both_dev-mhoe-bn-do0.25-s3",
+                                       "M-Set01-both_dev-noCT-bn-do0.25-s3", "M-Set01-both_dev-noCT-mhoe-bn-do0.25-s3"]

@@ -103,3 +103,27 @@ def test_child_runs_carry_the_process_tags(store):
         run = store.get_run(tracking.open_runs(_specs())[0])
     assert run.data.tags["pid"] == str(os.getpid()) and run.data.tags["host"]
     assert run.data.tags["pid_start"] == tracking.process_start(os.getpid()) != ""
+
+
+def test_the_null_tracker_tracks_nothing_and_reuses_nothing():
+    null = tracking.NullTracker()
+    ids = null.open_runs(_specs(), [{}, {}], [{}, {}])
+    assert ids == [None, None] and null.find_finished("k") is None and null.load_checkpoint("x") is None
+    with null.closing_on_error(ids):
+        null.log_metrics(None, {"test_acc": 1.0})
+
+
+def test_a_finished_run_is_found_by_its_key_and_reuse_records_are_not(store):
+    mlt = tracking.MlflowTracker()
+    with mlflow.start_run():
+        first, failed = tracking.open_runs(_specs(), [{"run_key": "k1"}, {"run_key": "k2"}])
+        mlt.finish(first, "ok", None)
+        mlt.finish(failed, "failed", "loss became nan")
+        spec = _specs().to_dict("records")[0]
+        inputs = {"name": "Set01/both_dev", "digest": "d" * 32, "source": "poses.parquet",
+                  "features": [[0.0] * 4], "targets": [[0.0] * 2]}
+        record = mlt.record_reuse(spec, {"run_key": "k1"}, inputs, {"best_epoch": 3}, first)
+    assert mlt.find_finished("k1") == first and mlt.find_finished("k2") is None
+    run = store.get_run(record)
+    assert run.info.status == "FINISHED" and run.data.tags["reused_from"] == first
+    assert run.inputs.dataset_inputs[0].dataset.digest == "d" * 32

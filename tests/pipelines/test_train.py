@@ -1,4 +1,6 @@
-"""The ``train`` pipeline on a reduced grid: results, report tables, MLflow child runs and served models."""
+"""The ``train`` pipeline end to end in a KedroSession (kedro-mlflow's hooks, the project's hooks): results, report
+tables, MLflow child runs and served models. Slow; the stages themselves are tested with SequentialRunner in
+test_experiment_stages.py."""
 
 from __future__ import annotations
 
@@ -8,6 +10,8 @@ import pandas as pd
 import pytest
 
 from tests.conftest import run_pipeline
+
+pytestmark = pytest.mark.slow
 
 SIM = {"simulate": {"generate": ["Set01", "Set02"], "preview_frames": 0,
                     "sets": {"Set01": {"grid": {"z": {"count": 12}}}, "Set02": {"grid": {"z": {"count": 12}}}}}}
@@ -86,20 +90,20 @@ def test_same_seed_same_results(simulated):
     params = _train_params(grid={**GRID, "set": ["Set01"], "arch": ["XS"], "seed": [3]})
     run_pipeline(simulated, "train", params)
     first = pd.read_csv(simulated / "data/07_model_output/train/results.csv")
-    run_pipeline(simulated, "train", params)
+    run_pipeline(simulated, "train", {**params, "reuse": False})  # train again rather than reuse
     second = pd.read_csv(simulated / "data/07_model_output/train/results.csv")
     cols = ["test_acc", "test_ME", "test_MXE", "test_MME", "best_epoch", "best_val_loss"]
     pd.testing.assert_frame_equal(first[cols], second[cols])
 
 
 def test_interrupted_training_leaves_child_runs_killed_without_models(simulated, monkeypatch):
-    from overproj_pipeline import grid
+    from overproj_pipeline import runs
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(grid, "train_stack", interrupted)
-    with pytest.raises(BaseException):
+    monkeypatch.setattr(runs, "train_stack", interrupted)
+    with pytest.raises(KeyboardInterrupt):
         run_pipeline(simulated, "train", _train_params(grid={**GRID, "arch": ["XS"], "seed": [0]}))
     children = _children(simulated)
     assert len(children) == 2 and set(children["status"]) == {"KILLED"}
@@ -107,44 +111,3 @@ def test_interrupted_training_leaves_child_runs_killed_without_models(simulated,
     client = mlflow.MlflowClient()
     assert all(not client.list_artifacts(rid) for rid in children["run_id"])
     assert not (simulated / "data/07_model_output/train/results.csv").exists()
-
-
-@pytest.mark.parametrize("train, message", [
-    ({"grid": {**GRID, "set": ["Set01", "Set09"]}}, "train.grid.set.1 names unknown set 'Set09'"),
-    ({"grid": {**GRID, "mode": ["wild_dev"]}}, "train.grid.mode.0 must be 'no_dev', 'bbox_dev', 'proj_dev' or 'both_dev'"),
-    ({"grid": {**GRID, "arch": ["M", "XXL"]}}, "train.grid.arch.1 must be 'linear', 'XS', 'S', 'M', 'L' or 'XL'"),
-    ({"grid": {**GRID, "loss": ["l1"]}}, "train.grid.loss.0 must be 'mse' or 'mhoe'"),
-    ({"overrides": {"scheduler": "cosine"}}, "train.overrides.scheduler must be 'one_cycle', 'time_based_decay' or 'reduce_on_plateau'"),
-    ({"overrides": {"lr": -1.0}}, "train.overrides.lr must be greater than 0, got -1.0"),
-    ({"overrides": {"batchsize": 8}}, "train.overrides.batchsize is not a known parameter"),
-    ({"epochs": 0}, "train.epochs must be greater than or equal to 1, got 0"),
-])
-def test_invalid_grid_fails_before_training(project, train, message):
-    with pytest.raises(Exception) as info:
-        run_pipeline(project, "train", {**SIM, "train": train})
-    assert message in str(info.value)
-    assert not (project / "mlflow.db").exists() or _children(project).empty
-
-
-def test_invalid_preset_names_its_key(project):
-    with pytest.raises(Exception) as info:
-        run_pipeline(project, "train", {**SIM, "hyperparameters": {"M": {"eps": 0.5}}})
-    assert "hyperparameters.M.eps must be less than or equal to 0.01, got 0.5" in str(info.value)
-
-
-def test_sets_in_the_public_json_format_train_too(simulated):
-    """An annotation folder (e.g. CraneIntenseye or your own camera) is a set like any simulated one."""
-    import shutil
-
-    folder = simulated / "data/01_raw/annotations/MyCam"
-    folder.mkdir(parents=True)
-    for split in ("train", "val", "test"):
-        name = f"coordinates_{split}.json"
-        shutil.copy(simulated / "data/01_raw/OverheadSimIntenseye/Set01/both_dev" / name, folder / name)
-    grid = {"set": ["MyCam", "Set01"], "arch": ["XS"], "seed": [0]}
-    run_pipeline(simulated, "train", {**_train_params(grid=grid), "annotation_sets": ["MyCam"]})
-    results = pd.read_csv(simulated / "data/07_model_output/train/results.csv").set_index("set")
-    # same samples, same seed: the JSON set trains exactly like the simulated one, but has no camera for MME
-    assert results.loc["MyCam", "n_train"] == results.loc["Set01", "n_train"]
-    assert results.loc["MyCam", "test_ME"] == pytest.approx(results.loc["Set01", "test_ME"], rel=1e-6)
-    assert np.isnan(results.loc["MyCam", "test_MME"]) and not np.isnan(results.loc["Set01", "test_MME"])
