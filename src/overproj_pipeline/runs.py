@@ -27,10 +27,10 @@ import numpy as np
 import pandas as pd
 import torch
 
-from overproj_pipeline import metrics, serving
+from overproj_pipeline import metrics
 from overproj_pipeline.experiment import PARAM_FIELDS, stacks
-from overproj_pipeline.models import ARCHITECTURES
-from overproj_pipeline.preprocess import BOX, PROJ, diagonal, image_size, model_arrays
+from overproj_pipeline.models import ARCHITECTURES, OverProjNet
+from overproj_pipeline.preprocess import BOX, PROJ, decode_targets, diagonal, encode_boxes, image_size, model_arrays
 from overproj_pipeline.tracking import NullTracker, Tracker
 from overproj_pipeline.training.stacked import RunConfig, train_stack
 
@@ -278,11 +278,33 @@ def _finish(spec, part, result, run_id, key, m, inputs, tracker, history_stride,
 # --- evaluate ---------------------------------------------------------------------------------------------------
 
 
+def predict(model: OverProjNet, boxes: np.ndarray, width: int, height: int,
+            transform: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(normalised inputs `[n, 4]`, normalised outputs `[n, 2]`, projection pixels `[n, 2]`) for raw boxes."""
+    inputs = encode_boxes(boxes, width, height, transform)
+    model.eval()
+    with torch.no_grad():
+        out = model(torch.from_numpy(inputs)).numpy()
+    return inputs, out, decode_targets(boxes, out, width, height, transform)
+
+
+def predict_pixels(model: OverProjNet, boxes: np.ndarray, width: int, height: int, transform: bool) -> np.ndarray:
+    """Projection pixels `[n, 2]` for raw boxes `[n, 4]`."""
+    return predict(model, boxes, width, height, transform)[2]
+
+
+def model_from_weights(settings: dict, state_dict: dict) -> OverProjNet:
+    """An OverProjNet in eval mode from its settings (``hidden``, ``batch_norm``, ``dropout``) and weights."""
+    model = OverProjNet(settings["hidden"], batch_norm=settings["batch_norm"], dropout=settings["dropout"])
+    model.load_state_dict(state_dict)
+    return model.eval()
+
+
 def scores(model, inputs: Mapping[str, np.ndarray], m: dict, transform: bool) -> tuple[dict[str, float], np.ndarray]:
     """Test acc / ME / MXE (pixels), MME and MME_ref (metres, NaN without a camera) and the predicted pixels."""
     boxes, true = inputs["boxes_test"], inputs["proj_test"]
     width, height = int(m["width"]), int(m["height"])
-    x, out, pred = serving.predict(model, boxes, width, height, transform)
+    x, out, pred = predict(model, boxes, width, height, transform)
     result = metrics.pixel_metrics(pred, true, width, height)
     camera = m.get("camera")
     result["MME"] = metrics.metric_error(pred, true, camera) if camera else float("nan")
@@ -314,7 +336,7 @@ def evaluate(specs: pd.DataFrame, model_inputs: Mapping[str, object], checkpoint
                                     f"code (run key {ckpt['run_key']}, now {key}); run {produced_by}")
         test = {f"test_{k}": float("nan") for k in SCORES}
         if ckpt["status"] == "ok":
-            model = serving.model_from_weights(ckpt["settings"], ckpt["state_dict"])
+            model = model_from_weights(ckpt["settings"], ckpt["state_dict"])
             result, pred = scores(model, inputs[part], m, bool(r["transform"]))
             test = {f"test_{k}": v for k, v in result.items()}
             true = inputs[part]["proj_test"]

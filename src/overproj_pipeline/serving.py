@@ -21,7 +21,8 @@ from mlflow.types.schema import AnyType
 
 from overproj_pipeline.coords_json import check_boxes
 from overproj_pipeline.models import OverProjNet
-from overproj_pipeline.preprocess import BOX, PROJ, decode_targets, encode_boxes
+from overproj_pipeline.preprocess import BOX, PROJ
+from overproj_pipeline.runs import model_from_weights, predict, predict_pixels  # noqa: F401
 
 # Inputs are typed Any: MLflow's "double" refuses int64 columns ("Can not safely convert int64 to float64");
 # `boxes_from_input` checks that every column is numeric instead.
@@ -30,28 +31,6 @@ SIGNATURE = ModelSignature(
     outputs=Schema([ColSpec("double", c) for c in PROJ]),
 )
 MAX_LISTED = 5  # bad rows named in one error
-
-
-def predict(model: OverProjNet, boxes: np.ndarray, width: int, height: int,
-            transform: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(normalised inputs `[n, 4]`, normalised outputs `[n, 2]`, projection pixels `[n, 2]`) for raw boxes."""
-    inputs = encode_boxes(boxes, width, height, transform)
-    model.eval()
-    with torch.no_grad():
-        out = model(torch.from_numpy(inputs)).numpy()
-    return inputs, out, decode_targets(boxes, out, width, height, transform)
-
-
-def predict_pixels(model: OverProjNet, boxes: np.ndarray, width: int, height: int, transform: bool) -> np.ndarray:
-    """Projection pixels `[n, 2]` for raw boxes `[n, 4]`."""
-    return predict(model, boxes, width, height, transform)[2]
-
-
-def model_from_weights(settings: dict, state_dict: dict) -> OverProjNet:
-    """An OverProjNet in eval mode from its settings (``hidden``, ``batch_norm``, ``dropout``) and weights."""
-    model = OverProjNet(settings["hidden"], batch_norm=settings["batch_norm"], dropout=settings["dropout"])
-    model.load_state_dict(state_dict)
-    return model.eval()
 
 
 class OverProjPyfunc(mlflow.pyfunc.PythonModel):

@@ -19,14 +19,30 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Protocol
 
-import mlflow
 import pandas as pd
-from mlflow.entities import Metric, Param
-from mlflow.tracking import MlflowClient
 
 from overproj_pipeline.experiment import PARAM_FIELDS, TAG_FIELDS
 
 CHECKPOINT_ARTIFACT = "checkpoint/checkpoint.pt"  # the run's checkpoint (weights, history, scores), for reuse
+
+
+# MLflow is imported where it is used, so the library (overproj_pipeline.runs, NullTracker) runs without it.
+def MlflowClient():  # noqa: N802
+    from mlflow.tracking import MlflowClient as Client
+
+    return Client()
+
+
+def Metric(*args):  # noqa: N802
+    from mlflow.entities import Metric as Entity
+
+    return Entity(*args)
+
+
+def Param(*args):  # noqa: N802
+    from mlflow.entities import Param as Entity
+
+    return Entity(*args)
 
 
 def open_runs(specs: pd.DataFrame, extra_tags: dict | list[dict] | None = None) -> list[str]:
@@ -34,6 +50,8 @@ def open_runs(specs: pd.DataFrame, extra_tags: dict | list[dict] | None = None) 
 
     ``extra_tags`` is one mapping for every run or a list with one mapping per row.
     """
+    import mlflow
+
     client, parent = MlflowClient(), mlflow.active_run()
     experiment_id = _experiment_id()
     ids = []
@@ -96,6 +114,8 @@ def end_orphaned_runs(experiment_id: str) -> list[str]:
 
 def end_interrupted(parent_id: str, reason: str) -> None:
     """End ``parent_id``, its RUNNING children and this thread's active runs as KILLED (an interrupted run)."""
+    import mlflow
+
     client = MlflowClient()
     parent = client.get_run(parent_id)
     children = client.search_runs([parent.info.experiment_id], f"tags.mlflow.parentRunId = '{parent_id}' and "
@@ -109,11 +129,15 @@ def end_interrupted(parent_id: str, reason: str) -> None:
 
 
 def _default_experiment() -> str:
+    import mlflow
+
     return mlflow.get_experiment_by_name("Default").experiment_id
 
 
 def _experiment_id() -> str:
     """The active (parent) run's experiment, else MLflow's current experiment."""
+    import mlflow
+
     parent = mlflow.active_run()
     if parent:
         return parent.info.experiment_id
@@ -131,6 +155,8 @@ def closing_on_error(run_ids: list[str]):
 
     On an interrupt the enclosing (parent) runs are ended as KILLED too, as the process is going down.
     """
+    import mlflow
+
     in_main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _interrupt) if in_main else None
     try:
@@ -163,6 +189,8 @@ def log_history(run_id: str, history: pd.DataFrame, stride: int) -> None:
 
 def finish_run(run_id: str, metrics: dict[str, float], status: str, reason: str | None, log_model=None) -> None:
     """Log final metrics (and the model, through ``log_model()`` inside the resumed run) and end the run."""
+    import mlflow
+
     client = MlflowClient()
     finite = {k: float(v) for k, v in metrics.items() if v is not None and v == v}
     client.log_batch(run_id, metrics=[Metric(k, v, int(time.time() * 1000), 0) for k, v in finite.items()])
@@ -246,10 +274,10 @@ class NullTracker:
 
 def _dataset_inputs(item: dict) -> list:
     """One MLflow dataset input: name ``<set>/<mode>``, digest = the data's content hash (the run key's)."""
+    import mlflow
     import numpy as np
-    from mlflow.entities import DatasetInput, InputTag
-
     from mlflow.data.dataset_source_registry import get_registered_sources
+    from mlflow.entities import DatasetInput, InputTag
 
     # the class itself: a plain path string matches two registered local sources (and MLflow warns)
     local = next(s for s in get_registered_sources() if s.__name__ == "LocalArtifactDatasetSource")
@@ -286,6 +314,8 @@ class MlflowTracker:
     def log_model(self, run_id, model, settings, example, checkpoint):
         import tempfile
 
+        import mlflow
+
         from overproj_pipeline import serving
 
         with tempfile.TemporaryDirectory() as tmp:
@@ -312,6 +342,8 @@ class MlflowTracker:
 
     def load_checkpoint(self, run_id):
         import tempfile
+
+        import mlflow
 
         try:
             with tempfile.TemporaryDirectory() as tmp:
