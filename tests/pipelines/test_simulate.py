@@ -1,4 +1,5 @@
-"""The ``simulate`` pipeline end to end on a reduced grid, and its parameter validation."""
+"""The ``simulate`` pipeline on a reduced grid (end to end in a KedroSession: slow), and its parameter validation
+(SequentialRunner)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import pytest
 from overproj_pipeline.coords_json import read_coordinates
 from overproj_pipeline.simulation import MODES
 from tests.conftest import run_pipeline
+from tests.pipelines.conftest import run
 
 REDUCED = {"simulate": {"generate": ["Set01"], "preview_frames": 2,
                         "sets": {"Set01": {"grid": {"z": {"count": 10}}}}}}
@@ -20,6 +22,7 @@ def _raw(project, mode="both_dev"):
     return project / "data/01_raw/OverheadSimIntenseye/Set01" / mode
 
 
+@pytest.mark.slow
 def test_simulate_writes_tables_json_and_previews(project):
     run_pipeline(project, "simulate", REDUCED)
     tables = {m: pd.read_parquet(_raw(project, m) / "poses.parquet") for m in MODES}
@@ -55,9 +58,9 @@ def test_simulate_writes_tables_json_and_previews(project):
 
 
 def test_same_seed_same_tables(project):
-    run_pipeline(project, "simulate", REDUCED)
+    run(project, "simulate", REDUCED, tracked=False)
     first = pd.read_parquet(_raw(project) / "poses.parquet")
-    run_pipeline(project, "simulate", REDUCED)
+    run(project, "simulate", REDUCED, tracked=False)
     pd.testing.assert_frame_equal(first, pd.read_parquet(_raw(project) / "poses.parquet"))
 
 
@@ -77,6 +80,6 @@ def test_same_seed_same_tables(project):
 ])
 def test_invalid_parameters_fail_before_any_output(project, override, message):
     with pytest.raises(Exception) as info:
-        run_pipeline(project, "simulate", {"simulate": override})
+        run(project, "simulate", {"simulate": override}, tracked=False)
     assert message in str(info.value)
     assert not any((project / "data").rglob("*.parquet"))
