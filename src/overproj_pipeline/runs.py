@@ -217,6 +217,9 @@ def train(specs: pd.DataFrame, model_inputs: Mapping[str, object], tracker: Trac
         ckpt["reused_from"] = old
         out[r["run_name"]] = ckpt
         log.info("%s: reused run %s (run key %s), not trained again", r["run_name"], old, key)
+    if reuse:
+        log.info("%d of %d runs reused (finished before with the same run key), %d to train", len(out),
+                 len(records), len(todo))
     if todo:
         out.update(_train_stacks(pd.DataFrame(todo), inputs, metas, keys, tracker, max_stack, progress,
                                  history_stride))
