@@ -7,10 +7,11 @@ import subprocess
 import sys
 
 import pytest
+import torch
 
 from overproj_pipeline import cpu
 from overproj_pipeline.training.bench_utils import TrainingTiming, benchmark_training, synthetic_set
-from overproj_pipeline.training.stacked import RunConfig, StackedTrainer
+from overproj_pipeline.training.stacked import RunConfig, StackedTrainer, train_stack
 
 HP = {"batch_size": 16, "lr": 5.81e-3, "scheduler": "one_cycle", "eps": 1.43e-10, "weight_decay": 1.52e-5}
 
@@ -54,27 +55,69 @@ def test_user_environment_drops_only_our_policy(monkeypatch):
     assert cpu.user_environment()["OMP_WAIT_POLICY"] == "ACTIVE"
 
 
-def test_training_threads(monkeypatch):
+def test_thread_and_worker_counts(monkeypatch):
     monkeypatch.delenv(cpu.THREADS_VAR, raising=False)
+    monkeypatch.delenv(cpu.WORKERS_VAR, raising=False)
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 3, 5})
-    assert cpu.training_threads() == 3
-    assert cpu.training_threads(1) == 1
+    assert cpu.training_threads() == 1 and cpu.training_threads(4) == 4
+    assert cpu.training_workers() == 3 and cpu.training_workers(1) == 1
     monkeypatch.setenv(cpu.THREADS_VAR, "2")
-    assert cpu.training_threads() == 2
+    monkeypatch.setenv(cpu.WORKERS_VAR, "5")
+    assert cpu.training_threads() == 2 and cpu.training_workers() == 5
     monkeypatch.setenv(cpu.THREADS_VAR, "two")
     with pytest.raises(ValueError, match="OVERPROJ_NUM_THREADS must be a positive integer, got 'two'"):
         cpu.training_threads()
-    with pytest.raises(ValueError, match="num_threads must be >= 1"):
-        cpu.training_threads(0)
+    with pytest.raises(ValueError, match="workers must be >= 1"):
+        cpu.training_workers(0)
 
 
-def test_large_stacks_use_the_policy_threads_small_ones_one(monkeypatch):
-    monkeypatch.setenv(cpu.THREADS_VAR, "3")
+def test_stacks_train_single_threaded_unless_asked(monkeypatch):
+    monkeypatch.delenv(cpu.THREADS_VAR, raising=False)
     X, Y, Xv, Yv = synthetic_set(20, 10)
     runs = [RunConfig(seed=0, lr=1e-3, eps=1e-8, weight_decay=0.0, X_train=X, Y_train=Y, X_val=Xv, Y_val=Yv)]
-    assert StackedTrainer(runs, "XL", 8, "one_cycle").num_threads == 3
-    assert StackedTrainer(runs, "XS", 8, "one_cycle").num_threads == 1
+    assert StackedTrainer(runs, "XL", 8, "one_cycle").num_threads == 1
     assert StackedTrainer(runs, "XS", 8, "one_cycle", num_threads=2).num_threads == 2
+    monkeypatch.setenv(cpu.THREADS_VAR, "3")
+    assert StackedTrainer(runs, "XL", 8, "one_cycle").num_threads == 3
+
+
+def _xl_runs(n: int) -> list[RunConfig]:
+    X, Y, Xv, Yv = synthetic_set(120, 40)
+    return [RunConfig(seed=s, lr=1e-3, eps=1e-8, weight_decay=1e-5, X_train=X[: 60 + 20 * s], Y_train=Y[: 60 + 20 * s],
+                      X_val=Xv, Y_val=Yv) for s in range(n)]
+
+
+def test_worker_processes_give_the_numbers_of_one_stack():
+    """An XL stack split over two worker processes: every run's weights, history and best epoch as in one stack."""
+    one = train_stack(_xl_runs(3), "XL", 8, "one_cycle", epochs=3, workers=1)
+    two = train_stack(_xl_runs(3), "XL", 8, "one_cycle", epochs=3, workers=2)
+    assert [r.best_epoch for r in one] == [r.best_epoch for r in two]
+    for a, b in zip(one, two):
+        assert all(torch.equal(p, q) for p, q in zip(a.model.state_dict().values(), b.model.state_dict().values()))
+        assert a.history.equals(b.history) and a.steps == b.steps
+    assert [r.steps for r in one] == [3 * 8, 3 * 10, 3 * 13]  # ceil(60/8), ceil(80/8), ceil(100/8) steps per epoch
+
+
+def test_small_stacks_stay_in_process(monkeypatch):
+    from overproj_pipeline.training import worker
+
+    def no_workers(jobs):
+        raise AssertionError("a small stack must not start worker processes")
+
+    monkeypatch.setattr(worker, "run_workers", no_workers)
+    X, Y, Xv, Yv = synthetic_set(40, 20)
+    runs = [RunConfig(seed=s, lr=1e-3, eps=1e-8, weight_decay=0.0, X_train=X, Y_train=Y, X_val=Xv, Y_val=Yv)
+            for s in range(4)]
+    assert len(train_stack(runs, "M", 8, "one_cycle", epochs=1, workers=2)) == 4
+    with pytest.raises(AssertionError, match="must not start worker"):  # while a large one does
+        train_stack(_xl_runs(2), "XL", 8, "one_cycle", epochs=1, workers=2)
+
+
+def test_a_failing_worker_is_reported():
+    from overproj_pipeline.training.worker import run_workers
+
+    with pytest.raises(RuntimeError, match=r"training worker \(pid \d+\) failed with exit code 1"):
+        run_workers([("not a job",)])
 
 
 def test_benchmark_timing_covers_every_epoch():

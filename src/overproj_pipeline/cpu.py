@@ -7,10 +7,13 @@ Two rules, applied by the package itself (``overproj_pipeline/__init__.py``) bef
   cores the other's working threads need, and both can run many times slower. ``OMP_WAIT_POLICY=PASSIVE``
   makes idle threads sleep at once. It is set unless the user already set ``OMP_WAIT_POLICY``; libgomp reads
   it only when it loads, so it must happen before ``import torch``.
-- **Explicit thread counts.** Small stacks train with one thread (they are overhead-bound); large ones with
-  :func:`training_threads`, the cores this process may run on (its CPU affinity, e.g. under ``taskset`` or a
-  container's cpuset), unless ``OVERPROJ_NUM_THREADS`` or the caller says otherwise. The count never depends
-  on the machine's momentary load, so the same seed gives the same numbers.
+- **One thread per training process, one process per core.** A stack trains with one intra-op thread
+  (:func:`training_threads`; ``OVERPROJ_NUM_THREADS`` or the caller may raise it). Measured on 2 cores, one
+  thread is as fast as two for XL when the machine is quiet and many times faster when another process
+  competes. A large stack (XL) is split over :func:`training_workers` single-threaded worker processes, one
+  per core this process may run on (its CPU affinity, e.g. under ``taskset`` or a container's cpuset), unless
+  ``OVERPROJ_WORKERS`` or the caller says otherwise. Neither count depends on the machine's momentary load,
+  and neither changes the arithmetic, so the same seed gives the same numbers.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import warnings
 
 WAIT_POLICY_VAR = "OMP_WAIT_POLICY"
 THREADS_VAR = "OVERPROJ_NUM_THREADS"
+WORKERS_VAR = "OVERPROJ_WORKERS"
 _USER_WAIT_POLICY = os.environ.get(WAIT_POLICY_VAR)  # as the user started us, before set_wait_policy()
 
 
@@ -53,21 +57,28 @@ def available_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def training_threads(requested: int | None = None) -> int:
-    """Intra-op threads for a large stack: ``requested``, else ``$OVERPROJ_NUM_THREADS``, else the cores."""
-    if requested is None and os.environ.get(THREADS_VAR):
-        raw = os.environ[THREADS_VAR]
+def _count(requested: int | None, var: str, default: int, what: str) -> int:
+    if requested is None and os.environ.get(var):
+        raw = os.environ[var]
         if not raw.isdigit() or int(raw) < 1:
-            raise ValueError(f"{THREADS_VAR} must be a positive integer, got {raw!r}")
+            raise ValueError(f"{var} must be a positive integer, got {raw!r}")
         requested = int(raw)
     if requested is not None and requested < 1:
-        raise ValueError(f"num_threads must be >= 1, got {requested}")
-    return requested if requested is not None else available_cores()
+        raise ValueError(f"{what} must be >= 1, got {requested}")
+    return default if requested is None else requested
+
+
+def training_threads(requested: int | None = None) -> int:
+    """Intra-op threads of a training process: ``requested``, else ``$OVERPROJ_NUM_THREADS``, else 1."""
+    return _count(requested, THREADS_VAR, 1, "num_threads")
+
+
+def training_workers(requested: int | None = None) -> int:
+    """Worker processes for a large stack: ``requested``, else ``$OVERPROJ_WORKERS``, else the cores."""
+    return _count(requested, WORKERS_VAR, available_cores(), "workers")
 
 
 def describe() -> str:
-    """One line for logs and benchmarks: wait policy, threads, cores."""
-    import torch
-
-    return (f"{WAIT_POLICY_VAR}={os.environ.get(WAIT_POLICY_VAR, '(unset)')}, torch threads={torch.get_num_threads()}, "
-            f"training threads={training_threads()}, cores available={available_cores()}")
+    """One line for logs and benchmarks: wait policy, threads, workers, cores."""
+    return (f"{WAIT_POLICY_VAR}={os.environ.get(WAIT_POLICY_VAR, '(unset)')}, training threads={training_threads()}, "
+            f"workers for large stacks={training_workers()}, cores available={available_cores()}")

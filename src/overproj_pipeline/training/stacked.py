@@ -35,8 +35,11 @@ from .losses import LOSS_POWERS
 from .schedules import SCHEDULERS, PlateauLR, step_lr
 from .stacked_net import BN_MOMENTUM, StackedMLP
 
-FUSED_ADAMW_MIN_ELEMENTS = 1 << 20  # from K * P elements on, torch's fused AdamW (per run) is faster
-SINGLE_THREAD_MAX_ELEMENTS = 1 << 18  # smaller stacks (K * P) train with one intra-op thread
+# Runs of at least this many parameters use torch's fused AdamW (XL), smaller ones the whole-buffer one. The choice
+# depends on the run alone, never on the stack, so a run's numbers do not depend on which runs it trains with.
+FUSED_ADAMW_MIN_PARAMS = 1 << 16
+# Stacks of at least this many parameters in all (K * P) are split over worker processes (see train_stack).
+PARALLEL_MIN_ELEMENTS = 1 << 20
 
 
 @dataclass
@@ -104,9 +107,9 @@ class StackedTrainer:
     """Train K runs together; see the module docstring. ``fit()`` runs all epochs and returns results.
 
     ``optimizer``: "vector" (whole-buffer AdamW ops, for small nets), "fused" (torch's fused AdamW, one
-    param group per run, for large nets) or "auto". ``num_threads``: torch threads during training
-    (default: 1 for small stacks, :func:`overproj_pipeline.cpu.training_threads` otherwise); the previous
-    count is restored afterwards.
+    param group per run, for large nets) or "auto" (by the parameters per run). ``num_threads``: torch threads
+    during training (default :func:`overproj_pipeline.cpu.training_threads`, i.e. 1); the previous count is
+    restored afterwards.
     """
 
     def __init__(
@@ -151,14 +154,10 @@ class StackedTrainer:
         wd = [r.weight_decay for r in self.runs]
         if (self.lr <= 0).any() or min(eps) <= 0 or min(wd) < 0:
             raise ValueError("lr and eps must be > 0 and weight_decay >= 0")
-        use_fused = optimizer == "fused" or (
-            optimizer == "auto" and self.net.flat.numel() >= FUSED_ADAMW_MIN_ELEMENTS
-        )
+        use_fused = optimizer == "fused" or (optimizer == "auto" and self.net.flat.shape[1] >= FUSED_ADAMW_MIN_PARAMS)
         self.opt = (FusedAdamW if use_fused else VectorAdamW)(self.net.flat, self.net.gflat, eps, wd)
         self.plateau = PlateauLR(self.lr) if scheduler == "reduce_on_plateau" else None
-        # small stacks are overhead-bound: one thread avoids OpenMP hand-offs (and suffers less from load)
-        small = self.net.flat.numel() < SINGLE_THREAD_MAX_ELEMENTS
-        self.num_threads = num_threads if num_threads is not None else (1 if small else cpu.training_threads())
+        self.num_threads = cpu.training_threads(num_threads)
 
         self.shuffle_gen = [torch.Generator().manual_seed(r.seed) for r in self.runs]
         self.dropout_gen = [torch.Generator().manual_seed(r.seed + 0x5EED) for r in self.runs]
@@ -365,10 +364,29 @@ class StackedTrainer:
 
 
 def train_stack(runs: Sequence[RunConfig], hidden: Sequence[int] | str, batch_size: int, scheduler: str, *,
-                progress: bool = False, desc: str = "", **options) -> list[RunResult]:
-    """Train a stack of runs and return one :class:`RunResult` per run.
+                progress: bool = False, desc: str = "", workers: int | None = None, **options) -> list[RunResult]:
+    """Train a stack of runs and return one :class:`RunResult` per run, in order.
 
     ``options`` are those of :class:`StackedTrainer` (loss, epochs, batch_norm, dropout, acc_threshold, ...);
-    ``hidden`` is a tuple of hidden widths or an architecture name of :data:`ARCHITECTURES`.
+    ``hidden`` is a tuple of hidden widths or an architecture name of :data:`ARCHITECTURES`. A large stack (at
+    least ``PARALLEL_MIN_ELEMENTS`` parameters in all) is split into ``workers`` sub-stacks (default
+    :func:`overproj_pipeline.cpu.training_workers`: one per core) trained in single-threaded worker processes;
+    each run's arithmetic is the same as in one stack.
     """
-    return StackedTrainer(runs, hidden, batch_size, scheduler, **options).fit(progress=progress, desc=desc)
+    n_workers = min(cpu.training_workers(workers), len(runs))
+    template = OverProjNet(ARCHITECTURES[hidden] if isinstance(hidden, str) else hidden,
+                           batch_norm=options.get("batch_norm", False), dropout=options.get("dropout", 0.0))
+    size = len(runs) * sum(p.numel() for p in template.parameters())
+    if n_workers < 2 or size < PARALLEL_MIN_ELEMENTS:
+        return StackedTrainer(runs, hidden, batch_size, scheduler, **options).fit(progress=progress, desc=desc)
+    chunks = [list(c) for c in np.array_split(np.arange(len(runs)), n_workers)]
+    jobs = [([runs[i] for i in c], hidden, batch_size, scheduler, options) for c in chunks]
+    from .worker import run_workers  # not at the top: the worker module is also run as ``python -m``
+
+    return [result for part in run_workers(jobs) for result in part]
+
+
+def train_part(job: tuple) -> list[RunResult]:
+    """One sub-stack, ``(runs, hidden, batch_size, scheduler, options)``, as a worker process trains it."""
+    runs, hidden, batch_size, scheduler, options = job
+    return StackedTrainer(runs, hidden, batch_size, scheduler, **options).fit()
