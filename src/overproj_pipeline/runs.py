@@ -110,6 +110,10 @@ def model_input(data: dict, transform: bool, training_split: str, name: str) -> 
         if part.empty:
             raise DataError(f"{name}: the {split} split is empty")
     width, height = image_size(table, name)
+    camera = data.get("camera")
+    if camera and (int(camera["width"]), int(camera["height"])) != (width, height):
+        raise DataError(f"{data.get('source', name)}: the camera's image is {camera['width']}x{camera['height']} but "
+                        f"the boxes' images are {width}x{height}")
     arrays = {}
     for split, part in parts.items():
         arrays[f"X_{split}"], arrays[f"Y_{split}"] = model_arrays(part, transform)

@@ -8,7 +8,7 @@ from collections.abc import Mapping
 import pandas as pd
 
 from overproj_pipeline import report, runs
-from overproj_pipeline.config import Simulate, validate
+from overproj_pipeline.config import Camera, Simulate, validate
 from overproj_pipeline.experiment import Axes, TableLayout, run_specs, validate_experiment
 from overproj_pipeline.tracking import MlflowTracker
 
@@ -34,7 +34,12 @@ def preprocess(name: str, specs: pd.DataFrame, experiment: dict, simulate: dict,
     annotated = set(annotation_sets or [])
 
     def load(set_name: str, mode: str) -> dict:
-        return annotations[set_name]() if set_name in annotated else simulated_sets[f"{set_name}/{mode}"]()
+        if set_name not in annotated:
+            return simulated_sets[f"{set_name}/{mode}"]()
+        data = annotations[set_name]()
+        if data["camera"] is not None:  # an annotation set's own camera.json
+            data["camera"] = validate(Camera, data["camera"], f"{data['source']}/camera.json").model_dump()
+        return data
 
     cfg = validate(Simulate, simulate, "simulate")
     cameras = {s: c.camera.model_dump() for s, c in cfg.sets.items() if s not in annotated}
