@@ -83,8 +83,12 @@ def test_stages_write_inputs_checkpoints_predictions_and_results(simulated, coun
     run_ = client.get_run(results.loc["M-Set01-both_dev-s0", "run_id"])
     (dataset,) = run_.inputs.dataset_inputs
     assert dataset.dataset.name == "Set01/both_dev" and dataset.dataset.digest == meta["digest"]
-    assert {a.path for a in client.list_artifacts(run_.info.run_id)} >= {"checkpoint", "model"} or \
-        client.list_artifacts(run_.info.run_id, "checkpoint")
+    assert [a.path for a in client.list_artifacts(run_.info.run_id, "checkpoint")] == ["checkpoint/checkpoint.pt"]
+    served = mlflow.pyfunc.load_model(f"runs:/{run_.info.run_id}/model")
+    boxes = pd.DataFrame(inputs["boxes_test"], columns=["x_l", "y_t", "x_r", "y_b"])
+    pixels = served.predict(boxes).to_numpy()
+    error = np.linalg.norm(pixels - inputs["proj_test"], axis=1).mean()
+    assert error == pytest.approx(results.loc["M-Set01-both_dev-s0", "test_ME"], rel=1e-9)
     assert (project / "data/08_reporting/train/table5.md").read_text().count("MME_ref") >= 2
 
 
