@@ -13,7 +13,6 @@ import numpy as np
 import pandas as pd
 import pytest
 from kedro.io import DatasetError
-from kedro.runner import SequentialRunner
 
 from overproj_pipeline import runs
 from overproj_pipeline.datasets import NpzDataset, TorchDataset
@@ -251,8 +250,8 @@ def test_the_graph_is_static_and_has_no_dotted_names_outside_namespaces(project)
         assert name.startswith("params:") or name in catalog.keys() or catalog.get(name) is not None, name
 
 
-def test_pipelines_run_with_sequential_runner_from_python(simulated):
-    """The same graph runs outside a KedroSession (here the simulate output is read back as a lazy mapping)."""
+def test_simulated_sets_load_as_a_lazy_mapping(simulated):
+    """``simulated_sets`` loads as ``{"<set>/<mode>": loader}``; a set not simulated names the command."""
     catalog = make_catalog(simulated, _params())
     parts = catalog.load("simulated_sets")
     assert sorted(parts)[:2] == ["Set01/bbox_dev", "Set01/both_dev"]
@@ -260,4 +259,3 @@ def test_pipelines_run_with_sequential_runner_from_python(simulated):
     with pytest.raises(DatasetError, match=r"Set05/both_dev/poses.parquet does not exist; run `kedro run "
                                            r"--pipelines=simulate --params simulate.generate=\[Set05\]`"):
         parts["Set05/both_dev"]
-    assert SequentialRunner  # the runner used by run()
