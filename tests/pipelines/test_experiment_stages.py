@@ -259,3 +259,15 @@ def test_simulated_sets_load_as_a_lazy_mapping(simulated):
     with pytest.raises(DatasetError, match=r"Set05/both_dev/poses.parquet does not exist; run `kedro run "
                                            r"--pipelines=simulate --params simulate.generate=\[Set05\]`"):
         parts["Set05/both_dev"]
+
+
+@pytest.mark.parametrize("switch", [{"reuse": False}, {"train": {"reuse": False}}])
+def test_reuse_false_trains_again(simulated, counting, switch):
+    grid = {**GRID, "set": ["Set01"], "arch": ["XS"]}
+    run(simulated, "train", _params(grid=grid))
+    run(simulated, "train", _params(grid=grid))
+    assert counting["calls"] == [1]  # the second run reused the first
+    params = _params(grid=grid)
+    params = {**params, **switch} if "reuse" in switch else {**params, "train": {**params["train"], **switch["train"]}}
+    run(simulated, "train", params)
+    assert counting["calls"] == [1, 1]
