@@ -162,6 +162,12 @@ def _load(value):
     return value() if callable(value) else value
 
 
+def _inputs(model_inputs: Mapping[str, object], part: str) -> dict[str, np.ndarray]:
+    if part not in model_inputs:
+        raise DataError(f"no model inputs for {part}: run the preprocess step first (e.g. without --from-nodes)")
+    return _load(model_inputs[part])
+
+
 def _settings(spec, m: dict) -> dict:
     return {"hidden": list(ARCHITECTURES[spec["arch"]]), "batch_norm": bool(spec["batch_norm"]),
             "dropout": float(spec["dropout"]), "transform": bool(spec["transform"]),
@@ -198,7 +204,7 @@ def train(specs: pd.DataFrame, model_inputs: Mapping[str, object], tracker: Trac
     """
     tracker = tracker or NullTracker()
     records = specs.to_dict("records")
-    inputs = {part: _load(model_inputs[part]) for part in dict.fromkeys(spec_part(r) for r in records)}
+    inputs = {part: _inputs(model_inputs, part) for part in dict.fromkeys(spec_part(r) for r in records)}
     metas = {part: meta(a) for part, a in inputs.items()}
     for part, m in metas.items():
         if m["training_split"] != training_split:
@@ -332,7 +338,7 @@ def evaluate(specs: pd.DataFrame, model_inputs: Mapping[str, object], checkpoint
     for r in specs.to_dict("records"):
         name, part = r["run_name"], spec_part(r)
         if part not in inputs:
-            inputs[part] = _load(model_inputs[part])
+            inputs[part] = _inputs(model_inputs, part)
         m = meta(inputs[part])
         if name not in checkpoints:
             raise MissingCheckpoint(f"run {name} has no checkpoint; run {produced_by}")
