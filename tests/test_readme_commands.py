@@ -37,11 +37,14 @@ COVERED_BY = {
     "kedro run --pipelines=train --env quick --params train.grid.seed=[0,1,2]": "test_params_list_of_seeds",
     "mlflow ui --backend-store-uri sqlite:///mlflow.db": "test_mlflow_ui",
     "MLFLOW_TRACKING_URI=sqlite:///mlflow.db mlflow runs list --experiment-id 1": "test_mlflow_runs_list",
-    "mlflow models predict -m runs:/<child_run_id>/model -i boxes.csv -t csv --env-manager local":
+    "mlflow models predict -m runs:/<model_run_id>/model -i boxes.csv -t csv --env-manager local":
         "test_mlflow_models_predict",
-    "mlflow models serve -m runs:/<child_run_id>/model --env-manager local": "test_mlflow_models_serve",
+    "mlflow models serve -m runs:/<model_run_id>/model --env-manager local": "test_mlflow_models_serve",
+    "kedro run --pipelines=train --from-nodes=train.evaluate": "test_rerun_evaluation_only",
+    "kedro run --pipelines=train --env quick --params reuse=false": "test_reuse_false_trains_again",
     "python -m overproj_pipeline.bench simulate": "test_bench_simulate",
     "python -m overproj_pipeline.bench train --arch M --runs 40 --epochs 20": "test_bench_train",
+    "python -m overproj_pipeline.bench train --arch XL --runs 4 --epochs 10 --busy 1": "test_bench_train_busy",
 }
 
 
@@ -136,7 +139,7 @@ def test_mlflow_models_predict(trained, tmp_path):
     boxes = tmp_path / "boxes.csv"
     boxes.write_text("x_l,y_t,x_r,y_b\n" + "".join(",".join(map(str, b)) + "\n" for b in BOXES))
     out = tmp_path / "pred.json"
-    run_id = trained["results"][0]["run_id"]
+    run_id = trained["results"][0]["model_run_id"]
     _run(["mlflow", "models", "predict", "-m", f"runs:/{run_id}/model", "-i", str(boxes), "-t", "csv",
           "--env-manager", "local", "-o", str(out)], trained["project"], MLFLOW_TRACKING_URI=trained["uri"])
     predictions = json.loads(out.read_text())["predictions"]
@@ -193,7 +196,7 @@ def _get_json(url: str, data: dict | None = None):
 
 @pytest.mark.slow
 def test_mlflow_models_serve(trained, tmp_path):
-    port, run_id = _free_port(), trained["results"][0]["run_id"]
+    port, run_id = _free_port(), trained["results"][0]["model_run_id"]
     with _server(["mlflow", "models", "serve", "-m", f"runs:/{run_id}/model", "--env-manager", "local",
                   "-h", "127.0.0.1", "-p", str(port)], trained["project"], f"http://127.0.0.1:{port}/ping",
                  tmp_path / "serve.log", MLFLOW_TRACKING_URI=trained["uri"]):
@@ -222,7 +225,8 @@ def test_kedro_viz_serves_both_pipelines(trained, tmp_path):
         tasks = {name: {n["name"] for n in _get_json(f"{api}/pipelines/{name}")["nodes"] if n["type"] == "task"}
                  for name in ("simulate", "train")}
     assert {"simulate", "train"} <= pipelines
-    assert "simulate_sets" in tasks["simulate"] and "train_and_evaluate" in tasks["train"], tasks
+    assert "simulate_sets" in tasks["simulate"], tasks
+    assert {"build_run_specs", "preprocess", "train", "evaluate", "report"} <= tasks["train"], tasks
 
 
 @pytest.mark.slow
@@ -237,6 +241,42 @@ def test_bench_train(tmp_path):
     out = _run([sys.executable, "-m", "overproj_pipeline.bench", "train", "--arch", "XS", "--runs", "2",
                 "--epochs", "2"], tmp_path)
     assert re.fullmatch(r"ms_per_model_epoch=\d+(\.\d+)?", out.strip().splitlines()[-1]), out
+
+
+def test_bench_train_busy(tmp_path):
+    out = _run([sys.executable, "-m", "overproj_pipeline.bench", "train", "--arch", "XS", "--runs", "2",
+                "--epochs", "2", "--busy", "1"], tmp_path).strip().splitlines()
+    assert sum(line.startswith("competitor pid") for line in out) == 1, out
+    assert re.fullmatch(r"ms_per_model_epoch=\d+(\.\d+)?", out[-1]), out
+
+
+def _results(project: Path) -> list[dict]:
+    with open(project / "data/07_model_output/train/results.csv") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.slow
+def test_rerun_evaluation_only(trained):
+    """``--from-nodes=train.evaluate`` re-evaluates the stored checkpoints: same numbers, no training."""
+    project = trained["project"]
+    before = _results(project)
+    checkpoints = {p: p.stat().st_mtime_ns for p in (project / "data/06_models/train").glob("*.pt")}
+    _run(["kedro", "run", "--pipelines=train", "--env", "quick", "--params", SMALL_TRAIN,
+          "--from-nodes=train.evaluate"], project)
+    after = _results(project)
+    assert checkpoints and {p: p.stat().st_mtime_ns for p in checkpoints} == checkpoints  # nothing retrained
+    keys = ["run_name", "test_acc", "test_ME", "test_MXE", "test_MME", "model_run_id"]
+    assert [{k: r[k] for k in keys} for r in after] == [{k: r[k] for k in keys} for r in before]
+
+
+@pytest.mark.slow
+def test_reuse_false_trains_again(trained):
+    project = trained["project"]
+    _run(["kedro", "run", "--pipelines=train", "--env", "quick", "--params", SMALL_TRAIN], project)
+    assert all(r["reused_from"] for r in _results(project)), "a second identical run reuses every model"
+    _run(["kedro", "run", "--pipelines=train", "--env", "quick", "--params", f"{SMALL_TRAIN},reuse=false"], project)
+    rows = _results(project)
+    assert not any(r["reused_from"] for r in rows) and all(r["model_run_id"] == r["run_id"] for r in rows)
 
 
 @pytest.mark.slow

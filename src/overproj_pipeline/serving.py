@@ -82,7 +82,7 @@ def log_model(model: OverProjNet, settings: dict, example: pd.DataFrame) -> None
         meta.write_text(json.dumps(settings))
         mlflow.pyfunc.log_model(
             name="model",
-            python_model=OverProjPyfunc(),
+            python_model=str(Path(__file__).with_name("pyfunc_model.py")),  # models from code: nothing pickled
             artifacts={"weights": str(weights), "settings": str(meta)},
             signature=SIGNATURE,
             input_example=example[BOX].astype("float64"),
