@@ -7,21 +7,15 @@ import os
 import subprocess
 import sys
 
+from tests.small_set import SMALL_SET
+
 GRID_RUN = """
 import json, sys
 from overproj_pipeline import grid, runs
 from overproj_pipeline.experiment import run_specs
 from overproj_pipeline.simulation import simulate_set
 
-SET = {
-    "camera": {"hfov_deg": 60.0, "width": 1280, "height": 720, "k1": -0.05, "k2": 0.0,
-               "position": [-5.0, -8.0, 0.0], "roll_deg": 0.0, "pitch_deg": -10.0, "yaw_deg": -15.0},
-    "object": {"width": 2.0, "height": 2.5, "length": 1.0},
-    "grid": {"x": {"min": -40.0, "max": 40.0, "step": 2.0}, "height": {"min": 1.25, "max": 10.0, "step": 1.0},
-             "z": {"min": 20.0, "max": 50.0, "count": 8}, "rot_deg": {"min": -10.0, "max": 10.0}},
-    "sigma": {"bbox": 1.0, "proj": 1.0},
-    "split": {"train": 0.5, "val": 0.2, "test": 0.3},
-}
+SET = {small_set!r}
 poses = simulate_set(SET, seed=0, modes=["no_dev"])["no_dev"]
 presets = {"XS": {"batch_size": 16, "lr": 5.81e-3, "scheduler": "one_cycle", "eps": 1.43e-10, "weight_decay": 1.52e-5}}
 specs = run_specs("lib", {"epochs": 3, "grid": {"set": ["A"], "mode": ["no_dev"], "arch": ["XS"], "seed": [0, 1]}},
@@ -31,7 +25,7 @@ print(json.dumps({"names": list(results["run_name"]), "status": sorted(set(resul
                   "mme": "test_MME" in results.columns, "mme_ref": bool(results["test_MME_ref"].notna().all()),
                   "run_ids": results["run_id"].isna().all().item(),
                   "imported": sorted(m for m in ("kedro", "mlflow") if m in sys.modules)}))
-"""
+""".replace("{small_set!r}", repr(SMALL_SET))
 
 
 def test_grid_runs_in_python_with_the_null_tracker_and_without_kedro_or_mlflow():

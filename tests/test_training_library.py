@@ -7,6 +7,8 @@ import os
 import subprocess
 import sys
 
+from tests.small_set import SMALL_SET
+
 LIBRARY_RUN = """
 import json, sys
 from overproj_pipeline.metrics import pixel_metrics
@@ -16,15 +18,7 @@ from overproj_pipeline.simulation import simulate_set
 from overproj_pipeline.training import RunConfig, train_stack
 import torch
 
-SET = {
-    "camera": {"hfov_deg": 60.0, "width": 1280, "height": 720, "k1": -0.05, "k2": 0.0,
-               "position": [-5.0, -8.0, 0.0], "roll_deg": 0.0, "pitch_deg": -10.0, "yaw_deg": -15.0},
-    "object": {"width": 2.0, "height": 2.5, "length": 1.0},
-    "grid": {"x": {"min": -40.0, "max": 40.0, "step": 2.0}, "height": {"min": 1.25, "max": 10.0, "step": 1.0},
-             "z": {"min": 20.0, "max": 50.0, "count": 8}, "rot_deg": {"min": -10.0, "max": 10.0}},
-    "sigma": {"bbox": 1.0, "proj": 1.0},
-    "split": {"train": 0.5, "val": 0.2, "test": 0.3},
-}
+SET = {small_set!r}
 poses = simulate_set(SET, seed=0, modes=["no_dev"])["no_dev"]
 parts = {s: poses[poses["split"] == s] for s in SPLITS}
 (X, Y), (Xv, Yv), (Xt, _) = (model_arrays(parts[s], transform=True) for s in SPLITS)
@@ -43,7 +37,7 @@ def test_metrics(model):
 print(json.dumps({"trained": test_metrics(result.model), "untrained": test_metrics(untrained),
                   "steps": result.steps, "test_size": len(test),
                   "imported": sorted(m for m in ("kedro", "mlflow") if m in sys.modules)}))
-"""
+""".replace("{small_set!r}", repr(SMALL_SET))
 
 
 def _run(code: str) -> dict:

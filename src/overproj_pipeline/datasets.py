@@ -25,6 +25,8 @@ import numpy as np
 import pandas as pd
 from kedro.io import AbstractDataset, DatasetError
 
+from overproj_pipeline.preprocess import SPLITS
+
 log = logging.getLogger(__name__)
 
 _TEMP_NAME = re.compile(r"^\.(?P<target>.+)\.(?P<pid>\d+)\.[0-9a-f]{8}\.(?P<kind>partial|old)$")
@@ -384,6 +386,11 @@ class SimulatedCoordinatesDataset(_SimulatedPart):
         return read_coordinates(self._path / self._mode)
 
 
+def _missing_annotations(folder: Path) -> DatasetError:
+    return DatasetError(f"{folder} does not exist; put the set's coordinates_train.json, "
+                        f"coordinates_val.json and coordinates_test.json (public annotation format) there")
+
+
 class CoordinatesDataset(AbstractDataset):
     """A folder of ``coordinates_{train,val,test}.json`` files (public format), loaded as one table."""
 
@@ -395,8 +402,7 @@ class CoordinatesDataset(AbstractDataset):
         from overproj_pipeline.coords_json import read_coordinates
 
         if not self._path.is_dir():
-            raise DatasetError(f"{self._path} does not exist; put the set's coordinates_train.json, "
-                               f"coordinates_val.json and coordinates_test.json (public annotation format) there")
+            raise _missing_annotations(self._path)
         return read_coordinates(self._path)
 
     def save(self, data) -> None:
@@ -505,7 +511,7 @@ def _annotation_part(folder: Path) -> dict[str, Any]:
     from overproj_pipeline.coords_json import read_coordinates
 
     table = read_coordinates(folder)
-    names = [f"coordinates_{s}.json" for s in ("train", "val", "test")]
+    names = [f"coordinates_{s}.json" for s in SPLITS]
     camera_file = folder / CAMERA
     record = json.loads(camera_file.read_text()) if camera_file.is_file() else None
     camera = record.get("camera", record) if isinstance(record, dict) else None
@@ -514,7 +520,7 @@ def _annotation_part(folder: Path) -> dict[str, Any]:
             "digest": _digest(*[(folder / n).read_bytes() for n in names], *extra)}
 
 
-class AnnotationSetsDataset(AbstractDataset):
+class AnnotationSetsDataset(CoordinatesDataset):
     """Annotation sets in the public JSON format, one folder per set under ``path`` (``data/01_raw/annotations``).
 
     ``load()`` returns ``{"<set>": loader}`` (read-only); a loader returns ``{"table", "camera", "record", "digest",
@@ -522,26 +528,12 @@ class AnnotationSetsDataset(AbstractDataset):
     record with such a ``camera`` key) gives its metric error; without one the set has no MME.
     """
 
-    def __init__(self, path: str, metadata: dict | None = None):
-        self._path = Path(path)
-        self.metadata = metadata
-
     def load(self) -> LazyParts:
         folders = sorted(p for p in self._path.glob("*") if p.is_dir()) if self._path.is_dir() else []
         return LazyParts({f.name: (lambda f=f: _annotation_part(f)) for f in folders}, self._missing_set)
 
     def _missing_set(self, name: str) -> Exception:
-        return DatasetError(f"{self._path / name} does not exist; put the set's coordinates_train.json, "
-                            f"coordinates_val.json and coordinates_test.json (public annotation format) there")
-
-    def save(self, data) -> None:
-        raise DatasetError(f"{self._path}: annotation folders are read-only inputs")
-
-    def _exists(self) -> bool:
-        return self._path.is_dir()
-
-    def _describe(self) -> dict[str, Any]:
-        return {"path": str(self._path)}
+        return _missing_annotations(self._path / name)
 
 
 class NpzDataset(_AtomicFileDataset):

@@ -30,7 +30,7 @@ import torch
 from overproj_pipeline import metrics
 from overproj_pipeline.experiment import PARAM_FIELDS, stacks
 from overproj_pipeline.models import ARCHITECTURES, OverProjNet
-from overproj_pipeline.preprocess import BOX, PROJ, decode_targets, diagonal, encode_boxes, image_size, model_arrays
+from overproj_pipeline.preprocess import BOX, PROJ, UNUSED, decode_targets, diagonal, encode_boxes, image_size, model_arrays
 from overproj_pipeline.tracking import NullTracker, Tracker
 from overproj_pipeline.training.stacked import RunConfig, train_stack
 
@@ -79,7 +79,7 @@ def run_key(spec: Mapping, digest: str, training_split: str) -> str:
 
 def split_tables(table: pd.DataFrame, training_split: str) -> dict[str, pd.DataFrame]:
     """The train / val / test rows of a set (``train+unused`` trains on every pose outside val and test)."""
-    train = ("train", "unused") if training_split == "train+unused" else ("train",)
+    train = ("train", UNUSED) if training_split == "train+unused" else ("train",)
     return {"train": table[table["split"].isin(train)], "val": table[table["split"] == "val"],
             "test": table[table["split"] == "test"]}
 

@@ -11,6 +11,7 @@ from tqdm.auto import tqdm
 
 from overproj_pipeline import coords_json, render, simulation
 from overproj_pipeline.config import Simulate, validate
+from overproj_pipeline.preprocess import SPLITS, UNUSED
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +40,7 @@ def simulate_sets(simulate: dict) -> dict[str, dict]:
         counts = frames[simulation.MODES[0]]["split"].value_counts()
         log.info("%s: %d poses kept; split train %d, val %d, test %d, unused %d",
                  name, len(frames[simulation.MODES[0]]),
-                 *(int(counts.get(s, 0)) for s in ("train", "val", "test", "unused")))
+                 *(int(counts.get(s, 0)) for s in (*SPLITS, UNUSED)))
         sets[name] = {
             "camera": {"set": name, "seed": cfg.seed, "set_seed": seed, "modes": list(cfg.modes), **set_cfg},
             "poses": {mode: frames[mode] for mode in cfg.modes},
