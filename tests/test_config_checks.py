@@ -228,6 +228,7 @@ def test_command_line_params_override_the_config_file_key_by_key():
     assert params == {"train": {"grid": {"seed": [4, 5]}, "epochs": 2}}
 
 
+@pytest.mark.slow
 def test_the_documented_list_command_trains_three_seeds(project):
     """`kedro run --pipeline=train --env quick --params train.grid.seed=[0,1,2]`, on one small set and arch."""
     kedro = [sys.executable, "-m", "kedro", "run"]

@@ -87,6 +87,7 @@ def _xl_runs(n: int) -> list[RunConfig]:
                       X_val=Xv, Y_val=Yv) for s in range(n)]
 
 
+@pytest.mark.slow
 def test_worker_processes_give_the_numbers_of_one_stack():
     """An XL stack split over two worker processes: every run's weights, history and best epoch as in one stack."""
     one = train_stack(_xl_runs(3), "XL", 8, "one_cycle", epochs=3, workers=1)
@@ -135,6 +136,7 @@ def test_block_means():
     assert t.ms_per_model_epoch == pytest.approx(2200 / 6)
 
 
+@pytest.mark.slow
 def test_bench_busy_starts_and_stops_competitors():
     """``bench train --busy 1`` runs a default-threaded competitor and leaves no process behind."""
     out = subprocess.run([sys.executable, "-m", "overproj_pipeline.bench", "train", "--arch", "XS", "--runs", "2",

@@ -157,7 +157,7 @@ def test_a_set_killed_mid_write_keeps_the_old_one(tmp_path, where):
     left = sorted(p.name for p in folder.parent.iterdir() if p.name != "Set01")
     assert all(name.startswith(f".Set01.{proc.pid}.") for name in left)
     # killed while writing: the new set's temporary folder; between the renames: also the old set, moved aside
-    assert [name.rsplit(".", 1)[1] for name in left] == (["partial"] if where == "write" else ["old", "partial"])
+    assert sorted(name.rsplit(".", 1)[1] for name in left) == (["partial"] if where == "write" else ["old", "partial"])
     assert folder.exists() == (where == "write")
     removed = datasets.remove_stale_partials(tmp_path / "data")
     assert sorted(p.name for p in removed) == left

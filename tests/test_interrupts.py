@@ -18,6 +18,8 @@ SET01 = "data/01_raw/OverheadSimIntenseye/Set01"
 # a slower simulate of Set01 with another seed; 100 previews keep the set's write going for a while
 SLOW = "simulate.generate=[Set01],simulate.seed=7,simulate.preview_frames=100"
 
+pytestmark = pytest.mark.slow  # real kedro processes, killed
+
 
 def _kedro(project, *args) -> subprocess.Popen:
     env = {**os.environ, "KEDRO_DISABLE_TELEMETRY": "true", "OMP_NUM_THREADS": "1"}

@@ -65,6 +65,7 @@ main()
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("opt_out", [True, False], ids=["with .telemetry", "control: without .telemetry"])
 def test_kedro_commands_send_nothing_and_leave_tracked_files_alone(project, tmp_path_factory, opt_out):
     if not opt_out:

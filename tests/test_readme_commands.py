@@ -243,6 +243,7 @@ def test_bench_train(tmp_path):
     assert re.fullmatch(r"ms_per_model_epoch=\d+(\.\d+)?", out.strip().splitlines()[-1]), out
 
 
+@pytest.mark.slow
 def test_bench_train_busy(tmp_path):
     out = _run([sys.executable, "-m", "overproj_pipeline.bench", "train", "--arch", "XS", "--runs", "2",
                 "--epochs", "2", "--busy", "1"], tmp_path).strip().splitlines()
