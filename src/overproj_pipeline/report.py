@@ -43,6 +43,10 @@ def paper_table(paper_tables: dict, path: str | None) -> dict:
     return table
 
 
+class NoMatchingRuns(ValueError):
+    """A table's ``where`` selects none of the results (e.g. a grid narrowed with ``--params``)."""
+
+
 def select_runs(results: pd.DataFrame, where: dict | None, name: str) -> pd.DataFrame:
     """The result rows whose axes match ``where`` (a value or a list of values per axis)."""
     rows = results
@@ -52,7 +56,7 @@ def select_runs(results: pd.DataFrame, where: dict | None, name: str) -> pd.Data
         values = wanted if isinstance(wanted, list) else [wanted]
         rows = rows[rows[axis].isin(values)]
     if rows.empty:
-        raise ValueError(f"table {name}: no runs match where={where}")
+        raise NoMatchingRuns(f"table {name}: no runs match where={where}")
     return rows
 
 

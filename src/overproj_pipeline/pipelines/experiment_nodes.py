@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping
 
 import pandas as pd
@@ -11,6 +12,8 @@ from overproj_pipeline import report, runs
 from overproj_pipeline.config import Camera, Simulate, validate
 from overproj_pipeline.experiment import Axes, TableLayout, run_specs, validate_experiment
 from overproj_pipeline.tracking import MlflowTracker
+
+log = logging.getLogger(__name__)
 
 
 def known_sets(simulate: dict, annotation_sets: list[str] | None) -> list[str]:
@@ -64,8 +67,13 @@ def evaluate(name: str, specs: pd.DataFrame, model_inputs: Mapping, checkpoints:
 def make_tables(name: str, results: pd.DataFrame, paper_tables: dict, experiment: dict) -> dict:
     """Every report table of the experiment: ``{table: (CSV frame, Markdown)}``."""
     exp = validate_experiment(name, experiment)
-    return {table: make_table(results, paper_tables, layout.model_dump(), f"{name}.{table}")
-            for table, layout in exp.tables.items()}
+    tables = {}
+    for table, layout in exp.tables.items():
+        try:
+            tables[table] = make_table(results, paper_tables, layout.model_dump(), f"{name}.{table}")
+        except report.NoMatchingRuns as err:  # the grid was narrowed: this table has no runs to show
+            log.warning("%s; table not written", err)
+    return tables
 
 
 def make_table(results: pd.DataFrame, paper_tables: dict, layout: dict, name: str = "") -> tuple[pd.DataFrame, str]:

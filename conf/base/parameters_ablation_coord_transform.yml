@@ -1,0 +1,36 @@
+# Table 7: the five OSI sets x XS-XL x all four deviation modes without the coordinate transform. The runs with CT
+# are those of Tables 4 and 6 (reused from MLflow when those pipelines ran first), so CT and no-CT pair up.
+ablation_coord_transform:
+  epochs: 5000
+  grid:
+    set: [Set01, Set02, Set03, Set04, Set05]
+    mode: [both_dev, proj_dev, bbox_dev, no_dev]
+    arch: [XS, S, M, L, XL]
+    transform: [false, true]
+  tables:
+    table7_both_dev:
+      kind: grid
+      title: "Table 7: both deviations (both_dev), without CT"
+      where: {mode: both_dev, transform: false}
+      paper: table7_without_ct.both_dev
+    table7_proj_dev:
+      kind: grid
+      title: "Table 7: no bbox deviation (proj_dev), without CT"
+      where: {mode: proj_dev, transform: false}
+      paper: "table7_without_ct.proj_dev_only (OSIG=0)"
+    table7_bbox_dev:
+      kind: grid
+      title: "Table 7: no projection deviation (bbox_dev), without CT"
+      where: {mode: bbox_dev, transform: false}
+      paper: "table7_without_ct.bbox_dev_only (PSIG=0)"
+    table7_no_dev:
+      kind: grid
+      title: "Table 7: no deviation (no_dev), without CT"
+      where: {mode: no_dev, transform: false}
+      paper: table7_without_ct.no_dev
+    ct_effect_acc:
+      kind: grid
+      title: "Test accuracy with and without CT, per set (all modes and architectures pooled)"
+      col: transform
+      average: [mode, arch, seed]
+      metrics: [acc]

@@ -1,0 +1,21 @@
+# Table 8: M with MSE and with MHOE (mean 4th power), with and without CT. The paper ran it on CraneIntenseye only
+# (not public): here on the five OSI sets, and on CRI too when its files are listed in annotation_sets.
+ablation_loss:
+  epochs: 5000
+  grid:
+    set: [Set01, Set02, Set03, Set04, Set05]
+    mode: [both_dev]
+    arch: [M]
+    transform: [true, false]
+    loss: [mse, mhoe]
+  tables:
+    table8_ct:
+      kind: grid
+      title: "Table 8: M, MSE vs MHOE, with CT (paper: CRI only)"
+      col: loss
+      where: {transform: true}
+    table8_no_ct:
+      kind: grid
+      title: "Table 8: M, MSE vs MHOE, without CT (paper: CRI only)"
+      col: loss
+      where: {transform: false}

@@ -1,0 +1,19 @@
+# Table 11: the linear perceptron (4 -> 2) with and without CT, beside M. The paper ran it on CraneIntenseye only:
+# here on the five OSI sets.
+ablation_perceptron:
+  epochs: 5000
+  grid:
+    set: [Set01, Set02, Set03, Set04, Set05]
+    mode: [both_dev]
+    arch: [linear, M]
+    transform: [true, false]
+  tables:
+    table11:
+      kind: grid
+      title: "Table 11: linear perceptron, with (true) and without (false) CT (paper: CRI only)"
+      col: transform
+      where: {arch: linear}
+    table11_vs_m:
+      kind: grid
+      title: "Linear perceptron vs M, with CT"
+      where: {transform: true}

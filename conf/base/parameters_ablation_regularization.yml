@@ -1,0 +1,28 @@
+# Table 9 (M with and without BatchNorm) and Table 10 (M with dropout p = 0, 0.10, 0.25, 0.50), each with and
+# without CT. The paper ran them on CraneIntenseye only: here on the five OSI sets.
+ablation_regularization:
+  epochs: 5000
+  grid:
+    - {set: [Set01, Set02, Set03, Set04, Set05], mode: [both_dev], arch: [M], transform: [true, false], batch_norm: [false, true]}
+    - {set: [Set01, Set02, Set03, Set04, Set05], mode: [both_dev], arch: [M], transform: [true, false], dropout: [0.1, 0.25, 0.5]}
+  tables:
+    table9_ct:
+      kind: grid
+      title: "Table 9: M without / with BatchNorm, with CT (paper: CRI only)"
+      col: batch_norm
+      where: {transform: true, dropout: 0.0}
+    table9_no_ct:
+      kind: grid
+      title: "Table 9: M without / with BatchNorm, without CT (paper: CRI only)"
+      col: batch_norm
+      where: {transform: false, dropout: 0.0}
+    table10_ct:
+      kind: grid
+      title: "Table 10: M with dropout p, with CT (paper: CRI only)"
+      col: dropout
+      where: {transform: true, batch_norm: false}
+    table10_no_ct:
+      kind: grid
+      title: "Table 10: M with dropout p, without CT (paper: CRI only)"
+      col: dropout
+      where: {transform: false, batch_norm: false}
