@@ -71,7 +71,7 @@ def bench_train(arch: str, runs: int, epochs: int, threads: int | None = None, r
                 env: str | None = None) -> float:
     """ms per model-epoch for ``runs`` runs of Set01 both_dev trained as one stack (Table 3 hyperparameters)."""
     from overproj_pipeline import cpu
-    from overproj_pipeline.grid import split_tables
+    from overproj_pipeline.runs import split_tables
     from overproj_pipeline.preprocess import model_arrays
     from overproj_pipeline.simulation import simulate_set
     from overproj_pipeline.training.bench_utils import benchmark_training

@@ -8,7 +8,6 @@ from __future__ import annotations
 import pandas as pd
 
 from overproj_pipeline import runs
-from overproj_pipeline.runs import split_tables  # noqa: F401  (kept for callers of grid.split_tables)
 from overproj_pipeline.tracking import NullTracker, Tracker
 
 

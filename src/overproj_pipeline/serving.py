@@ -22,7 +22,7 @@ from mlflow.types.schema import AnyType
 from overproj_pipeline.coords_json import check_boxes
 from overproj_pipeline.models import OverProjNet
 from overproj_pipeline.preprocess import BOX, PROJ
-from overproj_pipeline.runs import model_from_weights, predict, predict_pixels  # noqa: F401
+from overproj_pipeline.runs import model_from_weights, predict_pixels
 
 # Inputs are typed Any: MLflow's "double" refuses int64 columns ("Can not safely convert int64 to float64");
 # `boxes_from_input` checks that every column is numeric instead.
