@@ -7,7 +7,7 @@ from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
 from overproj_pipeline.models import ARCHITECTURES, OverProjNet
 from overproj_pipeline.training import LOSSES, RunConfig, StackedTrainer, train_stack
-from overproj_pipeline.training.schedules import PlateauLR, one_cycle_lr, time_decay_lr
+from overproj_pipeline.training.schedules import PlateauLR, one_cycle_beta1, one_cycle_lr, time_decay_lr
 
 THR = 0.005
 
@@ -41,8 +41,9 @@ def _reference(run, hidden, batch_size, scheduler, epochs, n_steps=None, batch_n
     X, Y = torch.from_numpy(run.X_train), torch.from_numpy(run.Y_train)
     Xv, Yv = torch.from_numpy(run.X_val), torch.from_numpy(run.Y_val)
     total = epochs * math.ceil(len(X) / batch_size)
-    if scheduler == "one_cycle":
-        sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=run.lr, total_steps=total, cycle_momentum=False)
+    if scheduler in ("one_cycle", "one_cycle_momentum"):
+        sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=run.lr, total_steps=total,
+                                                    cycle_momentum=scheduler == "one_cycle_momentum")
     elif scheduler == "time_based_decay":
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda t: (total - t) / total)
     else:
@@ -87,6 +88,8 @@ def _assert_same_weights(a, b, atol=1e-5):
         ("M", "time_based_decay", True, "mhoe", "fused"),
         ("XS", "time_based_decay", False, "mse", "auto"),
         ("linear", "one_cycle", False, "mse", "auto"),
+        ("M", "one_cycle_momentum", False, "mse", "auto"),
+        ("M", "one_cycle_momentum", True, "mhoe", "fused"),
     ],
 )
 def test_stack_equals_independent_training_after_50_steps(arch, scheduler, batch_norm, loss, optimizer):
@@ -196,6 +199,29 @@ def test_one_cycle_matches_torch(total):
     ref = _torch_lrs(lambda o: torch.optim.lr_scheduler.OneCycleLR(o, max_lr=3e-3, total_steps=total,
                                                                     cycle_momentum=False), 3e-3, total)
     np.testing.assert_allclose(one_cycle_lr(3e-3, np.arange(total), total), ref, rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("total", [100, 37])
+def test_one_cycle_beta1_matches_torch_momentum_cycling(total):
+    opt = torch.optim.AdamW([torch.nn.Parameter(torch.zeros(1))], lr=1e-3)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=1e-3, total_steps=total)  # cycle_momentum default on
+    ref = []
+    for _ in range(total):
+        ref.append(opt.param_groups[0]["betas"][0])
+        opt.step()
+        sched.step()
+    got = one_cycle_beta1(np.arange(total), total)
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=0)
+    assert got[0] == pytest.approx(0.95) and got.min() == pytest.approx(0.85, abs=1e-3) and got[-1] == pytest.approx(0.95)
+
+
+def test_momentum_cycling_changes_training():
+    """The cycled beta1 really reaches AdamW: the same runs end elsewhere than with one_cycle's fixed 0.9."""
+    fixed = StackedTrainer(_runs(), ARCHITECTURES["M"], 8, "one_cycle", epochs=5)
+    cycled = StackedTrainer(_runs(), ARCHITECTURES["M"], 8, "one_cycle_momentum", epochs=5)
+    fixed.train_steps(20)
+    cycled.train_steps(20)
+    assert not torch.equal(fixed.net.flat, cycled.net.flat)
 
 
 def test_time_decay_matches_lambda_lr():

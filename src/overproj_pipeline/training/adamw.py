@@ -41,13 +41,14 @@ class VectorAdamW:
         self.eps = torch.tensor(eps, dtype=torch.float32).view(-1, 1)
         self.wd = np.asarray(weight_decay, np.float64)
 
-    def prepare_epoch(self, lr: np.ndarray, t0: np.ndarray, active: np.ndarray) -> None:
-        """lr [S, K] per step, t0 [K] steps already taken, active [S, K] bool."""
+    def prepare_epoch(self, lr: np.ndarray, t0: np.ndarray, active: np.ndarray, beta1=None) -> None:
+        """lr [S, K] per step, t0 [K] steps already taken, active [S, K] bool; beta1 [S, K] (None: fixed)."""
         n = t0[None, :] + np.arange(1, lr.shape[0] + 1)[:, None]
-        bc1, bc2 = 1 - BETA1**n, 1 - BETA2**n
+        b1 = BETA1 if beta1 is None else beta1  # torch corrects the bias with the current beta1: 1 - beta1 ** t
+        bc1, bc2 = 1 - b1**n, 1 - BETA2**n
         f = np.stack([
             np.where(active, 1 - lr * self.wd, 1.0),
-            np.where(active, 1 - BETA1, 0.0),
+            np.where(active, 1 - b1, 0.0),
             np.where(active, BETA2, 1.0),
             np.where(active, bc2**0.5, 1.0),
             np.where(active, -lr / bc1, 0.0),
@@ -83,14 +84,17 @@ class FusedAdamW:
                   for r, e, w in zip(self.rows, eps, weight_decay)]
         self.opt = torch.optim.AdamW(groups, betas=(BETA1, BETA2), fused=True)
 
-    def prepare_epoch(self, lr: np.ndarray, t0: np.ndarray, active: np.ndarray) -> None:
+    def prepare_epoch(self, lr: np.ndarray, t0: np.ndarray, active: np.ndarray, beta1=None) -> None:
         self.lr, self.active = lr.tolist(), active.tolist()
+        self.beta1 = None if beta1 is None else beta1.tolist()
 
     def step(self, s: int) -> None:
         lr, active = self.lr[s], self.active[s]
         for k, group in enumerate(self.opt.param_groups):
             if active[k]:
                 group["lr"] = lr[k]
+                if self.beta1 is not None:
+                    group["betas"] = (self.beta1[s][k], BETA2)
                 self.rows[k].grad = self.grows[k]
             else:
                 self.rows[k].grad = None

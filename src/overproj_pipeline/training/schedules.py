@@ -1,7 +1,9 @@
 """Learning-rate schedules, vectorised over runs, matching torch.optim.lr_scheduler.
 
 ``one_cycle`` and ``time_based_decay`` give the lr of every optimizer step (stepped every batch);
-``reduce_on_plateau`` is stepped once per epoch on the validation loss.
+``reduce_on_plateau`` is stepped once per epoch on the validation loss. ``one_cycle_momentum`` is ``one_cycle``
+as the paper's reference trainer ran it: PyTorch's ``OneCycleLR`` defaults, ``cycle_momentum`` included, so AdamW's
+β1 runs 0.95 → 0.85 → 0.95 inversely to the lr (:func:`one_cycle_beta1`); the other schedulers keep β1 fixed.
 """
 
 from __future__ import annotations
@@ -10,8 +12,9 @@ import math
 
 import numpy as np
 
-SCHEDULERS = ("one_cycle", "time_based_decay", "reduce_on_plateau")
-PER_STEP_SCHEDULERS = ("one_cycle", "time_based_decay")
+SCHEDULERS = ("one_cycle", "one_cycle_momentum", "time_based_decay", "reduce_on_plateau")
+PER_STEP_SCHEDULERS = ("one_cycle", "one_cycle_momentum", "time_based_decay")
+CYCLED_BETA1 = ("one_cycle_momentum",)  # schedulers that also set AdamW's beta1 every step
 
 
 def one_cycle_lr(
@@ -30,12 +33,30 @@ def one_cycle_lr(
     minimum = initial / final_div_factor
     end1 = pct_start * total - 1  # last step of the warm-up phase, as torch computes it
     end2 = total - 1
-    first = step <= end1
-    with np.errstate(divide="ignore", invalid="ignore"):
-        pct = np.where(first, step / end1, (step - end1) / (end2 - end1))
+    first, pct = _one_cycle_phase(step, total, pct_start)
     start = np.where(first, initial, max_lr)
     end = np.where(first, max_lr, minimum)
     return end + (start - end) / 2.0 * (np.cos(math.pi * pct) + 1)
+
+
+def one_cycle_beta1(step, total_steps, pct_start: float = 0.3, base: float = 0.85, peak: float = 0.95) -> np.ndarray:
+    """AdamW's β1 at 0-based step ``step`` of ``OneCycleLR(cycle_momentum=True)``: ``peak`` → ``base`` while the
+    lr warms up, ``base`` → ``peak`` while it anneals (cos anneal, the lr's phases)."""
+    step, total = np.broadcast_arrays(np.asarray(step, np.float64), np.asarray(total_steps, np.float64))
+    first, pct = _one_cycle_phase(step, total, pct_start)
+    start = np.where(first, peak, base)
+    end = np.where(first, base, peak)
+    return end + (start - end) / 2.0 * (np.cos(math.pi * pct) + 1)
+
+
+def _one_cycle_phase(step: np.ndarray, total: np.ndarray, pct_start: float) -> tuple[np.ndarray, np.ndarray]:
+    """Whether each step is in the warm-up phase, and how far through its phase it is (as torch computes it)."""
+    end1 = pct_start * total - 1  # last step of the warm-up phase
+    end2 = total - 1
+    first = step <= end1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pct = np.where(first, step / end1, (step - end1) / (end2 - end1))
+    return first, pct
 
 
 def time_decay_lr(base_lr, step, total_steps) -> np.ndarray:
@@ -48,7 +69,7 @@ def time_decay_lr(base_lr, step, total_steps) -> np.ndarray:
 
 def step_lr(scheduler: str, base_lr, step, total_steps) -> np.ndarray:
     """Lr of a per-step scheduler (see :data:`PER_STEP_SCHEDULERS`) at 0-based ``step``."""
-    if scheduler == "one_cycle":
+    if scheduler in ("one_cycle", "one_cycle_momentum"):
         return one_cycle_lr(base_lr, step, total_steps)
     if scheduler == "time_based_decay":
         return time_decay_lr(base_lr, step, total_steps)

@@ -32,7 +32,7 @@ from ..metrics import ACC_SHARE
 from ..models import ARCHITECTURES, OverProjNet
 from .adamw import FusedAdamW, VectorAdamW
 from .losses import LOSS_POWERS
-from .schedules import SCHEDULERS, PlateauLR, step_lr
+from .schedules import CYCLED_BETA1, SCHEDULERS, PlateauLR, one_cycle_beta1, step_lr
 from .stacked_net import BN_MOMENTUM, StackedMLP
 
 # Runs of at least this many parameters use torch's fused AdamW (XL), smaller ones the whole-buffer one. The choice
@@ -202,9 +202,18 @@ class StackedTrainer:
         """Lr of every step of this epoch, [S, K]."""
         if self.plateau is not None:
             return np.repeat(self.plateau.lr[None, :], S, axis=0)
+        return step_lr(self.scheduler, self.lr[None, :], self._epoch_steps(S), self.total_steps[None, :])
+
+    def _epoch_steps(self, S: int) -> np.ndarray:
+        """0-based index of every step of this epoch in each run's schedule, [S, K]."""
         t = self.steps_done[None, :] + np.arange(S)[:, None]
-        t = np.minimum(t, self.total_steps[None, :] - 1)
-        return step_lr(self.scheduler, self.lr[None, :], t, self.total_steps[None, :])
+        return np.minimum(t, self.total_steps[None, :] - 1)
+
+    def _epoch_beta1(self, S: int) -> np.ndarray | None:
+        """AdamW's beta1 of every step of this epoch, [S, K], for a scheduler that cycles it (else None)."""
+        if self.scheduler not in CYCLED_BETA1:
+            return None
+        return one_cycle_beta1(self._epoch_steps(S), self.total_steps[None, :])
 
     def _batch_indices(self, n_act: np.ndarray, S: int) -> torch.Tensor:
         """[S, K, B] sample indices: each stepping run's fresh randperm, padded with the zero row."""
@@ -243,7 +252,7 @@ class StackedTrainer:
         dmasks = self._dropout_masks(n_act, S)
         active = np.arange(S)[:, None] < n_act[None, :]
         lrs = self._epoch_lrs(S)
-        self.opt.prepare_epoch(lrs, self.steps_done, active)
+        self.opt.prepare_epoch(lrs, self.steps_done, active, self._epoch_beta1(S))
         loss_sum = torch.zeros(S, self.K)
         net, power = self.net, self.power
         for s in range(S):
