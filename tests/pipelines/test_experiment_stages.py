@@ -209,7 +209,7 @@ def test_annotation_sets_train_and_have_an_mme_only_with_a_camera(simulated):
     ({"grid": {**GRID, "mode": ["wild_dev"]}}, "train.grid.mode.0 must be 'no_dev', 'bbox_dev', 'proj_dev' or 'both_dev'"),
     ({"grid": {**GRID, "arch": ["M", "XXL"]}}, "train.grid.arch.1 must be 'linear', 'XS', 'S', 'M', 'L' or 'XL'"),
     ({"grid": {**GRID, "loss": ["l1"]}}, "train.grid.loss.0 must be 'mse' or 'mhoe'"),
-    ({"overrides": {"scheduler": "cosine"}}, "train.overrides.scheduler must be 'one_cycle', 'time_based_decay' or 'reduce_on_plateau'"),
+    ({"overrides": {"scheduler": "cosine"}}, "train.overrides.scheduler must be 'one_cycle', 'one_cycle_momentum', 'time_based_decay' or 'reduce_on_plateau'"),
     ({"overrides": {"lr": -1.0}}, "train.overrides.lr must be greater than 0, got -1.0"),
     ({"overrides": {"batchsize": 8}}, "train.overrides.batchsize is not a known parameter"),
     ({"epochs": 0}, "train.epochs must be greater than or equal to 1, got 0"),
