@@ -27,6 +27,7 @@ def _spin_count_seen_by_libgomp(code: str, env: dict) -> int:
     return int(line.split("=")[1].strip().strip("'"))
 
 
+@pytest.mark.slow
 def test_package_import_makes_libgomp_wait_passively():
     env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
     code = "import overproj_pipeline, torch; torch.ones(2, 2) @ torch.ones(2, 2)"
@@ -35,6 +36,7 @@ def test_package_import_makes_libgomp_wait_passively():
     assert _spin_count_seen_by_libgomp("import torch; torch.ones(2, 2) @ torch.ones(2, 2)", env) > 0
 
 
+@pytest.mark.slow
 def test_a_users_wait_policy_is_kept():
     env = {**os.environ, "OMP_WAIT_POLICY": "ACTIVE"}
     assert _spin_count_seen_by_libgomp("import overproj_pipeline, torch; torch.ones(1)", env) > 300000
@@ -114,6 +116,7 @@ def test_small_stacks_stay_in_process(monkeypatch):
         train_stack(_xl_runs(2), "XL", 8, "one_cycle", epochs=1, workers=2)
 
 
+@pytest.mark.slow
 def test_a_failing_worker_is_reported():
     from overproj_pipeline.training.worker import run_workers
 

@@ -7,6 +7,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from tests.small_set import SMALL_SET
 
 GRID_RUN = """
@@ -28,6 +30,7 @@ print(json.dumps({"names": list(results["run_name"]), "status": sorted(set(resul
 """.replace("{small_set!r}", repr(SMALL_SET))
 
 
+@pytest.mark.slow
 def test_grid_runs_in_python_with_the_null_tracker_and_without_kedro_or_mlflow():
     env = {**os.environ, "OMP_NUM_THREADS": "1", "KEDRO_DISABLE_TELEMETRY": "true"}
     out = subprocess.run([sys.executable, "-c", GRID_RUN], env=env, capture_output=True, text=True, timeout=300)

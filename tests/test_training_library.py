@@ -7,6 +7,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from tests.small_set import SMALL_SET
 
 LIBRARY_RUN = """
@@ -47,6 +49,7 @@ def _run(code: str) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_library_trains_and_evaluates_without_kedro_or_mlflow():
     report = _run(LIBRARY_RUN)
     assert report["imported"] == []

@@ -43,6 +43,7 @@ def test_the_ablations_are_registered_pipelines():
                                                        ("build_run_specs", "preprocess", "train", "evaluate", "report")}
 
 
+@pytest.mark.slow
 def test_ablation_loss_writes_both_tables_from_the_right_runs(simulated):
     params = {"ablation_loss.epochs": 2, "ablation_loss.grid.set": ["Set01", "Set02"]}
     run(simulated, "ablation_loss", params)
@@ -57,6 +58,7 @@ def test_ablation_loss_writes_both_tables_from_the_right_runs(simulated):
         assert "MSE vs MHOE" in (simulated / f"data/08_reporting/ablation_loss/{table}.md").read_text()
 
 
+@pytest.mark.slow
 def test_table7_reuses_the_runs_with_ct_that_train_made(simulated):
     """Shared runs are trained once: the CT half of the coordinate-transform grid comes from ``train``'s runs."""
     small = {"grid.set": ["Set01", "Set02"], "grid.arch": ["XS"], "epochs": 2}
