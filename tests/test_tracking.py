@@ -43,8 +43,11 @@ def test_child_runs_nest_and_fail_cleanly(store):
         run = store.get_run(ids[0])
         assert run.data.tags["mlflow.parentRunId"] == parent.info.run_id and run.info.status == "RUNNING"
         assert run.data.tags["arch"] == "M" and run.data.tags["seed"] == "0" and run.data.params["lr"] == "0.001"
-        tracking.finish_run(ids[0], {"test_acc": float("nan"), "best_epoch": 0}, "failed", "loss became nan at epoch 2")
-        tracking.finish_run(ids[1], {"test_acc": 0.5}, "ok", None)
+        tracker = tracking.MlflowTracker()
+        tracker.log_metrics(ids[0], {"test_acc": float("nan"), "best_epoch": 0})
+        tracker.finish(ids[0], "failed", "loss became nan at epoch 2")
+        tracker.log_metrics(ids[1], {"test_acc": 0.5})
+        tracker.finish(ids[1], "ok", None)
     failed, ok = store.get_run(ids[0]), store.get_run(ids[1])
     assert failed.info.status == "FAILED" and failed.data.tags["failure"].startswith("loss became nan")
     assert not store.list_artifacts(ids[0])

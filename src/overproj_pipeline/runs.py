@@ -179,7 +179,7 @@ def _input_record(spec: dict, inputs: Mapping[str, np.ndarray], m: dict) -> dict
             "features": inputs["X_train"], "targets": inputs["Y_train"]}
 
 
-def _tags(spec: dict, key: str, m: dict) -> dict:
+def _tags(key: str, m: dict) -> dict:
     return {"run_key": key, "data_digest": m["digest"], "training_version": str(TRAINING_VERSION)}
 
 
@@ -222,7 +222,7 @@ def train(specs: pd.DataFrame, model_inputs: Mapping[str, object], tracker: Trac
             continue
         ckpt = checkpoint_from_bytes(content)
         scores = {k: ckpt[k] for k in TRAIN_SCORES}
-        ckpt["run_id"] = tracker.record_reuse(r, _tags(r, key, metas[part]), _input_record(r, inputs[part],
+        ckpt["run_id"] = tracker.record_reuse(r, _tags(key, metas[part]), _input_record(r, inputs[part],
                                               metas[part]), scores, old)
         ckpt["reused_from"] = old
         out[r["run_name"]] = ckpt
@@ -246,7 +246,7 @@ def _train_stacks(todo: pd.DataFrame, inputs, metas, keys, tracker, max_stack, p
         configs = [RunConfig(seed=int(r["seed"]), lr=r["lr"], eps=r["eps"], weight_decay=r["weight_decay"],
                              X_train=inputs[p]["X_train"], Y_train=inputs[p]["Y_train"],
                              X_val=inputs[p]["X_val"], Y_val=inputs[p]["Y_val"]) for r, p in zip(rows, parts)]
-        run_ids = tracker.open_runs(stack, [_tags(r, keys[r["run_name"]], metas[p]) for r, p in zip(rows, parts)],
+        run_ids = tracker.open_runs(stack, [_tags(keys[r["run_name"]], metas[p]) for r, p in zip(rows, parts)],
                                     [_input_record(r, inputs[p], metas[p]) for r, p in zip(rows, parts)])
         desc = f"{first.arch} x{len(stack)} {first.loss}{' bn' if first.batch_norm else ''}"
         log.info("stack %d/%d (%s): training %d runs x %d epochs", number, len(groups), desc, len(stack), first.epochs)

@@ -157,7 +157,9 @@ def closing_on_error(run_ids: list[str]):
     """
     import mlflow
 
+    # SIGTERM becomes KeyboardInterrupt, unless a handler is already installed (a `kedro run`'s, see hooks)
     in_main = threading.current_thread() is threading.main_thread()
+    in_main = in_main and signal.getsignal(signal.SIGTERM) in (signal.SIG_DFL, None)
     previous = signal.signal(signal.SIGTERM, _interrupt) if in_main else None
     try:
         yield
@@ -185,24 +187,6 @@ def log_history(run_id: str, history: pd.DataFrame, stride: int) -> None:
     client = MlflowClient()
     for i in range(0, len(metrics), 1000):
         client.log_batch(run_id, metrics=metrics[i:i + 1000])
-
-
-def finish_run(run_id: str, metrics: dict[str, float], status: str, reason: str | None, log_model=None) -> None:
-    """Log final metrics (and the model, through ``log_model()`` inside the resumed run) and end the run."""
-    import mlflow
-
-    client = MlflowClient()
-    finite = {k: float(v) for k, v in metrics.items() if v is not None and v == v}
-    client.log_batch(run_id, metrics=[Metric(k, v, int(time.time() * 1000), 0) for k, v in finite.items()])
-    if status != "ok":
-        client.set_tag(run_id, "failure", reason or "unknown")
-        client.set_terminated(run_id, "FAILED")
-        return
-    if log_model is not None:
-        with mlflow.start_run(run_id=run_id, nested=True):
-            log_model()
-    else:
-        client.set_terminated(run_id, "FINISHED")
 
 
 # --- the tracker protocol -----------------------------------------------------------------------------------
