@@ -19,7 +19,7 @@ def test_grid_is_a_product_with_table3_presets():
     specs = run_specs("exp", {"epochs": 7, "grid": {"set": SETS, "arch": ["XS", "M"], "seed": [0, 1]}}, PRESETS, SETS)
     assert len(specs) == 8 and specs["run_name"].is_unique
     m = specs[specs["arch"] == "M"].iloc[0]
-    assert (m["batch_size"], m["lr"], m["scheduler"], m["eps"], m["weight_decay"]) == (8, 1e-3, "one_cycle", 1.3e-10, 3.26e-7)
+    assert (m["batch_size"], m["lr"], m["scheduler"], m["eps"], m["weight_decay"]) == (8, 1e-3, "one_cycle_momentum", 1.3e-10, 3.26e-7)
     assert set(specs["epochs"]) == {7} and set(specs["mode"]) == {"both_dev"} and specs["transform"].all()
     assert [len(s) for s in stacks(specs, 64)] == [4, 4]
     assert [len(s) for s in stacks(specs, 3)] == [3, 1, 3, 1]

@@ -1,15 +1,17 @@
 # Parameters shared by every pipeline.
 
 # Optimiser presets per architecture (paper Table 3; linear perceptron and M with MHOE from the paper's text).
+# one_cycle_momentum: the one-cycle lr with AdamW's beta1 cycled 0.95 -> 0.85 -> 0.95, as the reference trainer ran
+# it (PyTorch's OneCycleLR default); `one_cycle` keeps beta1 at 0.9.
 # A run of architecture A with loss L uses "A/L" if present, else "A".
 hyperparameters:
-  XS: {batch_size: 16, lr: 5.81e-3, scheduler: one_cycle, eps: 1.43e-10, weight_decay: 1.52e-5}
-  S: {batch_size: 64, lr: 1.18e-2, scheduler: one_cycle, eps: 1.35e-8, weight_decay: 2.07e-5}
-  M: {batch_size: 8, lr: 1.0e-3, scheduler: one_cycle, eps: 1.3e-10, weight_decay: 3.26e-7}
-  L: {batch_size: 8, lr: 5.1e-3, scheduler: one_cycle, eps: 1.18e-9, weight_decay: 3.76e-5}
-  XL: {batch_size: 8, lr: 3.86e-4, scheduler: one_cycle, eps: 7.14e-9, weight_decay: 2.66e-5}
+  XS: {batch_size: 16, lr: 5.81e-3, scheduler: one_cycle_momentum, eps: 1.43e-10, weight_decay: 1.52e-5}
+  S: {batch_size: 64, lr: 1.18e-2, scheduler: one_cycle_momentum, eps: 1.35e-8, weight_decay: 2.07e-5}
+  M: {batch_size: 8, lr: 1.0e-3, scheduler: one_cycle_momentum, eps: 1.3e-10, weight_decay: 3.26e-7}
+  L: {batch_size: 8, lr: 5.1e-3, scheduler: one_cycle_momentum, eps: 1.18e-9, weight_decay: 3.76e-5}
+  XL: {batch_size: 8, lr: 3.86e-4, scheduler: one_cycle_momentum, eps: 7.14e-9, weight_decay: 2.66e-5}
   linear: {batch_size: 16, lr: 1.03e-4, scheduler: time_based_decay, eps: 9.05e-12, weight_decay: 5.59e-7}
-  M/mhoe: {batch_size: 8, lr: 4.51e-4, scheduler: one_cycle, eps: 3.07e-11, weight_decay: 1.58e-6}
+  M/mhoe: {batch_size: 8, lr: 4.51e-4, scheduler: one_cycle_momentum, eps: 3.07e-11, weight_decay: 1.58e-6}
 
 # Sets read from the public JSON format in data/01_raw/annotations/<name>/coordinates_{train,val,test}.json
 # (e.g. CraneIntenseye, available from the paper's authors on request, as CRI_Set01 and CRI_Set02).
