@@ -68,11 +68,15 @@ paper_tables:
   dataset: overproj_pipeline.datasets.TorchDataset
   filename_suffix: ".pt"
 
-# evaluate: per-sample test predictions, and one result row per run (also an artifact of the parent run).
+# evaluate: per-sample test predictions (run, sample, box, true and predicted pixel, error), and one result row per
+# run; both are also artifacts of the parent run (predictions/, results/).
 "{experiment}.predictions":
-  type: overproj_pipeline.datasets.ParquetDataset
-  filepath: data/07_model_output/{experiment}/predictions.parquet
-  metadata: {produced_by: "kedro run --pipelines={experiment}"}
+  type: kedro_mlflow.io.artifacts.MlflowArtifactDataset
+  artifact_path: predictions
+  dataset:
+    type: overproj_pipeline.datasets.ParquetDataset
+    filepath: data/07_model_output/{experiment}/predictions.parquet
+    metadata: {produced_by: "kedro run --pipelines={experiment}"}
 
 "{experiment}.results":
   type: kedro_mlflow.io.artifacts.MlflowArtifactDataset

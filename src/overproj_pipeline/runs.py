@@ -328,7 +328,7 @@ def scores(model, inputs: Mapping[str, np.ndarray], m: dict, transform: bool) ->
 def evaluate(specs: pd.DataFrame, model_inputs: Mapping[str, object], checkpoints: Mapping[str, object],
              tracker: Tracker | None = None, training_split: str = "train",
              produced_by: str = "the train step") -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(per-sample test predictions, one result row per run) from the stored checkpoints.
+    """(per-sample test predictions with their boxes, one result row per run) from the stored checkpoints.
 
     Each run's test metrics go to the tracker's run stored in its checkpoint. A checkpoint that is missing, or whose
     run key no longer matches the spec and data, is an error naming ``produced_by``.
@@ -352,17 +352,20 @@ def evaluate(specs: pd.DataFrame, model_inputs: Mapping[str, object], checkpoint
             model = model_from_weights(ckpt["settings"], ckpt["state_dict"])
             result, pred = scores(model, inputs[part], m, bool(r["transform"]))
             test = {f"test_{k}": v for k, v in result.items()}
-            true = inputs[part]["proj_test"]
+            true, boxes = inputs[part]["proj_test"], inputs[part]["boxes_test"]
             predictions.append(pd.DataFrame({
-                "run_name": name, "sample": inputs[part]["sample_test"], "proj_x": true[:, 0], "proj_y": true[:, 1],
+                "run_name": name, "sample": inputs[part]["sample_test"],
+                **{c: boxes[:, i] for i, c in enumerate(BOX)}, "proj_x": true[:, 0], "proj_y": true[:, 1],
                 "pred_x": pred[:, 0], "pred_y": pred[:, 1], "error_px": metrics.pixel_errors(pred, true)}))
-        tracker.log_metrics(ckpt["run_id"], test)
         n = m["n"]
+        sizes = {"n_train": n["train"], "n_val": n["val"], "n_test": n["test"], "width": m["width"],
+                 "height": m["height"]}
+        tracker.log_metrics(ckpt["run_id"], {**test, **sizes})  # sizes too: tables rebuild from the tracker
         rows.append({**r, **test, **{k: ckpt[k] for k in TRAIN_SCORES},
                      "status": ckpt["status"], "reason": ckpt["reason"], "run_id": ckpt["run_id"],
                      "n_train": n["train"], "n_val": n["val"], "n_test": n["test"], "run_key": ckpt["run_key"],
                      "model_run_id": ckpt["model_run_id"], "reused_from": ckpt["reused_from"],
                      "camera": bool(m.get("camera"))})
-    columns = ["run_name", "sample", "proj_x", "proj_y", "pred_x", "pred_y", "error_px"]
+    columns = ["run_name", "sample", *BOX, "proj_x", "proj_y", "pred_x", "pred_y", "error_px"]
     preds = pd.concat(predictions, ignore_index=True) if predictions else pd.DataFrame(columns=columns)
     return preds, pd.DataFrame(rows)

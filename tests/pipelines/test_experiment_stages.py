@@ -195,13 +195,17 @@ def test_annotation_sets_train_and_have_an_mme_only_with_a_camera(simulated):
     # same samples, same seed: the JSON set trains exactly like the simulated one, but has no camera for MME
     assert results.loc["MyCam", "n_train"] == results.loc["Set01", "n_train"]
     assert results.loc["MyCam", "test_ME"] == pytest.approx(results.loc["Set01", "test_ME"], rel=1e-6)
-    assert np.isnan(results.loc["MyCam", "test_MME"]) and not np.isnan(results.loc["Set01", "test_MME"])
+    # (after 3 epochs a prediction above the horizon can make Set01's MME NaN too: the camera flag tells them apart)
+    assert np.isnan(results.loc["MyCam", "test_MME"]) and not results.loc["MyCam", "camera"]
+    assert results.loc["Set01", "camera"]
     assert "No metric error for MyCam" in (simulated / "data/08_reporting/train/table5.md").read_text()
     record = json.loads((simulated / "data/01_raw/OverheadSimIntenseye/Set01/camera.json").read_text())
     (folder / "camera.json").write_text(json.dumps({"camera": record["camera"]}))
     run(simulated, "train", params)  # new data (a camera): trained again, now with an MME
     results = pd.read_csv(simulated / "data/07_model_output/train/results.csv").set_index("set")
-    assert results.loc["MyCam", "test_MME"] == pytest.approx(results.loc["Set01", "test_MME"], rel=1e-6)
+    assert results.loc["MyCam", "camera"]
+    assert results.loc["MyCam", "test_MME_ref"] == pytest.approx(results.loc["Set01", "test_MME_ref"], rel=1e-6)
+    assert results.loc["MyCam", "test_MME"] == pytest.approx(results.loc["Set01", "test_MME"], rel=1e-6, nan_ok=True)
 
 
 @pytest.mark.parametrize("train, message", [
