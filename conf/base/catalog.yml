@@ -91,3 +91,11 @@ paper_tables:
   type: overproj_pipeline.datasets.ReportTablesDataset
   path: data/08_reporting/{experiment}
   artifact_path: tables
+
+# figures: <name>.png per figure of the experiment (experiment YAML `figures:`; the qualitative pipeline's frames),
+# the folder written whole; also artifacts of the parent run (figures/).
+"{experiment}.figures":
+  type: overproj_pipeline.datasets.ImageFolderDataset
+  path: data/08_reporting/{experiment}/figures
+  artifact_path: figures
+  metadata: {produced_by: "kedro run --pipelines={experiment}"}
