@@ -34,3 +34,19 @@ ablation_coord_transform:
       col: transform
       average: [mode, arch, seed]
       metrics: [acc]
+  figures:  # Figures 12-15: test accuracy with CT minus without CT, over the pairs of runs that differ only in CT
+    fig12_ct_overall:
+      kind: ct_difference
+      title: "Figure 12: effect of CT on test accuracy, all sets, modes and architectures"
+    fig13_ct_by_arch:
+      kind: ct_difference
+      title: "Figure 13: effect of CT on test accuracy, per architecture"
+      by: arch
+    fig14_ct_by_set:
+      kind: ct_difference
+      title: "Figure 14: effect of CT on test accuracy, per set"
+      by: set
+    fig15_ct_by_mode:
+      kind: ct_difference
+      title: "Figure 15: effect of CT on test accuracy, per deviation mode"
+      by: mode

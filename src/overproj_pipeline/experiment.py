@@ -14,6 +14,7 @@ from typing import Annotated, Any, Literal
 
 import pandas as pd
 from pydantic import Field, create_model, model_validator
+from pydantic_core import PydanticCustomError
 
 from overproj_pipeline.config import ConfigError, Float, Int, Mode, Strict, validate
 from overproj_pipeline.models import ARCHITECTURES
@@ -117,6 +118,28 @@ class TableLayout(Strict):
         return self
 
 
+PairAxis = Literal[tuple(a.name for a in AXES if a.name != "transform")]  # type: ignore[valid-type]
+
+
+class FigureLayout(Strict):
+    """A figure: box plots of the test ``metric`` with CT minus without CT, over pairs of the runs ``where``
+    selects (same axes but the transform, same epochs), one box for all pairs or one per value of ``by``."""
+
+    kind: Literal["ct_difference"]
+    title: str
+    by: PairAxis | None = None
+    metric: Literal["acc", "ME", "MXE"] = "acc"
+    where: dict[str, Any] = {}
+
+    @model_validator(mode="after")
+    def _known_axes(self):
+        unknown = [n for n in self.where if n not in AXIS_NAMES]
+        if unknown:
+            raise PydanticCustomError("at_key", "names unknown axis {unknown}; axes: {axes}",
+                                      {"key": "where", "unknown": unknown, "axes": ", ".join(AXIS_NAMES)})
+        return self
+
+
 class Experiment(Strict):
     epochs: Annotated[Int, Field(ge=1, le=100000)]
     training_split: Literal["train", "train+unused"] = "train"
@@ -127,6 +150,7 @@ class Experiment(Strict):
     history_stride: Annotated[Int, Field(ge=1)] = 10
     reuse: bool = True
     tables: dict[str, TableLayout] = {}
+    figures: dict[str, FigureLayout] = {}
 
 
 def validate_experiment(name: str, experiment: dict) -> Experiment:

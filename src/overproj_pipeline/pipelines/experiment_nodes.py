@@ -1,16 +1,17 @@
 """Nodes shared by every experiment pipeline (``train`` and the ablations): thin wrappers around
-:mod:`overproj_pipeline.runs` and :mod:`overproj_pipeline.report`."""
+:mod:`overproj_pipeline.runs`, :mod:`overproj_pipeline.report` and :mod:`overproj_pipeline.figures`."""
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
 
+import numpy as np
 import pandas as pd
 
-from overproj_pipeline import report, runs
+from overproj_pipeline import figures, report, runs
 from overproj_pipeline.config import Camera, Simulate, validate
-from overproj_pipeline.experiment import Axes, TableLayout, run_specs, validate_experiment
+from overproj_pipeline.experiment import Axes, FigureLayout, TableLayout, run_specs, validate_experiment
 from overproj_pipeline.tracking import MlflowTracker
 
 log = logging.getLogger(__name__)
@@ -88,3 +89,26 @@ def make_table(results: pd.DataFrame, paper_tables: dict, layout: dict, name: st
         return table, report.best_arch_markdown(table, spec.title)
     table = report.grid_table(runs_, paper, spec.row, spec.col, tuple(spec.metrics))
     return table, report.grid_markdown(table, spec.title, spec.row, spec.col)
+
+
+def make_figures(name: str, results: pd.DataFrame, experiment: dict) -> dict[str, np.ndarray]:
+    """Every figure of the experiment: ``{figure: BGR image}`` (``{}`` when it declares none)."""
+    exp = validate_experiment(name, experiment)
+    images = {}
+    for figure, layout in exp.figures.items():
+        try:
+            images[figure] = make_figure(results, layout.model_dump(), f"{name}.{figure}")
+        except report.NoMatchingRuns as err:  # the grid was narrowed: this figure has no runs to show
+            log.warning("%s; figure not written", err)
+    return images
+
+
+def make_figure(results: pd.DataFrame, layout: dict, name: str = "") -> np.ndarray:
+    """One figure (a BGR image) from the results its ``where`` selects."""
+    spec = validate(FigureLayout, layout, f"figures.{name}" if name else "figure")
+    try:
+        runs_ = report.select_runs(results, spec.where, name)
+    except report.NoMatchingRuns:
+        raise report.NoMatchingRuns(f"figure {name}: no runs match where={spec.where}") from None
+    diffs = figures.ct_differences(runs_, spec.metric, f"figure {name}")
+    return figures.ct_difference_plot(diffs, spec.by, spec.title, spec.metric)

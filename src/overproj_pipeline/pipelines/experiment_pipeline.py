@@ -1,10 +1,11 @@
-"""The generic experiment pipeline: run specs -> preprocess -> train (stacked) -> evaluate -> report tables.
+"""The generic experiment pipeline: run specs -> preprocess -> train (stacked) -> evaluate -> report tables and figures.
 
 ``experiment_pipeline(name)`` builds the same graph for every experiment (its parameter block ``name``: a grid plus
-table layouts), with nodes in the namespace ``name`` (``train.preprocess``, ``train.train``, ``train.evaluate``,
-``train.report``) and datasets ``<name>.run_specs``, ``.model_inputs``, ``.models``, ``.predictions``,
-``.results`` and ``.tables`` (``conf/base/catalog.yml``). The graph does not depend on the parameters: which sets,
-runs and tables exist is decided when the nodes run, so ``--env`` and ``--params`` apply as Kedro documents.
+table and figure layouts), with nodes in the namespace ``name`` (``train.preprocess``, ``train.train``,
+``train.evaluate``, ``train.report``, ``train.figures``) and datasets ``<name>.run_specs``, ``.model_inputs``,
+``.models``, ``.predictions``, ``.results``, ``.tables`` and ``.figures`` (``conf/base/catalog.yml``). The graph
+does not depend on the parameters: which sets, runs, tables and figures exist is decided when the nodes run, so
+``--env`` and ``--params`` apply as Kedro documents.
 """
 
 from __future__ import annotations
@@ -43,5 +44,7 @@ def experiment_pipeline(name: str) -> Pipeline:
         node(_named(nodes.make_tables, name=name),
              {"results": f"{name}.results", "paper_tables": "paper_tables", "experiment": p},
              f"{name}.tables", name="report", namespace=name),
+        node(_named(nodes.make_figures, name=name), {"results": f"{name}.results", "experiment": p},
+             f"{name}.figures", name="figures", namespace=name),
     ]
     return Pipeline(steps, tags=name)
