@@ -82,3 +82,38 @@ def test_bad_layouts_name_the_table():
         make_table(_results(), PAPER, {"kind": "grid", "title": "T", "row": "camera"}, "t")
     with pytest.raises(ValueError, match=r"table t: no runs match where=\{'mode': 'no_dev'\}"):
         make_table(_results(), PAPER, {"kind": "grid", "title": "T", "where": {"mode": "no_dev"}}, "t")
+
+
+CRI_PAPER = {"table9_batchnorm_M_on_CRI": {
+    "without_bn": {"CRI/Set01": {"w_CT": {"acc": 0.742}}, "OSI/Set01": {"w_CT": {"acc": 0.9}}},
+    "with_bn": {"CRI/Set01": {"w_CT": {"acc": 0.379}}}}}
+
+
+def _bn_results() -> pd.DataFrame:
+    return pd.DataFrame([{"set": "Set01", "mode": "both_dev", "arch": "M", "transform": True, "loss": "mse",
+                          "batch_norm": bn, "dropout": 0.0, "seed": 0, "status": "ok", "test_acc": acc}
+                         for bn, acc in ((False, 0.8), (True, 0.3))])
+
+
+def test_a_paper_template_maps_axis_values_to_the_papers_keys():
+    layout = {"kind": "grid", "title": "T9", "col": "batch_norm", "metrics": ["acc"],
+              "paper": "table9_batchnorm_M_on_CRI.{batch_norm}.{set}.w_CT",
+              "paper_names": {"batch_norm": {False: "without_bn", True: "with_bn"}}}
+    table, md = make_table(_bn_results(), CRI_PAPER, layout, "t9", missing_sets={"CRI_Set01": "CRI only"})
+    ours = table[table["set"] == "Set01"].set_index("batch_norm")
+    assert ours.loc[False, "paper"] == 0.9 and np.isnan(ours.loc[True, "paper"])  # no OSI value with BN
+    cri = table[table["set"] == "CRI_Set01"].set_index("batch_norm")
+    assert cri["paper"].to_dict() == {False: 0.742, True: 0.379} and cri["ours"].isna().all()
+    assert set(cri["note"]) == {"CRI only"} and (cri["n_runs"] == 0).all()
+    assert "CRI only (0.742)" in md and "CRI only (0.379)" in md and "0.800 (0.900, -0.100)" in md
+    # without missing_sets the paper's CRI rows are not shown
+    plain = make_table(_bn_results(), CRI_PAPER, layout, "t9")[0]
+    assert set(plain["set"]) == {"Set01"}
+
+
+def test_a_paper_template_names_known_axes_and_tables():
+    with pytest.raises(ConfigError, match=r"tables.t.*paper names unknown axis \['bn'\]"):
+        make_table(_bn_results(), CRI_PAPER, {"kind": "grid", "title": "T", "paper": "x.{bn}.{set}"}, "t")
+    with pytest.raises(KeyError, match=r"no key 'table9' in the paper's tables"):
+        make_table(_bn_results(), CRI_PAPER, {"kind": "grid", "title": "T", "col": "batch_norm",
+                                              "paper": "table9.{batch_norm}.{set}"}, "t")

@@ -14,8 +14,12 @@ ablation_loss:
       title: "Table 8: M, MSE vs MHOE, with CT (paper: CRI only)"
       col: loss
       where: {transform: true}
+      paper: "table8_loss_M_on_CRI.{set}.{loss}_w_CT"
+      paper_names: {loss: {mse: MSE, mhoe: MHOE}}
     table8_no_ct:
       kind: grid
       title: "Table 8: M, MSE vs MHOE, without CT (paper: CRI only)"
       col: loss
       where: {transform: false}
+      paper: "table8_loss_M_on_CRI.{set}.{loss}_wo_CT"
+      paper_names: {loss: {mse: MSE, mhoe: MHOE}}

@@ -13,6 +13,8 @@ ablation_perceptron:
       title: "Table 11: linear perceptron, with (true) and without (false) CT (paper: CRI only)"
       col: transform
       where: {arch: linear}
+      paper: "table11_linear_perceptron_on_CRI.{set}.{transform}"
+      paper_names: {transform: {true: w_CT, false: wo_CT}}
     table11_vs_m:
       kind: grid
       title: "Linear perceptron vs M, with CT"

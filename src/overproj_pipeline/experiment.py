@@ -8,6 +8,7 @@ then from the experiment's ``overrides``.
 from __future__ import annotations
 
 import itertools
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Annotated, Any, Literal
@@ -94,13 +95,17 @@ def run_name(spec) -> str:
 class TableLayout(Strict):
     """A report table: which runs (``where``), laid out as rows x columns, beside a paper table.
 
-    ``paper`` is a dotted path into paper_tables.json (``table7_without_ct.both_dev``). Axes other than the row
-    and the column must have one value in the selected runs unless listed in ``average`` (seeds by default).
+    ``paper`` is a dotted path into paper_tables.json (``table7_without_ct.both_dev``, read as
+    ``<path>.{row}.{col}``) or a template naming axes (``table8_loss_M_on_CRI.{set}.{loss}_w_CT``), with
+    ``paper_names`` mapping an axis's values to the paper's keys (``{loss: {mse: MSE, mhoe: MHOE}}``). Axes other
+    than the row and the column must have one value in the selected runs unless listed in ``average`` (seeds by
+    default).
     """
 
     kind: Literal["grid", "best_arch"]
     title: str
     paper: str | None = None
+    paper_names: dict[str, dict[Any, str]] = {}
     where: dict[str, Any] = {}
     average: list[str] = ["seed"]
     row: str = "set"
@@ -110,8 +115,9 @@ class TableLayout(Strict):
     @model_validator(mode="after")
     def _known_axes(self):
         axes = list(Axes.model_fields)
+        placeholders = re.findall(r"\{(\w*)\}", self.paper or "")
         for field, names in (("row", [self.row]), ("col", [self.col]), ("where", list(self.where)),
-                             ("average", self.average)):
+                             ("average", self.average), ("paper", placeholders), ("paper_names", self.paper_names)):
             unknown = [n for n in names if n not in axes]
             if unknown:
                 raise ValueError(f"{field} names unknown axis {unknown}; axes: {', '.join(axes)}")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pandas as pd
 
@@ -14,21 +16,16 @@ def paper_key(set_name: str) -> str:
     return set_name.replace("_", "/", 1) if set_name.startswith("CRI_") else f"OSI/{set_name}"
 
 
-def _lookup(table: dict, *keys):
-    for key in keys:
-        if not isinstance(table, dict) or key not in table:
-            return np.nan
-        table = table[key]
-    return table
+def our_set(paper_set: str) -> str:
+    """The paper's table key as our set name: ``OSI/Set01`` -> ``Set01``, ``CRI/Set01`` -> ``CRI_Set01``."""
+    return paper_set.split("/", 1)[1] if paper_set.startswith("OSI/") else paper_set.replace("/", "_", 1)
 
 
-def paper_table(paper_tables: dict, path: str | None) -> dict:
-    """The paper table at a dotted ``path`` (``table7_without_ct.both_dev``); keys may hold dots (``0.10``)."""
-    if not path:
-        return {}
+def _resolve(paper_tables: dict, path: str):
+    """The value at a dotted ``path``; keys may hold dots (``0.10``): the longest key that matches wins."""
     parts, table, done = path.split("."), paper_tables, []
     while parts:
-        for n in range(len(parts), 0, -1):  # the longest key that matches at this level
+        for n in range(len(parts), 0, -1):
             key = ".".join(parts[:n])
             if isinstance(table, dict) and key in table:
                 table, parts = table[key], parts[n:]
@@ -38,6 +35,65 @@ def paper_table(paper_tables: dict, path: str | None) -> dict:
             where = ".".join(done) or "the paper's tables"
             known = sorted(table) if isinstance(table, dict) else []
             raise KeyError(f"paper table {path!r}: no key {parts[0]!r} in {where}; known: {known}")
+    return table
+
+
+PLACEHOLDER = re.compile(r"\{(\w+)\}")
+
+
+class PaperCells:
+    """The paper's value of each table cell, from a path template into paper_tables.json.
+
+    ``template`` is a dotted path whose ``{axis}`` parts take each cell's axis values, e.g.
+    ``table9_batchnorm_M_on_CRI.{batch_norm}.{set}.w_CT`` (the metric is appended). A plain path ``P`` stands
+    for ``P.{row}.{col}``. A set reads as the paper's key (``OSI/Set01``, ``CRI/Set01``); any other value as its
+    entry in ``names[axis]`` (``{false: without_bn, true: with_bn}``), else as written.
+    """
+
+    def __init__(self, paper_tables: dict, paper: str | None, row: str = "set", col: str = "arch",
+                 names: dict | None = None):
+        self.tables, self.names = paper_tables, names or {}
+        self.template = None if not paper else paper if "{" in paper else f"{paper}.{{{row}}}.{{{col}}}"
+        if self.template:
+            fixed = self.template.split("{", 1)[0].rstrip(".")
+            if fixed:
+                _resolve(paper_tables, fixed)  # a wrong table name fails here, naming the known keys
+
+    def key(self, axis: str, value) -> str:
+        if axis == "set":
+            return paper_key(str(value))
+        for name, key in self.names.get(axis, {}).items():
+            if name == value or str(name).lower() == str(value).lower():
+                return str(key)
+        return str(value)
+
+    def value(self, cell: dict, metric: str) -> float:
+        if not self.template:
+            return np.nan
+        try:
+            path = self.template.format(**{a: self.key(a, v) for a, v in cell.items()})
+            found = _resolve(self.tables, f"{path}.{metric}")
+        except (KeyError, IndexError):
+            return np.nan
+        return float(found) if isinstance(found, (int, float)) else np.nan
+
+    def sets(self, cell: dict) -> list[str]:
+        """The paper's sets (our names) at the template's ``{set}`` part, the other parts taken from ``cell``."""
+        if not self.template or "{set}" not in self.template:
+            return []
+        prefix = self.template.split("{set}", 1)[0].rstrip(".")
+        try:
+            table = _resolve(self.tables, prefix.format(**{a: self.key(a, v) for a, v in cell.items()}))
+        except (KeyError, IndexError):
+            return []
+        return [our_set(k) for k in table] if isinstance(table, dict) else []
+
+
+def paper_table(paper_tables: dict, path: str | None) -> dict:
+    """The paper table at a dotted ``path`` (``table7_without_ct.both_dev``); keys may hold dots (``0.10``)."""
+    if not path:
+        return {}
+    table = _resolve(paper_tables, path)
     if not isinstance(table, dict):
         raise KeyError(f"paper table {path!r} is a value, not a table")
     return table
@@ -79,18 +135,36 @@ def aggregate(results: pd.DataFrame, by: list[str], metrics=METRICS) -> pd.DataF
     return agg.reset_index()
 
 
-def grid_table(results: pd.DataFrame, paper: dict, row: str = "set", col: str = "arch",
-               metrics=METRICS) -> pd.DataFrame:
-    """Long table: one line per (row, col, metric) with ours (mean, std, n), the paper's value and the difference."""
+def grid_table(results: pd.DataFrame, paper: dict | PaperCells, row: str = "set", col: str = "arch",
+               metrics=METRICS, missing_sets: dict[str, str] | None = None) -> pd.DataFrame:
+    """Long table: one line per (row, col, metric) with ours (mean, std, n), the paper's value and the difference.
+
+    ``paper`` is a table ``{row key: {col: {metric: value}}}`` or :class:`PaperCells`. With ``missing_sets``
+    (``{set: why}``, e.g. ``{"CRI_Set01": "CRI only"}``) and ``row == "set"``, the paper's rows for those sets are
+    kept beside ours with ``ours`` NaN and ``note`` saying why.
+    """
+    if not isinstance(paper, PaperCells):
+        paper = PaperCells({"table": paper}, "table" if paper else None, row, col)
     agg = aggregate(results, [row, col], metrics)
     lines = []
     for r in agg.itertuples(index=False):
         r = r._asdict()
         for m in metrics:
-            ref = _lookup(paper, paper_key(r[row]) if row == "set" else r[row], r[col], m)
+            ref = paper.value({row: r[row], col: r[col]}, m)
             ours = r[f"{m}_mean"]
             lines.append({row: r[row], col: r[col], "metric": m, "ours": ours, "ours_std": r[f"{m}_std"],
-                          "n_runs": int(r[f"{m}_count"]), "paper": ref, "diff": ours - ref})
+                          "n_runs": int(r[f"{m}_count"]), "paper": ref, "diff": ours - ref, "note": ""})
+    if missing_sets and row == "set":
+        ours_sets = set(agg[row])
+        for c in dict.fromkeys(agg[col]):
+            for s in paper.sets({col: c}):
+                if s in ours_sets or s not in missing_sets:
+                    continue
+                for m in metrics:
+                    ref = paper.value({row: s, col: c}, m)
+                    if ref == ref:
+                        lines.append({row: s, col: c, "metric": m, "ours": np.nan, "ours_std": np.nan, "n_runs": 0,
+                                      "paper": ref, "diff": np.nan, "note": missing_sets[s]})
     return pd.DataFrame(lines)
 
 
@@ -126,9 +200,9 @@ def best_arch_table(results: pd.DataFrame, paper: dict, metrics=("acc", "ME", "M
     return pd.DataFrame(lines)
 
 
-def _cell(value, std, ref, decimals: int) -> str:
+def _cell(value, std, ref, decimals: int, note: str = "") -> str:
     if value != value:
-        return "n/a"
+        return f"{note} ({ref:.{decimals}f})" if note and ref == ref else (note or "n/a")
     text = f"{value:.{decimals}f}" + (f" ± {std:.{decimals}f}" if std == std else "")
     if ref == ref:
         text += f" ({ref:.{decimals}f}, {value - ref:+.{decimals}f})"
@@ -140,10 +214,12 @@ def grid_markdown(table: pd.DataFrame, title: str, row: str = "set", col: str = 
     parts = [f"## {title}", "", "Cells: ours (± std over seeds when several) (paper, ours − paper)."]
     for metric, group in table.groupby("metric", sort=False):
         decimals = DECIMALS.get(metric, 3)
-        group = group.assign(cell=[_cell(r.ours, r.ours_std, r.paper, decimals) for r in group.itertuples()])
+        notes = group["note"] if "note" in group.columns else [""] * len(group)
+        group = group.assign(cell=[_cell(r.ours, r.ours_std, r.paper, decimals, n)
+                                   for r, n in zip(group.itertuples(), notes)])
         wide = group.pivot(index=row, columns=col, values="cell")
         wide = wide.reindex(index=list(dict.fromkeys(group[row])), columns=list(dict.fromkeys(group[col])))
-        parts += ["", f"### {metric}", "", wide.fillna("").to_markdown()]
+        parts += ["", f"### {metric}", "", wide.fillna("").to_markdown(disable_numparse=True)]
     return "\n".join(parts) + "\n"
 
 
@@ -170,5 +246,5 @@ def best_arch_markdown(table: pd.DataFrame, title: str) -> str:
     missing = [r["set"] for r in table.to_dict("records") if not r.get("camera", True)]
     if missing:
         notes.append(f"No metric error for {', '.join(missing)}: the set's data has no camera.json.")
-    body = pd.DataFrame(rows).to_markdown(index=False)
+    body = pd.DataFrame(rows).to_markdown(index=False, disable_numparse=True)
     return f"## {title}\n\nCells: ours (paper, ours − paper).\n\n{body}\n\n" + "\n\n".join(notes) + "\n"

@@ -77,17 +77,21 @@ def make_tables(name: str, results: pd.DataFrame, paper_tables: dict, experiment
     return tables
 
 
-def make_table(results: pd.DataFrame, paper_tables: dict, layout: dict, name: str = "") -> tuple[pd.DataFrame, str]:
-    """One report table (CSV frame and Markdown) from the selected results and the paper's values."""
+def make_table(results: pd.DataFrame, paper_tables: dict, layout: dict, name: str = "",
+               missing_sets: dict[str, str] | None = None) -> tuple[pd.DataFrame, str]:
+    """One report table (CSV frame and Markdown) from the selected results and the paper's values.
+
+    ``missing_sets`` (``{set: why}``): the paper's rows for sets we have no runs of, shown beside ours (grid tables).
+    """
     spec = validate(TableLayout, layout, f"tables.{name}" if name else "table")
-    paper = report.paper_table(paper_tables, spec.paper)
     runs_ = report.select_runs(results, spec.where, name)
     keep = ["set", "arch"] if spec.kind == "best_arch" else [spec.row, spec.col]
     report.check_averaging(runs_, keep, spec.average, list(Axes.model_fields), name)
     if spec.kind == "best_arch":
-        table = report.best_arch_table(runs_, paper, tuple(spec.metrics))
+        table = report.best_arch_table(runs_, report.paper_table(paper_tables, spec.paper), tuple(spec.metrics))
         return table, report.best_arch_markdown(table, spec.title)
-    table = report.grid_table(runs_, paper, spec.row, spec.col, tuple(spec.metrics))
+    paper = report.PaperCells(paper_tables, spec.paper, spec.row, spec.col, spec.paper_names)
+    table = report.grid_table(runs_, paper, spec.row, spec.col, tuple(spec.metrics), missing_sets)
     return table, report.grid_markdown(table, spec.title, spec.row, spec.col)
 
 
