@@ -59,7 +59,8 @@ def ct_differences(results: pd.DataFrame, metric: str = "acc", name: str = "figu
     return out.assign(diff=out["with_ct"] - out["without_ct"]).reset_index(drop=True)
 
 
-def _groups(diffs: pd.DataFrame, by: str | None) -> list[tuple[str, np.ndarray]]:
+def box_groups(diffs: pd.DataFrame, by: str | None) -> list[tuple[str, np.ndarray]]:
+    """``(label, differences)`` per box, left to right: architectures and modes in the paper's order."""
     if by is None:
         return [("all pairs", diffs["diff"].to_numpy())]
     present = list(dict.fromkeys(diffs[by]))
@@ -74,7 +75,7 @@ def ct_difference_plot(diffs: pd.DataFrame, by: str | None = None, title: str = 
     with the points overlaid and a dashed zero line; a BGR uint8 image."""
     if by is not None and by not in diffs.columns:
         raise ValueError(f"figure {title!r}: no axis {by!r} in the differences; axes: {', '.join(PAIR_AXES)}")
-    groups = _groups(diffs, by)
+    groups = box_groups(diffs, by)
     width = max(6.0, 1.2 * len(groups) + 2.4)  # inches
     fig = Figure(figsize=(width, 4.6), dpi=dpi)
     canvas = FigureCanvasAgg(fig)
