@@ -99,3 +99,11 @@ paper_tables:
   path: data/08_reporting/{experiment}/figures
   artifact_path: figures
   metadata: {produced_by: "kedro run --pipelines={experiment}"}
+
+# --- report: every table and figure, rebuilt from the MLflow store alone ---------------------------------------
+# report.md, with report/tables/<table>.csv and report/figures/<figure>.png beside it; all also artifacts of the
+# report's parent run (tables also with mlflow.log_table).
+report:
+  type: overproj_pipeline.datasets.ReportDataset
+  filepath: data/08_reporting/report.md
+  metadata: {produced_by: "kedro run --pipelines=report"}

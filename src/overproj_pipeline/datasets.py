@@ -241,6 +241,21 @@ def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def set_summary(data: dict[str, Any]) -> dict[str, Any]:
+    """A simulated set's configuration and pose counts per mode and split (the report's Table 1)."""
+    counts = {mode: {str(k): int(v) for k, v in table["split"].value_counts().sort_index().items()}
+              for mode, table in data["poses"].items()}
+    return {"config": data["camera"],
+            "poses": {mode: {"visible": int(len(table)), **counts[mode]} for mode, table in data["poses"].items()}}
+
+
+def _log_set_summary(name: str, data: dict[str, Any]) -> None:
+    import mlflow
+
+    if mlflow.active_run() is not None:
+        mlflow.log_dict(set_summary(data), f"sets/{name}.json")
+
+
 class SimulatedSetDataset(AbstractDataset):
     """One simulated set as a folder, replaced as one unit.
 
@@ -248,7 +263,7 @@ class SimulatedSetDataset(AbstractDataset):
     "previews": {name: image}}`` as ``<mode>/poses.parquet``, ``<mode>/coordinates_<split>.json``,
     ``camera.json``, ``previews/<name>.png`` and ``manifest.json`` (seed, config hash, every file's
     sha256), built in a temporary sibling folder and swapped in. Previews are also logged to the
-    active MLflow run under ``artifact_path``.
+    active MLflow run under ``artifact_path``, and :func:`set_summary` as ``sets/<set>.json``.
     """
 
     def __init__(self, path: str, artifact_path: str | None = None, metadata: dict | None = None):
@@ -270,6 +285,7 @@ class SimulatedSetDataset(AbstractDataset):
     def save(self, data: dict[str, Any]) -> None:
         _write_folder(self._path, lambda tmp: self._write(tmp, data))
         _log_artifacts(self._path / "previews", self._artifact_path)
+        _log_set_summary(self._path.name, data)
 
     def _write(self, folder: Path, data: dict[str, Any]) -> None:
         camera = json.dumps(data["camera"], indent=1, sort_keys=True, allow_nan=False).encode()
@@ -565,7 +581,8 @@ class TorchDataset(_AtomicFileDataset):
 class ReportTablesDataset(AbstractDataset):
     """``{name: (table, markdown)}`` as ``<path>/<name>.csv`` and ``<name>.md`` (each written atomically).
 
-    When an MLflow run is active, the files are also logged as its artifacts under ``artifact_path``.
+    When an MLflow run is active, the files are also logged as its artifacts under ``artifact_path``, and each
+    table with ``mlflow.log_table`` (``<artifact_path>/<name>.json``).
     """
 
     def __init__(self, path: str, artifact_path: str | None = None, metadata: dict | None = None):
@@ -583,6 +600,7 @@ class ReportTablesDataset(AbstractDataset):
             if self._artifact_path is not None and mlflow.active_run() is not None:
                 for f in files:
                     mlflow.log_artifact(str(f._filepath), self._artifact_path)
+                mlflow.log_table(table, f"{self._artifact_path}/{name}.json")  # shown in the UI's artifact view
 
     def load(self) -> dict[str, tuple[pd.DataFrame, str]]:
         if not self._path.is_dir():
@@ -594,6 +612,50 @@ class ReportTablesDataset(AbstractDataset):
 
     def _describe(self) -> dict[str, Any]:
         return {"path": str(self._path), "artifact_path": self._artifact_path}
+
+
+class ReportDataset(AbstractDataset):
+    """The report: ``{"markdown": str, "tables": {name: frame}, "figures": {name: BGR image}}``.
+
+    Saved as ``filepath`` (Markdown) and, beside it, a folder named after it with ``tables/<name>.csv`` and
+    ``figures/<name>.png`` (written whole and swapped in, then the Markdown that links them). When an MLflow run
+    is active, all of it is logged as its artifacts, and each table with ``mlflow.log_table``.
+    """
+
+    def __init__(self, filepath: str, metadata: dict | None = None):
+        self._md = Path(filepath)
+        self._folder = self._md.with_suffix("")
+        self.metadata = metadata
+
+    def save(self, data: dict[str, Any]) -> None:
+        import mlflow
+
+        def write(tmp: Path) -> None:
+            (tmp / "tables").mkdir()
+            for name, table in data["tables"].items():
+                table.to_csv(tmp / "tables" / f"{name}.csv", index=False)
+            _write_images(tmp / "figures", data["figures"])
+
+        _write_folder(self._folder, write)
+        TextDataset(str(self._md)).save(data["markdown"])
+        if mlflow.active_run() is not None:
+            mlflow.log_artifact(str(self._md))
+            mlflow.log_artifacts(str(self._folder), self._folder.name)
+            for name, table in data["tables"].items():
+                mlflow.log_table(table, f"{self._folder.name}/tables/{name}.json")
+
+    def load(self) -> dict[str, Any]:
+        if not self._md.is_file():
+            raise _missing(self._md, self.metadata)
+        tables = {p.stem: pd.read_csv(p) for p in sorted((self._folder / "tables").glob("*.csv"))}
+        return {"markdown": self._md.read_text(), "tables": tables,
+                "figures": _read_images(self._folder / "figures")}
+
+    def _exists(self) -> bool:
+        return self._md.is_file()
+
+    def _describe(self) -> dict[str, Any]:
+        return {"filepath": str(self._md)}
 
 
 def _partitioned():

@@ -359,7 +359,7 @@ def evaluate(specs: pd.DataFrame, model_inputs: Mapping[str, object], checkpoint
                 "pred_x": pred[:, 0], "pred_y": pred[:, 1], "error_px": metrics.pixel_errors(pred, true)}))
         n = m["n"]
         sizes = {"n_train": n["train"], "n_val": n["val"], "n_test": n["test"], "width": m["width"],
-                 "height": m["height"]}
+                 "height": m["height"], "has_camera": float(bool(m.get("camera")))}
         tracker.log_metrics(ckpt["run_id"], {**test, **sizes})  # sizes too: tables rebuild from the tracker
         rows.append({**r, **test, **{k: ckpt[k] for k in TRAIN_SCORES},
                      "status": ckpt["status"], "reason": ckpt["reason"], "run_id": ckpt["run_id"],

@@ -35,6 +35,7 @@ def make_catalog(project: Path, runtime_params: dict | None = None, env: str | N
 
     loader = params_of(project, runtime_params, env)
     catalog = DataCatalog.from_config(loader["catalog"])
+    catalog["parameters"] = loader["parameters"]  # as a KedroContext adds it
     for key, value in loader["parameters"].items():
         catalog[f"params:{key}"] = value
     return catalog
@@ -59,7 +60,7 @@ def parent_run(project: Path, name: str):
     _store(project)
     mlflow.set_experiment("overproj_pipeline")
     try:
-        with mlflow.start_run(run_name=name) as run:
+        with mlflow.start_run(run_name=name, tags={"pipeline_names": str([name])}) as run:  # as kedro-mlflow tags it
             yield run
     finally:
         while mlflow.active_run():

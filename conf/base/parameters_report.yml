@@ -1,0 +1,6 @@
+# The report (`kedro run --pipelines=report`): the experiments it rebuilds from MLflow, in this order. Each is read
+# with its own parameter block (grid, tables, figures), so `--env quick` reports the quick runs.
+report:
+  experiments: [train, ablation_deviations, ablation_coord_transform, ablation_loss, ablation_regularization,
+                ablation_perceptron]
+  qualitative: true   # embed the newest `qualitative` run's frames (Figures 18 and 21)

@@ -1,0 +1,11 @@
+"""Node of the ``report`` pipeline: a thin wrapper around :mod:`overproj_pipeline.paper_report`."""
+
+from __future__ import annotations
+
+from overproj_pipeline import paper_report
+from overproj_pipeline.tracking import _experiment_id
+
+
+def build_report(parameters: dict, paper_tables: dict) -> dict:
+    """The report (Markdown, tables, figures) from this MLflow experiment's runs; trains nothing."""
+    return paper_report.build_report(parameters, paper_tables, _experiment_id())
