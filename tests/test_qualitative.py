@@ -21,6 +21,8 @@ def test_box_star_and_circles_land_on_their_pixels():
     image = _frame()
     assert image.shape[1] == W and image.shape[0] > H  # the caption band below the image
     assert tuple(image[300, 100]) == BOX and tuple(image[150, 250]) == BOX  # left and top edges
+    assert tuple(image[300, 400]) == BOX and tuple(image[450, 250]) == BOX  # right and bottom edges
+    assert tuple(image[300, 405]) == FLOOR and tuple(image[455, 250]) == FLOOR
     assert tuple(image[300, 250]) == FLOOR  # inside the box, nothing drawn
     assert tuple(image[500, 700]) == TARGET
     assert tuple(image[200, 900]) == q.ARCH_COLOURS["XS"] and tuple(image[600, 300]) == q.ARCH_COLOURS["M"]
@@ -38,9 +40,23 @@ def test_caption_holds_a_legend_entry_per_architecture():
     assert q.ARCH_COLOURS["M"] not in one
 
 
+def test_legend_wraps_into_more_rows_when_it_is_wider_than_the_frame():
+    def band_height(archs):
+        return q.draw_frame(640, 360, (10, 10, 50, 50), (30, 60), [(a, (0, 0), 123.4) for a in archs], "t").shape[0]
+
+    assert band_height(["XS"]) < band_height(["XS", "S", "M", "L", "XL"])
+
+
 def test_a_prediction_without_a_pixel_is_left_out_of_the_image():
     image = _frame([("XS", (np.nan, np.nan), np.nan)])
     assert not (image[:H] == q.ARCH_COLOURS["XS"]).all(-1).any()
+
+
+def test_a_prediction_off_the_image_is_a_ring_on_its_border():
+    image = _frame([("XS", (5000.0, 300.0), 4000.0)])
+    rows, cols = np.nonzero((image[:H] == q.ARCH_COLOURS["XS"]).all(-1))
+    assert len(cols) and cols.min() > W - 30 and abs(rows.mean() - 300) < 2
+    assert tuple(image[300, W - 1]) != q.ARCH_COLOURS["XS"]  # hollow: the border pixel is the ring's centre
 
 
 def test_compose_puts_frames_side_by_side_at_the_figure_width():
@@ -81,7 +97,7 @@ def _predictions(runs, n=40, seed=1):
 def test_worst_samples_are_the_largest_errors_of_the_best_run():
     runs = _runs()
     preds = _predictions(runs)
-    worst = q.worst_samples(q.attach_runs(preds, runs), runs, 3)
+    worst = q.worst_samples(q.attach_runs(preds, runs), 3)
     assert set(worst) == {"Set01", "Set02"}
     for set_name, (run_name, samples) in worst.items():
         assert run_name == f"M-{set_name}-s0"  # higher test_acc than XS
@@ -93,7 +109,7 @@ def test_worst_samples_are_the_largest_errors_of_the_best_run():
 def test_best_run_ties_go_to_the_lower_mean_error():
     runs = _runs(sets=("Set01",))
     runs["test_acc"] = 0.7
-    assert q.best_runs(runs) == {"Set01": "M-Set01-s0"}  # test_ME 9 < 10
+    assert q.best_runs(q.attach_runs(_predictions(runs), runs)) == {"Set01": "M-Set01-s0"}  # test_ME 9 < 10
 
 
 def test_random_samples_follow_the_seed_and_are_common_to_all_architectures():
@@ -103,6 +119,7 @@ def test_random_samples_follow_the_seed_and_are_common_to_all_architectures():
     first = q.random_samples(preds, 5, seed=0)
     assert first == q.random_samples(preds, 5, seed=0)
     assert first != q.random_samples(preds, 5, seed=1)
+    assert first["Set01"] != first["Set02"]  # sets of the same sample ids draw differently
     assert all(len(s) == 5 == len(set(s)) and min(s) >= 1010 for s in first.values())
     assert q.random_samples(preds, 100, seed=0)["Set01"] == list(range(1010, 1040))
 
@@ -117,7 +134,8 @@ def test_random_samples_of_one_set_do_not_depend_on_the_others():
 def test_figures_one_per_set_and_kind():
     runs = _runs()
     config = q.Qualitative(random_frames=2, worst_frames=1)
-    figures = q.figures(_predictions(runs), runs, config, {"Set01": (W, H), "Set02": (W, H)})
+    preds = q.select_predictions(_predictions(runs), runs, config.where.model_dump(exclude_none=True))
+    figures = q.figures(preds, config, {"Set01": (W, H), "Set02": (W, H)})
     assert sorted(figures) == ["fig18_Set01", "fig18_Set02", "fig21_Set01", "fig21_Set02"]
     assert figures["fig18_Set01"].shape[1] == q.FIGURE_WIDTH  # two 1280-px frames, downscaled
     assert figures["fig21_Set01"].shape[1] == W  # one frame, kept at its size
@@ -148,6 +166,14 @@ def test_failed_runs_are_left_out_unless_all_failed():
         q.select_runs(runs, {})
 
 
+def test_attached_predictions_go_by_set_then_architecture():
+    runs = _runs(archs=("XL", "S", "XS"))[::-1]
+    attached = q.attach_runs(_predictions(runs), runs).drop_duplicates("run_name")
+    assert list(attached["run_name"]) == ["XS-Set01-s0", "S-Set01-s0", "XL-Set01-s0", "XS-Set02-s0", "S-Set02-s0",
+                                          "XL-Set02-s0"]
+    assert attached["test_acc"].notna().all()
+
+
 def test_a_run_without_predictions_is_named():
     runs = _runs()
     preds = _predictions(runs)
@@ -157,17 +183,20 @@ def test_a_run_without_predictions_is_named():
 
 def test_image_size_errors_name_the_set():
     runs = _runs()
+    preds = q.attach_runs(_predictions(runs), runs)
     with pytest.raises(ValueError, match=r"set Set02 is not in simulate.sets: .*qualitative.image_sizes.Set02"):
-        q.figures(_predictions(runs), runs, q.Qualitative(), {"Set01": (W, H)})
-    with pytest.raises(ValueError, match=r"set Set01: its boxes reach .* outside its image size 640x360"):
-        q.figures(_predictions(runs), runs, q.Qualitative(), {"Set01": (640, 360), "Set02": (W, H)})
+        q.figures(preds, q.Qualitative(), {"Set01": (W, H)})
+    for size in ((640, H), (W, 360)):  # too narrow, too low
+        with pytest.raises(ValueError, match=rf"set Set01: its boxes reach .* outside its image size {size[0]}x"):
+            q.figures(preds, q.Qualitative(), {"Set01": size, "Set02": (W, H)})
 
 
 @pytest.mark.parametrize("params, key", [
     ({"random_frames": 0}, "qualitative.random_frames"), ({"worst_frames": 9}, "qualitative.worst_frames"),
     ({"seed": -1}, "qualitative.seed"), ({"where": {"sett": "Set01"}}, "qualitative.where.sett"),
     ({"where": {"mode": "sideways"}}, "qualitative.where.mode"),
-    ({"image_sizes": {"CRI_Set01": [1920]}}, "qualitative.image_sizes.CRI_Set01"), ({"frames": 3}, "qualitative.frames"),
+    ({"image_sizes": {"CRI_Set01": [1920]}}, "qualitative.image_sizes.CRI_Set01"),
+    ({"frames": 3}, "qualitative.frames"),
 ])
 def test_bad_parameters_name_their_key(params, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):

@@ -32,6 +32,7 @@ FIGURE_WIDTH = 1600  # px: the composed figure is downscaled to this width
 ARCH_COLOURS = {"XS": (255, 255, 0), "S": (255, 0, 255), "M": (0, 255, 255), "L": (0, 160, 255),
                 "XL": (255, 110, 40), "linear": (200, 170, 255)}
 TEXT, BAND, GAP = (255, 255, 255), (30, 30, 30), (0, 0, 0)
+RUN_COLUMNS = ["run_name", "set", "arch", "test_acc", "test_ME"]  # what the figures need of each run
 
 _as_list = BeforeValidator(lambda v: v if v is None or isinstance(v, list) else [v])
 Where = create_model("Where", __base__=Strict, __module__=__name__,  # one value or a list per axis
@@ -90,12 +91,17 @@ def draw_frame(width: int, height: int, box: Sequence[float], truth: Sequence[fl
     x_l, y_t, x_r, y_b = (int(round(v)) for v in box)
     cv2.rectangle(image, (x_l, y_t), (x_r, y_b), BOX_COLOUR, max(2, round(2 * unit)))
     entries = [("true projection", TRUE_COLOUR, True)]
+    radius = round(8 * unit)
     for arch, xy, error in predictions:
-        colour = ARCH_COLOURS.get(arch, TEXT)
-        centre = _point(xy)
-        if centre is not None:
-            cv2.circle(image, centre, round(8 * unit), colour, -1, cv2.LINE_AA)
-        entries.append((f"{arch} {error:.1f} px" if np.isfinite(error) else f"{arch} (no pixel)", colour, False))
+        colour, centre = ARCH_COLOURS.get(arch, TEXT), _point(xy)
+        label = f"{arch} {error:.1f} px" if np.isfinite(error) else f"{arch} (no pixel)"
+        if centre is not None and 0 <= centre[0] < width and 0 <= centre[1] < height:
+            cv2.circle(image, centre, radius, colour, -1, cv2.LINE_AA)
+        elif centre is not None:  # a ring on the border, towards the prediction
+            edge = (min(max(centre[0], 0), width - 1), min(max(centre[1], 0), height - 1))
+            cv2.circle(image, edge, radius, colour, max(2, round(2 * unit)), cv2.LINE_AA)
+            label += " (off image)"
+        entries.append((label, colour, False))
     star = _point(truth)
     if star is not None:
         cv2.drawMarker(image, star, TRUE_COLOUR, cv2.MARKER_STAR, round(26 * unit), max(2, round(2 * unit)))
@@ -148,12 +154,20 @@ def select_runs(results: pd.DataFrame, where: Mapping[str, Any], experiment: str
 
 
 def attach_runs(predictions: pd.DataFrame, runs: pd.DataFrame) -> pd.DataFrame:
-    """The predictions of ``runs``, with each run's ``set`` and ``arch``; a run without predictions is an error."""
+    """The predictions of ``runs`` with each run's set, arch, test_acc and test_ME, by set and architecture; a run
+    without predictions is an error."""
     missing = sorted(set(runs["run_name"]) - set(predictions["run_name"]))
     if missing:
         raise ValueError(f"run(s) {', '.join(missing)} of the results have no predictions; evaluate them again "
                          f"with {TRAIN}")
-    return predictions.merge(runs[["run_name", "set", "arch"]], on="run_name", validate="many_to_one")
+    out = predictions.merge(runs[RUN_COLUMNS], on="run_name", validate="many_to_one")
+    order = out["arch"].map({a: i for i, a in enumerate(ARCH_COLOURS)})
+    return out.assign(_order=order).sort_values(["set", "_order"], kind="stable").drop(columns="_order")
+
+
+def select_predictions(predictions: pd.DataFrame, results: pd.DataFrame, where: Mapping[str, Any]) -> pd.DataFrame:
+    """The predictions of the runs ``where`` selects (:func:`select_runs`), as :func:`attach_runs` gives them."""
+    return attach_runs(predictions, select_runs(results, where)).reset_index(drop=True)
 
 
 def _set_rng(seed: int, set_name: str) -> np.random.Generator:
@@ -173,20 +187,21 @@ def random_samples(predictions: pd.DataFrame, k: int, seed: int) -> dict[str, li
     return out
 
 
-def best_runs(runs: pd.DataFrame) -> dict[str, str]:
+def best_runs(predictions: pd.DataFrame) -> dict[str, str]:
     """Per set, the run of the highest test accuracy (ties: the lower mean error)."""
+    runs = predictions.drop_duplicates("run_name")
     ranked = runs.sort_values(["set", "test_acc", "test_ME"], ascending=[True, False, True], kind="stable")
     return dict(zip(ranked.drop_duplicates("set")["set"], ranked.drop_duplicates("set")["run_name"]))
 
 
-def worst_samples(predictions: pd.DataFrame, runs: pd.DataFrame, k: int) -> dict[str, tuple[str, list[int]]]:
+def worst_samples(predictions: pd.DataFrame, k: int) -> dict[str, tuple[str, list[int]]]:
     """Per set, the set's best run (by test accuracy) and its ``k`` samples of largest pixel error, worst first.
 
     As the paper's Fig. 21 ("OverProjNet on samples with maximal errors"): one model per set, the one it reports;
     a prediction without a pixel (NaN error) counts as the worst.
     """
     out = {}
-    for set_name, run_name in best_runs(runs).items():
+    for set_name, run_name in best_runs(predictions).items():
         own = predictions[predictions["run_name"] == run_name]
         worst = own.sort_values(["error_px", "sample"], ascending=[False, True], na_position="first", kind="stable")
         out[set_name] = (run_name, [int(s) for s in worst["sample"].head(k)])
@@ -216,24 +231,22 @@ def _frame(part: pd.DataFrame, sample: int, size: tuple[int, int], title: str) -
     return draw_frame(*size, first[BOX].to_numpy(float), (first["proj_x"], first["proj_y"]), preds, title)
 
 
-def figures(predictions: pd.DataFrame, results: pd.DataFrame, config: Qualitative,
+def figures(predictions: pd.DataFrame, config: Qualitative,
             sizes: Mapping[str, tuple[int, int]]) -> dict[str, np.ndarray]:
-    """``fig18_<set>`` (random test samples, every selected architecture) and ``fig21_<set>`` (the largest errors of
-    the set's best architecture) for every set of the selected runs; ``sizes``: ``{set: (width, height)}``."""
-    runs = select_runs(results, config.where.model_dump(exclude_none=True))
-    preds = attach_runs(predictions, runs)
-    order = {a: i for i, a in enumerate(ARCH_COLOURS)}
-    preds = preds.sort_values(["set", "arch"], key=lambda c: c.map(order) if c.name == "arch" else c, kind="stable")
-    chosen = random_samples(preds, config.random_frames, config.seed)
-    worst = worst_samples(preds, runs, config.worst_frames)
+    """``fig18_<set>`` (random test samples, every architecture) and ``fig21_<set>`` (the largest errors of the set's
+    best architecture) for every set of ``predictions`` (:func:`select_predictions`); ``sizes``: ``{set: (width,
+    height)}``."""
+    chosen = random_samples(predictions, config.random_frames, config.seed)
+    worst = worst_samples(predictions, config.worst_frames)
     out = {}
-    for set_name, part in preds.groupby("set", sort=True):
+    for set_name, part in predictions.groupby("set", sort=True):
         size = check_size(set_name, part, sizes.get(set_name))
         out[f"fig18_{set_name}"] = compose([_frame(part, s, size, f"{set_name}  sample {s}")
                                             for s in chosen[set_name]])
         run_name, samples = worst[set_name]
         own = part[part["run_name"] == run_name]
-        arch = own["arch"].iloc[0]
-        out[f"fig21_{set_name}"] = compose([_frame(own, s, size, f"{set_name}  sample {s}  worst {i} of {arch}")
+        best = own.iloc[0]
+        title = f"{set_name}  sample {{}}  worst {{}} of {best['arch']} (best, test acc {best['test_acc']:.3f})"
+        out[f"fig21_{set_name}"] = compose([_frame(own, s, size, title.format(s, i))
                                             for i, s in enumerate(samples, 1)])
     return out

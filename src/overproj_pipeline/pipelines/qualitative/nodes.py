@@ -9,15 +9,23 @@ from overproj_pipeline import qualitative
 from overproj_pipeline.config import Simulate, validate
 
 
+def _config(qualitative_params: dict) -> qualitative.Qualitative:
+    return validate(qualitative.Qualitative, qualitative_params, "qualitative")
+
+
 def image_sizes(simulate: dict, config: qualitative.Qualitative) -> dict[str, tuple[int, int]]:
     """``{set: (width, height)}``: each simulated set's camera, then ``qualitative.image_sizes`` (which wins)."""
     cameras = validate(Simulate, simulate, "simulate").sets
     return {**{name: (s.camera.width, s.camera.height) for name, s in cameras.items()}, **config.image_sizes}
 
 
-def draw_figures(predictions: pd.DataFrame, results: pd.DataFrame, qualitative_params: dict,
-                 simulate: dict) -> dict[str, np.ndarray]:
-    """``fig18_<set>`` and ``fig21_<set>`` from the stored test predictions of the runs ``qualitative.where``
-    selects (validated; errors name ``qualitative.<key>``)."""
-    config = validate(qualitative.Qualitative, qualitative_params, "qualitative")
-    return qualitative.figures(predictions, results, config, image_sizes(simulate, config))
+def select_predictions(predictions: pd.DataFrame, results: pd.DataFrame, qualitative_params: dict) -> pd.DataFrame:
+    """The stored test predictions of the runs ``qualitative.where`` selects, with their set, arch and scores."""
+    where = _config(qualitative_params).where.model_dump(exclude_none=True)
+    return qualitative.select_predictions(predictions, results, where)
+
+
+def draw_figures(predictions: pd.DataFrame, qualitative_params: dict, simulate: dict) -> dict[str, np.ndarray]:
+    """``fig18_<set>`` (random test frames) and ``fig21_<set>`` (largest errors) of every selected set."""
+    config = _config(qualitative_params)
+    return qualitative.figures(predictions, config, image_sizes(simulate, config))
