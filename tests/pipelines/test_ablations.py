@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from overproj_pipeline.experiment import run_specs, validate_experiment
-from overproj_pipeline.report import paper_table
+from overproj_pipeline.report import PaperCells, paper_table
 from tests.conftest import ROOT
 from tests.pipelines.conftest import params_of, run
 
@@ -19,6 +19,8 @@ ABLATIONS = {  # pipeline -> runs in its grid (five OSI sets)
     "ablation_regularization": 5 * 2 * 2 + 5 * 2 * 3,
     "ablation_perceptron": 5 * 2 * 2,
 }
+QUICK_EPOCHS = {"ablation_deviations": 500, "ablation_coord_transform": 200}  # the others: 2000
+QUICK_EPOCHS = {name: QUICK_EPOCHS.get(name, 2000) for name in ABLATIONS}
 PAPER = json.loads((ROOT / "data/01_raw/paper_tables.json").read_text())
 
 
@@ -29,9 +31,13 @@ def test_grid_and_tables_are_valid(project, name):
     assert len(specs) == ABLATIONS[name] and specs["run_name"].is_unique
     exp = validate_experiment(name, params[name])
     for table, layout in exp.tables.items():
-        if layout.paper:  # every paper table a layout names exists, with the five OSI sets
+        if layout.paper and "{" in layout.paper:  # a template (Tables 8-11): a CRI value for every column
+            cells = PaperCells(PAPER, layout.paper, layout.row, layout.col, layout.paper_names)
+            for value in specs[layout.col].unique():
+                assert cells.value({"set": "CRI_Set01", layout.col: value}, "acc") > 0, (table, value)
+        elif layout.paper:  # every paper table a layout names exists, with the five OSI sets
             assert {f"OSI/Set0{i}" for i in range(1, 6)} <= set(paper_table(PAPER, layout.paper)), table
-    assert params_of(project, env="quick")["parameters"][name]["epochs"] == 2000
+    assert params_of(project, env="quick")["parameters"][name]["epochs"] == QUICK_EPOCHS[name]
 
 
 def test_the_ablations_are_registered_pipelines():
@@ -40,7 +46,8 @@ def test_the_ablations_are_registered_pipelines():
     found = find_pipelines(raise_errors=True)
     for name in ABLATIONS:
         assert {n.name for n in found[name].nodes} == {f"{name}.{s}" for s in
-                                                       ("build_run_specs", "preprocess", "train", "evaluate", "report")}
+                                                       ("build_run_specs", "preprocess", "train", "evaluate", "figures",
+                                                        "report")}
 
 
 @pytest.mark.slow

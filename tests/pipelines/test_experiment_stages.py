@@ -246,7 +246,7 @@ def test_the_graph_is_static_and_has_no_dotted_names_outside_namespaces(project)
     assert not [w for w in caught if "dataset names contain '.'" in str(w.message)]
     train = pipelines["train"]
     assert [n.name for n in train.nodes] == ["train.build_run_specs", "train.preprocess", "train.train",
-                                             "train.evaluate", "train.report"]
+                                             "train.evaluate", "train.figures", "train.report"]
     assert train.inputs() >= {"simulated_sets", "annotations", "paper_tables"}
     assert pipelines["simulate"].all_outputs() == {"simulated_sets"}
     # the catalog resolves every dataset of both pipelines (no per-set or per-table names)
