@@ -42,6 +42,9 @@ COVERED_BY = {
     "mlflow models serve -m runs:/<model_run_id>/model --env-manager local": "test_mlflow_models_serve",
     "kedro run --pipelines=train --from-nodes=train.evaluate": "test_rerun_evaluation_only",
     "kedro run --pipelines=train --env quick --params reuse=false": "test_reuse_false_trains_again",
+    "kedro run --pipelines=ablation_deviations --env quick": "test_kedro_run_an_ablation",
+    "kedro run --pipelines=qualitative": "test_kedro_run_qualitative_then_report",
+    "kedro run --pipelines=report --env quick": "test_kedro_run_qualitative_then_report",
     "python -m overproj_pipeline.bench simulate": "test_bench_simulate",
     "python -m overproj_pipeline.bench train --arch M --runs 40 --epochs 20": "test_bench_train",
     "python -m overproj_pipeline.bench train --arch XL --runs 4 --epochs 10 --busy 1": "test_bench_train_busy",
@@ -288,3 +291,30 @@ def test_params_list_of_seeds(trained):
          project)
     with open(project / "data/07_model_output/train/results.csv") as f:
         assert sorted(int(r["seed"]) for r in csv.DictReader(f)) == [0, 1]
+
+
+@pytest.mark.slow
+def test_kedro_run_an_ablation(trained):
+    project = trained["project"]
+    small = ("ablation_deviations.epochs=2,ablation_deviations.grid.set=[Set02],ablation_deviations.grid.arch=[XS],"
+             "ablation_deviations.grid.mode=[no_dev]")
+    _run(["kedro", "run", "--pipelines=ablation_deviations", "--env", "quick", "--params", small], project)
+    tables = project / "data/08_reporting/ablation_deviations"
+    assert (tables / "table6c.md").read_text().startswith("## Table 6c")
+    assert not (tables / "table6a.md").exists()  # no proj_dev runs in the narrowed grid: skipped, not empty
+
+
+@pytest.mark.slow
+def test_kedro_run_qualitative_then_report(trained):
+    project = trained["project"]
+    _run(["kedro", "run", "--pipelines=qualitative"], project)
+    assert sorted(p.name for p in (project / "data/08_reporting/qualitative/figures").glob("*.png")) == [
+        "fig18_Set02.png", "fig21_Set02.png"]
+    _run(["kedro", "run", "--pipelines=report", "--env", "quick", "--params",
+          f"{SMALL_TRAIN},report.experiments=[train]"], project)
+    md = (project / "data/08_reporting/report.md").read_text()
+    assert "1 of 1 runs of the grid found in MLflow" in md
+    assert "report/figures/qualitative.fig18_Set02.png" in md
+    assert (project / "data/08_reporting/report/figures/qualitative.fig18_Set02.png").is_file()
+    table4 = (project / "data/08_reporting/report/tables/train.table4.csv").read_text()
+    assert "Set02,XS,acc" in table4 and "CRI only" in table4
