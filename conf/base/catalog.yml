@@ -107,3 +107,36 @@ report:
   type: overproj_pipeline.datasets.ReportDataset
   filepath: data/08_reporting/report.md
   metadata: {produced_by: "kedro run --pipelines=report"}
+
+# --- sweep: Optuna studies per preset (the studies themselves live in the storage of `sweep.storage`) -----------
+# model inputs and tables: the {experiment}.model_inputs / {experiment}.tables factories above.
+# Every trial of every study (state, value, parameters, worker, retries); also an artifact of the parent run.
+sweep.trials:
+  type: kedro_mlflow.io.artifacts.MlflowArtifactDataset
+  artifact_path: sweep
+  dataset:
+    type: overproj_pipeline.datasets.CSVDataset
+    filepath: data/07_model_output/sweep/trials.csv
+    metadata: {produced_by: "kedro run --pipelines=sweep"}
+
+# The best hyperparameters per study, one version per sweep: <version>/best_hyperparameters.json.
+sweep.best_hyperparameters:
+  type: json.JSONDataset
+  filepath: data/06_models/sweep/best_hyperparameters.json
+  versioned: true
+
+# The same versions read lazily ({<version>/best_hyperparameters: loader}, {} before any sweep) by every
+# experiment's build_run_specs; used when hyperparameter_source is `sweep` (the latest version).
+sweep_best_hyperparameters:
+  type: overproj_pipeline.datasets.PartitionsDataset
+  path: data/06_models/sweep/best_hyperparameters.json
+  dataset: json.JSONDataset
+  filename_suffix: ".json"
+
+# Optimisation history and parameter importances per study, <study>_{history,importance}.png; also artifacts of
+# the parent run under sweep/.
+sweep.figures:
+  type: overproj_pipeline.datasets.ImageFolderDataset
+  path: data/08_reporting/sweep/figures
+  artifact_path: sweep
+  metadata: {produced_by: "kedro run --pipelines=sweep"}
