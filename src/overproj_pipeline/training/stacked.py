@@ -12,13 +12,15 @@ untouched).
 
 A run whose training loss becomes NaN/inf is detected at the end of the epoch (the per-step losses are kept,
 so the reason names the exact step); it is then frozen: its parameters and BatchNorm statistics are reset
-to its best checkpoint so far (initial weights if it has none) and it takes no further steps.
+to its best checkpoint so far (initial weights if it has none) and it takes no further steps. A caller may freeze
+a run the same way with :meth:`StackedTrainer.prune` (e.g. from ``fit(on_epoch=...)``, a hyperparameter search's
+pruner); its status is then ``pruned``. Freezing a run never changes the numbers of the others.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
@@ -163,6 +165,7 @@ class StackedTrainer:
         self.dropout_gen = [torch.Generator().manual_seed(r.seed + 0x5EED) for r in self.runs]
         self.steps_done = np.zeros(self.K, np.int64)
         self.alive = np.ones(self.K, bool)
+        self.pruned = np.zeros(self.K, bool)
         self.reasons: list[str | None] = [None] * self.K
         self.epoch = 0
         self.best_flat, self.best_buf = self.net.flat.clone(), self.net.buf.clone()
@@ -294,6 +297,11 @@ class StackedTrainer:
         self.net.buf[k] = self.best_buf[k]
         self.opt.reset(k)
 
+    def prune(self, k: int, reason: str) -> None:
+        """Freeze run k at its best checkpoint (status ``pruned``); the other runs go on unchanged."""
+        self._fail(k, reason)
+        self.pruned[k] = True
+
     def train_steps(self, n_steps: int) -> None:
         """Take exactly ``n_steps`` optimizer steps per live run (no validation); for tests/benchmarks."""
         with _num_threads(self.num_threads):
@@ -328,17 +336,26 @@ class StackedTrainer:
         if self.plateau is not None:
             self.plateau.step(val_loss, active=live)
 
-    def fit_epoch(self) -> None:
-        """Train one epoch, validate, and update the best checkpoints (under the trainer's thread count)."""
+    def fit_epoch(self) -> np.ndarray:
+        """Train one epoch, validate, and update the best checkpoints (under the trainer's thread count); returns
+        this epoch's validation accuracy per run."""
         with _num_threads(self.num_threads):
             train_loss = self.train_epoch()
-            self.end_epoch(train_loss, *self.validate())
+            val_loss, val_acc = self.validate()
+            self.end_epoch(train_loss, val_loss, val_acc)
+        return val_acc
 
-    def fit(self, progress: bool = False, desc: str = "") -> list[RunResult]:
-        """Train up to ``epochs`` epochs with per-epoch validation; return one result per run."""
+    def fit(self, progress: bool = False, desc: str = "",
+            on_epoch: Callable[[StackedTrainer, np.ndarray], None] | None = None) -> list[RunResult]:
+        """Train up to ``epochs`` epochs with per-epoch validation; return one result per run.
+
+        ``on_epoch(trainer, val_acc)`` is called after every epoch (it may :meth:`prune` runs).
+        """
         with _num_threads(self.num_threads), tqdm(total=self.epochs, desc=desc, disable=not progress) as bar:
             while self.epoch < self.epochs and self.alive.any():
-                self.fit_epoch()
+                val_acc = self.fit_epoch()
+                if on_epoch is not None:
+                    on_epoch(self, val_acc)
                 bar.update(1)
                 if progress:
                     bar.set_postfix(best_val_acc=f"{self.best_acc.max():.4f}",
@@ -365,7 +382,7 @@ class StackedTrainer:
                 best_val_acc=float(self.best_acc[k]) if has_best else math.nan,
                 best_val_loss=float(self.best_loss[k]) if has_best else math.nan,
                 history=self.history(k),
-                status="ok" if self.alive[k] else "failed",
+                status="ok" if self.alive[k] else "pruned" if self.pruned[k] else "failed",
                 reason=self.reasons[k],
                 steps=int(self.steps_done[k]),
             ))
