@@ -140,3 +140,11 @@ sweep.figures:
   path: data/08_reporting/sweep/figures
   artifact_path: sweep
   metadata: {produced_by: "kedro run --pipelines=sweep"}
+
+# --- throughput: Table 12 (inference speed) ----------------------------------------------------------------------
+# table12.csv (one row per architecture, backend, threads and batch size, with the machine) and table12.md (beside
+# the paper's values); also artifacts of the parent run (throughput/), the table also with mlflow.log_table.
+throughput.table:
+  type: overproj_pipeline.datasets.ReportTablesDataset
+  path: data/08_reporting/throughput
+  artifact_path: throughput
