@@ -1,0 +1,273 @@
+"""The sweep library: config errors, pruning inside a stack, stacked rounds, determinism, resume, stale trials."""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from overproj_pipeline import sweep, sweep_report  # first: sets the CPU policy before torch loads
+from overproj_pipeline.config import ConfigError
+from overproj_pipeline.training import RunConfig, StackedTrainer
+
+import numpy as np
+import optuna
+import pandas as pd
+import pytest
+import torch
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = json.loads((ROOT / "data/01_raw/paper_tables.json").read_text())
+optuna.logging.set_verbosity(optuna.logging.WARNING)
+
+
+def _data(n, seed):
+    rng = np.random.default_rng(seed)
+    X = rng.random((n, 4), dtype=np.float32)
+    Y = (0.012 * X[:, :2] + 0.004 * X[:, 2:] ** 2 + 0.001 * rng.standard_normal((n, 2))).astype(np.float32)
+    return X, Y
+
+
+DATA = dict(zip(("X_train", "Y_train"), _data(48, 0))) | dict(zip(("X_val", "Y_val"), _data(32, 1)))
+SPACE = {"batch_size": {"choices": [8, 16]}, "lr": {"low": 3e-3, "high": 1e-1, "log": True},
+         "scheduler": {"choices": ["one_cycle", "time_based_decay"]},
+         "eps": {"low": 1e-12, "high": 1e-8, "log": True}, "weight_decay": {"low": 1e-7, "high": 1e-4, "log": True}}
+SMALL = {"set": "Set01", "studies": ["XS"], "n_trials": 8, "epochs": 30, "parallel_trials": 8,
+         "pruning": {"startup_trials": 2, "warmup_epochs": 3}, "sampler": {"startup_trials": 4},
+         "search_space": SPACE}
+
+
+def _cfg(**changes) -> sweep.Sweep:
+    return sweep.validate_sweep({**copy.deepcopy(SMALL), **changes})
+
+
+def _trials(storage, name="XS"):
+    return optuna.load_study(study_name=name, storage=storage).get_trials(deepcopy=False)
+
+
+def _journal(path: Path):
+    return sweep.open_storage(str(path))
+
+
+# --- the trainer's pruning hook ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("optimizer", ["vector", "fused"])
+def test_a_pruned_run_is_frozen_and_the_others_stay_bit_identical(optimizer):
+    runs = [RunConfig(10 + k, lr, 1e-8, 1e-4, *_data(40, k), *_data(20, 9 + k))
+            for k, lr in enumerate((1e-3, 5e-3, 2e-3))]
+
+    def fit(on_epoch=None):
+        return StackedTrainer(runs, "S", 8, "one_cycle", epochs=6, optimizer=optimizer).fit(on_epoch=on_epoch)
+
+    def prune_second(trainer, val_acc):
+        assert val_acc.shape == (3,)
+        if trainer.epoch == 2:
+            trainer.prune(1, "pruned at epoch 2")
+
+    plain, pruned = fit(), fit(prune_second)
+    assert [r.status for r in pruned] == ["ok", "pruned", "ok"] and pruned[1].reason == "pruned at epoch 2"
+    assert list(pruned[1].history["epoch"]) == [1, 2] and pruned[1].best_epoch <= 2
+    for k in (0, 2):
+        for name, tensor in plain[k].model.state_dict().items():
+            assert torch.equal(tensor, pruned[k].model.state_dict()[name]), name
+        pd.testing.assert_frame_equal(plain[k].history, pruned[k].history, check_exact=True)
+
+
+# --- configuration ----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"n_trials": None}, "sweep.n_trials is missing"),
+    ({"studies": ["M", "XXL"]}, "sweep.studies.1 must be an architecture"),
+    ({"studies": ["M/mae"]}, "sweep.studies.0 must be an architecture"),
+    ({"studies": ["M", "M"]}, "sweep.studies lists a study twice"),
+    ({"epochs": 0}, "sweep.epochs must be greater than or equal to 1"),
+    ({"trials": 5}, "sweep.trials is not a known parameter"),
+    ({"search_space": {**SPACE, "lr": {"low": 1e-3, "high": 5.0, "log": True}}},
+     "sweep.search_space.lr.high must be less than or equal to 1"),
+    ({"search_space": {**SPACE, "eps": {"low": 1e-8, "high": 1e-12}}}, "sweep.search_space.eps low (1e-08) must be"),
+    ({"search_space": {**SPACE, "weight_decay": {"low": 0.0, "high": 1e-4, "log": True}}},
+     "sweep.search_space.weight_decay a log-uniform range needs low > 0"),
+    ({"search_space": {**SPACE, "scheduler": {"choices": ["one_cycle", "cosine"]}}},
+     "sweep.search_space.scheduler.choices.1 must be"),
+    ({"search_space": {**SPACE, "batch_size": {"choices": [0]}}}, "sweep.search_space.batch_size.choices.0 must be"),
+])
+def test_bad_config_names_its_sweep_key(change, message):
+    with pytest.raises(ConfigError) as info:
+        sweep.validate_sweep({k: v for k, v in {**copy.deepcopy(SMALL), **change}.items() if v is not None})
+    assert message in str(info.value)
+
+
+def test_project_config_is_table3s_search_space_log_uniform_where_it_spans_decades():
+    base = yaml.safe_load((ROOT / "conf/base/parameters_sweep.yml").read_text())["sweep"]
+    quick = yaml.safe_load((ROOT / "conf/quick/parameters_sweep.yml").read_text())["sweep"]
+    cfg, paper = sweep.validate_sweep(base), PAPER["table3_hyperparameters"]["search_space"]
+    merged = sweep.validate_sweep({**base, **quick, "pruning": {**base["pruning"], **quick["pruning"]},
+                                   "sampler": {**base["sampler"], **quick["sampler"]}})
+    assert merged.n_trials < cfg.n_trials and merged.storage != cfg.storage
+    assert cfg.studies == ["XS", "S", "M", "L", "XL", "M/mhoe", "linear"] and cfg.set == "Set01"
+    space = cfg.search_space
+    assert space.batch_size.choices == paper["batch_size"]
+    for ours, theirs in (("lr", "lr"), ("eps", "adamw_eps"), ("weight_decay", "weight_decay")):
+        dim = getattr(space, ours)
+        assert [dim.low, dim.high] == paper[theirs] and dim.log == (dim.high / dim.low > 10), ours
+    assert {s.split("_")[0] for s in space.scheduler.choices} == {"time", "reduce", "one"}
+
+
+# --- studies ----------------------------------------------------------------------------------------------------
+
+
+def test_rounds_train_stacks_of_one_key_and_a_seeded_study_is_reproducible(monkeypatch):
+    stacks = []
+    train_round = sweep._train_round
+
+    def spy(study, storage, key, trials, *args):
+        stacks.append([tuple(t.params[k] for k in sweep.STACKED) for t in trials])
+        return train_round(study, storage, key, trials, *args)
+
+    monkeypatch.setattr(sweep, "_train_round", spy)
+    first, second = optuna.storages.InMemoryStorage(), optuna.storages.InMemoryStorage()
+    for storage in (first, second):
+        sweep.run_study(storage, _cfg(n_trials=16), "XS", DATA, "digest")
+    a, b = _trials(first), _trials(second)
+    assert [(t.params, t.value, t.state) for t in a] == [(t.params, t.value, t.state) for t in b]
+    assert len(a) == 16 and all(len(set(s)) == 1 for s in stacks) and max(map(len, stacks)) > 1
+    assert sum(map(len, stacks)) == 32 and len(stacks) < 32
+    states = {t.state.name for t in a}
+    assert states <= {"COMPLETE", "PRUNED"} and "PRUNED" in states
+    for t in a:  # the value told is the trial's best validation accuracy (or, pruned, its last report)
+        assert t.intermediate_values and t.value in set(t.intermediate_values.values())
+        assert t.state.name != "COMPLETE" or t.value == max(t.intermediate_values.values())
+    unpruned = optuna.storages.InMemoryStorage()
+    sweep.run_study(unpruned, _cfg(n_trials=16, pruning={"enabled": False}), "XS", DATA, "digest")
+    assert {t.state.name for t in _trials(unpruned)} == {"COMPLETE"}
+    assert all(max(t.intermediate_values) == 30 for t in _trials(unpruned))
+
+
+def test_a_rerun_continues_the_study_without_replaying_parameters(tmp_path):
+    storage = _journal(tmp_path / "s.journal")
+    sweep.run_study(storage, _cfg(n_trials=6, parallel_trials=3), "XS", DATA, "digest")
+    before = [t.params for t in _trials(storage)]
+    sweep.run_study(storage, _cfg(n_trials=12, parallel_trials=3), "XS", DATA, "digest")
+    after = _trials(storage)
+    assert len(after) == 12 and [t.params for t in after[:6]] == before
+    assert len({json.dumps(t.params, sort_keys=True) for t in after}) == 12
+    fresh = optuna.storages.InMemoryStorage()
+    sweep.run_study(fresh, _cfg(n_trials=6, parallel_trials=3), "XS", DATA, "digest")
+    assert [t.params for t in _trials(fresh)] == before  # seeded: the same start, then no replay
+    with pytest.raises(ConfigError, match=r"sweep.study_prefix: study .XS. .*\(epochs differ\)"):
+        sweep.run_study(storage, _cfg(n_trials=13, epochs=5), "XS", DATA, "digest")
+
+
+def _dead_pid() -> int:
+    done = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    return int(done.stdout)
+
+
+def test_a_dead_workers_running_trial_is_failed_and_its_parameters_retried(tmp_path):
+    storage, cfg = _journal(tmp_path / "s.journal"), _cfg(n_trials=4, parallel_trials=2)
+    study = sweep.open_study(storage, cfg, "XS", "digest")
+    orphan = study.ask(sweep.distributions(cfg.search_space))
+    for attr, value in {"worker_host": os.uname().nodename, "worker_pid": _dead_pid(), "heartbeat": time.time()}.items():
+        orphan.set_user_attr(attr, value)
+    alive = study.ask(sweep.distributions(cfg.search_space))  # another host, fresh heartbeat: left alone
+    alive.set_user_attr("worker_host", "elsewhere")
+    alive.set_user_attr("heartbeat", time.time())
+    sweep.run_study(storage, cfg, "XS", DATA, "digest")
+    trials = {t.number: t for t in _trials(storage)}
+    assert trials[orphan.number].state.name == "FAIL" and "stale" in trials[orphan.number].user_attrs
+    assert trials[alive.number].state.name == "RUNNING"
+    (retry,) = [t for t in trials.values() if t.user_attrs.get("retry_of") == orphan.number]
+    assert retry.params == orphan.params and retry.state.name in ("COMPLETE", "PRUNED")
+    assert sweep.used_budget(optuna.load_study(study_name="XS", storage=storage)) == 4
+
+
+def test_heartbeats_decide_for_trials_of_other_hosts():
+    now = time.time()
+
+    def trial(**attrs):
+        return optuna.trial.create_trial(state=optuna.trial.TrialState.RUNNING, user_attrs=attrs)
+
+    assert sweep._is_stale(trial(worker_host="elsewhere", heartbeat=now - 400), 300, now)
+    assert not sweep._is_stale(trial(worker_host="elsewhere", heartbeat=now - 200), 300, now)
+    assert not sweep._is_stale(trial(worker_host=os.uname().nodename, worker_pid=os.getpid(), heartbeat=0), 300, now)
+
+
+# --- results ----------------------------------------------------------------------------------------------------
+
+
+def test_best_hyperparameters_table3_and_plots():
+    storage, cfg = optuna.storages.InMemoryStorage(), _cfg(n_trials=6, studies=["XS", "M/mhoe"])
+    for key in cfg.studies:
+        sweep.run_study(storage, cfg, key, DATA, "digest")
+    summary = sweep_report.studies_summary(storage, cfg)
+    best = sweep_report.best_record(summary, cfg)
+    xs = optuna.load_study(study_name="XS", storage=storage)
+    assert best["hyperparameters"]["XS"] == {**xs.best_trial.params, "batch_size": int(xs.best_params["batch_size"])}
+    assert list(summary["trials"]) == [6, 6] and best["studies"]["XS"]["best_value"] == xs.best_value
+    markdown = sweep_report.table3_markdown(best, summary, PAPER)
+    assert "| | XS | M/mhoe |" in markdown and "(5.81e-03)" in markdown and "(16)" in markdown
+    assert f"{xs.best_value:.3f}" in markdown and "| Trials (complete / pruned / failed) | 6 (" in markdown
+    images = sweep_report.study_plots(storage, cfg)
+    assert set(images) == {"XS_history", "XS_importance", "M_mhoe_history", "M_mhoe_importance"}
+    assert all(img.ndim == 3 and img.shape[2] == 3 and img.std() > 0 for img in images.values())
+
+
+def test_presets_come_from_the_paper_or_the_latest_sweep():
+    paper = {"M": {"lr": 1e-3}}
+    assert sweep.presets("paper", paper, {"v/best": lambda: {}}) == (paper, "paper")
+    versions = {"2026-01-02T00.00.00.000Z/best_hyperparameters": lambda: {"hyperparameters": {"M": {"lr": 2e-3}}},
+                "2026-01-01T00.00.00.000Z/best_hyperparameters": lambda: {"hyperparameters": {"M": {"lr": 9e-3}}}}
+    assert sweep.presets("sweep", paper, versions) == ({"M": {"lr": 2e-3}}, "sweep 2026-01-02T00.00.00.000Z")
+    with pytest.raises(ConfigError, match="no sweep has finished: run `kedro run --pipelines=sweep`"):
+        sweep.presets("sweep", paper, {})
+    with pytest.raises(ConfigError, match="hyperparameter_source must be 'paper' or 'sweep', got 'table3'"):
+        sweep.presets("table3", paper, versions)
+
+
+# --- a killed worker --------------------------------------------------------------------------------------------
+
+WORKER = """
+import sys, numpy as np, optuna
+from overproj_pipeline import sweep
+sys.path.insert(0, sys.argv[3])
+from test_sweep import DATA, SMALL
+cfg = sweep.validate_sweep({**SMALL, "n_trials": 12, "epochs": int(sys.argv[2]), "parallel_trials": 4})
+sweep.run_study(sweep.open_storage(sys.argv[1]), cfg, "XS", DATA, "digest")
+"""
+
+
+@pytest.mark.slow
+def test_sigkill_mid_study_then_a_rerun_finishes_it(tmp_path):
+    path = tmp_path / "s.journal"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    worker = subprocess.Popen([sys.executable, "-c", WORKER, str(path), "150", str(Path(__file__).parent)], env=env)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline:
+            states = [t.state.name for t in _trials(_journal(path))] if path.exists() else []
+            if "COMPLETE" in states and "RUNNING" in states:
+                break
+            assert worker.poll() is None, "the worker ended before it could be killed"
+            time.sleep(0.2)
+        else:
+            pytest.fail("the worker never had a finished and a running trial at once")
+    finally:
+        worker.send_signal(signal.SIGKILL)
+        worker.wait()
+    killed = [t.number for t in _trials(_journal(path)) if t.state.name == "RUNNING"]
+    storage = _journal(path)
+    sweep.run_study(storage, _cfg(n_trials=12, epochs=150, parallel_trials=4), "XS", DATA, "digest")
+    trials = _trials(storage)
+    assert killed and not [t for t in trials if t.state.name in ("RUNNING", "WAITING")]
+    counted = [t for t in trials if "stale" not in t.user_attrs]
+    assert len(counted) == 12 and all(t.state.name in ("COMPLETE", "PRUNED") for t in counted)
+    assert len({json.dumps(t.params, sort_keys=True) for t in counted}) == 12
+    assert sorted(t.user_attrs["retry_of"] for t in trials if "retry_of" in t.user_attrs) == killed
