@@ -9,8 +9,8 @@ from collections.abc import Mapping
 import numpy as np
 import pandas as pd
 
-from overproj_pipeline import figures, report, runs
-from overproj_pipeline.config import Camera, Simulate, validate
+from overproj_pipeline import figures, report, runs, sweep
+from overproj_pipeline.config import Camera, ConfigError, Simulate, validate
 from overproj_pipeline.experiment import Axes, FigureLayout, TableLayout, run_specs, validate_experiment
 from overproj_pipeline.tracking import MlflowTracker
 
@@ -23,9 +23,20 @@ def known_sets(simulate: dict, annotation_sets: list[str] | None) -> list[str]:
 
 
 def build_run_specs(name: str, experiment: dict, hyperparameters: dict, simulate: dict,
-                    annotation_sets: list[str] | None) -> pd.DataFrame:
-    """One row per run of the experiment grid (validated; errors name the YAML path)."""
-    return run_specs(name, experiment, hyperparameters, known_sets(simulate, annotation_sets))
+                    annotation_sets: list[str] | None, hyperparameter_source: str = "paper",
+                    sweep_best: Mapping | None = None) -> pd.DataFrame:
+    """One row per run of the experiment grid (validated; errors name the YAML path), with the presets of
+    ``hyperparameter_source``: ``paper`` (Table 3, ``hyperparameters``) or ``sweep`` (the latest sweep's best)."""
+    presets, source = sweep.presets(hyperparameter_source, hyperparameters, sweep_best or {})
+    if source != "paper":
+        log.info("%s: hyperparameters from %s (%s)", name, source, ", ".join(presets))
+    try:
+        return run_specs(name, experiment, presets, known_sets(simulate, annotation_sets))
+    except ConfigError as err:
+        if source == "paper":
+            raise
+        raise ConfigError(f"{err}\nhyperparameter_source is 'sweep': {source} has studies {', '.join(presets)}; "
+                          "add the missing one to sweep.studies and run `kedro run --pipelines=sweep`") from None
 
 
 def preprocess(name: str, specs: pd.DataFrame, experiment: dict, simulate: dict, annotation_sets: list[str] | None,

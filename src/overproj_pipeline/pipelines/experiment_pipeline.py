@@ -26,7 +26,8 @@ def experiment_pipeline(name: str) -> Pipeline:
     steps = [
         node(_named(nodes.build_run_specs, name=name),
              {"experiment": p, "hyperparameters": "params:hyperparameters", "simulate": "params:simulate",
-              "annotation_sets": "params:annotation_sets"},
+              "annotation_sets": "params:annotation_sets", "hyperparameter_source": "params:hyperparameter_source",
+              "sweep_best": "sweep_best_hyperparameters"},
              f"{name}.run_specs", name="build_run_specs", namespace=name),
         node(_named(nodes.preprocess, name=name),
              {"specs": f"{name}.run_specs", "experiment": p, "simulate": "params:simulate",
