@@ -1,7 +1,8 @@
-# Light profile (`--env quick`): a small budget, its own storage (studies of other settings never mix).
+# Light profile (`--env quick`): a small budget (two rounds of 8 trials per study, the second one by TPE), its own
+# storage, so studies of other settings never mix.
 sweep:
-  n_trials: 8
-  epochs: 40
+  n_trials: 16
+  epochs: 50
   parallel_trials: 8
   storage: data/06_models/sweep/quick.journal
   pruning:

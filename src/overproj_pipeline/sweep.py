@@ -235,9 +235,17 @@ def fail_stale_trials(study, storage, cfg: Sweep) -> list[int]:
     return failed
 
 
+UNCOUNTED = ("stale", "surplus")  # failed trials that do not count against the budget
+
+
+def counted_trials(study) -> list[int]:
+    """Numbers of the trials that count against the budget: all but those failed as stale (their parameters are
+    retried) or as surplus (asked by two workers at once beyond the budget)."""
+    return [t.number for t in study.get_trials(deepcopy=False) if not any(a in t.user_attrs for a in UNCOUNTED)]
+
+
 def used_budget(study) -> int:
-    """Trials that count against the budget: all but those failed as stale (their parameters are retried)."""
-    return sum(1 for t in study.get_trials(deepcopy=False) if "stale" not in t.user_attrs)
+    return len(counted_trials(study))
 
 
 def sampler_seed(base: int, name: str, worker: int, n_trials: int) -> int:
@@ -364,6 +372,8 @@ def _train_round(study, storage, key: str, trials: list, data: Mapping[str, np.n
 
 def ask_round(study, cfg: Sweep, space: dict) -> list:
     """Up to ``parallel_trials`` new trials (queued retries first), stamped with this worker and a heartbeat."""
+    from optuna.trial import TrialState
+
     trials = []
     for _ in range(cfg.parallel_trials):
         if used_budget(study) >= cfg.n_trials:
@@ -371,6 +381,10 @@ def ask_round(study, cfg: Sweep, space: dict) -> list:
         trial = study.ask(space)
         for attr, value in {**_owner(), "heartbeat": time.time(), "worker": cfg.worker}.items():
             trial.set_user_attr(attr, value)
+        if trial.number not in sorted(counted_trials(study))[:cfg.n_trials]:  # another worker took the last one
+            trial.set_user_attr("surplus", f"asked beyond the budget of {cfg.n_trials}")
+            study.tell(trial, state=TrialState.FAIL)
+            break
         trials.append(trial)
     return trials
 
@@ -450,3 +464,30 @@ def presets(source: str, paper: dict, sweep_versions: Mapping[str, object]) -> t
     loaded = sweep_versions[version]
     best = loaded() if callable(loaded) else loaded
     return dict(best["hyperparameters"]), f"sweep {version.split('/')[0]}"
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m overproj_pipeline.sweep bench``: trials per minute, several trials per round vs one."""
+    import argparse
+
+    from overproj_pipeline.sweep_report import bench_sweep
+
+    parser = argparse.ArgumentParser(prog="python -m overproj_pipeline.sweep", description=main.__doc__)
+    sub = parser.add_subparsers(dest="what", required=True)
+    bench = sub.add_parser("bench", help="one study on Set01 both_dev, same budget for each --parallel")
+    bench.add_argument("--arch", default="M")
+    bench.add_argument("--trials", type=int, default=32)
+    bench.add_argument("--epochs", type=int, default=50)
+    bench.add_argument("--parallel", type=int, nargs="+", default=[1, 16], help="trials asked per round")
+    bench.add_argument("--workers", type=int, default=1, help="worker processes sharing the study")
+    bench.add_argument("--no-pruning", action="store_true")
+    bench.add_argument("--env", default=None, help="Kedro configuration environment")
+    args = parser.parse_args(argv)
+    if min(args.trials, args.epochs, args.workers, *args.parallel) < 1:
+        parser.error("--trials, --epochs, --workers and --parallel must be >= 1")
+    rows = bench_sweep(args.arch, args.trials, args.epochs, args.parallel, not args.no_pruning, args.workers, args.env)
+    print(f"speedup={rows[-1]['trials_per_minute'] / rows[0]['trials_per_minute']:.3f}")
+
+
+if __name__ == "__main__":
+    main()

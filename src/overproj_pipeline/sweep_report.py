@@ -4,6 +4,7 @@ Optuna's plots, and one MLflow run per trial (:class:`MlflowTrialTracker`)."""
 from __future__ import annotations
 
 import io
+import json
 import logging
 import time
 
@@ -108,9 +109,9 @@ def table3_markdown(best: dict, studies_summary: pd.DataFrame, paper_tables: dic
         "–" if not np.isfinite(r.best_value) else f"{r.best_value:.3f}" for r in summary.itertuples()) + " |")
     sweep = best.get("sweep", {})
     space = paper.get("search_space", {})
-    lines += ["", f"Set {sweep.get('set')} {sweep.get('mode')}, {sweep.get('epochs')} epochs per trial, objective: best "
-              f"validation accuracy. Paper: {paper.get('max_epochs', '?')} epochs on {paper.get('sweep_set', '?')}; "
-              f"search ranges " + "; ".join(f"{k} {v}" for k, v in space.items()) + "."]
+    lines += ["", f"Ours: {sweep.get('set')} {sweep.get('mode')}, {sweep.get('epochs')} epochs per trial, objective "
+              f"the best validation accuracy. Paper: up to {paper.get('max_epochs', '?')} epochs, swept on "
+              f"{paper.get('sweep_set', '?')}; search ranges " + "; ".join(f"{k} {v}" for k, v in space.items()) + "."]
     return "\n".join(lines) + "\n"
 
 
@@ -189,3 +190,63 @@ class MlflowTrialTracker:
                 self.client.set_tag(run_id, attr, str(trial.user_attrs[attr])[:5000])
         status = {"COMPLETE": "FINISHED", "PRUNED": "FINISHED", "FAIL": "FAILED"}.get(trial.state.name, "KILLED")
         self.client.set_terminated(run_id, status)
+
+
+def bench_sweep(arch: str, n_trials: int, epochs: int, parallel: list[int], pruning: bool, workers: int = 1,
+                env: str | None = None) -> list[dict]:
+    """Trials per minute of one study on Set01 both_dev (generated in memory), for each ``parallel_trials`` in
+    ``parallel`` at the same budget (``n_trials`` x ``epochs``); ``workers`` processes share a journal file."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    from overproj_pipeline import bench, cpu
+    from overproj_pipeline.sweep import validate_sweep
+
+    params = bench.project_parameters(env)
+    base = {**params["sweep"], "studies": [arch], "n_trials": n_trials, "epochs": epochs,
+            "pruning": {**params["sweep"]["pruning"], "enabled": pruning}}
+    print(f"{arch}, {n_trials} trials x {epochs} epochs, pruning {'on' if pruning else 'off'}, {workers} worker(s) "
+          f"of {validate_sweep(base).threads} thread(s); {cpu.describe()}", flush=True)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        data = os.path.join(tmp, "set01.npz")
+        np.savez(data, **_bench_data(params))
+        for p in parallel:
+            cfg = {**base, "parallel_trials": p, "storage": os.path.join(tmp, f"p{p}.journal")}
+            procs = [subprocess.Popen([sys.executable, "-c", BENCH_WORKER, json.dumps({**cfg, "worker": w}), data],
+                                      stdout=subprocess.PIPE, text=True) for w in range(workers)]
+            outputs = [proc.communicate()[0] for proc in procs]
+            if any(proc.returncode != 0 for proc in procs):
+                raise RuntimeError("a benchmark worker failed; its traceback is above")
+            spans = [json.loads(out.strip().splitlines()[-1]) for out in outputs]  # imports not counted
+            seconds = max(end for _, end in spans) - min(start for start, _ in spans)
+            row = {"parallel_trials": p, "workers": workers, "seconds": seconds,
+                   "trials_per_minute": 60 * n_trials / seconds}
+            print(", ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)
+            rows.append(row)
+    return rows
+
+
+def _bench_data(params: dict) -> dict:
+    from overproj_pipeline import bench
+    from overproj_pipeline.preprocess import model_arrays
+    from overproj_pipeline.runs import split_tables
+    from overproj_pipeline.simulation import simulate_set
+
+    parts = split_tables(simulate_set(*bench.simulated_set(params, "Set01"))["both_dev"], "train")
+    (X_train, Y_train), (X_val, Y_val) = model_arrays(parts["train"], True), model_arrays(parts["val"], True)
+    return {"X_train": X_train, "Y_train": Y_train, "X_val": X_val, "Y_val": Y_val}
+
+
+BENCH_WORKER = """
+import json, sys, time, numpy as np
+from overproj_pipeline import sweep
+cfg = sweep.validate_sweep(json.loads(sys.argv[1]))
+with np.load(sys.argv[2]) as data:
+    arrays = {k: data[k] for k in data.files}
+start = time.time()
+sweep.run_study(sweep.open_storage(cfg.storage), cfg, cfg.studies[0], arrays, "bench")
+print(json.dumps([start, time.time()]))
+"""
