@@ -16,11 +16,11 @@ from tests.pipelines.conftest import SIM, children, make_catalog, pipelines, run
 SWEEP = {"sweep": {"studies": ["XS", "linear"], "n_trials": 3, "epochs": 3, "parallel_trials": 3}}
 
 
-def _specs(project, params: dict) -> pd.DataFrame:
-    """Only train.build_run_specs, with these runtime parameters; the run specs it wrote."""
-    pipeline = pipelines()["train"].only_nodes("train.build_run_specs")
+def _specs(project, params: dict, name: str = "train") -> pd.DataFrame:
+    """Only <name>.build_run_specs, with these runtime parameters; the run specs it wrote."""
+    pipeline = pipelines()[name].only_nodes(f"{name}.build_run_specs")
     SequentialRunner().run(pipeline, make_catalog(project, {**SIM, **params}))
-    return pd.read_csv(project / "data/05_model_input/train/run_specs.csv")
+    return pd.read_csv(project / f"data/05_model_input/{name}/run_specs.csv")
 
 
 def test_sweep_writes_studies_trial_runs_best_hyperparameters_and_table3(simulated):
@@ -59,7 +59,10 @@ def test_sweep_writes_studies_trial_runs_best_hyperparameters_and_table3(simulat
                         .read_text())["hyperparameters"]
     for column in ("batch_size", "lr", "scheduler", "eps", "weight_decay"):
         assert list(swept[column]) == [latest["XS"][column], latest["linear"][column]], column
-    with pytest.raises(ConfigError, match="sweep has studies XS, linear|has studies XS, linear"):
+    ablation = _specs(project, {"ablation_perceptron": {"grid": {"set": ["Set01"], "arch": ["linear"]}},
+                                "hyperparameter_source": "sweep"}, "ablation_perceptron")
+    assert set(ablation["lr"]) == {latest["linear"]["lr"]} and len(ablation) == 2  # with and without CT
+    with pytest.raises(ConfigError, match="has studies XS, linear"):
         _specs(project, {"train": {"grid": {"set": ["Set01"], "arch": ["L"]}}, "hyperparameter_source": "sweep"})
 
 
