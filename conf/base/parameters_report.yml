@@ -3,4 +3,5 @@
 report:
   experiments: [train, ablation_deviations, ablation_coord_transform, ablation_loss, ablation_regularization,
                 ablation_perceptron]
-  qualitative: true   # embed the newest `qualitative` run's frames (Figures 18 and 21)
+  qualitative: true            # embed the newest `qualitative` run's frames (Figures 18 and 21)
+  sweep_and_throughput: true   # the newest `sweep` run's Table 3 and plots, the newest `throughput` run's Table 12

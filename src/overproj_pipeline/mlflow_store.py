@@ -144,3 +144,31 @@ def pipeline_images(experiment_id: str, pipeline: str, folder: str = "figures") 
             if images:
                 return images, run.info.run_id
     return {}, ""
+
+
+def pipeline_tables(experiment_id: str, pipeline: str, folder: str) -> tuple[dict[str, pd.DataFrame], str]:
+    """(``{name: table}``, run id) of the CSVs under ``folder`` of the newest FINISHED ``pipeline`` run that has
+    them; ``({}, "")`` if none has."""
+    for run in _parent_runs(experiment_id, pipeline):
+        with tempfile.TemporaryDirectory() as tmp:
+            path = _download(run.info.run_id, folder, tmp)
+            if path is None or not path.is_dir():
+                continue
+            tables = {p.stem: pd.read_csv(p) for p in sorted(path.glob("*.csv"))}
+            if tables:
+                return tables, run.info.run_id
+    return {}, ""
+
+
+def pipeline_texts(experiment_id: str, pipeline: str, folder: str) -> tuple[dict[str, str], str]:
+    """(``{name: text}``, run id) of the Markdown files under ``folder`` of the newest FINISHED ``pipeline`` run
+    that has them; ``({}, "")`` if none has."""
+    for run in _parent_runs(experiment_id, pipeline):
+        with tempfile.TemporaryDirectory() as tmp:
+            path = _download(run.info.run_id, folder, tmp)
+            if path is None or not path.is_dir():
+                continue
+            texts = {p.stem: p.read_text() for p in sorted(path.glob("*.md"))}
+            if texts:
+                return texts, run.info.run_id
+    return {}, ""

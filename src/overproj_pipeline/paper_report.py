@@ -188,6 +188,31 @@ def conclusions_section(results: dict[str, pd.DataFrame], paper_tables: dict) ->
     return frame, text
 
 
+def sweep_and_throughput(experiment_id: str, paper_tables: dict) -> tuple[dict, dict, str]:
+    """(tables, figures, Markdown) of the newest ``sweep`` (Table 3 from the search, its plots) and ``throughput``
+    (Table 12) runs in MLflow."""
+    from overproj_pipeline import throughput
+
+    tables, figures, parts = {}, {}, ["# Hyperparameter search (Table 3) and inference speed (Table 12)", ""]
+    texts, run_id = mlflow_store.pipeline_texts(experiment_id, "sweep", "tables")
+    if "table3" in texts:
+        parts += [f"From the `sweep` run {run_id}.", "", texts["table3"]]
+        plots, _ = mlflow_store.pipeline_images(experiment_id, "sweep", "sweep")
+        for key, image in plots.items():
+            figures[f"sweep.{key}"] = image
+            parts += [f"![{key}](report/figures/sweep.{key}.png)", ""]
+    else:
+        parts += ["No `sweep` run in MLflow yet: run `kedro run --pipelines=sweep`.", ""]
+    found, run_id = mlflow_store.pipeline_tables(experiment_id, "throughput", "throughput")
+    if "table12" in found:
+        tables["throughput.table12"] = found["table12"]
+        text = throughput.table12_markdown(found["table12"], paper_tables)
+        parts += [f"From the `throughput` run {run_id}.", "", text]
+    else:
+        parts += ["No `throughput` run in MLflow yet: run `kedro run --pipelines=throughput`."]
+    return tables, figures, "\n".join(parts) + "\n"
+
+
 def build_report(parameters: dict, paper_tables: dict, experiment_id: str) -> dict:
     """``{"markdown", "tables", "figures"}`` of the report, from the MLflow experiment ``experiment_id`` alone."""
     cfg = parameters["report"]
@@ -215,6 +240,11 @@ def build_report(parameters: dict, paper_tables: dict, experiment_id: str) -> di
     for name in cfg["experiments"]:
         t, f, text = experiment_section(name, parameters[name], results[name], missing[name], paper_tables,
                                         annotation_sets)
+        tables.update(t)
+        figures.update(f)
+        parts.append(text)
+    if cfg.get("sweep_and_throughput", True):
+        t, f, text = sweep_and_throughput(experiment_id, paper_tables)
         tables.update(t)
         figures.update(f)
         parts.append(text)

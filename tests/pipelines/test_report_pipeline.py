@@ -7,7 +7,7 @@ import shutil
 import pandas as pd
 import pytest
 
-from tests.pipelines.conftest import SIM, run
+from tests.pipelines.conftest import SIM, make_catalog, run
 
 TRAIN = {"epochs": 2, "progress": False, "grid": {"set": ["Set01", "Set02"], "arch": ["XS"]}}
 LOSS = {"epochs": 2, "progress": False, "grid": {"set": ["Set01"], "arch": ["M"], "transform": [True, False],
@@ -71,3 +71,19 @@ def test_report_names_missing_runs(project):
     md = (project / "data/08_reporting/report.md").read_text()
     assert "2 of 4 runs of the grid found in MLflow" in md and "S-Set01-both_dev-s0" in md
     assert "0 of 4 runs" in md  # ablation_loss never ran
+
+
+def test_report_shows_table12_of_the_newest_throughput_run(project):
+    from tests.pipelines.test_throughput_pipeline import TINY
+    from tests.test_throughput import checkpoint, model_inputs
+
+    catalog = make_catalog(project)
+    catalog.save("train.models", {c["run_name"]: c for c in [checkpoint("XS")]})
+    catalog.save("train.model_inputs", model_inputs())
+    tiny = {**TINY, "backends": ["torch_eager"], "batch_sizes": [4], "where": {"arch": ["XS"]}}
+    run(project, "throughput", {"throughput": tiny})
+    run(project, "report", {"report": {"experiments": [], "qualitative": False}})
+    md = (project / "data/08_reporting/report.md").read_text()
+    assert "Table 12: inference speed" in md and "No `sweep` run in MLflow yet" in md
+    table = pd.read_csv(project / "data/08_reporting/report/tables/throughput.table12.csv")
+    assert list(zip(table["arch"], table["backend"], table["batch"])) == [("XS", "torch_eager", 4)]
