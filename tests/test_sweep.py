@@ -250,7 +250,7 @@ def test_sigkill_mid_study_then_a_rerun_finishes_it(tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     worker = subprocess.Popen([sys.executable, "-c", WORKER, str(path), "150", str(Path(__file__).parent)], env=env)
     try:
-        deadline = time.time() + 120
+        deadline = time.time() + 600  # imports alone take minutes on a loaded machine
         while time.time() < deadline:
             states = [t.state.name for t in _trials(_journal(path))] if path.exists() else []
             if "COMPLETE" in states and "RUNNING" in states:
@@ -271,3 +271,80 @@ def test_sigkill_mid_study_then_a_rerun_finishes_it(tmp_path):
     assert len(counted) == 12 and all(t.state.name in ("COMPLETE", "PRUNED") for t in counted)
     assert len({json.dumps(t.params, sort_keys=True) for t in counted}) == 12
     assert sorted(t.user_attrs["retry_of"] for t in trials if "retry_of" in t.user_attrs) == killed
+
+
+# --- two workers on one PostgreSQL study ------------------------------------------------------------------------
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def postgres_url():
+    """A PostgreSQL server of its own (Debian's `postgresql` binaries, run as user postgres when we are root),
+    stopped afterwards; skipped, saying why, where none can be started."""
+    import glob
+    import shutil
+    import tempfile
+
+    try:
+        import pg8000  # noqa: F401  (the driver of the storage URL)
+    except ImportError:
+        pytest.skip("PostgreSQL test skipped: the pg8000 driver is not installed (pip install pg8000)")
+    found = shutil.which("pg_ctl") or next(iter(sorted(glob.glob("/usr/lib/postgresql/*/bin/pg_ctl"))[-1:]), None)
+    if not found:
+        pytest.skip("PostgreSQL test skipped: no server binaries (apt-get install postgresql)")
+    bindir = Path(os.path.realpath(found)).parent
+    as_user = ["runuser", "-u", "postgres", "--"] if os.geteuid() == 0 else []
+    root = Path(tempfile.mkdtemp(prefix="overproj-pg-"))
+    if as_user:
+        shutil.chown(root, "postgres")
+    port, db = _free_port(), root / "db"
+    try:
+        subprocess.run([*as_user, bindir / "initdb", "-D", db, "-U", "postgres", "--auth=trust"],
+                       check=True, capture_output=True, timeout=120)
+        subprocess.run([*as_user, bindir / "pg_ctl", "-D", db, "-l", root / "log", "-w", "-o",
+                        f"-p {port} -k {root} -c listen_addresses=127.0.0.1", "start"],
+                       check=True, capture_output=True, timeout=120)
+    except (subprocess.CalledProcessError, subprocess.TimeoutExpired, OSError) as err:
+        shutil.rmtree(root, ignore_errors=True)
+        pytest.skip(f"PostgreSQL test skipped: the server could not be started ({err})")
+    try:
+        yield f"postgresql+pg8000://postgres@127.0.0.1:{port}/postgres"
+    finally:
+        subprocess.run([*as_user, bindir / "pg_ctl", "-D", db, "-m", "immediate", "stop"], capture_output=True)
+        shutil.rmtree(root, ignore_errors=True)
+
+
+PG_WORKER = """
+import sys
+from overproj_pipeline import sweep
+sys.path.insert(0, sys.argv[3])
+from test_sweep import DATA, SMALL
+cfg = sweep.validate_sweep({**SMALL, "n_trials": 8, "parallel_trials": 2, "worker": int(sys.argv[2])})
+sweep.run_study(sweep.open_storage(sys.argv[1]), cfg, "XS", DATA, "digest")
+"""
+
+
+@pytest.mark.slow
+def test_two_workers_share_a_postgresql_study(postgres_url):
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    workers = [subprocess.Popen([sys.executable, "-c", PG_WORKER, postgres_url, str(w), str(Path(__file__).parent)],
+                                env=env) for w in (0, 1)]
+    try:
+        codes = [w.wait(timeout=900) for w in workers]
+    finally:  # before the server stops
+        for w in workers:
+            w.kill()
+    assert codes == [0, 0]
+    trials = _trials(sweep.open_storage(postgres_url))
+    counted = [t for t in trials if not any(a in t.user_attrs for a in sweep.UNCOUNTED)]
+    assert len(counted) == 8 and all(t.state.name in ("COMPLETE", "PRUNED") for t in counted)
+    assert {t.user_attrs["worker"] for t in counted} == {0, 1}
+    assert len({json.dumps(t.params, sort_keys=True) for t in counted}) == 8
+    assert all(t.state.name == "FAIL" for t in trials if t not in counted)

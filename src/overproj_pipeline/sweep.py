@@ -152,7 +152,14 @@ def open_storage(url: str | None):
     url = url or DEFAULT_STORAGE
     if "://" in url:
         kwargs = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {"pool_pre_ping": True}
-        return optuna.storages.RDBStorage(url, engine_kwargs=kwargs)
+        for attempt in range(5):
+            try:
+                return optuna.storages.RDBStorage(url, engine_kwargs=kwargs)
+            except Exception as err:  # SQLAlchemy's (Optuna's dependency, not ours)
+                # two workers opening a new database race to create Optuna's tables; the loser retries
+                if attempt == 4 or type(err).__name__ not in ("IntegrityError", "ProgrammingError"):
+                    raise
+                time.sleep(1 + attempt)
     Path(url).parent.mkdir(parents=True, exist_ok=True)
     return JournalStorage(JournalFileBackend(url))
 
