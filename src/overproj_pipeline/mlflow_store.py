@@ -73,22 +73,24 @@ def child_runs(experiment_id: str, experiment: str) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _key(row) -> tuple:
-    return tuple(str(row[f]) for f in PARAM_FIELDS)
+def _key(row, fields) -> tuple:
+    return tuple(str(row[f]) for f in fields)
 
 
-def results_for_specs(specs: pd.DataFrame, runs: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(results, missing specs): per spec row, the newest evaluated child run with its params (any data digest).
+def results_for_specs(specs: pd.DataFrame, runs: pd.DataFrame,
+                      fields: list[str] = PARAM_FIELDS) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(results, missing specs): per spec row, the newest evaluated child run with its params (any data digest;
+    ``fields``: the params that must match, all of them by default).
 
     The results have the columns of ``runs.evaluate``'s table; ``camera`` tells whether the run had a metric error.
     """
     latest: dict[tuple, dict] = {}
     for r in (runs.to_dict("records") if not runs.empty else []):
         if r["evaluated"]:
-            latest.setdefault(_key(r), r)  # newest first
+            latest.setdefault(_key(r, fields), r)  # newest first
     rows, missing = [], []
     for spec in specs.to_dict("records"):
-        run = latest.get(_key(spec))
+        run = latest.get(_key(spec, fields))
         if run is None:
             missing.append(spec)
             continue

@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 from overproj_pipeline import conclusions, mlflow_store, report
-from overproj_pipeline.experiment import run_specs, validate_experiment
+from overproj_pipeline.experiment import AXIS_NAMES, PARAM_FIELDS, run_specs, validate_experiment
 from overproj_pipeline.pipelines import experiment_nodes
 
 log = logging.getLogger(__name__)
@@ -78,7 +78,8 @@ def table1(summaries: dict[str, dict], paper_tables: dict, sets: list[str]) -> t
 def table2(results: dict[str, pd.DataFrame], annotation_sets: list[str],
            paper_tables: dict) -> tuple[pd.DataFrame, str]:
     """Table 2: the annotation sets present (public JSON format) with their sizes, beside the paper's CRI sets."""
-    runs = pd.concat([r for r in results.values() if not r.empty], ignore_index=True) if results else pd.DataFrame()
+    found = [r for r in results.values() if not r.empty]
+    runs = pd.concat(found, ignore_index=True) if found else pd.DataFrame()
     paper = paper_tables["table2_crane_sets"]
     rows = []
     for name in list(annotation_sets) + [s for s in CRI_SETS if s not in annotation_sets]:
@@ -220,12 +221,14 @@ def build_report(parameters: dict, paper_tables: dict, experiment_id: str) -> di
     sim_sets = [s for s in simulate["sets"] if s not in annotation_sets]
     known = experiment_nodes.known_sets(simulate, annotation_sets)
     results, missing = {}, {}
+    # with swept hyperparameters (held under data/, not in MLflow) a grid cell is matched on its axes and epochs
+    fields = PARAM_FIELDS if parameters.get("hyperparameter_source", "paper") == "paper" else AXIS_NAMES + ["epochs"]
     for name in cfg["experiments"]:
         if name not in parameters:
             raise KeyError(f"report.experiments names {name!r}, which has no parameter block")
         specs = run_specs(name, parameters[name], parameters["hyperparameters"], known)
-        results[name], missing[name] = mlflow_store.results_for_specs(specs, mlflow_store.child_runs(experiment_id,
-                                                                                                     name))
+        runs = mlflow_store.child_runs(experiment_id, name)
+        results[name], missing[name] = mlflow_store.results_for_specs(specs, runs, fields)
         log.info("report: %s: %d of %d runs found in MLflow", name, len(results[name]), len(specs))
     summaries = mlflow_store.set_summaries(experiment_id, sim_sets)
     t1, t1_md = table1(summaries, paper_tables, sim_sets)

@@ -87,3 +87,13 @@ def test_report_shows_table12_of_the_newest_throughput_run(project):
     assert "Table 12: inference speed" in md and "No `sweep` run in MLflow yet" in md
     table = pd.read_csv(project / "data/08_reporting/report/tables/throughput.table12.csv")
     assert list(zip(table["arch"], table["backend"], table["batch"])) == [("XS", "torch_eager", 4)]
+
+
+def test_with_swept_hyperparameters_a_grid_cell_matches_on_its_axes(project):
+    run(project, "simulate", PARAMS)
+    run(project, "train", PARAMS)
+    other = {**PARAMS, "hyperparameters": {"XS": {"lr": 1.0e-2}}}  # presets that differ from the trained runs'
+    run(project, "report", other)
+    assert "0 of 2 runs of the grid found" in (project / "data/08_reporting/report.md").read_text()
+    run(project, "report", {**other, "hyperparameter_source": "sweep"})
+    assert "2 of 2 runs of the grid found" in (project / "data/08_reporting/report.md").read_text()
