@@ -134,43 +134,30 @@ def set_summaries(experiment_id: str, sets: list[str]) -> dict[str, dict]:
     return found
 
 
-def pipeline_images(experiment_id: str, pipeline: str, folder: str = "figures") -> tuple[dict[str, np.ndarray], str]:
-    """(``{name: BGR image}``, run id) of the PNGs under ``folder`` of the newest FINISHED ``pipeline`` run that
-    has them; ``({}, "")`` if none has."""
+def _newest_files(experiment_id: str, pipeline: str, folder: str, suffix: str, read) -> tuple[dict, str]:
+    """(``{stem: read(path)}``, run id) of the ``*<suffix>`` files under ``folder`` of the newest FINISHED
+    ``pipeline`` run that has any; ``({}, "")`` if none has."""
     for run in _parent_runs(experiment_id, pipeline):
         with tempfile.TemporaryDirectory() as tmp:
             path = _download(run.info.run_id, folder, tmp)
             if path is None or not path.is_dir():
                 continue
-            images = {p.stem: cv2.imread(str(p)) for p in sorted(path.glob("*.png"))}
-            if images:
-                return images, run.info.run_id
+            files = {p.stem: read(p) for p in sorted(path.glob(f"*{suffix}"))}
+            if files:
+                return files, run.info.run_id
     return {}, ""
+
+
+def pipeline_images(experiment_id: str, pipeline: str, folder: str = "figures") -> tuple[dict[str, np.ndarray], str]:
+    """The PNGs (BGR images) under ``folder`` of the newest ``pipeline`` run that has them (see _newest_files)."""
+    return _newest_files(experiment_id, pipeline, folder, ".png", lambda p: cv2.imread(str(p)))
 
 
 def pipeline_tables(experiment_id: str, pipeline: str, folder: str) -> tuple[dict[str, pd.DataFrame], str]:
-    """(``{name: table}``, run id) of the CSVs under ``folder`` of the newest FINISHED ``pipeline`` run that has
-    them; ``({}, "")`` if none has."""
-    for run in _parent_runs(experiment_id, pipeline):
-        with tempfile.TemporaryDirectory() as tmp:
-            path = _download(run.info.run_id, folder, tmp)
-            if path is None or not path.is_dir():
-                continue
-            tables = {p.stem: pd.read_csv(p) for p in sorted(path.glob("*.csv"))}
-            if tables:
-                return tables, run.info.run_id
-    return {}, ""
+    """The CSV tables under ``folder`` of the newest ``pipeline`` run that has them."""
+    return _newest_files(experiment_id, pipeline, folder, ".csv", pd.read_csv)
 
 
 def pipeline_texts(experiment_id: str, pipeline: str, folder: str) -> tuple[dict[str, str], str]:
-    """(``{name: text}``, run id) of the Markdown files under ``folder`` of the newest FINISHED ``pipeline`` run
-    that has them; ``({}, "")`` if none has."""
-    for run in _parent_runs(experiment_id, pipeline):
-        with tempfile.TemporaryDirectory() as tmp:
-            path = _download(run.info.run_id, folder, tmp)
-            if path is None or not path.is_dir():
-                continue
-            texts = {p.stem: p.read_text() for p in sorted(path.glob("*.md"))}
-            if texts:
-                return texts, run.info.run_id
-    return {}, ""
+    """The Markdown texts under ``folder`` of the newest ``pipeline`` run that has them."""
+    return _newest_files(experiment_id, pipeline, folder, ".md", lambda p: p.read_text())
