@@ -48,6 +48,7 @@ COVERED_BY = {
     "python -m overproj_pipeline.bench simulate": "test_bench_simulate",
     "python -m overproj_pipeline.bench train --arch M --runs 40 --epochs 20": "test_bench_train",
     "python -m overproj_pipeline.bench train --arch XL --runs 4 --epochs 10 --busy 1": "test_bench_train_busy",
+    "python -m overproj_pipeline.fidelity_results readme": "test_fidelity_results_readme",
 }
 
 
@@ -318,3 +319,15 @@ def test_kedro_run_qualitative_then_report(trained):
     assert (project / "data/08_reporting/report/figures/qualitative.fig18_Set02.png").is_file()
     table4 = (project / "data/08_reporting/report/tables/train.table4.csv").read_text()
     assert "Set02,XS,acc" in table4 and "CRI only" in table4
+
+
+@pytest.mark.slow
+def test_fidelity_results_readme(tmp_path):
+    """The README's generated sections, rebuilt from a copy of the committed results: a hand-edited cell reverts."""
+    shutil.copytree(ROOT / "results", tmp_path / "results")
+    (tmp_path / "data/01_raw").mkdir(parents=True)
+    shutil.copy(ROOT / "data/01_raw/paper_tables.json", tmp_path / "data/01_raw/paper_tables.json")
+    text = (ROOT / "README.md").read_text()
+    (tmp_path / "README.md").write_text(text.replace("| Set01 | .882 (.891) |", "| Set01 | .900 (.891) |"))
+    out = _run([sys.executable, "-m", "overproj_pipeline.fidelity_results", "readme"], tmp_path)
+    assert "generated sections updated" in out and (tmp_path / "README.md").read_text() == text

@@ -5,3 +5,5 @@ report:
                 ablation_perceptron]
   qualitative: true            # embed the newest `qualitative` run's frames (Figures 18 and 21)
   sweep_and_throughput: true   # the newest `sweep` run's Table 3 and plots, the newest `throughput` run's Table 12
+  results_folder: null         # e.g. results/paper_fidelity: its committed <experiment>.csv files replace MLflow's runs
+  beyond: true                 # after Table 4: the newest `beyond` run's tables and plot (rows beyond the paper)

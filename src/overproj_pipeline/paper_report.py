@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import logging
 from datetime import datetime, timezone
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from overproj_pipeline import conclusions, mlflow_store, report
+from overproj_pipeline import conclusions, fidelity_results, mlflow_store, report
 from overproj_pipeline.experiment import AXIS_NAMES, PARAM_FIELDS, run_specs, validate_experiment
 from overproj_pipeline.pipelines import experiment_nodes
 
@@ -214,6 +215,28 @@ def sweep_and_throughput(experiment_id: str, paper_tables: dict) -> tuple[dict, 
     return tables, figures, "\n".join(parts) + "\n"
 
 
+BEYOND_TABLES = ("limit", "seeds", "ct_paired", "data_rich", "baselines")
+
+
+def beyond_section(experiment_id: str) -> tuple[dict, dict, str]:
+    """(tables, figures, Markdown) of the newest ``beyond`` run in MLflow: Table 4 beyond the paper (limit table and
+    plot), Table 4 over seeds, the paired CT difference, the data-rich ceiling and the classical baselines."""
+    texts, run_id = mlflow_store.pipeline_texts(experiment_id, "beyond", "beyond")
+    parts = ["# Beyond the paper: how close is OverProjNet to the limit?", ""]
+    if not texts:
+        return {}, {}, "\n".join(parts + ["No `beyond` run in MLflow yet: run `kedro run --pipelines=beyond`.", ""])
+    found, _ = mlflow_store.pipeline_tables(experiment_id, "beyond", "beyond")
+    images, _ = mlflow_store.pipeline_images(experiment_id, "beyond", "beyond")
+    parts += [f"From the `beyond` run {run_id}. These rows are not in the paper.", ""]
+    figures = {f"beyond.{k}": v for k, v in images.items()}
+    for key in BEYOND_TABLES:
+        if key in texts:
+            parts += [texts[key], ""]
+        if key == "limit" and "limit" in images:
+            parts += ["![limit](report/figures/beyond.limit.png)", ""]
+    return {f"beyond.{k}": v for k, v in found.items() if k in BEYOND_TABLES}, figures, "\n".join(parts)
+
+
 def build_report(parameters: dict, paper_tables: dict, experiment_id: str) -> dict:
     """``{"markdown", "tables", "figures"}`` of the report, from the MLflow experiment ``experiment_id`` alone."""
     cfg = parameters["report"]
@@ -223,11 +246,14 @@ def build_report(parameters: dict, paper_tables: dict, experiment_id: str) -> di
     results, missing = {}, {}
     # with swept hyperparameters (held under data/, not in MLflow) a grid cell is matched on its axes and epochs
     fields = PARAM_FIELDS if parameters.get("hyperparameter_source", "paper") == "paper" else AXIS_NAMES + ["epochs"]
+    # report.results_folder: the experiments with a committed <name>.csv there are read from it, not from MLflow
+    committed = fidelity_results.load(Path(cfg["results_folder"])) if cfg.get("results_folder") else {}
     for name in cfg["experiments"]:
         if name not in parameters:
             raise KeyError(f"report.experiments names {name!r}, which has no parameter block")
         specs = run_specs(name, parameters[name], parameters["hyperparameters"], known)
-        runs = mlflow_store.child_runs(experiment_id, name)
+        runs = (committed[name].assign(evaluated=True) if name in committed
+                else mlflow_store.child_runs(experiment_id, name))
         results[name], missing[name] = mlflow_store.results_for_specs(specs, runs, fields)
         log.info("report: %s: %d of %d runs found in MLflow", name, len(results[name]), len(specs))
     summaries = mlflow_store.set_summaries(experiment_id, sim_sets)
@@ -240,12 +266,20 @@ def build_report(parameters: dict, paper_tables: dict, experiment_id: str) -> di
     parts = [f"# OverProjNet: our results beside the paper's\n\nRebuilt from the MLflow store alone "
              f"(`kedro run --pipelines=report`, {now}). Cells read ours (± std over seeds) (paper, ours − paper); "
              f"\"{NOT_PUBLIC}\" marks paper values on CraneIntenseye, which is not public.\n", t1_md, t2_md, t3_md]
+    if committed:
+        parts.insert(1, f"The runs of {', '.join(n for n in cfg['experiments'] if n in committed)} are read from the "
+                        f"committed results in `{cfg['results_folder']}/` (`report.results_folder`), not from MLflow.\n")
     for name in cfg["experiments"]:
         t, f, text = experiment_section(name, parameters[name], results[name], missing[name], paper_tables,
                                         annotation_sets)
         tables.update(t)
         figures.update(f)
         parts.append(text)
+        if name == cfg["experiments"][0] and cfg.get("beyond", True):  # after Table 4 (train comes first)
+            t, f, text = beyond_section(experiment_id)
+            tables.update(t)
+            figures.update(f)
+            parts.append(text)
     if cfg.get("sweep_and_throughput", True):
         t, f, text = sweep_and_throughput(experiment_id, paper_tables)
         tables.update(t)
