@@ -146,6 +146,16 @@ class FigureLayout(Strict):
         return self
 
 
+class DaskSettings(Strict):
+    """Where ``runner: dask`` trains the stacks: the cluster at ``scheduler_address`` (e.g. ``tcp://host:8786``),
+    else a LocalCluster of ``workers`` single-threaded worker processes (default one per core). ``retries``: how
+    often a task that raised is tried again (Dask reschedules the task of a lost worker by itself)."""
+
+    scheduler_address: Annotated[str, Field(min_length=1, pattern=r"^\S+$")] | None = None
+    workers: Annotated[Int, Field(ge=1)] | None = None
+    retries: Annotated[Int, Field(ge=0, le=10)] = 2
+
+
 class Experiment(Strict):
     epochs: Annotated[Int, Field(ge=1, le=100000)]
     training_split: Literal["train", "train+unused"] = "train"
@@ -155,6 +165,8 @@ class Experiment(Strict):
     overrides: Overrides = Overrides()
     history_stride: Annotated[Int, Field(ge=1)] = 10
     reuse: bool = True
+    runner: Literal["local", "dask"] = "local"  # how stacks run: here, or as tasks on Dask distributed
+    dask: DaskSettings = DaskSettings()
     tables: dict[str, TableLayout] = {}
     figures: dict[str, FigureLayout] = {}
 

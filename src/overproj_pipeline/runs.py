@@ -195,8 +195,9 @@ def checkpoint_from_bytes(content: bytes) -> dict:
 
 def train(specs: pd.DataFrame, model_inputs: Mapping[str, object], tracker: Tracker | None = None,
           training_split: str = "train", max_stack: int = 64, progress: bool = False, history_stride: int = 10,
-          reuse: bool = True) -> dict[str, dict]:
-    """One checkpoint per spec row, keyed by run name: trained here, or reused from the tracker's finished run.
+          reuse: bool = True, stack_runner=None) -> dict[str, dict]:
+    """One checkpoint per spec row, keyed by run name: trained here (or by ``stack_runner``, see
+    :func:`_train_stacks`), or reused from the tracker's finished run.
 
     Stacks are formed from the runs that need training only, so a rerun after an interrupt trains what had not
     finished. A checkpoint holds the spec, run key, run id (this run's record in the tracker), the run that trained
@@ -232,34 +233,56 @@ def train(specs: pd.DataFrame, model_inputs: Mapping[str, object], tracker: Trac
                  len(records), len(todo))
     if todo:
         out.update(_train_stacks(pd.DataFrame(todo), inputs, metas, keys, tracker, max_stack, progress,
-                                 history_stride))
+                                 history_stride, stack_runner))
     return {r["run_name"]: out[r["run_name"]] for r in records}
 
 
-def _train_stacks(todo: pd.DataFrame, inputs, metas, keys, tracker, max_stack, progress, history_stride):
-    out = {}
+def _stack_job(stack: pd.DataFrame, inputs) -> tuple[list[dict], list[str], tuple]:
+    """A stack's spec rows, their model-input parts and its training job, ``(run configs, hidden, batch size,
+    scheduler, options)`` as :func:`~overproj_pipeline.training.stacked.train_part` takes it."""
+    first = stack.iloc[0]
+    rows = stack.to_dict("records")
+    parts = [spec_part(r) for r in rows]
+    configs = [RunConfig(seed=int(r["seed"]), lr=r["lr"], eps=r["eps"], weight_decay=r["weight_decay"],
+                         X_train=inputs[p]["X_train"], Y_train=inputs[p]["Y_train"],
+                         X_val=inputs[p]["X_val"], Y_val=inputs[p]["Y_val"]) for r, p in zip(rows, parts)]
+    options = {"loss": first.loss, "epochs": int(first.epochs), "batch_norm": bool(first.batch_norm),
+               "dropout": float(first.dropout), "acc_threshold": metrics.ACC_SHARE}
+    return rows, parts, (configs, ARCHITECTURES[first.arch], int(first.batch_size), first.scheduler, options)
+
+
+def _stack_desc(stack: pd.DataFrame) -> str:
+    first = stack.iloc[0]
+    return f"{first.arch} x{len(stack)} {first.loss}{' bn' if first.batch_norm else ''}"
+
+
+def _open_stack(tracker, stack: pd.DataFrame, rows, parts, inputs, metas, keys) -> list:
+    """The tracker's (RUNNING) runs of one stack, in row order."""
+    return tracker.open_runs(stack, [_tags(keys[r["run_name"]], metas[p]) for r, p in zip(rows, parts)],
+                             [_input_record(r, inputs[p], metas[p]) for r, p in zip(rows, parts)])
+
+
+def _train_stacks(todo: pd.DataFrame, inputs, metas, keys, tracker, max_stack, progress, history_stride,
+                  stack_runner=None):
+    """Train the stacks of ``todo`` here, one after another, or with ``stack_runner`` (e.g.
+    :class:`overproj_pipeline.distributed.DaskStackRunner`: ``train_stacks(groups, inputs, metas, keys, tracker,
+    history_stride)``)."""
     groups = stacks(todo, max_stack)
+    if stack_runner is not None:
+        return stack_runner.train_stacks(groups, inputs, metas, keys, tracker, history_stride)
+    out = {}
     for number, stack in enumerate(groups, 1):
-        first = stack.iloc[0]
-        rows = stack.to_dict("records")
-        parts = [spec_part(r) for r in rows]
-        configs = [RunConfig(seed=int(r["seed"]), lr=r["lr"], eps=r["eps"], weight_decay=r["weight_decay"],
-                             X_train=inputs[p]["X_train"], Y_train=inputs[p]["Y_train"],
-                             X_val=inputs[p]["X_val"], Y_val=inputs[p]["Y_val"]) for r, p in zip(rows, parts)]
-        run_ids = tracker.open_runs(stack, [_tags(keys[r["run_name"]], metas[p]) for r, p in zip(rows, parts)],
-                                    [_input_record(r, inputs[p], metas[p]) for r, p in zip(rows, parts)])
-        desc = f"{first.arch} x{len(stack)} {first.loss}{' bn' if first.batch_norm else ''}"
-        log.info("stack %d/%d (%s): training %d runs x %d epochs", number, len(groups), desc, len(stack), first.epochs)
+        rows, parts, (configs, hidden, batch_size, scheduler, options) = _stack_job(stack, inputs)
+        run_ids = _open_stack(tracker, stack, rows, parts, inputs, metas, keys)
+        desc, epochs = _stack_desc(stack), options["epochs"]
+        log.info("stack %d/%d (%s): training %d runs x %d epochs", number, len(groups), desc, len(stack), epochs)
         start = time.perf_counter()
         with tracker.closing_on_error(run_ids):
-            trained = train_stack(
-                configs, ARCHITECTURES[first.arch], int(first.batch_size), first.scheduler, loss=first.loss,
-                epochs=int(first.epochs), batch_norm=bool(first.batch_norm), dropout=float(first.dropout),
-                acc_threshold=metrics.ACC_SHARE, desc=desc,
-                progress=progress and sys.stderr.isatty())  # a bar redrawn into a log file is noise
+            trained = train_stack(configs, hidden, batch_size, scheduler, **options, desc=desc,
+                                  progress=progress and sys.stderr.isatty())  # a bar redrawn into a log file is noise
             seconds = time.perf_counter() - start
             log.info("stack %d/%d (%s): trained %d runs x %d epochs in %.1f s", number, len(groups), desc,
-                     len(stack), first.epochs, seconds)
+                     len(stack), epochs, seconds)
             for r, part, result, run_id in zip(rows, parts, trained, run_ids):
                 out[r["run_name"]] = _finish(r, part, result, run_id, keys[r["run_name"]], metas[part], inputs[part],
                                              tracker, history_stride, seconds / len(stack))
@@ -363,7 +386,8 @@ def evaluate(specs: pd.DataFrame, model_inputs: Mapping[str, object], checkpoint
         tracker.log_metrics(ckpt["run_id"], {**test, **sizes})  # sizes too: tables rebuild from the tracker
         rows.append({**r, **test, **{k: ckpt[k] for k in TRAIN_SCORES},
                      "status": ckpt["status"], "reason": ckpt["reason"], "run_id": ckpt["run_id"],
-                     "n_train": n["train"], "n_val": n["val"], "n_test": n["test"], "run_key": ckpt["run_key"],
+                     "n_train": n["train"], "n_val": n["val"], "n_test": n["test"], "width": int(m["width"]),
+                     "height": int(m["height"]), "run_key": ckpt["run_key"],
                      "model_run_id": ckpt["model_run_id"], "reused_from": ckpt["reused_from"],
                      "camera": bool(m.get("camera"))})
     columns = ["run_name", "sample", *BOX, "proj_x", "proj_y", "pred_x", "pred_y", "error_px"]

@@ -9,7 +9,7 @@ from collections.abc import Mapping
 import numpy as np
 import pandas as pd
 
-from overproj_pipeline import figures, report, runs, sweep
+from overproj_pipeline import distributed, figures, report, runs, sweep
 from overproj_pipeline.config import Camera, ConfigError, Simulate, validate
 from overproj_pipeline.experiment import Axes, FigureLayout, TableLayout, run_specs, validate_experiment
 from overproj_pipeline.tracking import MlflowTracker
@@ -62,10 +62,12 @@ def preprocess(name: str, specs: pd.DataFrame, experiment: dict, simulate: dict,
 
 
 def train(name: str, specs: pd.DataFrame, model_inputs: Mapping, experiment: dict, reuse: bool = True) -> dict:
-    """Train the runs that need training (stacked), reuse the others; one checkpoint per run name."""
+    """Train the runs that need training (stacked; here, or on Dask with ``runner: dask``), reuse the others; one
+    checkpoint per run name."""
     exp = validate_experiment(name, experiment)
     return runs.train(specs, model_inputs, MlflowTracker(), exp.training_split, exp.max_stack, exp.progress,
-                      exp.history_stride, reuse=bool(reuse) and exp.reuse)
+                      exp.history_stride, reuse=bool(reuse) and exp.reuse,
+                      stack_runner=distributed.stack_runner(exp.runner, exp.dask))
 
 
 def evaluate(name: str, specs: pd.DataFrame, model_inputs: Mapping, checkpoints: Mapping,

@@ -399,17 +399,23 @@ def train_stack(runs: Sequence[RunConfig], hidden: Sequence[int] | str, batch_si
     :func:`overproj_pipeline.cpu.training_workers`: one per core) trained in single-threaded worker processes;
     each run's arithmetic is the same as in one stack.
     """
-    n_workers = min(cpu.training_workers(workers), len(runs))
-    template = OverProjNet(ARCHITECTURES[hidden] if isinstance(hidden, str) else hidden,
-                           batch_norm=options.get("batch_norm", False), dropout=options.get("dropout", 0.0))
-    size = len(runs) * sum(p.numel() for p in template.parameters())
-    if n_workers < 2 or size < PARALLEL_MIN_ELEMENTS:
+    chunks = sub_stacks(len(runs), hidden, cpu.training_workers(workers), options)
+    if len(chunks) < 2:
         return StackedTrainer(runs, hidden, batch_size, scheduler, **options).fit(progress=progress, desc=desc)
-    chunks = [list(c) for c in np.array_split(np.arange(len(runs)), n_workers)]
     jobs = [([runs[i] for i in c], hidden, batch_size, scheduler, options) for c in chunks]
     from .worker import run_workers  # not at the top: the worker module is also run as ``python -m``
 
     return [result for part in run_workers(jobs) for result in part]
+
+
+def sub_stacks(n_runs: int, hidden: Sequence[int] | str, workers: int, options: dict) -> list[list[int]]:
+    """The run indices of each sub-stack: ``min(workers, n_runs)`` even parts for a large stack (at least
+    ``PARALLEL_MIN_ELEMENTS`` parameters in all), else one part, the whole stack (``options`` as in train_stack)."""
+    template = OverProjNet(ARCHITECTURES[hidden] if isinstance(hidden, str) else hidden,
+                           batch_norm=options.get("batch_norm", False), dropout=options.get("dropout", 0.0))
+    size = n_runs * sum(p.numel() for p in template.parameters())
+    parts = min(workers, n_runs) if size >= PARALLEL_MIN_ELEMENTS else 1
+    return [c.tolist() for c in np.array_split(np.arange(n_runs), max(parts, 1))]
 
 
 def train_part(job: tuple) -> list[RunResult]:
