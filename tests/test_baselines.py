@@ -71,6 +71,7 @@ def test_fitted_camera_recovers_truth_on_noise_free_pairs(frames, fitted_no_dev)
     assert np.median(err) < 0.02 and err.max() < THR
 
 
+@pytest.mark.slow  # about 7 s: noisy pairs take the joint fits their full iteration budget
 def test_fitted_camera_on_noisy_pairs_is_reasonable(frames):
     predictions, info = baseline_run("fitted_camera", frames["both_dev"], CAMERA_JSON)
     assert list(predictions.columns) == PREDICTION_COLUMNS
@@ -94,9 +95,8 @@ def test_predictions_table_and_scores(frames):
                                    W, H)
 
 
-def test_fit_is_deterministic_for_a_seed(frames):
-    train = _split(frames["both_dev"], "train").iloc[:40]
-    assert fit_camera(train, W, H, seed=5) == fit_camera(train, W, H, seed=5)
+def test_fit_is_deterministic_for_a_seed(frames, fitted_no_dev):
+    assert fit_camera(_split(frames["no_dev"], "train"), W, H, seed=0) == fitted_no_dev
 
 
 def _bad(table, column, row, value):

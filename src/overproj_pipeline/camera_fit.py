@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from .geometry import Camera, pixel_to_ground
-from .pose_solver import POSE_STEP, YAW_LIMIT, batched_lm, check_table, render
+from .pose_solver import POSE_STEP, YAW_LIMIT, batched_lm, check_table, render, render_smooth
 from .preprocess import BOX, PROJ
 
 GAUGE_HEIGHT = 10.0  # metres: the camera height that sets the fit's unit of length
@@ -25,8 +25,10 @@ YAW_RESTART_SPREAD_DEG = 30.0  # restart yaws are uniform within this distance o
 YAW_IQR_WIDEN = 0.5  # test yaw range: the fitted training yaws' quartiles, widened by this share of their
 # distance on each side (the exact range of a uniform yaw; robust to poses on the wrong yaw branch)
 N_GLOBAL = 7  # log tan(hfov/2), roll, pitch, k1, log width, log height, log length
-RESTART_ROUNDS = 2  # per-sample restarts, each followed by a joint fit (which a box edge's kink, where two
-# corners tie for the extreme, often stops at once: a restart's poses sit at such kinks)
+TAU_SCHEDULE_PX = (1.0, 0.3, 0.1)  # smooth-edge scales of the joint fits with every pose's own yaw: a hard edge's
+# kink (two corners tie for the extreme) stops the joint step where noisy boxes put poses; the last fit is exact
+ASPECT_STARTS = (1.4, 1 / 1.4)  # width / length factors of the two starts after the shared-yaw fit
+RESTART_ROUNDS = 2  # per-sample restarts, each followed by a joint fit at the smallest scale
 MAX_ITER = 200  # Levenberg-Marquardt iterations per joint fit
 GLOBAL_STEP = 1e-6  # forward-difference step of the globals
 
@@ -115,18 +117,22 @@ def _joint_lm(residual, g, poses, lower, upper, max_iter: int = MAX_ITER, tol: f
     return g, poses, r, it
 
 
-def _render_residual(boxes, proj, width, height, shared_yaw: bool):
-    """Residuals `[n, 6]` (box, projection) of (globals, poses); with `shared_yaw` the yaw is the last global."""
+def _render_residual(boxes, proj, width, height, shared_yaw: bool, tau: float = 0.0):
+    """Residuals `[n, 6]` (box, projection) of (globals, poses); with `shared_yaw` the yaw is the last global.
+
+    `tau` > 0 renders smooth box edges (:func:`pose_solver.render_smooth`), 0 the simulator's exact ones.
+    """
     def residual(g, poses):
         if shared_yaw:
             poses = np.concatenate([poses, np.full((len(poses), 1), g[N_GLOBAL])], axis=1)
-        box, target = render(camera_dict(g, width, height), object_dict(g), poses)
+        cam, obj = camera_dict(g, width, height), object_dict(g)
+        box, target = render_smooth(cam, obj, poses, tau) if tau > 0 else render(cam, obj, poses)
         r = np.concatenate([box - boxes, target - proj], axis=1)
         return np.nan_to_num(r, nan=1e4, posinf=1e4, neginf=-1e4)
     return residual
 
 
-def _joint_fit(g, poses, boxes, proj, width, height, shared_yaw: bool):
+def _joint_fit(g, poses, boxes, proj, width, height, shared_yaw: bool, tau: float = 0.0):
     """Globals and poses fitted together; yaws kept in YAW_LIMIT. Returns (g, poses, residuals, iterations)."""
     if shared_yaw:
         g0, p0 = np.append(g, np.clip(np.median(poses[:, 3]), *YAW_LIMIT)), poses[:, :3]
@@ -134,7 +140,7 @@ def _joint_fit(g, poses, boxes, proj, width, height, shared_yaw: bool):
     else:
         g0, p0 = g, poses
         lower, upper = np.array([-np.inf, -np.inf, -np.inf, YAW_LIMIT[0]]), np.array([np.inf] * 3 + [YAW_LIMIT[1]])
-    g, p, r, it = _joint_lm(_render_residual(boxes, proj, width, height, shared_yaw), g0, p0, lower, upper)
+    g, p, r, it = _joint_lm(_render_residual(boxes, proj, width, height, shared_yaw, tau), g0, p0, lower, upper)
     if shared_yaw:
         g, p = g[:N_GLOBAL], np.concatenate([p, np.full((len(p), 1), np.clip(g[N_GLOBAL], *YAW_LIMIT))], axis=1)
     return g, p, r, it
@@ -165,9 +171,10 @@ def fit_camera(train: pd.DataFrame, width: int, height: int, seed: int = 0) -> d
     """Camera, object size and training poses fitted to the training boxes and projections only.
 
     From each generic starting camera (HFOV in START_HFOV_DEG, roll 0, k1 0), a joint least-squares fit
-    with one yaw shared by all poses; the start with the smallest cost wins and is refitted with every pose's
-    own yaw. Then RESTART_ROUNDS times: a per-sample restart from random yaws drawn with `seed` (a box's yaw
-    is ambiguous) and a joint fit. Returns `camera` and `object`
+    with one yaw shared by all poses; the start with the smallest cost wins. It is refitted with every pose's
+    own yaw through smooth box edges (TAU_SCHEDULE_PX), from a wider and a longer object (ASPECT_STARTS; the
+    better after the first scale goes on). Then RESTART_ROUNDS times: a per-sample restart from
+    random yaws drawn with `seed` (a box's yaw is ambiguous) and a smooth joint fit; last, an exact one. Returns `camera` and `object`
     (dicts as in camera.json, in the gauge of the module docstring), `yaw_range` (of the fitted training yaws, see YAW_IQR_WIDEN), and `residual`: RMS and max residual of boxes and projections (px), the cost,
     the number of poses the restart moved and the start's HFOV.
     """
@@ -182,12 +189,19 @@ def fit_camera(train: pd.DataFrame, width: int, height: int, seed: int = 0) -> d
         fitted = _joint_fit(g, poses, boxes, proj, width, height, shared_yaw=True)
         if best is None or np.sum(fitted[2] ** 2) < np.sum(best[2] ** 2):
             best, start_hfov = fitted, hfov
-    g, poses, r, iterations = _joint_fit(*best[:2], boxes, proj, width, height, shared_yaw=False)
+    fits = []
+    for aspect in ASPECT_STARTS:  # the shared-yaw fit leaves width ~ length; break the tie both ways
+        g = best[0] + np.log([1, 1, 1, 1, aspect, 1, 1 / aspect])
+        fits.append(_joint_fit(g, best[1], boxes, proj, width, height, False, TAU_SCHEDULE_PX[0]))
+    g, poses = min(fits, key=lambda fit: np.sum(fit[2] ** 2))[:2]
+    for tau in TAU_SCHEDULE_PX[1:]:
+        g, poses, r, iterations = _joint_fit(g, poses, boxes, proj, width, height, False, tau)
     moved = 0
     for _ in range(RESTART_ROUNDS):
         poses, improved = _restart_poses(g, poses, boxes, proj, width, height, rng)
         moved += improved
-        g, poses, r, iterations = _joint_fit(g, poses, boxes, proj, width, height, shared_yaw=False)
+        g, poses, r, iterations = _joint_fit(g, poses, boxes, proj, width, height, False, TAU_SCHEDULE_PX[-1])
+    g, poses, r, iterations = _joint_fit(g, poses, boxes, proj, width, height, shared_yaw=False)
     lo, hi = np.quantile(poses[:, 3], (0.25, 0.75))
     widen = YAW_IQR_WIDEN * (hi - lo)
     return {"camera": camera_dict(g, width, height), "object": object_dict(g),

@@ -11,9 +11,10 @@ from collections.abc import Mapping
 import numpy as np
 import pandas as pd
 
-from .geometry import Camera, undistort
+from .geometry import Camera, distort, project, undistort
 from .preprocess import BOX, PROJ
 from .simulation import _project_arrays  # the simulator's own box model, without its DataFrame wrapping
+from .simulation import corner_offsets
 
 CAMERA_KEYS = ("hfov_deg", "width", "height", "k1", "k2", "position", "roll_deg", "pitch_deg", "yaw_deg")
 OBJECT_KEYS = ("width", "height", "length")
@@ -69,6 +70,33 @@ def render(camera: dict, obj: dict, poses: np.ndarray) -> tuple[np.ndarray, np.n
     poses = np.asarray(poses, dtype=np.float64)
     box, proj, _ = _project_arrays(Camera.from_config(camera), obj, *poses.T)
     return box, proj
+
+
+def _soft_max(values: np.ndarray, tau: float) -> np.ndarray:
+    """Smooth maximum over the last axis: tau * log(sum(exp(v / tau))), at most tau * log(count) above it."""
+    top = values.max(axis=-1)
+    return top + tau * np.log(np.sum(np.exp((values - top[..., None]) / tau), axis=-1))
+
+
+def render_smooth(camera: dict, obj: dict, poses: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`render` with each box edge a smooth maximum (scale `tau` px) over the corners, not the hard one.
+
+    A hard edge has a kink where two corners tie for the extreme, and least squares on noisy boxes often
+    settles there; the smooth edge has a gradient everywhere (for fitting; it is at most ~1.4 tau px wider).
+    """
+    cam = Camera.from_config(camera)
+    x, y, z, rot = np.asarray(poses, dtype=np.float64).T
+    ox, oz, dy = corner_offsets(obj, rot)
+    points = np.empty((len(x), 9, 3))
+    points[:, :8, 0] = x[:, None] + np.tile(ox, 2)
+    points[:, :8, 1] = y[:, None] + np.repeat(dy, 4)
+    points[:, :8, 2] = z[:, None] + np.tile(oz, 2)
+    points[:, 8] = np.stack([x, np.zeros_like(x), z], axis=1)
+    pixels = distort(cam, project(cam, points))[0]
+    px, py = pixels[..., 0], pixels[..., 1]
+    box = np.stack([-_soft_max(-px[:, :8], tau), -_soft_max(-py[:, :4], tau), _soft_max(px[:, :8], tau),
+                    _soft_max(py[:, 4:8], tau)], axis=1)
+    return box, pixels[:, 8]
 
 
 def _cost(residual: np.ndarray) -> np.ndarray:
