@@ -28,6 +28,7 @@ CPU_FLAGS = ("sse4_2", "avx", "avx2", "fma", "f16c", "avx512f", "avx512dq", "avx
 RUN_METRICS = ("test_acc", "test_ME", "test_MXE", "test_MME", "best_epoch", "best_val_acc")
 MEAN_METRICS = ("test_acc", "test_ME", "best_val_acc")
 NUMBER_COLUMNS = ("ours", "acc", "ME", "visible", "n_train", "n_val", "n_test")  # report table columns
+TEXT_TABLES = ("conclusions", "table3")  # verdicts and presets: text cells
 
 
 def _cpu_info() -> tuple[str, list[str]]:
@@ -121,14 +122,18 @@ class Difference:
 
 def compare(baseline: dict, now: dict[str, float], machine: dict) -> tuple[str, list[Difference]]:
     """(mode, differences): ``exact`` when the baseline's fingerprint equals ``machine`` (every metric must be
-    equal), else ``tolerance`` (each metric within ``baseline["tolerances"][kind]``). A metric missing on either
-    side, or NaN now, is always a difference."""
+    equal), else ``tolerance`` (each metric within ``baseline["tolerances"][kind]``; a kind whose tolerance is
+    ``None`` is compared only in exact mode, one without an entry must be equal). A metric missing on either side
+    is always a difference, and so is NaN where it is compared."""
     exact = not fingerprint_differences(baseline["fingerprint"], machine)
     tolerances = baseline.get("tolerances", {})
     found = []
     for name in sorted(set(baseline["metrics"]) | set(now)):
-        tol = 0.0 if exact else float(tolerances.get(kind(name), 0.0))
         old, new = baseline["metrics"].get(name), now.get(name)
+        tol = 0.0 if exact else tolerances.get(kind(name), 0.0)
+        if tol is None and old is not None and new is not None:
+            continue
+        tol = float(tol or 0.0)
         if old is None or new is None or math.isnan(new) or abs(new - old) > tol:
             found.append(Difference(name, old, new, tol))
     return ("exact" if exact else "tolerance"), found
@@ -160,22 +165,34 @@ def read_baseline(path: Path) -> dict:
 
 
 def expected_report_tables(parameters: dict) -> list[str]:
-    """The tables the report of ``parameters`` must contain: Tables 1-3, the conclusions and every table of each
-    experiment in ``report.experiments`` (``<experiment>.<table>``)."""
+    """The tables the report of ``parameters`` must contain: Tables 1-3, the conclusions and each table of every
+    experiment in ``report.experiments`` whose ``where`` selects runs of its grid (``<experiment>.<table>``)."""
+    from overproj_pipeline.experiment import run_specs, validate_experiment
+    from overproj_pipeline.report import NoMatchingRuns, select_runs
+
+    known = list(parameters["simulate"]["sets"]) + list(parameters.get("annotation_sets") or [])
     names = ["table1", "table2", "table3", "conclusions"]
     for experiment in parameters["report"]["experiments"]:
-        names += [f"{experiment}.{t}" for t in parameters[experiment].get("tables", {})]
+        specs = run_specs(experiment, parameters[experiment], parameters["hyperparameters"], known)
+        for table, layout in validate_experiment(experiment, parameters[experiment]).tables.items():
+            try:
+                select_runs(specs, layout.where, table)
+            except NoMatchingRuns:  # a narrowed grid: the report skips the table
+                continue
+            names.append(f"{experiment}.{table}")
     return names
 
 
 def report_problems(tables: dict[str, pd.DataFrame], expected: list[str]) -> list[str]:
     """What is wrong with the report's tables: an expected table missing or empty, or an empty / NaN cell where a
-    number is expected: a :data:`NUMBER_COLUMNS` cell of a row that does not say why it has none (a ``note`` such
-    as "CRI only", or Table 2's ``status``)."""
+    number is expected: a :data:`NUMBER_COLUMNS` cell (outside the :data:`TEXT_TABLES`) of a row that does not say
+    why it has none (a ``note`` such as "CRI only", or Table 2's ``status``)."""
     problems = [f"table {name} is missing from the report" for name in expected if name not in tables]
     for name, frame in sorted(tables.items()):
         if frame.empty:
             problems.append(f"table {name} has no rows")
+            continue
+        if name in TEXT_TABLES:
             continue
         excused = pd.Series(False, index=frame.index)  # a row that says why it has no number of ours
         if "note" in frame.columns:

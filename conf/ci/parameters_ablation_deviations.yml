@@ -1,0 +1,8 @@
+# CI profile (`--env ci`): two cells of Table 6 (XS on proj_dev and no_dev, Set01).
+ablation_deviations:
+  epochs: 400
+  progress: false
+  grid:
+    set: [Set01]
+    mode: [proj_dev, no_dev]
+    arch: [XS]

@@ -1,0 +1,103 @@
+"""The ``ci`` profile (``conf/ci``): every pipeline in order, in-process, in a copy of the project.
+
+``python -m tests.regression.ci_profile --update`` runs it and rewrites ``tests/regression/baseline_metrics.json``
+(review its diff); ``--seed N --out F`` (or ``ATEN_CPU_CAPABILITY=avx2 ... --out F``) runs it under another seed or
+other CPU kernels, and ``--measure F...`` prints how far each kind of metric moved from the baseline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import pandas as pd
+
+from overproj_pipeline import regression
+from tests.conftest import ROOT
+
+BASELINE = ROOT / "tests/regression/baseline_metrics.json"
+ENV = "ci"
+PIPELINES = ("simulate", "sweep", "train", "ablation_deviations", "ablation_coord_transform", "ablation_loss",
+             "ablation_regularization", "ablation_perceptron", "report")
+
+
+def copy_project(folder: Path) -> Path:
+    """conf/ (without local/), pyproject.toml and the paper's tables in ``folder``, with its own MLflow store."""
+    shutil.copytree(ROOT / "conf", folder / "conf", ignore=shutil.ignore_patterns("local"))
+    (folder / "conf/local").mkdir()
+    (folder / "conf/local/mlflow.yml").write_text(f"server:\n  mlflow_tracking_uri: sqlite:///{folder / 'mlflow.db'}\n")
+    shutil.copy(ROOT / "pyproject.toml", folder / "pyproject.toml")
+    (folder / "data/01_raw").mkdir(parents=True)
+    shutil.copy(ROOT / "data/01_raw/paper_tables.json", folder / "data/01_raw/paper_tables.json")
+    return folder
+
+
+def run_profile(project: Path, params: dict | None = None, pipelines=PIPELINES) -> dict[str, float]:
+    """Run ``pipelines`` of the ci env in ``project`` (the working folder) and return their metrics."""
+    from tests.pipelines.conftest import run
+
+    cwd = os.getcwd()
+    os.chdir(project)
+    try:
+        for name in pipelines:
+            run(project, name, params, env=ENV)
+    finally:
+        os.chdir(cwd)
+    return collect(project)
+
+
+def collect(project: Path) -> dict[str, float]:
+    """Every metric the profile wrote: each experiment's results.csv and the sweep's trials.csv."""
+    results = {p.parent.name: pd.read_csv(p) for p in sorted((project / "data/07_model_output").glob("*/results.csv"))}
+    trials = project / "data/07_model_output/sweep/trials.csv"
+    return regression.collect_metrics(results, pd.read_csv(trials) if trials.exists() else None)
+
+
+def seed_params(seed: int) -> dict:
+    """Runtime parameters that train every experiment's runs and the sweep's trials with ``seed``."""
+    experiments = [p for p in PIPELINES if p not in ("simulate", "sweep", "report")]
+    return {**{name: {"grid": _seeded(name, seed)} for name in experiments}, "sweep": {"seed": seed}}
+
+
+def _seeded(name: str, seed: int):
+    from tests.pipelines.conftest import params_of
+
+    grid = params_of(ROOT, env=ENV)["parameters"][name]["grid"]
+    return [{**g, "seed": [seed]} for g in grid] if isinstance(grid, list) else {"seed": [seed]}
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--update", action="store_true", help=f"rewrite {BASELINE.relative_to(ROOT)}")
+    parser.add_argument("--measure", nargs="+", type=Path, metavar="OUT",
+                        help="how far the metrics of these --out files (other seeds, CPU kernels) are from the baseline")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, help="write the metrics and fingerprint here")
+    parser.add_argument("--pipelines", nargs="+", default=list(PIPELINES), help="a part of the profile, in order")
+    args = parser.parse_args(argv)
+    if args.measure:
+        base = json.loads(BASELINE.read_text())["metrics"]
+        moved = {str(p): regression.deviations(base, json.loads(p.read_text())["metrics"]) for p in args.measure}
+        print(json.dumps(moved, indent=1))
+        return
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.monotonic()
+        metrics = run_profile(copy_project(Path(tmp)), seed_params(args.seed) if args.seed else None, args.pipelines)
+        seconds = time.monotonic() - start
+    record = {"fingerprint": regression.fingerprint(), "metrics": metrics, "seconds": round(seconds, 1)}
+    if args.out:
+        args.out.write_text(json.dumps(record, indent=1))
+    if args.update:
+        if args.seed or args.pipelines != list(PIPELINES):
+            parser.error("--update takes the whole profile with seed 0")
+        regression.write_baseline(BASELINE, metrics)
+        print(f"wrote {BASELINE} ({len(metrics)} metrics, {seconds:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,107 @@
+"""The ``ci`` profile against its committed baseline (tests/regression/baseline_metrics.json), both directions:
+a changed trainer fails, a change of machine (other CPU kernels) does not."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+
+import pandas as pd
+import pytest
+
+from overproj_pipeline import regression
+from overproj_pipeline.training import adamw
+from tests.conftest import ROOT
+from tests.pipelines.conftest import params_of
+from tests.regression.ci_profile import BASELINE, ENV, collect, copy_project, run_profile
+
+REGENERATE = "python -m tests.regression.ci_profile --update"
+PART = ["simulate", "train"]  # the part of the profile the two direction tests rerun
+
+
+@pytest.fixture(scope="module")
+def ci_run(tmp_path_factory):
+    """The whole ci profile, run once for this module: (project folder, its metrics)."""
+    project = copy_project(tmp_path_factory.mktemp("ci"))
+    return project, run_profile(project)
+
+
+def _part(metrics: dict) -> dict:
+    return {k: v for k, v in metrics.items() if k.startswith("train/")}
+
+
+@pytest.mark.slow
+def test_ci_profile_matches_the_baseline(ci_run):
+    baseline = regression.read_baseline(BASELINE)
+    machine = regression.fingerprint()
+    mode, differences = regression.compare(baseline, ci_run[1], machine)
+    why = "; ".join(regression.fingerprint_differences(baseline["fingerprint"], machine)) or "same fingerprint"
+    assert not differences, (f"{len(differences)} metrics differ from {BASELINE.name} ({mode} comparison: {why}):\n"
+                             f"{regression.table(differences)}\nA deliberate change? Regenerate with `{REGENERATE}` "
+                             "and review the diff.")
+
+
+@pytest.mark.slow
+def test_the_report_has_every_table_with_numbers(ci_run):
+    project = ci_run[0]
+    folder = project / "data/08_reporting/report/tables"
+    tables = {p.stem: pd.read_csv(p) for p in sorted(folder.glob("*.csv"))}
+    expected = regression.expected_report_tables(params_of(project, env=ENV)["parameters"])
+    assert {"train.table4", "train.table5", "ablation_coord_transform.table7_both_dev"} <= set(expected)
+    assert "ablation_coord_transform.table7_no_dev" not in expected  # no no_dev runs in the ci grid
+    assert regression.report_problems(tables, expected) == []
+    markdown = (project / "data/08_reporting/report.md").read_text()
+    assert not re.search(r"\bnan\b", markdown, re.I) and "Table 3" in markdown
+    assert "From the `sweep` run" in markdown  # the two-trial sweep's Table 3
+
+
+def _scaled_lr(original, factor):
+    def prepare_epoch(self, lr, *args, **kwargs):
+        return original(self, lr * factor, *args, **kwargs)
+    return prepare_epoch
+
+
+@pytest.mark.slow
+def test_a_learning_rate_times_1_1_is_a_regression(ci_run, tmp_path, monkeypatch):
+    for cls in (adamw.VectorAdamW, adamw.FusedAdamW):
+        monkeypatch.setattr(cls, "prepare_epoch", _scaled_lr(cls.prepare_epoch, 1.1))
+    changed = run_profile(copy_project(tmp_path), pipelines=PART)
+    reference = {"fingerprint": regression.fingerprint(), "tolerances": {}, "metrics": _part(ci_run[1])}
+    mode, differences = regression.compare(reference, changed, regression.fingerprint())
+    names = {d.metric for d in differences}
+    assert mode == "exact" and "train/M-Set01-both_dev-s0/test_acc" in names, regression.table(differences)
+    assert "train/M-Set01-both_dev-s0/test_acc" in regression.table(differences)
+
+
+@pytest.mark.slow
+def test_other_cpu_kernels_are_not_a_regression(ci_run, tmp_path):
+    """MKL_CBWR=COMPATIBLE (MKL's code path of another CPU) moves some numbers; its fingerprint differs, so the
+    comparison takes the baseline's tolerances, and the metrics stay inside them."""
+    out = tmp_path / "metrics.json"
+    env = {**os.environ, "MKL_CBWR": "COMPATIBLE", "PYTHONPATH": f"{ROOT / 'src'}{os.pathsep}{ROOT}"}
+    subprocess.run([sys.executable, "-m", "tests.regression.ci_profile", "--out", str(out), "--pipelines", *PART],
+                   cwd=ROOT, env=env, check=True, capture_output=True)
+    other = json.loads(out.read_text())
+    assert other["fingerprint"]["env"] == {"MKL_CBWR": "COMPATIBLE"}
+    reference = {**regression.read_baseline(BASELINE), "fingerprint": regression.fingerprint(),
+                 "metrics": _part(ci_run[1])}
+    assert any(other["metrics"][k] != v for k, v in reference["metrics"].items())  # the kernels did change numbers
+    mode, differences = regression.compare(reference, other["metrics"], other["fingerprint"])
+    assert mode == "tolerance" and differences == [], regression.table(differences)
+
+
+@pytest.mark.slow
+def test_export_from_the_profiles_store_gives_its_results(ci_run, tmp_path):
+    from overproj_pipeline import fidelity_results
+
+    project = ci_run[0]
+    parameters = params_of(project, env=ENV)["parameters"]
+    tables = fidelity_results.export(parameters, project / "mlflow.db", tmp_path, ["train", "ablation_loss"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ablation_loss.csv", "provenance.json", "train.csv"]
+    exported = regression.collect_metrics(fidelity_results.load(tmp_path))
+    assert exported == {k: v for k, v in collect(project).items() if k.split("/")[0] in tables}
+    provenance = json.loads((tmp_path / "provenance.json").read_text())
+    assert provenance["missing"] == {"train": [], "ablation_loss": []} and provenance["exported_on"]["torch"]
