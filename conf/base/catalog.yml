@@ -148,3 +148,31 @@ throughput.table:
   type: overproj_pipeline.datasets.ReportTablesDataset
   path: data/08_reporting/throughput
   artifact_path: throughput
+
+# --- beyond: rows beyond the paper (the experiments beyond_seeds and beyond_data_rich use the factories above) ----
+# The classical baselines' per-sample test predictions and one row per set x mode x method.
+beyond.baseline_predictions:
+  type: overproj_pipeline.datasets.ParquetDataset
+  filepath: data/07_model_output/beyond/baseline_predictions.parquet
+  metadata: {produced_by: "kedro run --pipelines=beyond"}
+
+beyond.baseline_results:
+  type: kedro_mlflow.io.artifacts.MlflowArtifactDataset
+  artifact_path: beyond
+  dataset:
+    type: overproj_pipeline.datasets.CSVDataset
+    filepath: data/07_model_output/beyond/baseline_results.csv
+    metadata: {produced_by: "kedro run --pipelines=beyond"}
+
+# The limit table, seeds with intervals, paired CT differences, baselines and data-rich ceiling (<table>.csv and .md),
+# and the limit plot; artifacts of the parent run under beyond/ (the report reads them from there).
+beyond.tables:
+  type: overproj_pipeline.datasets.ReportTablesDataset
+  path: data/08_reporting/beyond
+  artifact_path: beyond
+
+beyond.figures:
+  type: overproj_pipeline.datasets.ImageFolderDataset
+  path: data/08_reporting/beyond/figures
+  artifact_path: beyond
+  metadata: {produced_by: "kedro run --pipelines=beyond"}

@@ -36,8 +36,10 @@ class Bootstrap(Strict):
 
 
 class Recipe(Strict):
+    """An ensemble: the mean prediction of the runs ``where`` selects, per set."""
+
     name: str = "seed ensemble"
-    where: dict[str, Any] = {"transform": True}  # the members of a set's ensemble among the seeds runs
+    where: dict[str, Any] = {"transform": True}
 
 
 class Baselines(Strict):
@@ -49,7 +51,8 @@ class Baselines(Strict):
 class Beyond(Strict):
     mode: Mode = "both_dev"  # the deviation mode of the limit table (the paper's Table 4: both_dev)
     bootstrap: Bootstrap = Bootstrap()
-    recipe: Recipe = Recipe()
+    recipe: Recipe = Recipe(name="recipe")  # among the beyond_recipe runs (geometry-augmented training)
+    ensemble: Recipe = Recipe()  # among the beyond_seeds runs (the paper's training data)
     baselines: Baselines = Baselines()
     data_rich_arch: str = "M"  # the architecture of the data-rich column of the limit table
 
@@ -100,10 +103,11 @@ def _best(results: pd.DataFrame, set_name: str, where: dict) -> tuple[float, str
 
 
 def limit_table(paper_tables: dict, seeds: pd.DataFrame, seed_summary: pd.DataFrame, recipe: pd.DataFrame,
-                data_rich: pd.DataFrame, baselines: pd.DataFrame, cfg: Beyond) -> pd.DataFrame:
+                data_rich: pd.DataFrame, baselines: pd.DataFrame, cfg: Beyond,
+                ensemble: pd.DataFrame | None = None) -> pd.DataFrame:
     """Per set: test accuracy of the paper's best architecture, ours (seed 0, best architecture, the paper's
-    rule), ours over seeds (the best cell's mean ± std), the recipe, the data-rich ceiling, the fitted camera and
-    the oracle, all on ``cfg.mode``."""
+    rule), ours over seeds (the best cell's mean ± std), the seed ensemble, the recipe, the data-rich ceiling, the
+    fitted camera and the oracle, all on ``cfg.mode``."""
     sets = sorted(set(seeds["set"]) | set(baselines.get("set", [])))
     rows = []
     for set_name in sets:
@@ -116,8 +120,9 @@ def limit_table(paper_tables: dict, seeds: pd.DataFrame, seed_summary: pd.DataFr
             best = cells.loc[cells["acc_mean"].idxmax()]
             row.update(ours_mean=best["acc_mean"], ours_std=best["acc_std"], ours_lo=best["acc_lo"],
                        ours_hi=best["acc_hi"], ours_mean_arch=best["arch"])
-        r = select(recipe, {"set": set_name})
-        row["recipe"] = float(r["test_acc"].iloc[0]) if not r.empty else float("nan")
+        for col, frame in (("ensemble", ensemble), ("recipe", recipe)):
+            r = select(frame, {"set": set_name}) if frame is not None and len(frame) else []
+            row[col] = float(r["test_acc"].iloc[0]) if len(r) else float("nan")
         d = select(data_rich, {"set": set_name, "mode": cfg.mode, "arch": cfg.data_rich_arch})
         row["data_rich"] = float(d["test_acc"].mean()) if not d.empty else float("nan")
         row["data_rich_best"], row["data_rich_arch"] = _best(data_rich, set_name, {"mode": cfg.mode})
@@ -134,18 +139,19 @@ def _f(value, decimals: int = 3) -> str:
     return "–" if value is None or value != value else f"{value:.{decimals}f}"
 
 
-def limit_markdown(table: pd.DataFrame, recipe_name: str, data_rich_arch: str) -> str:
-    lines = ["| set | paper best | ours, seed 0 (best arch) | ours, 5-seed mean ± std [95 % CI] | recipe | "
-             f"data-rich {data_rich_arch} (best) | fitted camera | oracle | gap closed |",
-             "|---|---|---|---|---|---|---|---|---|"]
+def limit_markdown(table: pd.DataFrame, recipe_name: str, data_rich_arch: str, ensemble_name: str = "") -> str:
+    lines = ["| set | paper best | ours, seed 0 (best arch) | ours, seed mean ± std [95 % CI] | seed ensemble | "
+             f"recipe | data-rich {data_rich_arch} (best) | fitted camera | oracle | gap closed |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in table.to_dict("records"):
         seeds = (f"{_f(r.get('ours_mean'))} ± {_f(r.get('ours_std'))} [{_f(r.get('ours_lo'))}, "
                  f"{_f(r.get('ours_hi'))}] ({r.get('ours_mean_arch', '')})") if "ours_mean" in r else "–"
         lines.append(f"| {r['set']} | {_f(r['paper_best'])} ({r['paper_arch']}) | {_f(r['ours_seed0'])} "
-                     f"({r['ours_arch']}) | {seeds} | {_f(r['recipe'])} | {_f(r['data_rich'])} "
+                     f"({r['ours_arch']}) | {seeds} | {_f(r.get('ensemble'))} | {_f(r['recipe'])} | {_f(r['data_rich'])} "
                      f"({_f(r['data_rich_best'])} {r['data_rich_arch']}) | {_f(r['fitted_camera'])} | "
                      f"{_f(r['oracle'])} | {_f(r['gap_closed'], 2)} |")
-    return (f"### Table 4 beyond the paper: test accuracy per set\n\nRecipe: {recipe_name}. Gap closed: (recipe − "
+    return (f"### Table 4 beyond the paper: test accuracy per set\n\nSeed ensemble: {ensemble_name}. Recipe: "
+            f"{recipe_name}. Gap closed: (recipe − "
             "paper best) / (oracle − paper best). The oracle is a reference, not a strict bound: it fits the pose to "
             "the noisy box by least squares, and a model of E[target | box] can beat that on average.\n\n"
             + "\n".join(lines))
@@ -195,6 +201,20 @@ def ct_markdown(ct: dict[str, pd.DataFrame]) -> str:
             "paper's Figs. 12-15).\n\n" + "\n".join(lines))
 
 
+def recipe_markdown(recipe: pd.DataFrame, seeds: pd.DataFrame, name: str) -> str:
+    """The recipe per set: each seed's mean ± std [interval] and the ensemble of all of them."""
+    lines = ["| set | arch | runs | single run: mean ± std [95 % CI] | ensemble acc | ensemble ME (px) |",
+             "|---|---|---|---|---|---|"]
+    by_set = seeds.groupby("set")
+    for r in recipe.to_dict("records"):
+        cells = by_set.get_group(r["set"]) if r["set"] in by_set.groups else seeds.iloc[0:0]
+        single = "; ".join(f"{c['arch']} {_f(c['acc_mean'])} ± {_f(c['acc_std'])} [{_f(c['acc_lo'])}, "
+                           f"{_f(c['acc_hi'])}]" for c in cells.to_dict("records")) or "–"
+        lines.append(f"| {r['set']} | {r['archs']} | {r['members']} | {single} | {_f(r['test_acc'])} | "
+                     f"{_f(r['test_ME'], 2)} |")
+    return f"### The recipe: {name}\n\n" + "\n".join(lines)
+
+
 def baselines_markdown(results: pd.DataFrame) -> str:
     lines = ["| set | mode | method | acc | ME (px) | MXE (px) |", "|---|---|---|---|---|---|"]
     for r in results.sort_values(["set", "mode", "method"]).to_dict("records"):
@@ -227,7 +247,7 @@ def data_rich_markdown(data_rich: pd.DataFrame, seeds: pd.DataFrame) -> str:
 
 
 COLUMNS = [("paper_best", "paper best", "0.6"), ("ours_seed0", "ours (seed 0)", "tab:blue"),
-           ("recipe", "recipe", "tab:green"), ("data_rich", "data-rich ceiling", "tab:red"),
+           ("ensemble", "seed ensemble", "tab:cyan"), ("recipe", "recipe", "tab:green"), ("data_rich", "data-rich ceiling", "tab:red"),
            ("fitted_camera", "fitted camera", "tab:purple"), ("oracle", "oracle", "0.15")]
 
 

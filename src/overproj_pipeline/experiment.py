@@ -19,6 +19,7 @@ from pydantic_core import PydanticCustomError
 
 from overproj_pipeline.config import ConfigError, Float, Int, Mode, Strict, validate
 from overproj_pipeline.models import ARCHITECTURES
+from overproj_pipeline.synthetic import Augment
 from overproj_pipeline.training.schedules import SCHEDULERS
 
 Arch = Literal[tuple(ARCHITECTURES)]  # type: ignore[valid-type]
@@ -159,6 +160,7 @@ class DaskSettings(Strict):
 class Experiment(Strict):
     epochs: Annotated[Int, Field(ge=1, le=100000)]
     training_split: Literal["train", "train+unused"] = "train"
+    augment: Augment | None = None  # synthetic training pairs from a camera fitted to the labels (the recipe)
     max_stack: Annotated[Int, Field(ge=1)] = 64
     progress: bool = True
     grid: Annotated[list[Axes], Field(min_length=1)]

@@ -215,7 +215,7 @@ def sweep_and_throughput(experiment_id: str, paper_tables: dict) -> tuple[dict, 
     return tables, figures, "\n".join(parts) + "\n"
 
 
-BEYOND_TABLES = ("limit", "seeds", "ct_paired", "data_rich", "baselines")
+BEYOND_TABLES = ("limit", "seeds", "recipe", "ct_paired", "data_rich", "baselines")
 
 
 def beyond_section(experiment_id: str) -> tuple[dict, dict, str]:

@@ -137,18 +137,35 @@ def needed_parts(specs: pd.DataFrame) -> list[tuple[str, str, bool]]:
     return list(dict.fromkeys(zip(specs["set"], specs["mode"], specs["transform"].astype(bool))))
 
 
+def augmented(data: dict, augment, name: str) -> dict:
+    """``data`` with synthetic training pairs added (:mod:`overproj_pipeline.synthetic`, fitted to its train split
+    alone); its digest covers the augmentation, so the run keys do too."""
+    from overproj_pipeline.synthetic import synthetic_pairs
+
+    table = data["table"]
+    width, height = image_size(table, name)
+    rows, summary = synthetic_pairs(table[table["split"] == "train"], width, height, augment)
+    log.info("%s: %d synthetic training pairs from a camera fitted to %d labels (box noise %.2f px)", name,
+             len(rows), int((table["split"] == "train").sum()), summary["box_sigma_px"])
+    rows["split"] = "train"
+    digest = hashlib.sha256(json.dumps([data["digest"], augment.model_dump()], sort_keys=True).encode()).hexdigest()
+    return {**data, "table": pd.concat([table, rows], ignore_index=True), "digest": digest[:32]}
+
+
 def preprocess(specs: pd.DataFrame, load_data: Callable[[str, str], dict], training_split: str,
-               cameras: Mapping[str, dict] | None = None) -> dict[str, dict[str, np.ndarray]]:
+               cameras: Mapping[str, dict] | None = None, augment=None) -> dict[str, dict[str, np.ndarray]]:
     """The model inputs of every (set, mode, transform) of the grid, keyed by :func:`part_key`.
 
     ``load_data(set, mode)`` returns ``{"table", "camera", "digest", "source"}``; ``cameras`` holds the configured
-    camera of each simulated set, checked against the data's.
+    camera of each simulated set, checked against the data's. ``augment`` (a
+    :class:`~overproj_pipeline.synthetic.Augment`) adds synthetic training pairs (:func:`augmented`).
     """
     out, loaded = {}, {}
     for set_name, mode, transform in needed_parts(specs):
         if (set_name, mode) not in loaded:
-            data = loaded[(set_name, mode)] = load_data(set_name, mode)
+            data = load_data(set_name, mode)
             check_camera(set_name, data, (cameras or {}).get(set_name))
+            loaded[(set_name, mode)] = augmented(data, augment, f"{set_name}/{mode}") if augment else data
         data = loaded[(set_name, mode)]
         key = part_key(set_name, mode, transform)
         out[key] = model_input(data, transform, training_split, key)

@@ -344,3 +344,22 @@ class MlflowTracker:
         self.log_metrics(rid, metrics)
         self.client.set_terminated(rid, "FINISHED")
         return rid
+
+
+def log_result_runs(records: list[dict]) -> list[str]:
+    """One FINISHED child run of the active parent per ``{"name", "tags", "params", "metrics"}`` record: results
+    that are not a trained model (baselines, ensembles), so they can be compared with the models in the UI."""
+    import mlflow
+
+    client, parent = MlflowClient(), mlflow.active_run()
+    experiment_id, now, ids = _experiment_id(), int(time.time() * 1000), []
+    for rec in records:
+        tags = {"mlflow.runName": rec["name"], **{k: str(v) for k, v in rec["tags"].items()}, **process_tags()}
+        if parent:
+            tags["mlflow.parentRunId"] = parent.info.run_id
+        run = client.create_run(experiment_id, tags=tags, run_name=rec["name"])
+        client.log_batch(run.info.run_id, params=[Param(k, str(v)) for k, v in rec.get("params", {}).items()],
+                         metrics=[Metric(k, float(v), now, 0) for k, v in rec["metrics"].items()])
+        client.set_terminated(run.info.run_id, "FINISHED")
+        ids.append(run.info.run_id)
+    return ids

@@ -58,7 +58,7 @@ def preprocess(name: str, specs: pd.DataFrame, experiment: dict, simulate: dict,
 
     cfg = validate(Simulate, simulate, "simulate")
     cameras = {s: c.camera.model_dump() for s, c in cfg.sets.items() if s not in annotated}
-    return runs.preprocess(specs, load, exp.training_split, cameras)
+    return runs.preprocess(specs, load, exp.training_split, cameras, exp.augment)
 
 
 def train(name: str, specs: pd.DataFrame, model_inputs: Mapping, experiment: dict, reuse: bool = True) -> dict:
