@@ -49,6 +49,10 @@ COVERED_BY = {
     "python -m overproj_pipeline.bench train --arch M --runs 40 --epochs 20": "test_bench_train",
     "python -m overproj_pipeline.bench train --arch XL --runs 4 --epochs 10 --busy 1": "test_bench_train_busy",
     "python -m overproj_pipeline.fidelity_results readme": "test_fidelity_results_readme",
+    "dask scheduler --port 8786": "test_dask_scheduler_and_workers_train_a_grid",
+    "dask worker tcp://<scheduler-host>:8786 --nworkers -1 --nthreads 1": "test_dask_scheduler_and_workers_train_a_grid",
+    "kedro run --pipelines=train --env dask --params train.dask.scheduler_address=tcp://<scheduler-host>:8786":
+        "test_dask_scheduler_and_workers_train_a_grid",
 }
 
 
@@ -183,12 +187,17 @@ def _server(command: list[str], cwd: Path, url: str, log: Path, timeout: float =
             time.sleep(1)
         yield
     finally:
-        os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=20)
+        _stop(proc)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """End a process started in its own session, and its children: SIGTERM, then SIGKILL after 20 s."""
+    os.killpg(proc.pid, signal.SIGTERM)
+    try:
+        proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=20)
 
 
 def _get_json(url: str, data: dict | None = None):
@@ -331,3 +340,26 @@ def test_fidelity_results_readme(tmp_path):
     (tmp_path / "README.md").write_text(text.replace("| Set01 | .882 (.891) |", "| Set01 | .900 (.891) |"))
     out = _run([sys.executable, "-m", "overproj_pipeline.fidelity_results", "readme"], tmp_path)
     assert "generated sections updated" in out and (tmp_path / "README.md").read_text() == text
+
+
+@pytest.mark.slow
+def test_dask_scheduler_and_workers_train_a_grid(trained, tmp_path):
+    """The README's two terminals (``dask scheduler``, ``dask worker``) and a run on them: the local runner's metrics."""
+    project, port = trained["project"], _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    commands = {"scheduler": ["dask", "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                "worker": ["dask", "worker", address, "--nworkers", "-1", "--nthreads", "1", "--no-dashboard"]}
+    procs = []
+    try:
+        for name, command in commands.items():
+            with open(tmp_path / f"{name}.log", "w") as log:
+                procs.append(subprocess.Popen(command, cwd=project, env=_env(), stdout=log, stderr=subprocess.STDOUT,
+                                              start_new_session=True))
+        _run(["kedro", "run", "--pipelines=train", "--env", "dask", "--params",
+              f"{SMALL_TRAIN},reuse=false,train.dask.scheduler_address={address}"], project)
+    finally:
+        for proc in reversed(procs):
+            _stop(proc)
+    assert "Receive client connection" in (tmp_path / "scheduler.log").read_text()
+    keep = ("run_name", "status", "test_acc", "test_ME", "best_epoch")
+    assert [{k: r[k] for k in keep} for r in _results(project)] == [{k: r[k] for k in keep} for r in trained["results"]]

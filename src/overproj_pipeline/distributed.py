@@ -24,7 +24,8 @@ from overproj_pipeline.training.stacked import sub_stacks, train_part
 
 log = logging.getLogger(__name__)
 
-CONNECT_TIMEOUT_S = 30
+CONNECT_TIMEOUT_S = 30  # for the scheduler to answer
+WORKERS_TIMEOUT_S = 120  # for its first worker to join
 
 
 def train_task(job: tuple) -> tuple[list, float]:
@@ -64,12 +65,21 @@ class DaskStackRunner:
                                       f"within {CONNECT_TIMEOUT_S} s ({err}); start one with `dask scheduler` and "
                                       "workers with `dask worker <address>`") from None
             with client:
-                client.wait_for_workers(1, timeout=CONNECT_TIMEOUT_S)
+                try:
+                    client.wait_for_workers(1, timeout=WORKERS_TIMEOUT_S)
+                except TimeoutError:
+                    raise ConnectionError(f"dask.scheduler_address {self.scheduler_address}: no worker joined within "
+                                          f"{WORKERS_TIMEOUT_S} s; start some with `dask worker "
+                                          f"{self.scheduler_address}`") from None
                 yield client
             return
+        import dask
+
         n = cpu.training_workers(self.workers)
-        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                          silence_logs=logging.WARNING) as cluster, Client(cluster) as client:
+        # one task at a time per worker: a queued task waits at the scheduler for the first free worker
+        with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}), \
+                LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                             silence_logs=logging.WARNING) as cluster, Client(cluster) as client:
             yield client
 
     def train_stacks(self, groups, inputs, metas, keys, tracker, history_stride) -> dict[str, dict]:
@@ -92,6 +102,7 @@ class DaskStackRunner:
                     tasks.append((key, job, [(rows[i], parts[i], ids[i]) for i in members]))
             log.info("%d stacks as %d tasks on %d Dask worker threads (%s)", len(groups), len(tasks), threads,
                      self.scheduler_address or "LocalCluster")
+            tasks.sort(key=lambda task: -_cost(task[1]))  # longest first: idle workers take tasks as they come
             out: dict[str, dict] = {}
             with tracker.closing_on_error(run_ids):
                 futures = {client.submit(train_task, job, key=key, pure=False, retries=self.retries,
