@@ -3,8 +3,9 @@
 The classical flow without a calibration target: the camera (HFOV, roll, pitch, k1), the prism's size and every
 training sample's pose are fitted jointly to the training boxes and projections by sparse least squares
 (Levenberg-Marquardt through the per-sample block structure), from generic starting cameras. The scale and
-the ground-plane placement of a scene are not observable from pixels, so the fit fixes a gauge: the camera stands at (0, -GAUGE_HEIGHT, 0) with
-yaw 0 (k2 is 0), and the fitted object size and poses are in that frame; predicted pixels do not depend on it.
+the ground-plane placement of a scene are not observable from pixels, so the fit fixes a gauge: the camera
+stands at (0, -GAUGE_HEIGHT, 0) with yaw 0 (k2 is 0), and the fitted object size and poses are in that frame;
+predicted pixels do not depend on it.
 """
 
 from __future__ import annotations
@@ -173,10 +174,13 @@ def fit_camera(train: pd.DataFrame, width: int, height: int, seed: int = 0) -> d
     From each generic starting camera (HFOV in START_HFOV_DEG, roll 0, k1 0), a joint least-squares fit
     with one yaw shared by all poses; the start with the smallest cost wins. It is refitted with every pose's
     own yaw through smooth box edges (TAU_SCHEDULE_PX), from a wider and a longer object (ASPECT_STARTS; the
-    better after the first scale goes on). Then RESTART_ROUNDS times: a per-sample restart from
-    random yaws drawn with `seed` (a box's yaw is ambiguous) and a smooth joint fit; last, an exact one. Returns `camera` and `object`
-    (dicts as in camera.json, in the gauge of the module docstring), `yaw_range` (of the fitted training yaws, see YAW_IQR_WIDEN), and `residual`: RMS and max residual of boxes and projections (px), the cost,
-    the number of poses the restart moved and the start's HFOV.
+    better after the first scale goes on). Then RESTART_ROUNDS times: a per-sample restart from random yaws
+    drawn with `seed` (a box's yaw is ambiguous) and a smooth joint fit; last, an exact joint fit.
+
+    Returns `camera` and `object` (dicts as in camera.json, in the gauge of the module docstring),
+    `yaw_range` (of the fitted training yaws, see YAW_IQR_WIDEN) and `residual`: RMS and max residual of
+    boxes and projections (px), the cost, the last fit's iterations, how many poses the restarts improved
+    and the winning start's HFOV.
     """
     check_table(train, "train split")
     if len(train) < 3:
