@@ -158,7 +158,7 @@ beyond.baseline_predictions:
 
 beyond.baseline_results:
   type: kedro_mlflow.io.artifacts.MlflowArtifactDataset
-  artifact_path: beyond
+  artifact_path: baselines
   dataset:
     type: overproj_pipeline.datasets.CSVDataset
     filepath: data/07_model_output/beyond/baseline_results.csv

@@ -3,7 +3,9 @@ experiment, as :func:`mlflow_store.results_for_specs` rebuilds it, and ``provena
 sections generated from those files (:mod:`overproj_pipeline.readme_sections`).
 
 ``python -m overproj_pipeline.fidelity_results export --store /path/to/mlflow.db`` exports (the store is copied
-first, never written); ``python -m overproj_pipeline.fidelity_results readme`` regenerates the README sections.
+first, never written); ``export-tables --store ... --pipeline beyond`` exports the newest ``beyond`` run's tables
+and plot into ``results/beyond/``; ``python -m overproj_pipeline.fidelity_results readme`` regenerates the README
+sections.
 """
 
 from __future__ import annotations
@@ -79,6 +81,40 @@ def export(parameters: dict, db: Path, folder: Path, experiments=EXPERIMENTS) ->
     return tables
 
 
+def export_tables(db: Path, folder: Path, pipeline: str = "beyond", artifact: str = "beyond") -> list[str]:
+    """Write the CSV tables and PNG figures under ``artifact`` of the newest FINISHED ``pipeline`` run of the store
+    ``db`` into ``folder``, with ``provenance.json`` (the run, its checkout's commit, the exporting machine);
+    returns the files written."""
+    import cv2
+    import mlflow
+
+    with tempfile.TemporaryDirectory() as tmp:
+        mlflow.set_tracking_uri(f"sqlite:///{copy_store(db, Path(tmp))}")
+        found = mlflow.get_experiment_by_name("overproj_pipeline")
+        if found is None:
+            raise ValueError(f"{db}: no MLflow experiment 'overproj_pipeline'")
+        tables, run_id = mlflow_store.pipeline_tables(found.experiment_id, pipeline, artifact)
+        images, _ = mlflow_store.pipeline_images(found.experiment_id, pipeline, artifact)
+        if not tables:
+            raise ValueError(f"{db}: no FINISHED `{pipeline}` run with tables under {artifact}/")
+        run = mlflow.MlflowClient().get_run(run_id)
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, table in tables.items():
+        table.to_csv(folder / f"{name}.csv", index=False)
+        written.append(f"{name}.csv")
+    for name, image in images.items():
+        cv2.imwrite(str(folder / f"{name}.png"), image)
+        written.append(f"{name}.png")
+    started = datetime.fromtimestamp(run.info.start_time / 1000, timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    provenance = {"store": str(db), "source_commit": _source_commit(db), "pipeline": pipeline, "run_id": run_id,
+                  "run_started": started, "host": run.data.tags.get("host", "unknown"), "files": sorted(written),
+                  "exported": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+                  "exported_on": regression.fingerprint()}
+    (folder / PROVENANCE).write_text(json.dumps(provenance, indent=1) + "\n")
+    return written
+
+
 def load(folder: Path) -> dict[str, pd.DataFrame]:
     """``{experiment: results}`` of every ``<experiment>.csv`` in ``folder`` (``{}`` if there is none)."""
     return {p.stem: pd.read_csv(p) for p in sorted(Path(folder).glob("*.csv"))}
@@ -99,14 +135,22 @@ def main(argv=None) -> None:
     ex = sub.add_parser("export", help="export the runs of conf/base's grids from an MLflow SQLite store")
     ex.add_argument("--store", type=Path, required=True, help="the mlflow.db of the paper-fidelity checkout")
     ex.add_argument("--experiments", nargs="+", default=list(EXPERIMENTS))
+    et = sub.add_parser("export-tables", help="export the newest run's tables and figures of a pipeline (beyond)")
+    et.add_argument("--store", type=Path, required=True, help="the mlflow.db of the paper-fidelity checkout")
+    et.add_argument("--pipeline", default="beyond")
     rd = sub.add_parser("readme", help="regenerate the README's generated sections from results/")
     rd.add_argument("--check", action="store_true", help="only report whether the README is up to date")
-    for p in (ex, rd):
+    for p in (ex, et, rd):
         p.add_argument("--root", type=Path, default=Path.cwd(), help="the project folder (default: here)")
     args = parser.parse_args(argv)
     if args.command == "export":
         tables = export(_parameters(args.root), args.store, args.root / FOLDER, args.experiments)
         print("\n".join(f"{args.root / FOLDER / name}.csv: {len(t)} runs" for name, t in tables.items()))
+        return
+    if args.command == "export-tables":
+        folder = args.root / "results" / args.pipeline
+        files = export_tables(args.store, folder, args.pipeline, args.pipeline)
+        print(f"{folder}: {', '.join(files)}")
         return
     readme = args.root / "README.md"
     text = readme.read_text()

@@ -115,10 +115,45 @@ def tables6_7(tables: dict, paper: dict) -> str:
             + ", ".join(f"{a} {_gain(gain[a])}" for a in archs) + ".")
 
 
+def beyond_limit(tables: dict, paper: dict) -> str:
+    """The limit table of the ``beyond`` run (test accuracy per set, both_dev), the baselines on both_dev and
+    no_dev, the paired CT difference and the recipe against the paper's best."""
+    limit = tables["limit"]
+    rows = [{"set": r["set"], "paper best": f"{_acc(r['paper_best'])} ({r['paper_arch']})",
+             "ours, seed 0": f"{_acc(r['ours_seed0'])} ({r['ours_arch']})",
+             "ours, seed mean ± std": f"{_acc(r['ours_mean'])} ± {r['ours_std']:.3f} ({r['ours_mean_arch']})",
+             "seed ensemble": _acc(r["ensemble"]), "recipe": _acc(r["recipe"]),
+             "data-rich M": _acc(r["data_rich"]), "fitted camera": _acc(r["fitted_camera"]),
+             "oracle": _acc(r["oracle"])} for r in limit.to_dict("records")]
+    base = tables["baselines"].pivot_table(index="set", columns=["method", "mode"], values="test_acc")
+    modes = [m for m in ("both_dev", "no_dev", "bbox_dev", "proj_dev") if m in set(tables["baselines"]["mode"])]
+    brow = [{"set": s, **{f"{m} {mode}": _acc(base.loc[s, (m, mode)]) for m in ("oracle", "fitted_camera")
+                          for mode in modes}} for s in base.index]
+    beats = limit[limit["recipe"] > limit["paper_best"]]["set"].tolist()
+    short = limit[limit["recipe"] <= limit["paper_best"]]
+    ct = tables["ct_paired"]
+    overall = ct[ct["by"] == "all"].iloc[0]
+    gaps = (limit["oracle"] - limit["paper_best"]).dropna()
+    worst = limit.loc[gaps.idxmax()] if len(gaps) else None
+    text = (f"The recipe is above the paper's best architecture on {len(beats)} of {len(limit)} sets "
+            f"({', '.join(beats)})" + ("" if short.empty else "; not on " + ", ".join(
+                f"{r['set']} ({_acc(r['recipe'])} vs {_acc(r['paper_best'])})" for r in short.to_dict("records")))
+            + ("." if worst is None else f". Where the paper is furthest from the oracle ({worst['set']}: "
+               f"{_acc(worst['paper_best'])} vs {_acc(worst['oracle'])}) it reaches {_acc(worst['recipe'])}, "
+               f"closing {worst['gap_closed']:.0%} of the gap.")
+            + " CT minus no CT, paired over {int(overall['pairs'])} (set, architecture, seed) pairs: "
+            f"{_gain(overall['diff_mean'])} [{_gain(overall['diff_lo'])}, {_gain(overall['diff_hi'])}], CT better "
+            f"in {overall['share_better']:.0%} of the pairs.")
+    return ("\n" + _md(pd.DataFrame(rows)) + "\n\n![accuracy per set: paper, ours, the recipe, the data-rich "
+            "ceiling and the oracle](results/beyond/limit.png)\n\n" + _wrap(text) + "\nThe classical baselines "
+            "(test accuracy):\n\n" + _md(pd.DataFrame(brow)) + "\n")
+
+
 SECTIONS = {  # name -> (results folder, renderer)
     "paper_fidelity_table4": (fidelity_results.FOLDER, table4),
     "paper_fidelity_tables8_11": (fidelity_results.FOLDER, tables8_11),
     "paper_fidelity_tables6_7": (fidelity_results.FOLDER, tables6_7),
+    "beyond_limit": (Path("results/beyond"), beyond_limit),
 }
 MARKER = re.compile(r"(<!-- results:(\w+) -->\n)(.*?)(<!-- /results:\2 -->)", re.S)
 

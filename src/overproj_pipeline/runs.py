@@ -139,7 +139,7 @@ def needed_parts(specs: pd.DataFrame) -> list[tuple[str, str, bool]]:
 
 def augmented(data: dict, augment, name: str) -> dict:
     """``data`` with synthetic training pairs added (:mod:`overproj_pipeline.synthetic`, fitted to its train split
-    alone); its digest covers the augmentation, so the run keys do too."""
+    alone); its digest covers the synthetic rows themselves, so a change of the fit changes the run keys too."""
     from overproj_pipeline.synthetic import synthetic_pairs
 
     table = data["table"]
@@ -148,7 +148,8 @@ def augmented(data: dict, augment, name: str) -> dict:
     log.info("%s: %d synthetic training pairs from a camera fitted to %d labels (box noise %.2f px)", name,
              len(rows), int((table["split"] == "train").sum()), summary["box_sigma_px"])
     rows["split"] = "train"
-    digest = hashlib.sha256(json.dumps([data["digest"], augment.model_dump()], sort_keys=True).encode()).hexdigest()
+    rows_hash = hashlib.sha256(np.ascontiguousarray(rows[BOX + PROJ].to_numpy(np.float64)).tobytes()).hexdigest()
+    digest = hashlib.sha256(json.dumps([data["digest"], augment.model_dump(), rows_hash]).encode()).hexdigest()
     return {**data, "table": pd.concat([table, rows], ignore_index=True), "digest": digest[:32]}
 
 

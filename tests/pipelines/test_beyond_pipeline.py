@@ -7,6 +7,7 @@ import cv2
 import pandas as pd
 import pytest
 
+from overproj_pipeline import fidelity_results, readme_sections
 from tests.pipelines.conftest import SIM, children, run
 
 SEEDS = {"epochs": 3, "progress": False, "grid": {"set": ["Set01", "Set02"], "arch": ["XS"],
@@ -52,6 +53,13 @@ def test_beyond_tables_runs_and_report(simulated):
     assert set(runs["status"]) == {"FINISHED"}
     oracle = runs[runs["tags.mlflow.runName"] == "oracle-Set01-no_dev"]
     assert oracle["metrics.test_acc"].item() == 1.0
+    # committed results: the run's tables and plot exported from the store, and the README section they make
+    files = fidelity_results.export_tables(simulated / "mlflow.db", simulated / "results/beyond")
+    assert {"limit.csv", "baselines.csv", "limit.png"} <= set(files)
+    exported = fidelity_results.load(simulated / "results/beyond")
+    pd.testing.assert_frame_equal(exported["limit"], tables["limit"])
+    text = readme_sections.beyond_limit(exported, {})
+    assert "| Set01 | .894 (M)" in text and "oracle no_dev" in text
     run(simulated, "report", PARAMS)
     md = (simulated / "data/08_reporting/report.md").read_text()
     assert md.index("# `train`") < md.index("Table 4 beyond the paper") < md.index("The recipe") < md.index(
