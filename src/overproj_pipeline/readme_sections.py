@@ -141,7 +141,7 @@ def beyond_limit(tables: dict, paper: dict) -> str:
             + ("." if worst is None else f". Where the paper is furthest from the oracle ({worst['set']}: "
                f"{_acc(worst['paper_best'])} vs {_acc(worst['oracle'])}) it reaches {_acc(worst['recipe'])}, "
                f"closing {worst['gap_closed']:.0%} of the gap.")
-            + " CT minus no CT, paired over {int(overall['pairs'])} (set, architecture, seed) pairs: "
+            + f" CT minus no CT, paired over {int(overall['pairs'])} (set, architecture, seed) pairs: "
             f"{_gain(overall['diff_mean'])} [{_gain(overall['diff_lo'])}, {_gain(overall['diff_hi'])}], CT better "
             f"in {overall['share_better']:.0%} of the pairs.")
     return ("\n" + _md(pd.DataFrame(rows)) + "\n\n![accuracy per set: paper, ours, the recipe, the data-rich "

@@ -59,7 +59,7 @@ def test_beyond_tables_runs_and_report(simulated):
     exported = fidelity_results.load(simulated / "results/beyond")
     pd.testing.assert_frame_equal(exported["limit"], tables["limit"])
     text = readme_sections.beyond_limit(exported, {})
-    assert "| Set01 | .894 (M)" in text and "oracle no_dev" in text
+    assert "| Set01 | .894 (M)" in text and "oracle no_dev" in text and "{" not in text
     run(simulated, "report", PARAMS)
     md = (simulated / "data/08_reporting/report.md").read_text()
     assert md.index("# `train`") < md.index("Table 4 beyond the paper") < md.index("The recipe") < md.index(
