@@ -27,7 +27,9 @@ CPU_FLAGS = ("sse4_2", "avx", "avx2", "fma", "f16c", "avx512f", "avx512dq", "avx
              "avx512_bf16", "avx512_fp16", "amx_tile", "amx_bf16", "amx_int8")
 RUN_METRICS = ("test_acc", "test_ME", "test_MXE", "test_MME", "best_epoch", "best_val_acc")
 MEAN_METRICS = ("test_acc", "test_ME", "best_val_acc")
-NUMBER_COLUMNS = ("ours", "acc", "ME", "visible", "n_train", "n_val", "n_test")  # report table columns
+NUMBER_COLUMNS = ("ours", "acc", "ME", "visible", "n_train", "n_val", "n_test",  # report table columns
+                  "ours_seed0", "ensemble", "recipe", "data_rich", "fitted_camera", "oracle", "acc_mean", "diff_mean",
+                  "test_acc", "data_rich_acc")  # and those of beyond's tables
 TEXT_TABLES = ("conclusions", "table3")  # verdicts and presets: text cells
 
 
@@ -165,8 +167,9 @@ def read_baseline(path: Path) -> dict:
 
 
 def expected_report_tables(parameters: dict) -> list[str]:
-    """The tables the report of ``parameters`` must contain: Tables 1-3, the conclusions and each table of every
-    experiment in ``report.experiments`` whose ``where`` selects runs of its grid (``<experiment>.<table>``)."""
+    """The tables the report of ``parameters`` must contain: Tables 1-3, the conclusions, each table of every
+    experiment in ``report.experiments`` whose ``where`` selects runs of its grid (``<experiment>.<table>``) and,
+    with ``report.beyond``, the beyond run's tables (``beyond.<table>``)."""
     from overproj_pipeline.experiment import run_specs, validate_experiment
     from overproj_pipeline.report import NoMatchingRuns, select_runs
 
@@ -180,6 +183,11 @@ def expected_report_tables(parameters: dict) -> list[str]:
             except NoMatchingRuns:  # a narrowed grid: the report skips the table
                 continue
             names.append(f"{experiment}.{table}")
+    if parameters["report"].get("beyond", True) and "beyond_seeds" in parameters:  # the newest beyond run's tables
+        transforms = {bool(t) for g in validate_experiment("beyond_seeds", parameters["beyond_seeds"]).grid
+                      for t in g.transform}
+        names += [f"beyond.{t}" for t in ("limit", "seeds", "recipe", "data_rich", "baselines")]
+        names += ["beyond.ct_paired"] if len(transforms) == 2 else []
     return names
 
 

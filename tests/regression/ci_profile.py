@@ -23,7 +23,8 @@ from tests.conftest import ROOT
 BASELINE = ROOT / "tests/regression/baseline_metrics.json"
 ENV = "ci"
 PIPELINES = ("simulate", "sweep", "train", "ablation_deviations", "ablation_coord_transform", "ablation_loss",
-             "ablation_regularization", "ablation_perceptron", "report")
+             "ablation_regularization", "ablation_perceptron", "beyond", "report")
+BEYOND_EXPERIMENTS = ("beyond_seeds", "beyond_recipe", "beyond_data_rich")  # the experiments of `beyond`
 
 
 def copy_project(folder: Path) -> Path:
@@ -52,15 +53,28 @@ def run_profile(project: Path, params: dict | None = None, pipelines=PIPELINES) 
 
 
 def collect(project: Path) -> dict[str, float]:
-    """Every metric the profile wrote: each experiment's results.csv and the sweep's trials.csv."""
+    """Every metric the profile wrote: each experiment's results.csv, the sweep's trials.csv, and beyond's baselines
+    and ensembles (``beyond_baselines/<run>/test_acc``, ``beyond_recipe_ensemble/<set>/test_acc``, ...)."""
     results = {p.parent.name: pd.read_csv(p) for p in sorted((project / "data/07_model_output").glob("*/results.csv"))}
     trials = project / "data/07_model_output/sweep/trials.csv"
-    return regression.collect_metrics(results, pd.read_csv(trials) if trials.exists() else None)
+    metrics = regression.collect_metrics(results, pd.read_csv(trials) if trials.exists() else None)
+    beyond = {"beyond_baselines": (project / "data/07_model_output/beyond/baseline_results.csv", "run_name"),
+              "beyond_recipe_ensemble": (project / "data/08_reporting/beyond/recipe.csv", "set"),
+              "beyond_ensemble": (project / "data/08_reporting/beyond/limit.csv", "set")}
+    for name, (path, key) in beyond.items():
+        if path.exists():
+            for row in pd.read_csv(path).to_dict("records"):
+                if name == "beyond_ensemble":
+                    metrics[f"{name}/{row[key]}/test_acc"] = float(row["ensemble"])
+                    continue
+                for m in ("test_acc", "test_ME", "test_MXE"):
+                    metrics[f"{name}/{row[key]}/{m}"] = float(row[m])
+    return metrics
 
 
 def seed_params(seed: int) -> dict:
     """Runtime parameters that train every experiment's runs and the sweep's trials with ``seed``."""
-    experiments = [p for p in PIPELINES if p not in ("simulate", "sweep", "report")]
+    experiments = [p for p in PIPELINES if p not in ("simulate", "sweep", "beyond", "report")] + list(BEYOND_EXPERIMENTS)
     return {**{name: {"grid": _seeded(name, seed)} for name in experiments}, "sweep": {"seed": seed}}
 
 

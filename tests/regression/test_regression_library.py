@@ -86,5 +86,6 @@ def test_the_committed_baseline_has_a_tolerance_for_every_kind_of_metric():
     assert tolerances["test_acc"] > 0 and tolerances["mean_test_acc"] < tolerances["test_acc"]
     experiments = {name.split("/")[0] for name in baseline["metrics"]}
     assert experiments == {"train", "sweep", "ablation_deviations", "ablation_coord_transform", "ablation_loss",
-                           "ablation_regularization", "ablation_perceptron"}
+                           "ablation_regularization", "ablation_perceptron", "beyond_seeds", "beyond_recipe",
+                           "beyond_data_rich", "beyond_baselines", "beyond_ensemble", "beyond_recipe_ensemble"}
     assert not any(np.isnan(v) for v in baseline["metrics"].values())
