@@ -23,6 +23,7 @@ from matplotlib.figure import Figure
 from pydantic import Field
 
 from overproj_pipeline import seed_stats
+from overproj_pipeline.figures import bgr_image
 from overproj_pipeline.config import Float, Int, Mode, Strict, validate
 from overproj_pipeline.report import paper_key
 
@@ -247,7 +248,8 @@ def data_rich_markdown(data_rich: pd.DataFrame, seeds: pd.DataFrame) -> str:
 
 
 COLUMNS = [("paper_best", "paper best", "0.6"), ("ours_seed0", "ours (seed 0)", "tab:blue"),
-           ("ensemble", "seed ensemble", "tab:cyan"), ("recipe", "recipe", "tab:green"), ("data_rich", "data-rich ceiling", "tab:red"),
+           ("ensemble", "seed ensemble", "tab:cyan"), ("recipe", "recipe", "tab:green"),
+           ("data_rich", "data-rich ceiling", "tab:red"),
            ("fitted_camera", "fitted camera", "tab:purple"), ("oracle", "oracle", "0.15")]
 
 
@@ -268,7 +270,4 @@ def limit_plot(table: pd.DataFrame, title: str = "How close is OverProjNet to th
     ax.set_title(title, fontsize=10)
     ax.legend(ncol=3, fontsize=8, loc="lower left")
     ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
-    canvas.draw()
-    rgba = np.asarray(canvas.buffer_rgba())
-    return np.ascontiguousarray(rgba[:, :, [2, 1, 0]])
+    return bgr_image(fig, canvas)

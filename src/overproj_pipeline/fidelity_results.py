@@ -45,6 +45,29 @@ def _source_commit(db: Path) -> str:
     return done.stdout.strip() if done.returncode == 0 else "unknown"
 
 
+def _open_copy(db: Path, tmp: str) -> str:
+    """Point MLflow at a copy of the store ``db`` in ``tmp``; the id of its ``overproj_pipeline`` experiment."""
+    import mlflow
+
+    mlflow.set_tracking_uri(f"sqlite:///{copy_store(db, Path(tmp))}")
+    found = mlflow.get_experiment_by_name("overproj_pipeline")
+    if found is None:
+        raise ValueError(f"{db}: no MLflow experiment 'overproj_pipeline'")
+    return found.experiment_id
+
+
+def _utc(ms: float) -> str:
+    return datetime.fromtimestamp(ms / 1000, timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+
+
+def _write_provenance(folder: Path, db: Path, **fields) -> None:
+    """``provenance.json``: the store, its checkout's commit, ``fields``, when and on what machine it was exported."""
+    provenance = {"store": str(db), "source_commit": _source_commit(db), **fields,
+                  "exported": _utc(datetime.now(timezone.utc).timestamp() * 1000),
+                  "exported_on": regression.fingerprint()}
+    (folder / PROVENANCE).write_text(json.dumps(provenance, indent=1) + "\n")
+
+
 def export(parameters: dict, db: Path, folder: Path, experiments=EXPERIMENTS) -> dict[str, pd.DataFrame]:
     """Write ``<folder>/<experiment>.csv`` (the grid's runs found in the store ``db``, in grid order) and
     ``provenance.json`` (store, its checkout's commit, run dates and hosts, runs missing, the exporting machine);
@@ -55,14 +78,11 @@ def export(parameters: dict, db: Path, folder: Path, experiments=EXPERIMENTS) ->
     folder.mkdir(parents=True, exist_ok=True)
     tables, missing, hosts, times = {}, {}, set(), []
     with tempfile.TemporaryDirectory() as tmp:
-        mlflow.set_tracking_uri(f"sqlite:///{copy_store(db, Path(tmp))}")
-        found = mlflow.get_experiment_by_name("overproj_pipeline")
-        if found is None:
-            raise ValueError(f"{db}: no MLflow experiment 'overproj_pipeline'")
+        experiment_id = _open_copy(db, tmp)
         client = mlflow.MlflowClient()
         for name in experiments:
             specs = run_specs(name, parameters[name], parameters["hyperparameters"], known)
-            results, absent = mlflow_store.results_for_specs(specs, mlflow_store.child_runs(found.experiment_id, name))
+            results, absent = mlflow_store.results_for_specs(specs, mlflow_store.child_runs(experiment_id, name))
             if results.empty:
                 raise ValueError(f"{db}: none of the {len(specs)} runs of {name}'s grid is in the store")
             for run_id in results["run_id"]:
@@ -72,12 +92,8 @@ def export(parameters: dict, db: Path, folder: Path, experiments=EXPERIMENTS) ->
             tables[name] = results.drop(columns=[c for c in _DROP if c in results.columns])
             tables[name].to_csv(folder / f"{name}.csv", index=False)
             missing[name] = list(absent["run_name"])
-    stamp = lambda ms: datetime.fromtimestamp(ms / 1000, timezone.utc).strftime("%Y-%m-%d %H:%M UTC")  # noqa: E731
-    provenance = {"store": str(db), "source_commit": _source_commit(db), "runs_started": [stamp(min(times)),
-                  stamp(max(times))], "hosts": sorted(hosts), "missing": missing,
-                  "exported": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-                  "exported_on": regression.fingerprint()}
-    (folder / PROVENANCE).write_text(json.dumps(provenance, indent=1) + "\n")
+    _write_provenance(folder, db, runs_started=[_utc(min(times)), _utc(max(times))], hosts=sorted(hosts),
+                      missing=missing)
     return tables
 
 
@@ -89,12 +105,9 @@ def export_tables(db: Path, folder: Path, pipeline: str = "beyond", artifact: st
     import mlflow
 
     with tempfile.TemporaryDirectory() as tmp:
-        mlflow.set_tracking_uri(f"sqlite:///{copy_store(db, Path(tmp))}")
-        found = mlflow.get_experiment_by_name("overproj_pipeline")
-        if found is None:
-            raise ValueError(f"{db}: no MLflow experiment 'overproj_pipeline'")
-        tables, run_id = mlflow_store.pipeline_tables(found.experiment_id, pipeline, artifact)
-        images, _ = mlflow_store.pipeline_images(found.experiment_id, pipeline, artifact)
+        experiment_id = _open_copy(db, tmp)
+        tables, run_id = mlflow_store.pipeline_tables(experiment_id, pipeline, artifact)
+        images, _ = mlflow_store.pipeline_images(experiment_id, pipeline, artifact)
         if not tables:
             raise ValueError(f"{db}: no FINISHED `{pipeline}` run with tables under {artifact}/")
         run = mlflow.MlflowClient().get_run(run_id)
@@ -106,12 +119,8 @@ def export_tables(db: Path, folder: Path, pipeline: str = "beyond", artifact: st
     for name, image in images.items():
         cv2.imwrite(str(folder / f"{name}.png"), image)
         written.append(f"{name}.png")
-    started = datetime.fromtimestamp(run.info.start_time / 1000, timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    provenance = {"store": str(db), "source_commit": _source_commit(db), "pipeline": pipeline, "run_id": run_id,
-                  "run_started": started, "host": run.data.tags.get("host", "unknown"), "files": sorted(written),
-                  "exported": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-                  "exported_on": regression.fingerprint()}
-    (folder / PROVENANCE).write_text(json.dumps(provenance, indent=1) + "\n")
+    _write_provenance(folder, db, pipeline=pipeline, run_id=run_id, run_started=_utc(run.info.start_time),
+                      host=run.data.tags.get("host", "unknown"), files=sorted(written))
     return written
 
 

@@ -69,6 +69,14 @@ def box_groups(diffs: pd.DataFrame, by: str | None) -> list[tuple[str, np.ndarra
     return [(str(v), diffs.loc[diffs[by] == v, "diff"].to_numpy()) for v in values]
 
 
+def bgr_image(fig: Figure, canvas: FigureCanvasAgg) -> np.ndarray:
+    """The drawn figure as a BGR uint8 image (tight layout)."""
+    fig.tight_layout()
+    canvas.draw()
+    rgba = np.asarray(canvas.buffer_rgba())
+    return np.ascontiguousarray(rgba[:, :, [2, 1, 0]])
+
+
 def ct_difference_plot(diffs: pd.DataFrame, by: str | None = None, title: str = "", metric: str = "acc",
                        dpi: int = 110) -> np.ndarray:
     """Box plot of ``diffs["diff"]`` (from :func:`ct_differences`), one box per value of ``by`` or one for all,
@@ -93,7 +101,4 @@ def ct_difference_plot(diffs: pd.DataFrame, by: str | None = None, title: str = 
     title = title or f"Effect of the coordinate transform on {METRIC_LABELS[metric]}"
     ax.set_title(textwrap.fill(title, int(width * 11)), fontsize=10)
     ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
-    canvas.draw()
-    rgba = np.asarray(canvas.buffer_rgba())
-    return np.ascontiguousarray(rgba[:, :, [2, 1, 0]])
+    return bgr_image(fig, canvas)

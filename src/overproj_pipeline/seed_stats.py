@@ -26,13 +26,20 @@ class StatsError(ValueError):
     """Predictions and results do not fit together (a run without predictions, unequal test sets)."""
 
 
-def correct_matrix(predictions: pd.DataFrame, results: pd.DataFrame, run_names: Sequence[str]) -> np.ndarray:
+def by_run(predictions: pd.DataFrame) -> dict[str, pd.DataFrame]:
+    """The predictions split per run (grouped once, for many :func:`correct_matrix` calls)."""
+    return dict(tuple(predictions.groupby("run_name", sort=False)))
+
+
+def correct_matrix(predictions: pd.DataFrame, results: pd.DataFrame, run_names: Sequence[str],
+                   grouped: dict[str, pd.DataFrame] | None = None) -> np.ndarray:
     """``[runs, samples]`` booleans: which test samples each run gets within the accuracy threshold.
 
-    The runs must share one test set (the same sample ids in the same order), as runs of one set do.
+    The runs must share one test set (the same sample ids in the same order), as runs of one set do. ``grouped``
+    is :func:`by_run` of ``predictions``, when the caller has it.
     """
     rows = results.set_index("run_name")
-    grouped = dict(tuple(predictions.groupby("run_name", sort=False)))
+    grouped = by_run(predictions) if grouped is None else grouped
     out, samples = [], None
     for name in run_names:
         if name not in grouped:
@@ -69,10 +76,10 @@ def seed_table(predictions: pd.DataFrame, results: pd.DataFrame, by: Sequence[st
     """Per cell of ``by``: seeds, mean ± std of test accuracy over the seeds (std with ddof 1), and the bootstrap
     interval of the mean (test samples and seeds resampled)."""
     rng = np.random.default_rng(seed)
-    rows = []
+    rows, grouped = [], by_run(predictions)
     lo_q, hi_q = (1 - level) / 2, 1 - (1 - level) / 2
     for key, names in _cells(results, by):
-        correct = correct_matrix(predictions, results, names).astype(float)
+        correct = correct_matrix(predictions, results, names, grouped).astype(float)
         accs = correct.mean(axis=1)
         boot = np.einsum("bk,kn,bn->b", _weights(rng, len(names), draws), correct,
                          _weights(rng, correct.shape[1], draws))
@@ -95,7 +102,7 @@ def paired_difference(predictions: pd.DataFrame, results: pd.DataFrame, axis: st
         raise StatsError(f"no pairs of runs differ only in {axis} (pairs agree on {', '.join(pair_by)})")
     pairs = pd.DataFrame({"on": on.loc[common].values, "off": off.loc[common].values},
                          index=common).reset_index()
-    rng = np.random.default_rng(seed)
+    rng, grouped = np.random.default_rng(seed), by_run(predictions)
     lo_q, hi_q = (1 - level) / 2, 1 - (1 - level) / 2
     groups = pairs.groupby(list(group_by), sort=True) if group_by else [((), pairs)]
     rows = []
@@ -103,8 +110,8 @@ def paired_difference(predictions: pd.DataFrame, results: pd.DataFrame, axis: st
         key = key if isinstance(key, tuple) else (key,)
         diffs, boots = [], np.zeros(draws)
         for set_name, part in group.groupby("set", sort=True):  # one test-sample draw per set
-            d = (correct_matrix(predictions, results, part["on"].tolist()).astype(float)
-                 - correct_matrix(predictions, results, part["off"].tolist()).astype(float))
+            d = (correct_matrix(predictions, results, part["on"].tolist(), grouped).astype(float)
+                 - correct_matrix(predictions, results, part["off"].tolist(), grouped).astype(float))
             diffs.append(d.mean(axis=1))
             boots += np.einsum("bk,kn,bn->b", _weights(rng, len(part), draws) * len(part), d,
                                _weights(rng, d.shape[1], draws))

@@ -45,6 +45,14 @@ def Param(*args):  # noqa: N802
     return Entity(*args)
 
 
+def _create_child(client, experiment_id: str, parent, name: str, tags: dict) -> str:
+    """A child run of ``parent`` (the active run, or None) named ``name``, with ``tags`` and the process tags."""
+    tags = {"mlflow.runName": name, **tags, **process_tags()}
+    if parent:
+        tags["mlflow.parentRunId"] = parent.info.run_id
+    return client.create_run(experiment_id, tags=tags, run_name=name).info.run_id
+
+
 def open_runs(specs: pd.DataFrame, extra_tags: dict | list[dict] | None = None) -> list[str]:
     """Create a RUNNING child run per spec row (params and tags logged); returns the run ids.
 
@@ -58,13 +66,10 @@ def open_runs(specs: pd.DataFrame, extra_tags: dict | list[dict] | None = None) 
     records = specs.to_dict("records")
     per_run = extra_tags if isinstance(extra_tags, list) else [extra_tags or {}] * len(records)
     for spec, extra in zip(records, per_run):
-        tags = {"mlflow.runName": spec["run_name"], **{f: str(spec[f]) for f in TAG_FIELDS}, **process_tags(),
-                **extra}
-        if parent:
-            tags["mlflow.parentRunId"] = parent.info.run_id
-        run = client.create_run(experiment_id, tags=tags, run_name=spec["run_name"])
-        client.log_batch(run.info.run_id, params=[Param(f, str(spec[f])) for f in PARAM_FIELDS])
-        ids.append(run.info.run_id)
+        run_id = _create_child(client, experiment_id, parent, spec["run_name"],
+                               {**{f: str(spec[f]) for f in TAG_FIELDS}, **extra})
+        client.log_batch(run_id, params=[Param(f, str(spec[f])) for f in PARAM_FIELDS])
+        ids.append(run_id)
     return ids
 
 
@@ -354,12 +359,10 @@ def log_result_runs(records: list[dict]) -> list[str]:
     client, parent = MlflowClient(), mlflow.active_run()
     experiment_id, now, ids = _experiment_id(), int(time.time() * 1000), []
     for rec in records:
-        tags = {"mlflow.runName": rec["name"], **{k: str(v) for k, v in rec["tags"].items()}, **process_tags()}
-        if parent:
-            tags["mlflow.parentRunId"] = parent.info.run_id
-        run = client.create_run(experiment_id, tags=tags, run_name=rec["name"])
-        client.log_batch(run.info.run_id, params=[Param(k, str(v)) for k, v in rec.get("params", {}).items()],
+        run_id = _create_child(client, experiment_id, parent, rec["name"],
+                               {k: str(v) for k, v in rec["tags"].items()})
+        client.log_batch(run_id, params=[Param(k, str(v)) for k, v in rec.get("params", {}).items()],
                          metrics=[Metric(k, float(v), now, 0) for k, v in rec["metrics"].items()])
-        client.set_terminated(run.info.run_id, "FINISHED")
-        ids.append(run.info.run_id)
+        client.set_terminated(run_id, "FINISHED")
+        ids.append(run_id)
     return ids

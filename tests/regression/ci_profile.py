@@ -58,17 +58,15 @@ def collect(project: Path) -> dict[str, float]:
     results = {p.parent.name: pd.read_csv(p) for p in sorted((project / "data/07_model_output").glob("*/results.csv"))}
     trials = project / "data/07_model_output/sweep/trials.csv"
     metrics = regression.collect_metrics(results, pd.read_csv(trials) if trials.exists() else None)
-    beyond = {"beyond_baselines": (project / "data/07_model_output/beyond/baseline_results.csv", "run_name"),
-              "beyond_recipe_ensemble": (project / "data/08_reporting/beyond/recipe.csv", "set"),
-              "beyond_ensemble": (project / "data/08_reporting/beyond/limit.csv", "set")}
-    for name, (path, key) in beyond.items():
-        if path.exists():
-            for row in pd.read_csv(path).to_dict("records"):
-                if name == "beyond_ensemble":
-                    metrics[f"{name}/{row[key]}/test_acc"] = float(row["ensemble"])
-                    continue
-                for m in ("test_acc", "test_ME", "test_MXE"):
-                    metrics[f"{name}/{row[key]}/{m}"] = float(row[m])
+    scores = {m: m for m in ("test_acc", "test_ME", "test_MXE")}
+    beyond = {  # name -> (file, the row's key column, {metric: column})
+        "beyond_baselines": ("data/07_model_output/beyond/baseline_results.csv", "run_name", scores),
+        "beyond_recipe_ensemble": ("data/08_reporting/beyond/recipe.csv", "set", scores),
+        "beyond_ensemble": ("data/08_reporting/beyond/limit.csv", "set", {"test_acc": "ensemble"})}
+    for name, (path, key, columns) in beyond.items():
+        if (project / path).exists():
+            for row in pd.read_csv(project / path).to_dict("records"):
+                metrics.update({f"{name}/{row[key]}/{m}": float(row[c]) for m, c in columns.items()})
     return metrics
 
 
