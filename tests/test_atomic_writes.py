@@ -1,4 +1,4 @@
-"""Atomic writes of overproj_pipeline.datasets: a write that fails half-way keeps the old file and leaves nothing."""
+"""Atomic writes of overproj_pipeline.framework.datasets: a write that fails half-way keeps the old file and leaves nothing."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 from kedro.io import DatasetError
 
-from overproj_pipeline import datasets
+from overproj_pipeline.framework import datasets
 
 OLD_TABLE = pd.DataFrame({"x_l": [1.0, 2.0], "split": ["train", "test"]})
 NEW_TABLE = pd.DataFrame({"x_l": np.arange(500.0), "split": ["val"] * 500})

@@ -6,11 +6,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from overproj_pipeline.baselines import (PREDICTION_COLUMNS, baseline_predictions, baseline_run, baseline_scores,
+from overproj_pipeline.fitting.baselines import (PREDICTION_COLUMNS, baseline_predictions, baseline_run, baseline_scores,
                                          oracle_predictions, oracle_solution)
-from overproj_pipeline.camera_fit import GAUGE_HEIGHT, fit_camera
-from overproj_pipeline.metrics import pixel_metrics
-from overproj_pipeline.simulation import simulate_set
+from overproj_pipeline.fitting.camera_fit import GAUGE_HEIGHT, fit_camera
+from overproj_pipeline.core.metrics import pixel_metrics
+from overproj_pipeline.core.simulation import simulate_set
 from tests.small_set import SMALL_SET
 
 SET = copy.deepcopy(SMALL_SET)

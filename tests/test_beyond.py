@@ -8,8 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from overproj_pipeline import beyond
-from overproj_pipeline.config import ConfigError
+from overproj_pipeline.reporting import beyond
+from overproj_pipeline.core.config import ConfigError
 
 PAPER = json.loads(Path(__file__).parents[1].joinpath("data/01_raw/paper_tables.json").read_text())
 

@@ -14,8 +14,8 @@ import pandas as pd
 import pytest
 import yaml
 
-from overproj_pipeline.config import ConfigError, Simulate, distortion_problem, validate
-from overproj_pipeline.experiment import validate_experiment
+from overproj_pipeline.core.config import ConfigError, Simulate, distortion_problem, validate
+from overproj_pipeline.core.experiment import validate_experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 SIMULATE = yaml.safe_load((ROOT / "conf/base/parameters_simulate.yml").read_text())["simulate"]
@@ -126,7 +126,7 @@ BASE = {"train": {"epochs": 5, "grid": {"set": ["Set01"], "arch": ["M"], "seed":
 
 
 def _loader(tmp_path, env_params=None, runtime=None):
-    from overproj_pipeline.config_loader import ProjectConfigLoader
+    from overproj_pipeline.framework.config_loader import ProjectConfigLoader
     from overproj_pipeline.settings import CONFIG_LOADER_ARGS
 
     for env, params in (("base", BASE), ("quick", env_params or {"train": {"epochs": 2}})):
@@ -137,7 +137,7 @@ def _loader(tmp_path, env_params=None, runtime=None):
 
 def test_settings_use_the_project_loader():
     from overproj_pipeline import settings
-    from overproj_pipeline.config_loader import ProjectConfigLoader
+    from overproj_pipeline.framework.config_loader import ProjectConfigLoader
 
     assert settings.CONFIG_LOADER_CLASS is ProjectConfigLoader
 
@@ -182,7 +182,7 @@ def test_an_empty_mapping_is_fine_where_base_is_empty_too(tmp_path):
 def _invoke(args, default_map=None):
     from click.testing import CliRunner
 
-    from overproj_pipeline.cli import params_option
+    from overproj_pipeline.framework.cli import params_option
 
     seen = {}
     command = click.Command("run", params=[params_option()], callback=lambda params: seen.update(params=params))

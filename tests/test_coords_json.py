@@ -7,7 +7,7 @@ import json
 import pandas as pd
 import pytest
 
-from overproj_pipeline.coords_json import AnnotationError, read_coordinates, read_split, to_coordinates
+from overproj_pipeline.core.coords_json import AnnotationError, read_coordinates, read_split, to_coordinates
 
 
 def _frame(box=(100.0, 50.0, 200.0, 150.0), proj=(150.0, 300.0), size=(1280, 720), obj_id=0, image=None):

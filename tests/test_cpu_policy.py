@@ -9,9 +9,9 @@ import sys
 import pytest
 import torch
 
-from overproj_pipeline import cpu
-from overproj_pipeline.training.bench_utils import TrainingTiming, benchmark_training, synthetic_set
-from overproj_pipeline.training.stacked import RunConfig, StackedTrainer, train_stack
+from overproj_pipeline.core import cpu
+from overproj_pipeline.core.training.bench_utils import TrainingTiming, benchmark_training, synthetic_set
+from overproj_pipeline.core.training.stacked import RunConfig, StackedTrainer, train_stack
 
 HP = {"batch_size": 16, "lr": 5.81e-3, "scheduler": "one_cycle", "eps": 1.43e-10, "weight_decay": 1.52e-5}
 
@@ -102,7 +102,7 @@ def test_worker_processes_give_the_numbers_of_one_stack():
 
 
 def test_small_stacks_stay_in_process(monkeypatch):
-    from overproj_pipeline.training import worker
+    from overproj_pipeline.core.training import worker
 
     def no_workers(jobs):
         raise AssertionError("a small stack must not start worker processes")
@@ -118,7 +118,7 @@ def test_small_stacks_stay_in_process(monkeypatch):
 
 @pytest.mark.slow
 def test_a_failing_worker_is_reported():
-    from overproj_pipeline.training.worker import run_workers
+    from overproj_pipeline.core.training.worker import run_workers
 
     with pytest.raises(RuntimeError, match=r"training worker \(pid \d+\) failed with exit code 1"):
         run_workers([("not a job",)])
@@ -142,7 +142,7 @@ def test_block_means():
 @pytest.mark.slow
 def test_bench_busy_starts_and_stops_competitors():
     """``bench train --busy 1`` runs a default-threaded competitor and leaves no process behind."""
-    out = subprocess.run([sys.executable, "-m", "overproj_pipeline.bench", "train", "--arch", "XS", "--runs", "2",
+    out = subprocess.run([sys.executable, "-m", "overproj_pipeline.tools.bench", "train", "--arch", "XS", "--runs", "2",
                           "--epochs", "3", "--busy", "1", "--report-every", "2"],
                          capture_output=True, text=True, check=True, timeout=300,
                          env={k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"})

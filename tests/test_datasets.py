@@ -13,9 +13,9 @@ import pandas as pd
 import pytest
 from kedro.io import DatasetError
 
-from overproj_pipeline import datasets
+from overproj_pipeline.framework import datasets
 from overproj_pipeline.pipelines.simulate.nodes import export_coordinates
-from overproj_pipeline.datasets import (CSVDataset, JSONDataset, ParquetDataset, SimulatedCoordinatesDataset,
+from overproj_pipeline.framework.datasets import (CSVDataset, JSONDataset, ParquetDataset, SimulatedCoordinatesDataset,
                                         SimulatedPosesDataset, SimulatedSetDataset, TextDataset)
 
 MODES = ("no_dev", "both_dev")
@@ -124,7 +124,7 @@ from pathlib import Path
 import numpy as np
 sys.path.insert(0, {tests!r})
 from test_datasets import _set
-from overproj_pipeline import datasets
+from overproj_pipeline.framework import datasets
 from overproj_pipeline.pipelines.simulate.nodes import export_coordinates
 
 where = sys.argv[2]

@@ -12,12 +12,13 @@ import mlflow
 import pandas as pd
 import pytest
 
-from overproj_pipeline import distributed, runs
-from overproj_pipeline.config import ConfigError
-from overproj_pipeline.experiment import run_specs, validate_experiment
-from overproj_pipeline.simulation import simulate_set
-from overproj_pipeline.tracking import MlflowTracker
-from overproj_pipeline.training.stacked import sub_stacks
+from overproj_pipeline.framework import distributed
+from overproj_pipeline.core import runs
+from overproj_pipeline.core.config import ConfigError
+from overproj_pipeline.core.experiment import run_specs, validate_experiment
+from overproj_pipeline.core.simulation import simulate_set
+from overproj_pipeline.tracking.mlflow_tracker import MlflowTracker
+from overproj_pipeline.core.training.stacked import sub_stacks
 from tests.small_set import SMALL_SET
 
 PRESETS = {
@@ -114,7 +115,7 @@ def test_a_worker_killed_mid_stack_has_its_stack_retried_and_each_run_logged_onc
     try:
         with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster, \
                 Client(cluster) as watcher:
-            watcher.run(lambda: bool(__import__("overproj_pipeline.distributed")))  # torch loaded before the kill
+            watcher.run(lambda: bool(__import__("overproj_pipeline.framework.distributed")))  # torch loaded before the kill
             killer = threading.Thread(target=_kill_worker_training, args=(watcher, "-M_x2_", killed), daemon=True)
             killer.start()
             runner = distributed.DaskStackRunner(scheduler_address=cluster.scheduler_address, retries=0)

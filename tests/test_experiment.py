@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from overproj_pipeline.config import ConfigError
-from overproj_pipeline.experiment import run_specs, stacks
+from overproj_pipeline.core.config import ConfigError
+from overproj_pipeline.core.experiment import run_specs, stacks
 
 ROOT = Path(__file__).resolve().parents[1]
 PRESETS = yaml.safe_load((ROOT / "conf/base/parameters.yml").read_text())["hyperparameters"]
@@ -64,8 +64,8 @@ def test_missing_preset_is_reported():
 
 
 def test_axes_are_defined_once_and_the_rest_is_derived():
-    from overproj_pipeline.experiment import AXES, PARAM_FIELDS, STACK_KEYS, TAG_FIELDS, Axes
-    from overproj_pipeline.tracking import PARAM_FIELDS as TRACKED_PARAMS, TAG_FIELDS as TRACKED_TAGS
+    from overproj_pipeline.core.experiment import AXES, PARAM_FIELDS, STACK_KEYS, TAG_FIELDS, Axes
+    from overproj_pipeline.tracking.mlflow_tracker import PARAM_FIELDS as TRACKED_PARAMS, TAG_FIELDS as TRACKED_TAGS
 
     names = [a.name for a in AXES]
     assert list(Axes.model_fields) == names and TAG_FIELDS == ["experiment", *names]

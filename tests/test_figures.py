@@ -8,8 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from overproj_pipeline.figures import box_groups, ct_difference_plot, ct_differences
-from overproj_pipeline.pipelines.experiment_nodes import make_figure, make_figures
+from overproj_pipeline.reporting.figures import box_groups, ct_difference_plot, ct_differences
+from overproj_pipeline.pipelines.experiment.nodes import make_figure, make_figures
 
 ARCHS = ["XL", "M", "XS", "linear"]  # not in the paper's order
 

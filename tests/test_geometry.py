@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from overproj_pipeline.geometry import (
+from overproj_pipeline.core.geometry import (
     Camera,
     distort,
     intrinsics,

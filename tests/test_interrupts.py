@@ -10,7 +10,7 @@ import time
 import mlflow
 import pytest
 
-from overproj_pipeline.datasets import SimulatedSetDataset
+from overproj_pipeline.framework.datasets import SimulatedSetDataset
 from tests.conftest import run_pipeline
 
 TINY = {"simulate": {"generate": ["Set01"], "preview_frames": 1, "sets": {"Set01": {"grid": {"z": {"count": 10}}}}}}

@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from overproj_pipeline.models import ARCHITECTURES, OverProjNet, build_model
+from overproj_pipeline.core.models import ARCHITECTURES, OverProjNet, build_model
 
 
 def _linears(model):

@@ -6,9 +6,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from overproj_pipeline import metrics, report
-from overproj_pipeline.geometry import Camera, distort, project
-from overproj_pipeline.preprocess import decode_targets, encode_boxes, encode_targets, model_arrays
+from overproj_pipeline.core import metrics
+from overproj_pipeline.reporting import tables as report
+from overproj_pipeline.core.geometry import Camera, distort, project
+from overproj_pipeline.core.preprocess import decode_targets, encode_boxes, encode_targets, model_arrays
 
 BOXES = np.array([[100.0, 50.0, 200.0, 150.0], [640.0, 300.0, 700.0, 420.0]])
 PROJ = np.array([[160.0, 400.0], [671.0, 600.0]])

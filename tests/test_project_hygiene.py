@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from overproj_pipeline.run_tags import kedro_command, runner_name
+from overproj_pipeline.framework.run_tags import kedro_command, runner_name
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "src" / "overproj_pipeline"

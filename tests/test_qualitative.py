@@ -6,9 +6,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from overproj_pipeline import qualitative as q
-from overproj_pipeline.config import ConfigError, validate
-from overproj_pipeline.render import BOX, FLOOR, TARGET
+from overproj_pipeline.reporting import qualitative as q
+from overproj_pipeline.core.config import ConfigError, validate
+from overproj_pipeline.reporting.render import BOX, FLOOR, TARGET
 
 W, H = 1280, 720
 

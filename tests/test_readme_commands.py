@@ -45,10 +45,10 @@ COVERED_BY = {
     "kedro run --pipelines=ablation_deviations --env quick": "test_kedro_run_an_ablation",
     "kedro run --pipelines=qualitative": "test_kedro_run_qualitative_then_report",
     "kedro run --pipelines=report --env quick": "test_kedro_run_qualitative_then_report",
-    "python -m overproj_pipeline.bench simulate": "test_bench_simulate",
-    "python -m overproj_pipeline.bench train --arch M --runs 40 --epochs 20": "test_bench_train",
-    "python -m overproj_pipeline.bench train --arch XL --runs 4 --epochs 10 --busy 1": "test_bench_train_busy",
-    "python -m overproj_pipeline.fidelity_results readme": "test_fidelity_results_readme",
+    "python -m overproj_pipeline.tools.bench simulate": "test_bench_simulate",
+    "python -m overproj_pipeline.tools.bench train --arch M --runs 40 --epochs 20": "test_bench_train",
+    "python -m overproj_pipeline.tools.bench train --arch XL --runs 4 --epochs 10 --busy 1": "test_bench_train_busy",
+    "python -m overproj_pipeline.tools.fidelity_results readme": "test_fidelity_results_readme",
     "dask scheduler --port 8786": "test_dask_scheduler_and_workers_train_a_grid",
     "dask worker tcp://<scheduler-host>:8786 --nworkers -1 --nthreads 1": "test_dask_scheduler_and_workers_train_a_grid",
     "kedro run --pipelines=train --env dask --params train.dask.scheduler_address=tcp://<scheduler-host>:8786":
@@ -244,21 +244,21 @@ def test_kedro_viz_serves_both_pipelines(trained, tmp_path):
 
 @pytest.mark.slow
 def test_bench_simulate(tmp_path):
-    out = _run([sys.executable, "-m", "overproj_pipeline.bench", "simulate", "--set", "Set02", "--repeats", "1"],
+    out = _run([sys.executable, "-m", "overproj_pipeline.tools.bench", "simulate", "--set", "Set02", "--repeats", "1"],
                tmp_path)
     assert re.fullmatch(r"seconds=\d+(\.\d+)?", out.strip().splitlines()[-1]), out
 
 
 @pytest.mark.slow
 def test_bench_train(tmp_path):
-    out = _run([sys.executable, "-m", "overproj_pipeline.bench", "train", "--arch", "XS", "--runs", "2",
+    out = _run([sys.executable, "-m", "overproj_pipeline.tools.bench", "train", "--arch", "XS", "--runs", "2",
                 "--epochs", "2"], tmp_path)
     assert re.fullmatch(r"ms_per_model_epoch=\d+(\.\d+)?", out.strip().splitlines()[-1]), out
 
 
 @pytest.mark.slow
 def test_bench_train_busy(tmp_path):
-    out = _run([sys.executable, "-m", "overproj_pipeline.bench", "train", "--arch", "XS", "--runs", "2",
+    out = _run([sys.executable, "-m", "overproj_pipeline.tools.bench", "train", "--arch", "XS", "--runs", "2",
                 "--epochs", "2", "--busy", "1"], tmp_path).strip().splitlines()
     assert sum(line.startswith("competitor pid") for line in out) == 1, out
     assert re.fullmatch(r"ms_per_model_epoch=\d+(\.\d+)?", out[-1]), out
@@ -338,7 +338,7 @@ def test_fidelity_results_readme(tmp_path):
     shutil.copy(ROOT / "data/01_raw/paper_tables.json", tmp_path / "data/01_raw/paper_tables.json")
     text = (ROOT / "README.md").read_text()
     (tmp_path / "README.md").write_text(text.replace("| Set01 | .882 (.891) |", "| Set01 | .900 (.891) |"))
-    out = _run([sys.executable, "-m", "overproj_pipeline.fidelity_results", "readme"], tmp_path)
+    out = _run([sys.executable, "-m", "overproj_pipeline.tools.fidelity_results", "readme"], tmp_path)
     assert "generated sections updated" in out and (tmp_path / "README.md").read_text() == text
 
 

@@ -8,9 +8,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from overproj_pipeline.config import ConfigError
-from overproj_pipeline.pipelines.experiment_nodes import make_table
-from overproj_pipeline.report import paper_table
+from overproj_pipeline.core.config import ConfigError
+from overproj_pipeline.pipelines.experiment.nodes import make_table
+from overproj_pipeline.reporting.tables import paper_table
 
 PAPER = {
     "table4_main_both_dev_with_ct": {"OSI/Set01": {"M": {"acc": 0.894}, "XS": {"acc": 0.891}}},

@@ -1,4 +1,4 @@
-"""The staged library (overproj_pipeline.runs, grid.run_grid) without Kedro or MLflow: a NullTracker run."""
+"""The staged library (overproj_pipeline.core.runs, grid.run_grid) without Kedro or MLflow: a NullTracker run."""
 
 from __future__ import annotations
 
@@ -13,9 +13,10 @@ from tests.small_set import SMALL_SET
 
 GRID_RUN = """
 import json, sys
-from overproj_pipeline import grid, runs
-from overproj_pipeline.experiment import run_specs
-from overproj_pipeline.simulation import simulate_set
+from overproj_pipeline.core import grid
+from overproj_pipeline.core import runs
+from overproj_pipeline.core.experiment import run_specs
+from overproj_pipeline.core.simulation import simulate_set
 
 SET = {small_set!r}
 poses = simulate_set(SET, seed=0, modes=["no_dev"])["no_dev"]

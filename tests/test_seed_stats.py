@@ -5,8 +5,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from overproj_pipeline import metrics, seed_stats
-from overproj_pipeline.preprocess import diagonal
+from overproj_pipeline.core import metrics
+from overproj_pipeline.reporting import seed_stats
+from overproj_pipeline.core.preprocess import diagonal
 
 W, H = 1280, 720
 LIMIT = metrics.ACC_SHARE * diagonal(W, H)  # 7.34 px

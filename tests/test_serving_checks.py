@@ -7,9 +7,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from overproj_pipeline import serving
-from overproj_pipeline.models import OverProjNet
-from overproj_pipeline.preprocess import BOX
+from overproj_pipeline.tracking import serving
+from overproj_pipeline.core.models import OverProjNet
+from overproj_pipeline.core.preprocess import BOX
 
 SETTINGS = {"hidden": [8], "batch_norm": False, "dropout": 0.0, "width": 1280, "height": 720, "transform": True}
 BOXES = pd.DataFrame([[100, 50, 200, 150], [600, 300, 700, 500], [10, 10, 20, 700]], columns=BOX)

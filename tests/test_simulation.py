@@ -8,8 +8,8 @@ import pandas as pd
 import pytest
 import yaml
 
-from overproj_pipeline.geometry import Camera, distort, project
-from overproj_pipeline.simulation import MODES, pose_grid, project_poses, simulate_set
+from overproj_pipeline.core.geometry import Camera, distort, project
+from overproj_pipeline.core.simulation import MODES, pose_grid, project_poses, simulate_set
 
 PARAMS = Path(__file__).resolve().parents[1] / "conf" / "base" / "parameters_simulate.yml"
 # Visible grid poses with rotation 0 and no deviation.

@@ -5,9 +5,9 @@ import pytest
 import torch
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
-from overproj_pipeline.models import ARCHITECTURES, OverProjNet
-from overproj_pipeline.training import LOSSES, RunConfig, StackedTrainer, train_stack
-from overproj_pipeline.training.schedules import PlateauLR, one_cycle_beta1, one_cycle_lr, time_decay_lr
+from overproj_pipeline.core.models import ARCHITECTURES, OverProjNet
+from overproj_pipeline.core.training import LOSSES, RunConfig, StackedTrainer, train_stack
+from overproj_pipeline.core.training.schedules import PlateauLR, one_cycle_beta1, one_cycle_lr, time_decay_lr
 
 THR = 0.005
 

@@ -11,9 +11,9 @@ import sys
 import time
 from pathlib import Path
 
-from overproj_pipeline import sweep, sweep_report  # first: sets the CPU policy before torch loads
-from overproj_pipeline.config import ConfigError
-from overproj_pipeline.training import RunConfig, StackedTrainer
+from overproj_pipeline.tuning import summary as sweep_report, sweep  # first: sets the CPU policy before torch loads
+from overproj_pipeline.core.config import ConfigError
+from overproj_pipeline.core.training import RunConfig, StackedTrainer
 
 import numpy as np
 import optuna
@@ -236,7 +236,7 @@ def test_presets_come_from_the_paper_or_the_latest_sweep():
 
 WORKER = """
 import sys, numpy as np, optuna
-from overproj_pipeline import sweep
+from overproj_pipeline.tuning import sweep
 sys.path.insert(0, sys.argv[3])
 from test_sweep import DATA, SMALL
 cfg = sweep.validate_sweep({**SMALL, "n_trials": 12, "epochs": int(sys.argv[2]), "parallel_trials": 4})
@@ -323,7 +323,7 @@ def postgres_url():
 
 PG_WORKER = """
 import sys
-from overproj_pipeline import sweep
+from overproj_pipeline.tuning import sweep
 sys.path.insert(0, sys.argv[3])
 from test_sweep import DATA, SMALL
 cfg = sweep.validate_sweep({**SMALL, "n_trials": 8, "parallel_trials": 2, "worker": int(sys.argv[2])})

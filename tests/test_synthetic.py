@@ -5,12 +5,14 @@ import copy
 import numpy as np
 import pytest
 
-from overproj_pipeline import runs
-from overproj_pipeline.baselines import oracle_predictions
-from overproj_pipeline.config import ConfigError, validate
-from overproj_pipeline.experiment import validate_experiment
-from overproj_pipeline.simulation import simulate_set
-from overproj_pipeline.synthetic import Augment, box_sigma, synthetic_pairs
+from overproj_pipeline.core import runs
+from overproj_pipeline.fitting.baselines import oracle_predictions
+from overproj_pipeline.core.config import ConfigError, validate
+from overproj_pipeline.core.experiment import validate_experiment
+from overproj_pipeline.core.simulation import simulate_set
+from overproj_pipeline.core.experiment import Augment
+from overproj_pipeline.fitting import synthetic
+from overproj_pipeline.fitting.synthetic import box_sigma, synthetic_pairs
 from tests.small_set import SMALL_SET
 
 SET = copy.deepcopy(SMALL_SET)
@@ -26,7 +28,7 @@ def frames():
 
 @pytest.fixture(autouse=True)
 def fit_once(monkeypatch):
-    from overproj_pipeline import camera_fit
+    from overproj_pipeline.fitting import camera_fit
 
     real = camera_fit.fit_camera
 
@@ -67,12 +69,12 @@ def test_augmented_inputs_add_rows_and_change_the_run_key(frames):
     table = frames["both_dev"]
     data = {"table": table, "camera": None, "digest": "d0", "source": "mem"}
     plain = runs.model_input(data, True, "train", "Set01/both_dev")
-    aug = runs.augmented(data, Augment(samples=150), "Set01/both_dev")
+    aug = synthetic.augmented(data, Augment(samples=150), "Set01/both_dev")
     assert (aug["table"]["split"].iloc[len(table):] == "train").all()
     more = runs.model_input(aug, True, "train", "Set01/both_dev")
     assert len(more["X_train"]) == len(plain["X_train"]) + 150
     np.testing.assert_array_equal(more["X_test"], plain["X_test"])  # val and test stay the labelled poses
-    assert runs.meta(more)["digest"] != "d0" and aug["digest"] != runs.augmented(
+    assert runs.meta(more)["digest"] != "d0" and aug["digest"] != synthetic.augmented(
         data, Augment(samples=151), "Set01/both_dev")["digest"]
 
 

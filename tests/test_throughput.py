@@ -6,15 +6,15 @@ import json
 import logging
 import re
 
-from overproj_pipeline import throughput  # first: it sets the CPU policy before torch loads
+from overproj_pipeline.throughput import measure as throughput  # first: it sets the CPU policy before torch loads
 
 import numpy as np
 import pandas as pd
 import pytest
 import torch
 
-from overproj_pipeline.config import ConfigError
-from overproj_pipeline.models import ARCHITECTURES, build_model
+from overproj_pipeline.core.config import ConfigError
+from overproj_pipeline.core.models import ARCHITECTURES, build_model
 
 PAPER = {throughput.PAPER: {"archs": ["XS", "S", "M", "L", "XL"],
                             **{str(b): {"APT_batch": [0.05] * 5, "APT_sample": [0.05 / b] * 5,
@@ -36,7 +36,7 @@ def model_inputs(n: int = 50, set_name: str = "Set01") -> dict:
     rng = np.random.default_rng(0)
     x_l, y_t = rng.uniform(100, 900, n), rng.uniform(50, 400, n)
     boxes = np.stack([x_l, y_t, x_l + rng.uniform(20, 200, n), y_t + rng.uniform(20, 200, n)], axis=1)
-    from overproj_pipeline.preprocess import encode_boxes
+    from overproj_pipeline.core.preprocess import encode_boxes
 
     return {f"{set_name}/both_dev/ct": {"X_test": encode_boxes(boxes, 1280, 720, True), "boxes_test": boxes}}
 
@@ -119,7 +119,7 @@ def test_onnx_export_agrees_with_pytorch():
 @pytest.mark.skipif(torch.cuda.is_available(), reason="a GPU is present: the CUDA backends run")
 def test_cuda_backends_are_skipped_with_a_log_line(caplog):
     cfg = throughput.config({**TINY, "backends": ["torch_eager", "cuda_eager", "cuda_compile"], "batch_sizes": [2]})
-    with caplog.at_level(logging.INFO, logger="overproj_pipeline.throughput"):
+    with caplog.at_level(logging.INFO, logger="overproj_pipeline.throughput.measure"):
         table = throughput.measure(subjects("XS"), cfg)
     assert table["backend"].tolist() == ["torch_eager"]
     assert "cuda_eager, cuda_compile skipped: torch.cuda.is_available() is False" in caplog.text

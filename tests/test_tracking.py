@@ -6,8 +6,10 @@ import mlflow
 import pandas as pd
 import pytest
 
-from overproj_pipeline import tracking
-from overproj_pipeline.experiment import run_specs
+from overproj_pipeline.core.processes import process_start
+from overproj_pipeline.core.tracker import NullTracker
+from overproj_pipeline.tracking import mlflow_tracker as tracking
+from overproj_pipeline.core.experiment import run_specs
 
 PRESETS = {"M": {"batch_size": 8, "lr": 1e-3, "scheduler": "one_cycle", "eps": 1.3e-10, "weight_decay": 3.26e-7}}
 
@@ -98,7 +100,7 @@ def test_runs_of_dead_processes_end_as_killed_and_live_ones_stay(store):
     dead.wait()
     me, host, exp = str(os.getpid()), socket.gethostname(), store.get_experiment_by_name("t").experiment_id
     cases = {  # name: (tags, expected status)
-        "live": ({"host": host, "pid": me, "pid_start": tracking.process_start(os.getpid())}, "RUNNING"),
+        "live": ({"host": host, "pid": me, "pid_start": process_start(os.getpid())}, "RUNNING"),
         "dead": ({"host": host, "pid": str(dead.pid), "pid_start": "x:1"}, "KILLED"),
         "reused_pid": ({"host": host, "pid": me, "pid_start": "another-boot:1"}, "KILLED"),
         "other_host": ({"host": host + "-elsewhere", "pid": str(dead.pid)}, "RUNNING"),
@@ -117,11 +119,11 @@ def test_child_runs_carry_the_process_tags(store):
     with mlflow.start_run():
         run = store.get_run(tracking.open_runs(_specs())[0])
     assert run.data.tags["pid"] == str(os.getpid()) and run.data.tags["host"]
-    assert run.data.tags["pid_start"] == tracking.process_start(os.getpid()) != ""
+    assert run.data.tags["pid_start"] == process_start(os.getpid()) != ""
 
 
 def test_the_null_tracker_tracks_nothing_and_reuses_nothing():
-    null = tracking.NullTracker()
+    null = NullTracker()
     ids = null.open_runs(_specs(), [{}, {}], [{}, {}])
     assert ids == [None, None] and null.find_finished("k") is None and null.load_checkpoint("x") is None
     with null.closing_on_error(ids):

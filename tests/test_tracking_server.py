@@ -13,8 +13,8 @@ import mlflow
 import pandas as pd
 import pytest
 
-from overproj_pipeline.coords_json import to_coordinates
-from overproj_pipeline.simulation import simulate_set
+from overproj_pipeline.core.coords_json import to_coordinates
+from overproj_pipeline.core.simulation import simulate_set
 from tests.pipelines.conftest import make_catalog, pipelines
 from tests.small_set import SMALL_SET
 from tests.test_readme_commands import _free_port, _server

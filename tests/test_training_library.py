@@ -13,11 +13,11 @@ from tests.small_set import SMALL_SET
 
 LIBRARY_RUN = """
 import json, sys
-from overproj_pipeline.metrics import pixel_metrics
-from overproj_pipeline.models import build_model
-from overproj_pipeline.preprocess import BOX, PROJ, SPLITS, decode_targets, model_arrays
-from overproj_pipeline.simulation import simulate_set
-from overproj_pipeline.training import RunConfig, train_stack
+from overproj_pipeline.core.metrics import pixel_metrics
+from overproj_pipeline.core.models import build_model
+from overproj_pipeline.core.preprocess import BOX, PROJ, SPLITS, decode_targets, model_arrays
+from overproj_pipeline.core.simulation import simulate_set
+from overproj_pipeline.core.training import RunConfig, train_stack
 import torch
 
 SET = {small_set!r}
@@ -61,6 +61,6 @@ def test_library_trains_and_evaluates_without_kedro_or_mlflow():
 
 def test_the_import_check_sees_kedro():
     """Control: the same sys.modules check reports Kedro where a module does import it."""
-    code = ("import json, sys\nimport overproj_pipeline.datasets\n"
+    code = ("import json, sys\nimport overproj_pipeline.framework.datasets\n"
             "print(json.dumps({'imported': sorted(m for m in ('kedro', 'mlflow') if m in sys.modules)}))")
     assert "kedro" in _run(code)["imported"]

@@ -14,7 +14,7 @@ beyond_seeds:
     seed: [0, 1, 2, 3, 4]
 
 # ... the recipe: the paper's 298 labels plus 20000 synthetic pairs from a camera and object size fitted to those
-# labels alone (overproj_pipeline.synthetic), M with CT over five seeds, averaged per set (beyond.recipe) ...
+# labels alone (overproj_pipeline.fitting.synthetic), M with CT over five seeds, averaged per set (beyond.recipe) ...
 beyond_recipe:
   epochs: 60
   progress: false

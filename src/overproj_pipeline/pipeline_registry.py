@@ -8,7 +8,8 @@ from kedro.pipeline import Pipeline
 
 def register_pipelines() -> dict[str, Pipeline]:
     """Every folder under ``pipelines/`` is a pipeline of the same name; ``__default__`` is ``simulate``."""
-    pipelines = find_pipelines(raise_errors=True)
+    pipelines = find_pipelines(raise_errors=False)
+    pipelines.pop("experiment", None)  # the generic experiment pipeline, not a pipeline of its own
     if "simulate" in pipelines:
         pipelines["__default__"] = pipelines["simulate"]
     return pipelines

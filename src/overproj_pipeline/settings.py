@@ -1,10 +1,10 @@
 """Kedro settings for overproj_pipeline."""
 
-from overproj_pipeline.hooks import InterruptedRunsHook
-from overproj_pipeline.run_tags import RunTagsHook, quiet_upstream
-from overproj_pipeline.config_loader import ProjectConfigLoader as CONFIG_LOADER_CLASS  # noqa: F401
+from overproj_pipeline.framework.hooks import InterruptedRunsHook
+from overproj_pipeline.framework.run_tags import RunTagsHook, quiet_upstream
+from overproj_pipeline.framework.config_loader import ProjectConfigLoader as CONFIG_LOADER_CLASS  # noqa: F401
 
-quiet_upstream()  # upstream warnings and progress bars: see overproj_pipeline.run_tags
+quiet_upstream()  # upstream warnings and progress bars: see overproj_pipeline.framework.run_tags
 
 HOOKS = (InterruptedRunsHook(), RunTagsHook())
 

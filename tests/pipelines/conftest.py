@@ -21,7 +21,7 @@ SIM = {"simulate": {"generate": ["Set01", "Set02"], "preview_frames": 0,
 
 
 def params_of(project: Path, runtime_params: dict | None = None, env: str | None = None) -> dict:
-    from overproj_pipeline.config_loader import ProjectConfigLoader
+    from overproj_pipeline.framework.config_loader import ProjectConfigLoader
     from overproj_pipeline.settings import CONFIG_LOADER_ARGS
 
     loader = ProjectConfigLoader(str(project / "conf"), env=env, runtime_params=runtime_params or {},

@@ -7,8 +7,8 @@ import json
 import pandas as pd
 import pytest
 
-from overproj_pipeline.experiment import run_specs, validate_experiment
-from overproj_pipeline.report import PaperCells, paper_table
+from overproj_pipeline.core.experiment import run_specs, validate_experiment
+from overproj_pipeline.reporting.tables import PaperCells, paper_table
 from tests.conftest import ROOT
 from tests.pipelines.conftest import params_of, run
 
@@ -41,9 +41,9 @@ def test_grid_and_tables_are_valid(project, name):
 
 
 def test_the_ablations_are_registered_pipelines():
-    from kedro.framework.project import find_pipelines
+    from overproj_pipeline.pipeline_registry import register_pipelines
 
-    found = find_pipelines(raise_errors=True)
+    found = register_pipelines()
     for name in ABLATIONS:
         assert {n.name for n in found[name].nodes} == {f"{name}.{s}" for s in
                                                        ("build_run_specs", "preprocess", "train", "evaluate", "figures",

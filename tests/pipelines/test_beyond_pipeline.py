@@ -7,7 +7,8 @@ import cv2
 import pandas as pd
 import pytest
 
-from overproj_pipeline import fidelity_results, readme_sections
+from overproj_pipeline.tools import fidelity_results
+from overproj_pipeline.tools import readme_sections
 from tests.pipelines.conftest import SIM, children, run
 
 SEEDS = {"epochs": 3, "progress": False, "grid": {"set": ["Set01", "Set02"], "arch": ["XS"],

@@ -14,9 +14,9 @@ import pandas as pd
 import pytest
 from kedro.io import DatasetError
 
-from overproj_pipeline import runs
-from overproj_pipeline.datasets import NpzDataset, TorchDataset
-from overproj_pipeline.runs import DataError
+from overproj_pipeline.core import runs
+from overproj_pipeline.framework.datasets import NpzDataset, TorchDataset
+from overproj_pipeline.core.runs import DataError
 from tests.pipelines.conftest import SIM, children, make_catalog, run
 from tests.pipelines.conftest import pipelines as registered
 
@@ -220,7 +220,7 @@ def test_annotation_sets_train_and_have_an_mme_only_with_a_camera(simulated):
     ({"epochs": 0}, "train.epochs must be greater than or equal to 1, got 0"),
 ])
 def test_invalid_grid_fails_before_training(project, train, message):
-    from overproj_pipeline.config import ConfigError
+    from overproj_pipeline.core.config import ConfigError
 
     with pytest.raises(ConfigError) as info:
         run(project, "train", {**SIM, "train": train})
@@ -229,7 +229,7 @@ def test_invalid_grid_fails_before_training(project, train, message):
 
 
 def test_invalid_preset_names_its_key(project):
-    from overproj_pipeline.config import ConfigError
+    from overproj_pipeline.core.config import ConfigError
 
     with pytest.raises(ConfigError, match=r"hyperparameters.M.eps must be less than or equal to 0.01, got 0.5"):
         run(project, "train", {**SIM, "hyperparameters": {"M": {"eps": 0.5}}})

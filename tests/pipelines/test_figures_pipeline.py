@@ -8,7 +8,7 @@ import mlflow
 import pandas as pd
 import pytest
 
-from overproj_pipeline.config import ConfigError
+from overproj_pipeline.core.config import ConfigError
 from tests.pipelines.conftest import run
 
 NAME = "ablation_coord_transform"

@@ -9,8 +9,8 @@ import cv2
 import mlflow
 import pytest
 
-from overproj_pipeline.config import ConfigError
-from overproj_pipeline.qualitative import FIGURE_WIDTH
+from overproj_pipeline.core.config import ConfigError
+from overproj_pipeline.reporting.qualitative import FIGURE_WIDTH
 from tests.pipelines.conftest import SIM, run
 
 GRID = {"set": ["Set01", "Set02"], "mode": ["both_dev"], "arch": ["XS", "S"], "seed": [0]}

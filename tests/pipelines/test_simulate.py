@@ -9,8 +9,8 @@ import mlflow
 import pandas as pd
 import pytest
 
-from overproj_pipeline.coords_json import read_coordinates
-from overproj_pipeline.simulation import MODES
+from overproj_pipeline.core.coords_json import read_coordinates
+from overproj_pipeline.core.simulation import MODES
 from tests.conftest import run_pipeline
 from tests.pipelines.conftest import run
 

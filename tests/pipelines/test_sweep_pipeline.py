@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 from kedro.runner import SequentialRunner
 
-from overproj_pipeline.config import ConfigError
+from overproj_pipeline.core.config import ConfigError
 from tests.pipelines.conftest import SIM, children, make_catalog, pipelines, run
 
 SWEEP = {"sweep": {"studies": ["XS", "linear"], "n_trials": 3, "epochs": 3, "parallel_trials": 3}}

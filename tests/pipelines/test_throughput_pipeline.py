@@ -9,7 +9,7 @@ import mlflow
 import pandas as pd
 import pytest
 
-from overproj_pipeline.config import ConfigError
+from overproj_pipeline.core.config import ConfigError
 from tests.pipelines.conftest import SIM, make_catalog, run
 from tests.test_throughput import checkpoint, model_inputs
 

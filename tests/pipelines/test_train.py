@@ -97,7 +97,7 @@ def test_same_seed_same_results(simulated):
 
 
 def test_interrupted_training_leaves_child_runs_killed_without_models(simulated, monkeypatch):
-    from overproj_pipeline import runs
+    from overproj_pipeline.core import runs
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from overproj_pipeline import regression
+from overproj_pipeline.tools import regression
 from tests.conftest import ROOT
 
 BASELINE = ROOT / "tests/regression/baseline_metrics.json"

@@ -12,8 +12,8 @@ import sys
 import pandas as pd
 import pytest
 
-from overproj_pipeline import regression
-from overproj_pipeline.training import adamw
+from overproj_pipeline.tools import regression
+from overproj_pipeline.core.training import adamw
 from tests.conftest import ROOT
 from tests.pipelines.conftest import params_of
 from tests.regression.ci_profile import BASELINE, ENV, collect, copy_project, run_profile
@@ -95,7 +95,7 @@ def test_other_cpu_kernels_are_not_a_regression(ci_run, tmp_path):
 
 @pytest.mark.slow
 def test_export_from_the_profiles_store_gives_its_results(ci_run, tmp_path):
-    from overproj_pipeline import fidelity_results
+    from overproj_pipeline.tools import fidelity_results
 
     project = ci_run[0]
     parameters = params_of(project, env=ENV)["parameters"]

@@ -8,11 +8,12 @@ import json
 import pandas as pd
 import pytest
 
-from overproj_pipeline import fidelity_results, readme_sections
+from overproj_pipeline.tools import fidelity_results
+from overproj_pipeline.tools import readme_sections
 from tests.conftest import ROOT
 from tests.pipelines.conftest import run
 
-COMMAND = "python -m overproj_pipeline.fidelity_results readme"
+COMMAND = "python -m overproj_pipeline.tools.fidelity_results readme"
 
 
 def test_readme_sections_equal_what_the_committed_results_produce():

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from overproj_pipeline import regression
+from overproj_pipeline.tools import regression
 from tests.regression.ci_profile import BASELINE
 
 MACHINE = {"cpu_model": "X", "torch_cpu_capability": "AVX512", "env": {}}

@@ -4,7 +4,7 @@ The grid and the table layouts are in conf/base/parameters_ablation_perceptron.y
 
 from kedro.pipeline import Pipeline
 
-from overproj_pipeline.pipelines.experiment_pipeline import experiment_pipeline
+from overproj_pipeline.pipelines.experiment.pipeline import experiment_pipeline
 
 
 def create_pipeline(**kwargs) -> Pipeline:

@@ -1,5 +1,5 @@
-"""Nodes of the ``beyond`` pipeline: thin wrappers around :mod:`overproj_pipeline.beyond`,
-:mod:`overproj_pipeline.baselines` and :mod:`overproj_pipeline.seed_stats`. Every result that is not a trained
+"""Nodes of the ``beyond`` pipeline: thin wrappers around :mod:`overproj_pipeline.reporting.beyond`,
+:mod:`overproj_pipeline.fitting.baselines` and :mod:`overproj_pipeline.reporting.seed_stats`. Every result that is not a trained
 model (a baseline, the recipe's ensemble) is also an MLflow child run with its own ``experiment`` tag."""
 
 from __future__ import annotations
@@ -11,8 +11,9 @@ from collections.abc import Mapping
 import numpy as np
 import pandas as pd
 
-from overproj_pipeline import beyond, seed_stats
-from overproj_pipeline.tracking import log_result_runs
+from overproj_pipeline.reporting import beyond
+from overproj_pipeline.reporting import seed_stats
+from overproj_pipeline.tracking.mlflow_tracker import log_result_runs
 
 log = logging.getLogger(__name__)
 
@@ -26,7 +27,7 @@ def run_baselines(specs: pd.DataFrame, simulated_sets: Mapping, beyond_params: d
                   annotation_sets: list[str] | None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(per-sample predictions, one row per set x mode x method) of the classical baselines on the simulated sets
     of the seeds grid; each row is also a child run tagged ``experiment=beyond_baselines``."""
-    from overproj_pipeline import baselines
+    from overproj_pipeline.fitting import baselines
 
     cfg = beyond.config(beyond_params)
     sets = [s for s in dict.fromkeys(specs["set"]) if s not in set(annotation_sets or [])]

@@ -7,7 +7,7 @@ the seed ensembles, and the limit table and plot."""
 from kedro.pipeline import Pipeline, node
 
 from overproj_pipeline.pipelines.beyond import nodes
-from overproj_pipeline.pipelines.experiment_pipeline import experiment_pipeline
+from overproj_pipeline.pipelines.experiment.pipeline import experiment_pipeline
 
 
 def create_pipeline(**kwargs) -> Pipeline:

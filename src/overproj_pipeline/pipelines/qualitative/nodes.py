@@ -1,12 +1,12 @@
-"""Nodes of the ``qualitative`` pipeline: thin wrappers around :mod:`overproj_pipeline.qualitative`."""
+"""Nodes of the ``qualitative`` pipeline: thin wrappers around :mod:`overproj_pipeline.reporting.qualitative`."""
 
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
 
-from overproj_pipeline import qualitative
-from overproj_pipeline.config import Simulate, validate
+from overproj_pipeline.reporting import qualitative
+from overproj_pipeline.core.config import Simulate, validate
 
 
 def _config(qualitative_params: dict) -> qualitative.Qualitative:

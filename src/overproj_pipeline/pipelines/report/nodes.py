@@ -1,9 +1,9 @@
-"""Node of the ``report`` pipeline: a thin wrapper around :mod:`overproj_pipeline.paper_report`."""
+"""Node of the ``report`` pipeline: a thin wrapper around :mod:`overproj_pipeline.reporting.paper_report`."""
 
 from __future__ import annotations
 
-from overproj_pipeline import paper_report
-from overproj_pipeline.tracking import _experiment_id
+from overproj_pipeline.reporting import paper_report
+from overproj_pipeline.tracking.mlflow_tracker import _experiment_id
 
 
 def build_report(parameters: dict, paper_tables: dict) -> dict:

@@ -1,4 +1,4 @@
-"""Nodes of the ``simulate`` pipeline: thin wrappers around ``overproj_pipeline.simulation``."""
+"""Nodes of the ``simulate`` pipeline: thin wrappers around ``overproj_pipeline.core.simulation``."""
 
 from __future__ import annotations
 
@@ -9,9 +9,11 @@ import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
-from overproj_pipeline import coords_json, render, simulation
-from overproj_pipeline.config import Simulate, validate
-from overproj_pipeline.preprocess import SPLITS, UNUSED
+from overproj_pipeline.core import coords_json
+from overproj_pipeline.reporting import render
+from overproj_pipeline.core import simulation
+from overproj_pipeline.core.config import Simulate, validate
+from overproj_pipeline.core.preprocess import SPLITS, UNUSED
 
 log = logging.getLogger(__name__)
 

@@ -1,5 +1,5 @@
-"""Nodes of the ``sweep`` pipeline: thin wrappers around :mod:`overproj_pipeline.sweep` and
-:mod:`overproj_pipeline.sweep_report`."""
+"""Nodes of the ``sweep`` pipeline: thin wrappers around :mod:`overproj_pipeline.tuning.sweep` and
+:mod:`overproj_pipeline.tuning.summary`."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ from collections.abc import Mapping
 import numpy as np
 import pandas as pd
 
-from overproj_pipeline import sweep_report
-from overproj_pipeline.config import ConfigError
-from overproj_pipeline.pipelines import experiment_nodes
-from overproj_pipeline.sweep import open_storage, run_studies, validate_sweep
+from overproj_pipeline.tuning import summary as sweep_report
+from overproj_pipeline.core.config import ConfigError
+from overproj_pipeline.pipelines.experiment import nodes as experiment_nodes
+from overproj_pipeline.tuning.sweep import open_storage, run_studies, validate_sweep
 
 
 def preprocess(sweep: dict, simulate: dict, annotation_sets: list[str] | None, simulated_sets: Mapping,

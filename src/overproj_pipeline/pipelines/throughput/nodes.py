@@ -1,10 +1,10 @@
-"""Nodes of the ``throughput`` pipeline: thin wrappers around :mod:`overproj_pipeline.throughput`."""
+"""Nodes of the ``throughput`` pipeline: thin wrappers around :mod:`overproj_pipeline.throughput.measure`."""
 
 from __future__ import annotations
 
 import pandas as pd
 
-from overproj_pipeline import throughput
+from overproj_pipeline.throughput import measure as throughput
 
 
 def select_models(checkpoints: dict, model_inputs: dict, throughput_params: dict) -> list[dict]:

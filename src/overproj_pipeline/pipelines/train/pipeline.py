@@ -2,7 +2,7 @@
 
 from kedro.pipeline import Pipeline
 
-from overproj_pipeline.pipelines.experiment_pipeline import experiment_pipeline
+from overproj_pipeline.pipelines.experiment.pipeline import experiment_pipeline
 
 
 def create_pipeline(**kwargs) -> Pipeline:

@@ -1,0 +1,88 @@
+"""Evaluation metrics of the paper: accuracy, mean / max pixel error and mean metric error."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from overproj_pipeline.core.geometry import Camera, pixel_to_ground
+from overproj_pipeline.core.preprocess import diagonal
+
+ACC_SHARE = 0.005  # accuracy threshold as a share of the image diagonal
+
+
+def pixel_errors(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """Euclidean error of each predicted projection, pixels."""
+    return np.linalg.norm(np.asarray(pred, float) - np.asarray(true, float), axis=1)
+
+
+def pixel_metrics(pred: np.ndarray, true: np.ndarray, width: int, height: int) -> dict[str, float]:
+    """``acc`` (share within 0.005 x diagonal), ``ME`` and ``MXE`` (mean / max error, pixels)."""
+    err = pixel_errors(pred, true)
+    return {"acc": float(np.mean(err <= ACC_SHARE * diagonal(width, height))),
+            "ME": float(err.mean()), "MXE": float(err.max())}
+
+
+def metric_error(pred: np.ndarray, true: np.ndarray, camera_cfg: dict) -> float:
+    """Mean floor distance (metres) between predicted and true projections.
+
+    Both pixels are undistorted and back-projected onto the floor Y = 0 through the set's camera. A predicted
+    pixel above the horizon has no floor point; such predictions make the result NaN rather than being dropped.
+    """
+    camera = Camera.from_config(camera_cfg)
+    ground_pred = pixel_to_ground(camera, np.asarray(pred, float))
+    ground_true = pixel_to_ground(camera, np.asarray(true, float))
+    return float(np.linalg.norm(ground_pred - ground_true, axis=1).mean())
+
+
+REF_NO_FLOOR = float(np.finfo(np.float32).max)  # the reference map's value for a ray that does not go down
+
+
+def reference_ground_map(camera_cfg: dict, pixels: np.ndarray) -> np.ndarray:
+    """Floor point (X, Z) of the reference trainer's per-pixel map at integer pixels ``[n, 2]`` (u, v).
+
+    The map casts the ray through the pixel centre (u + 0.5, v + 0.5) of the camera *without* distortion,
+    P⁺ · (u + 0.5, v + 0.5, 1) with P⁺ = Pᵀ(PPᵀ)⁻¹ and P = K·R·[I | 0], scales it so that its Y reaches the
+    floor and adds the camera centre. It covers u ∈ [−2W, 3W), v ∈ [−2H, 3H); a ray that does not go down,
+    or a pixel outside that range, has the value ``REF_NO_FLOOR``.
+    """
+    camera = Camera.from_config(camera_cfg)
+    W, H = camera.width, camera.height
+    P = np.hstack([camera.K @ camera.R, np.zeros((3, 1))])
+    P_pinv = P.T @ np.linalg.inv(P @ P.T)
+    pixels = np.asarray(pixels, dtype=np.float64)
+    hom = np.concatenate([pixels + 0.5, np.ones((len(pixels), 1))], axis=1)
+    ray = hom @ P_pinv.T  # [n, 4]: direction in its first three entries (P has no translation)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = -camera.C[1] / ray[:, 1]
+    ground = np.stack([camera.C[0] + scale * ray[:, 0], camera.C[2] + scale * ray[:, 2]], axis=1)
+    inside = ((pixels[:, 0] >= -2 * W) & (pixels[:, 0] < 3 * W) & (pixels[:, 1] >= -2 * H) & (pixels[:, 1] < 3 * H))
+    ok = inside & (ray[:, 1] > 0) & np.isfinite(scale)
+    ground[~ok] = REF_NO_FLOOR
+    return ground
+
+
+def reference_lookup_pixels(targets: np.ndarray, model_inputs: np.ndarray, width: int, height: int) -> np.ndarray:
+    """The reference trainer's denormalisation: ``round((o + q) * (H, W))``.
+
+    ``targets`` are model outputs or targets in the trainer's normalised units (offset / diagonal with the
+    coordinate transform, projection / diagonal without), ``model_inputs`` the normalised inputs, whose first
+    two columns are q. Note the quirks kept on purpose: H scales x and W scales y, and a diagonal-normalised
+    offset is added to a (W, H)-normalised point.
+    """
+    q = np.asarray(model_inputs, dtype=np.float64)[:, :2]
+    return np.round((np.asarray(targets, dtype=np.float64) + q) * np.array([height, width], dtype=np.float64))
+
+
+def metric_error_ref(pred_targets: np.ndarray, true_targets: np.ndarray, model_inputs: np.ndarray,
+                     camera_cfg: dict) -> float:
+    """``MME_ref``: the paper's metric error as the public reference trainer computes it (metres).
+
+    Both the prediction and the truth are denormalised with :func:`reference_lookup_pixels` and looked up in
+    :func:`reference_ground_map`; the result is the mean (X, Z) distance. It ignores the lens distortion and
+    the pixel scaling understates the error: use :func:`metric_error` as the project's metric error.
+    """
+    width, height = int(camera_cfg["width"]), int(camera_cfg["height"])
+    pred_px = reference_lookup_pixels(pred_targets, model_inputs, width, height)
+    true_px = reference_lookup_pixels(true_targets, model_inputs, width, height)
+    diff = reference_ground_map(camera_cfg, pred_px) - reference_ground_map(camera_cfg, true_px)
+    return float(np.linalg.norm(diff, axis=1).mean())

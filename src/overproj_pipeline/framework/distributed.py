@@ -1,0 +1,129 @@
+"""Stacks of a grid as tasks on a Dask distributed cluster (an experiment's ``runner: dask``).
+
+Each stack is one task; a large stack (XL) is split into one sub-stack per worker thread, as
+:func:`~overproj_pipeline.core.training.stacked.train_stack` splits it over local processes, so every run's numbers are
+those of the local runner. A task carries its runs' preprocessed arrays (the model inputs, pickled with the task):
+a worker needs no file of the driver, only this package installed.
+
+The driver keeps the tracker: it opens every run before the tasks are submitted and logs and closes each run once,
+from the result that Dask returns. A task that raised is retried ``retries`` times, and the task of a worker lost
+mid-stack is rescheduled on another worker by Dask itself; either way its runs are logged once. A task that fails
+for good ends its still-open runs as FAILED (KILLED on Ctrl-C), as the local runner does.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import uuid
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+from overproj_pipeline.core import cpu
+from overproj_pipeline.core.training.stacked import sub_stacks, train_part
+
+log = logging.getLogger(__name__)
+
+CONNECT_TIMEOUT_S = 30  # for the scheduler to answer
+WORKERS_TIMEOUT_S = 120  # for its first worker to join
+
+
+def train_task(job: tuple) -> tuple[list, float]:
+    """Train one (sub-)stack job on a worker, single-threaded: (its :class:`RunResult` list, seconds)."""
+    start = time.perf_counter()
+    results = train_part(job)
+    return results, time.perf_counter() - start
+
+
+def _cost(job: tuple) -> int:
+    """Training work of a job (runs x steps x parameters), to submit the longest tasks first."""
+    configs, hidden, batch_size, _, options = job
+    widths = [4, *hidden, 2]
+    params = sum((a + 1) * b for a, b in zip(widths, widths[1:]))
+    steps = max(-(-len(c.X_train) // batch_size) for c in configs) * options["epochs"]
+    return len(configs) * steps * params
+
+
+@dataclass(frozen=True)
+class DaskStackRunner:
+    """Trains stacks as Dask tasks: on the cluster at ``scheduler_address``, else on a LocalCluster of ``workers``
+    single-threaded worker processes (default: one per core, :func:`overproj_pipeline.core.cpu.training_workers`)."""
+
+    scheduler_address: str | None = None
+    workers: int | None = None
+    retries: int = 2
+
+    @contextmanager
+    def client(self):
+        from dask.distributed import Client, LocalCluster
+
+        if self.scheduler_address:
+            try:
+                client = Client(self.scheduler_address, timeout=CONNECT_TIMEOUT_S)
+            except (OSError, TimeoutError) as err:
+                raise ConnectionError(f"dask.scheduler_address {self.scheduler_address}: no Dask scheduler answered "
+                                      f"within {CONNECT_TIMEOUT_S} s ({err}); start one with `dask scheduler` and "
+                                      "workers with `dask worker <address>`") from None
+            with client:
+                try:
+                    client.wait_for_workers(1, timeout=WORKERS_TIMEOUT_S)
+                except TimeoutError:
+                    raise ConnectionError(f"dask.scheduler_address {self.scheduler_address}: no worker joined within "
+                                          f"{WORKERS_TIMEOUT_S} s; start some with `dask worker "
+                                          f"{self.scheduler_address}`") from None
+                yield client
+            return
+        import dask
+
+        n = cpu.training_workers(self.workers)
+        # one task at a time per worker: a queued task waits at the scheduler for the first free worker
+        with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}), \
+                LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                             silence_logs=logging.WARNING) as cluster, Client(cluster) as client:
+            yield client
+
+    def train_stacks(self, groups, inputs, metas, keys, tracker, history_stride) -> dict[str, dict]:
+        """Train every stack of ``groups`` as tasks; one checkpoint per run name (see ``runs._train_stacks``)."""
+        from dask.distributed import as_completed
+
+        from overproj_pipeline.core import runs
+
+        with self.client() as client:
+            threads = sum(client.nthreads().values())
+            token, tasks, run_ids = uuid.uuid4().hex[:8], [], []
+            for number, stack in enumerate(groups, 1):
+                rows, parts, (configs, hidden, batch_size, scheduler, options) = runs._stack_job(stack, inputs)
+                ids = runs._open_stack(tracker, stack, rows, parts, inputs, metas, keys)
+                run_ids += ids
+                desc = runs._stack_desc(stack)
+                for p, members in enumerate(sub_stacks(len(rows), hidden, threads, options), 1):
+                    job = ([configs[i] for i in members], hidden, batch_size, scheduler, options)
+                    key = f"stack-{number}-{desc.replace(' ', '_')}-part{p}-{token}"
+                    tasks.append((key, job, [(rows[i], parts[i], ids[i]) for i in members]))
+            log.info("%d stacks as %d tasks on %d Dask worker threads (%s)", len(groups), len(tasks), threads,
+                     self.scheduler_address or "LocalCluster")
+            tasks.sort(key=lambda task: -_cost(task[1]))  # longest first: idle workers take tasks as they come
+            out: dict[str, dict] = {}
+            with tracker.closing_on_error(run_ids):
+                futures = {client.submit(train_task, job, key=key, pure=False, retries=self.retries,
+                                         priority=_cost(job)): (key, members) for key, job, members in tasks}
+                try:
+                    for done, finished in enumerate(as_completed(futures), 1):
+                        key, members = futures[finished]
+                        trained, seconds = finished.result()
+                        log.info("task %d/%d %s: trained %d runs in %.1f s", done, len(tasks), key, len(members),
+                                 seconds)
+                        for (r, part, run_id), result in zip(members, trained):
+                            name = r["run_name"]
+                            out[name] = runs._finish(r, part, result, run_id, keys[name], metas[part], inputs[part],
+                                                     tracker, history_stride, seconds / len(members))
+                finally:
+                    client.cancel(list(futures))
+            return out
+
+
+def stack_runner(runner: str, dask_settings) -> DaskStackRunner | None:
+    """The stack runner of an experiment's ``runner`` and ``dask`` settings (``None``: train here)."""
+    if runner == "local":
+        return None
+    return DaskStackRunner(dask_settings.scheduler_address, dask_settings.workers, dask_settings.retries)

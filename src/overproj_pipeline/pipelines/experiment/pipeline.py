@@ -1,0 +1,51 @@
+"""The generic experiment pipeline: run specs -> preprocess -> train (stacked) -> evaluate -> report tables and figures.
+
+``experiment_pipeline(name)`` builds the same graph for every experiment (its parameter block ``name``: a grid plus
+table and figure layouts), with nodes in the namespace ``name`` (``train.preprocess``, ``train.train``,
+``train.evaluate``, ``train.report``, ``train.figures``) and datasets ``<name>.run_specs``, ``.model_inputs``,
+``.models``, ``.predictions``, ``.results``, ``.tables`` and ``.figures`` (``conf/base/catalog.yml``). The graph
+does not depend on the parameters: which sets, runs, tables and figures exist is decided when the nodes run, so
+``--env`` and ``--params`` apply as Kedro documents.
+"""
+
+from __future__ import annotations
+
+from functools import partial, update_wrapper
+
+from kedro.pipeline import Pipeline, node
+
+from overproj_pipeline.pipelines.experiment import nodes
+
+
+def _named(func, **bound):
+    return update_wrapper(partial(func, **bound), func)
+
+
+def experiment_pipeline(name: str) -> Pipeline:
+    p = f"params:{name}"
+    steps = [
+        node(_named(nodes.build_run_specs, name=name),
+             {"experiment": p, "hyperparameters": "params:hyperparameters", "simulate": "params:simulate",
+              "annotation_sets": "params:annotation_sets", "hyperparameter_source": "params:hyperparameter_source",
+              "sweep_best": "sweep_best_hyperparameters"},
+             f"{name}.run_specs", name="build_run_specs", namespace=name),
+        node(_named(nodes.preprocess, name=name),
+             {"specs": f"{name}.run_specs", "experiment": p, "simulate": "params:simulate",
+              "annotation_sets": "params:annotation_sets", "simulated_sets": "simulated_sets",
+              "annotations": "annotations"},
+             f"{name}.model_inputs", name="preprocess", namespace=name),
+        node(_named(nodes.train, name=name),
+             {"specs": f"{name}.run_specs", "model_inputs": f"{name}.model_inputs", "experiment": p,
+              "reuse": "params:reuse"},
+             f"{name}.models", name="train", namespace=name),
+        node(_named(nodes.evaluate, name=name),
+             {"specs": f"{name}.run_specs", "model_inputs": f"{name}.model_inputs",
+              "checkpoints": f"{name}.models", "experiment": p},
+             [f"{name}.predictions", f"{name}.results"], name="evaluate", namespace=name),
+        node(_named(nodes.make_tables, name=name),
+             {"results": f"{name}.results", "paper_tables": "paper_tables", "experiment": p},
+             f"{name}.tables", name="report", namespace=name),
+        node(_named(nodes.make_figures, name=name), {"results": f"{name}.results", "experiment": p},
+             f"{name}.figures", name="figures", namespace=name),
+    ]
+    return Pipeline(steps, tags=name)

@@ -1,0 +1,181 @@
+"""README sections generated from committed result files, between ``<!-- results:<name> -->`` and
+``<!-- /results:<name> -->``.
+
+:data:`SECTIONS` maps a section name to (results folder, renderer); a renderer takes ``{experiment: results}`` of
+that folder (:func:`fidelity_results.load`) and the paper's tables and returns Markdown. To show another committed
+result: export it into a folder under ``results/``, add a renderer here and the marker pair in the README.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from overproj_pipeline.tools import fidelity_results
+from overproj_pipeline.reporting import tables as report
+
+PAPER_TABLES = Path("data/01_raw/paper_tables.json")
+ARCHS = ["XS", "S", "M", "L", "XL"]
+WITHIN = 0.03  # "close to the paper": |ours - paper| in test accuracy
+
+
+def _acc(v: float) -> str:
+    return f"{v:.3f}".replace("0.", ".", 1) if v == v else "n/a"
+
+
+def _gain(v: float) -> str:
+    return f"{v:+.3f}".replace("0.", ".", 1)
+
+
+def _wrap(text: str) -> str:
+    """A paragraph wrapped at the README's line width."""
+    return textwrap.fill(text, width=116, break_long_words=False, break_on_hyphens=False) + "\n"
+
+
+def _md(frame: pd.DataFrame) -> str:
+    return frame.to_markdown(index=False, disable_numparse=True)
+
+
+def _cells(results: pd.DataFrame, paper: dict, metric: str = "acc") -> pd.DataFrame:
+    """Long table (set, arch, ours, paper) of one metric, grid order."""
+    table = report.grid_table(results, paper, metrics=(metric,))
+    return table[["set", "arch", "ours", "paper"]]
+
+
+def table4(tables: dict, paper: dict) -> str:
+    """Table 4 (ours (paper)), the mean |ours - paper|, and Table 5's metric errors."""
+    train = tables["train"]
+    acc = _cells(train, paper["table4_main_both_dev_with_ct"])
+    me = _cells(train, paper["table4_main_both_dev_with_ct"], "ME")
+    wide = acc.assign(cell=[f"{_acc(o)} ({_acc(p)})" for o, p in zip(acc["ours"], acc["paper"])])
+    wide = wide.pivot(index="set", columns="arch", values="cell").reindex(columns=[a for a in ARCHS
+                                                                                   if a in set(acc["arch"])])
+    best = report.best_arch_table(train, paper["table5_best_arch_metric_error_m"], ("acc", "ME", "MME", "MME_ref"))
+    join = lambda col: " / ".join(f"{v:.2f}" for v in best[col])  # noqa: E731
+    return ("\n" + wide.reset_index().to_markdown(index=False, disable_numparse=True) + "\n\n" + _wrap(
+            f"Mean accuracy {acc['ours'].mean():.3f} (paper {acc['paper'].mean():.3f}). "
+            f"Mean |ours − paper| over the {len(acc)} cells is {np.mean(np.abs(acc['ours'] - acc['paper'])):.3f} "
+            f"in accuracy and {np.mean(np.abs(me['ours'] - me['paper'])):.2f} px in mean pixel error. Table 5, best "
+            f"architecture per set ({', '.join(best['arch'])}): MME_ref {join('MME_ref')} m against the paper's "
+            f"{join('paper_MME')} m; the project's undistorted closed form (MME) gives {join('MME')} m at equal pixel "
+            "error (see Conventions)."))
+
+
+def _m_cell(rows: pd.DataFrame, **where) -> str:
+    """``with CT / without CT`` accuracies of the rows matching ``where``."""
+    for axis, value in where.items():
+        rows = rows[rows[axis] == value]
+    by = rows.groupby("transform")["test_acc"].mean()
+    return f"{_acc(by.get(True, np.nan))} / {_acc(by.get(False, np.nan))}"
+
+
+def tables8_11(tables: dict, paper: dict) -> str:
+    """Tables 8-11 on the OSI sets (M; with / without CT) and how often MSE beats MHOE."""
+    loss, reg, lin = tables["ablation_loss"], tables["ablation_regularization"], tables["ablation_perceptron"]
+    rows = []
+    for s in dict.fromkeys(loss["set"]):
+        def of(frame):
+            return frame[frame["set"] == s]
+        drop = of(reg)[(~of(reg)["batch_norm"]) & (of(reg)["dropout"] > 0)]
+        dropout = " / ".join(" ".join(_acc(drop[(drop["transform"] == t) & (drop["dropout"] == p)]["test_acc"]
+                                           .mean()) for p in sorted(drop["dropout"].unique())) for t in (True, False))
+        rows.append({"set": s, "MSE": _m_cell(of(loss), loss="mse"), "MHOE": _m_cell(of(loss), loss="mhoe"),
+                     "BN": _m_cell(of(reg), batch_norm=True),
+                     f"dropout {' / '.join(f'{p:.2f}'.lstrip('0') for p in sorted(drop['dropout'].unique()))}":
+                         dropout, "linear": _m_cell(of(lin), arch="linear")})
+    acc = loss.groupby(["set", "transform", "loss"])["test_acc"].mean().unstack("loss")
+    lost = [f"{s} {'with' if t else 'without'} CT" for (s, t), r in acc.iterrows() if not r["mse"] > r["mhoe"]]
+    return ("\n" + _md(pd.DataFrame(rows)) + "\n\n" + _wrap(
+            f"MSE beats MHOE on {len(acc) - len(lost)} of {len(acc)} (set, CT) pairs"
+            + (f" (not on {', '.join(lost)})" if lost else "") + "."))
+
+
+def tables6_7(tables: dict, paper: dict) -> str:
+    """How close Tables 6 and 7 come to the paper's, and the CT gain per architecture."""
+    dev, ct = tables["ablation_deviations"], tables["ablation_coord_transform"]
+    diffs = []
+    for mode, key in (("proj_dev", "table6a_no_bbox_dev_with_ct"), ("bbox_dev", "table6b_no_proj_dev_with_ct"),
+                      ("no_dev", "table6c_no_dev_with_ct")):
+        diffs.append(_cells(dev[dev["mode"] == mode], paper[key]))
+    for mode, key in (("both_dev", "both_dev"), ("proj_dev", "proj_dev_only (OSIG=0)"),
+                      ("bbox_dev", "bbox_dev_only (PSIG=0)"), ("no_dev", "no_dev")):
+        diffs.append(_cells(ct[(ct["mode"] == mode) & ~ct["transform"]], paper["table7_without_ct"][key]))
+    cells = pd.concat(diffs)
+    gap = (cells["ours"] - cells["paper"]).abs()
+    pairs = ct.pivot_table(index=["set", "mode", "arch"], columns="transform", values="test_acc").dropna()
+    gain = (pairs[True] - pairs[False]).groupby(level="arch").mean()
+    archs = [a for a in ARCHS if a in gain.index]
+    return _wrap(f"Tables 6 and 7 at fidelity cover {', '.join(archs)} ({len(cells)} cells): {int((gap <= WITHIN).sum())} "
+            f"are within {WITHIN} of the paper's (largest gap {gap.max():.3f}). The CT gain per architecture (Table 7 "
+            f"against Tables 4 and 6, mean over sets and modes) is "
+            + ", ".join(f"{a} {_gain(gain[a])}" for a in archs) + ".")
+
+
+def beyond_limit(tables: dict, paper: dict) -> str:
+    """The limit table of the ``beyond`` run (test accuracy per set, both_dev), the baselines on both_dev and
+    no_dev, the paired CT difference and the recipe against the paper's best."""
+    limit = tables["limit"]
+    rows = [{"set": r["set"], "paper best": f"{_acc(r['paper_best'])} ({r['paper_arch']})",
+             "ours, seed 0": f"{_acc(r['ours_seed0'])} ({r['ours_arch']})",
+             "ours, seed mean ± std": f"{_acc(r['ours_mean'])} ± {r['ours_std']:.3f} ({r['ours_mean_arch']})",
+             "seed ensemble": _acc(r["ensemble"]), "recipe": _acc(r["recipe"]),
+             "data-rich M": _acc(r["data_rich"]), "fitted camera": _acc(r["fitted_camera"]),
+             "oracle": _acc(r["oracle"])} for r in limit.to_dict("records")]
+    base = tables["baselines"].pivot_table(index="set", columns=["method", "mode"], values="test_acc")
+    modes = [m for m in ("both_dev", "no_dev", "bbox_dev", "proj_dev") if m in set(tables["baselines"]["mode"])]
+    brow = [{"set": s, **{f"{m} {mode}": _acc(base.loc[s, (m, mode)]) for m in ("oracle", "fitted_camera")
+                          for mode in modes}} for s in base.index]
+    beats = limit[limit["recipe"] > limit["paper_best"]]["set"].tolist()
+    short = limit[limit["recipe"] <= limit["paper_best"]]
+    ct = tables["ct_paired"]
+    overall = ct[ct["by"] == "all"].iloc[0]
+    gaps = (limit["oracle"] - limit["paper_best"]).dropna()
+    worst = limit.loc[gaps.idxmax()] if len(gaps) else None
+    text = (f"The recipe is above the paper's best architecture on {len(beats)} of {len(limit)} sets "
+            f"({', '.join(beats)})" + ("" if short.empty else "; not on " + ", ".join(
+                f"{r['set']} ({_acc(r['recipe'])} vs {_acc(r['paper_best'])})" for r in short.to_dict("records")))
+            + ("." if worst is None else f". Where the paper is furthest from the oracle ({worst['set']}: "
+               f"{_acc(worst['paper_best'])} vs {_acc(worst['oracle'])}) it reaches {_acc(worst['recipe'])}, "
+               f"closing {worst['gap_closed']:.0%} of the gap.")
+            + f" CT minus no CT, paired over {int(overall['pairs'])} (set, architecture, seed) pairs: "
+            f"{_gain(overall['diff_mean'])} [{_gain(overall['diff_lo'])}, {_gain(overall['diff_hi'])}], CT better "
+            f"in {overall['share_better']:.0%} of the pairs.")
+    return ("\n" + _md(pd.DataFrame(rows)) + "\n\n![accuracy per set: paper, ours, the recipe, the data-rich "
+            "ceiling and the oracle](results/beyond/limit.png)\n\n" + _wrap(text) + "\nThe classical baselines "
+            "(test accuracy):\n\n" + _md(pd.DataFrame(brow)) + "\n")
+
+
+SECTIONS = {  # name -> (results folder, renderer)
+    "paper_fidelity_table4": (fidelity_results.FOLDER, table4),
+    "paper_fidelity_tables8_11": (fidelity_results.FOLDER, tables8_11),
+    "paper_fidelity_tables6_7": (fidelity_results.FOLDER, tables6_7),
+    "beyond_limit": (Path("results/beyond"), beyond_limit),
+}
+MARKER = re.compile(r"(<!-- results:(\w+) -->\n)(.*?)(<!-- /results:\2 -->)", re.S)
+
+
+def render(name: str, root: Path) -> str:
+    """The Markdown of section ``name`` from the committed files under ``root``."""
+    if name not in SECTIONS:
+        raise KeyError(f"README marker results:{name} names no section; known: {', '.join(SECTIONS)}")
+    folder, renderer = SECTIONS[name]
+    tables = fidelity_results.load(root / folder)
+    if not tables:
+        raise FileNotFoundError(f"{root / folder}: no result files (export them with "
+                                "`python -m overproj_pipeline.tools.fidelity_results export --store <mlflow.db>`)")
+    return renderer(tables, json.loads((root / PAPER_TABLES).read_text()))
+
+
+def render_readme(text: str, root: Path) -> str:
+    """``text`` with every marked section replaced by what the committed files produce."""
+    names = [m.group(2) for m in MARKER.finditer(text)]
+    missing = sorted(set(SECTIONS) - set(names))
+    if missing:
+        raise ValueError(f"README: no marker pair for section(s) {', '.join(missing)} "
+                         "(<!-- results:<name> --> ... <!-- /results:<name> -->)")
+    return MARKER.sub(lambda m: m.group(1) + render(m.group(2), root) + m.group(4), text)

@@ -1,0 +1,277 @@
+"""MLflow child runs: the MLflow implementation of :class:`overproj_pipeline.core.tracker.Tracker`.
+
+The library (``overproj_pipeline.core.runs``) trains and evaluates through a tracker: ``NullTracker``
+from Python and the benchmarks, :class:`MlflowTracker` inside Kedro nodes (one child run per model, nested
+under the active parent run that kedro-mlflow opens for each ``kedro run``).
+
+Every MLflow run carries the ``host``, ``pid`` and ``pid_start`` of the process that opened it, so a later
+run can end the runs of a killed process (:func:`end_orphaned_runs`).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Protocol
+
+import pandas as pd
+
+from overproj_pipeline.core.experiment import PARAM_FIELDS, TAG_FIELDS
+from overproj_pipeline.core.processes import process_alive, process_tags
+
+CHECKPOINT_ARTIFACT = "checkpoint/checkpoint.pt"  # the run's checkpoint (weights, history, scores), for reuse
+
+
+# MLflow is imported where it is used, so the library (overproj_pipeline.core.runs, NullTracker) runs without it.
+def MlflowClient():  # noqa: N802
+    from mlflow.tracking import MlflowClient as Client
+
+    return Client()
+
+
+def Metric(*args):  # noqa: N802
+    from mlflow.entities import Metric as Entity
+
+    return Entity(*args)
+
+
+def Param(*args):  # noqa: N802
+    from mlflow.entities import Param as Entity
+
+    return Entity(*args)
+
+
+def _create_child(client, experiment_id: str, parent, name: str, tags: dict) -> str:
+    """A child run of ``parent`` (the active run, or None) named ``name``, with ``tags`` and the process tags."""
+    tags = {"mlflow.runName": name, **tags, **process_tags()}
+    if parent:
+        tags["mlflow.parentRunId"] = parent.info.run_id
+    return client.create_run(experiment_id, tags=tags, run_name=name).info.run_id
+
+
+def open_runs(specs: pd.DataFrame, extra_tags: dict | list[dict] | None = None) -> list[str]:
+    """Create a RUNNING child run per spec row (params and tags logged); returns the run ids.
+
+    ``extra_tags`` is one mapping for every run or a list with one mapping per row.
+    """
+    import mlflow
+
+    client, parent = MlflowClient(), mlflow.active_run()
+    experiment_id = _experiment_id()
+    ids = []
+    records = specs.to_dict("records")
+    per_run = extra_tags if isinstance(extra_tags, list) else [extra_tags or {}] * len(records)
+    for spec, extra in zip(records, per_run):
+        run_id = _create_child(client, experiment_id, parent, spec["run_name"],
+                               {**{f: str(spec[f]) for f in TAG_FIELDS}, **extra})
+        client.log_batch(run_id, params=[Param(f, str(spec[f])) for f in PARAM_FIELDS])
+        ids.append(run_id)
+    return ids
+
+
+def end_orphaned_runs(experiment_id: str) -> list[str]:
+    """End as KILLED the RUNNING runs of ``experiment_id`` opened on this host by processes that are gone.
+
+    Runs of live processes, of other hosts, or without process tags are left alone. Returns the run ids.
+    """
+    client, host, ended = MlflowClient(), socket.gethostname(), []
+    runs = client.search_runs([experiment_id], f"attributes.status = 'RUNNING' and tags.host = '{host}'",
+                              max_results=50000)
+    for run in runs:
+        tags = run.data.tags
+        if not tags.get("pid", "").isdigit() or process_alive(int(tags["pid"]), tags.get("pid_start", "")):
+            continue
+        client.set_tag(run.info.run_id, "failure", f"killed: process {tags['pid']} on {host} ended without "
+                                                   f"closing this run (found by process {os.getpid()})")
+        client.set_terminated(run.info.run_id, "KILLED")
+        ended.append(run.info.run_id)
+    return ended
+
+
+def end_interrupted(parent_id: str, reason: str) -> None:
+    """End ``parent_id``, its RUNNING children and this thread's active runs as KILLED (an interrupted run)."""
+    import mlflow
+
+    client = MlflowClient()
+    parent = client.get_run(parent_id)
+    children = client.search_runs([parent.info.experiment_id], f"tags.mlflow.parentRunId = '{parent_id}' and "
+                                                               "attributes.status = 'RUNNING'", max_results=50000)
+    for run in [*children, parent]:
+        if client.get_run(run.info.run_id).info.status == "RUNNING":
+            client.set_tag(run.info.run_id, "failure", reason)
+            client.set_terminated(run.info.run_id, "KILLED")
+    while mlflow.active_run():
+        mlflow.end_run("KILLED")
+
+
+def _default_experiment() -> str:
+    import mlflow
+
+    return mlflow.get_experiment_by_name("Default").experiment_id
+
+
+def _experiment_id() -> str:
+    """The active (parent) run's experiment, else MLflow's current experiment."""
+    import mlflow
+
+    parent = mlflow.active_run()
+    if parent:
+        return parent.info.experiment_id
+    experiment = mlflow.tracking.fluent._get_experiment_id()
+    return experiment or _default_experiment()
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt(f"terminated by signal {signal.Signals(signum).name}")
+
+
+@contextmanager
+def closing_on_error(run_ids: list[str]):
+    """End still-open runs as KILLED (interrupt, SIGTERM included) or FAILED (error) if the block raises.
+
+    On an interrupt the enclosing (parent) runs are ended as KILLED too, as the process is going down.
+    """
+    import mlflow
+
+    # SIGTERM becomes KeyboardInterrupt, unless a handler is already installed (a `kedro run`'s, see hooks)
+    in_main = threading.current_thread() is threading.main_thread()
+    in_main = in_main and signal.getsignal(signal.SIGTERM) in (signal.SIG_DFL, None)
+    previous = signal.signal(signal.SIGTERM, _interrupt) if in_main else None
+    try:
+        yield
+    except BaseException as err:
+        killed = isinstance(err, KeyboardInterrupt)
+        client = MlflowClient()
+        for rid in run_ids:
+            if client.get_run(rid).info.status == "RUNNING":
+                client.set_tag(rid, "failure", f"{type(err).__name__}: {err}"[:5000])
+                client.set_terminated(rid, "KILLED" if killed else "FAILED")
+        while killed and mlflow.active_run():
+            mlflow.end_run("KILLED")
+        raise
+    finally:
+        if in_main:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def log_history(run_id: str, history: pd.DataFrame, stride: int) -> None:
+    """Per-epoch validation accuracy / loss and training loss, every ``stride`` epochs (and the last)."""
+    keep = history[(history["epoch"] % stride == 0) | (history["epoch"] == history["epoch"].max())]
+    now = int(time.time() * 1000)
+    metrics = [Metric(f"history_{key}", float(row[key]), now, int(row["epoch"]))
+               for _, row in keep.iterrows() for key in ("val_acc", "val_loss", "train_loss", "lr")]
+    client = MlflowClient()
+    for i in range(0, len(metrics), 1000):
+        client.log_batch(run_id, metrics=metrics[i:i + 1000])
+
+
+def _dataset_inputs(item: dict) -> list:
+    """One MLflow dataset input: name ``<set>/<mode>``, digest = the data's content hash (the run key's)."""
+    import mlflow
+    import numpy as np
+    from mlflow.data.dataset_source_registry import get_registered_sources
+    from mlflow.entities import DatasetInput, InputTag
+
+    # the class itself: a plain path string matches two registered local sources (and MLflow warns)
+    local = next(s for s in get_registered_sources() if s.__name__ == "LocalArtifactDatasetSource")
+    dataset = mlflow.data.from_numpy(np.asarray(item["features"]), targets=np.asarray(item["targets"]),
+                                     source=local(str(Path(item["source"]).resolve())), name=item["name"],
+                                     digest=item["digest"])
+    return [DatasetInput(dataset=dataset._to_mlflow_entity(),
+                         tags=[InputTag(key="mlflow.data.context", value="training")])]
+
+
+class MlflowTracker:
+    """MLflow child runs under the active run (kedro-mlflow's parent run of a ``kedro run``)."""
+
+    def __init__(self):
+        self.client = MlflowClient()
+
+    def open_runs(self, specs, tags=None, inputs=None):
+        ids = open_runs(specs, list(tags) if tags is not None else None)
+        for rid, item in zip(ids, inputs or []):
+            self.client.log_inputs(rid, datasets=_dataset_inputs(item))
+        return ids
+
+    def closing_on_error(self, run_ids):
+        return closing_on_error([r for r in run_ids if r])
+
+    def log_history(self, run_id, history, stride):
+        log_history(run_id, history, stride)
+
+    def log_metrics(self, run_id, metrics):
+        finite = {k: float(v) for k, v in metrics.items() if v is not None and v == v}
+        now = int(time.time() * 1000)
+        self.client.log_batch(run_id, metrics=[Metric(k, v, now, 0) for k, v in finite.items()])
+
+    def log_model(self, run_id, model, settings, example, checkpoint):
+        import tempfile
+
+        import mlflow
+
+        from overproj_pipeline.tracking import serving
+
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp, Path(CHECKPOINT_ARTIFACT).name)
+            path.write_bytes(checkpoint)
+            self.client.log_artifact(run_id, str(path), str(Path(CHECKPOINT_ARTIFACT).parent))
+        with mlflow.start_run(run_id=run_id, nested=True):
+            serving.log_model(model, settings, example)
+        # leaving the resumed run ends it as FINISHED
+
+    def finish(self, run_id, status, reason):
+        if status != "ok":
+            self.client.set_tag(run_id, "failure", reason or "unknown")
+            self.client.set_terminated(run_id, "FAILED")
+        elif self.client.get_run(run_id).info.status == "RUNNING":
+            self.client.set_terminated(run_id, "FINISHED")
+
+    def find_finished(self, run_key):
+        runs = self.client.search_runs(
+            [_experiment_id()], f"tags.run_key = '{run_key}' and attributes.status = 'FINISHED'",
+            order_by=["attributes.start_time DESC"], max_results=100)
+        trained = [r for r in runs if "reused_from" not in r.data.tags]
+        return trained[0].info.run_id if trained else None
+
+    def load_checkpoint(self, run_id):
+        import tempfile
+
+        import mlflow
+
+        try:
+            with tempfile.TemporaryDirectory() as tmp:
+                path = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=CHECKPOINT_ARTIFACT,
+                                                           dst_path=tmp)
+                return Path(path).read_bytes()
+        except Exception:  # no such artifact (an older run), or a store that lost it: train again
+            return None
+
+    def record_reuse(self, spec, tags, inputs, metrics, reused_from):
+        frame = pd.DataFrame([spec])
+        (rid,) = open_runs(frame, [{**tags, "reused_from": reused_from}])
+        self.client.log_inputs(rid, datasets=_dataset_inputs(inputs))
+        self.log_metrics(rid, metrics)
+        self.client.set_terminated(rid, "FINISHED")
+        return rid
+
+
+def log_result_runs(records: list[dict]) -> list[str]:
+    """One FINISHED child run of the active parent per ``{"name", "tags", "params", "metrics"}`` record: results
+    that are not a trained model (baselines, ensembles), so they can be compared with the models in the UI."""
+    import mlflow
+
+    client, parent = MlflowClient(), mlflow.active_run()
+    experiment_id, now, ids = _experiment_id(), int(time.time() * 1000), []
+    for rec in records:
+        run_id = _create_child(client, experiment_id, parent, rec["name"],
+                               {k: str(v) for k, v in rec["tags"].items()})
+        client.log_batch(run_id, params=[Param(k, str(v)) for k, v in rec.get("params", {}).items()],
+                         metrics=[Metric(k, float(v), now, 0) for k, v in rec["metrics"].items()])
+        client.set_terminated(run_id, "FINISHED")
+        ids.append(run_id)
+    return ids
