@@ -1,4 +1,4 @@
-"""Shared fixtures: a throw-away copy of the Kedro project and a helper to run its pipelines."""
+"""Shared fixtures: a throw-away copy of the Kedro project (helpers to run it: tests/helpers/pipelines.py)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,11 @@ from pathlib import Path
 
 import pytest
 
+import overproj_pipeline  # noqa: F401  (first: the package sets the CPU policy before any test module loads torch)
+from tests.helpers import ROOT
+
 os.environ.setdefault("KEDRO_DISABLE_TELEMETRY", "true")
 os.environ.setdefault("DO_NOT_TRACK", "1")
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture
@@ -21,7 +22,8 @@ def project(tmp_path, monkeypatch) -> Path:
     (tmp_path / "conf" / "local").mkdir()
     # an absolute URI: MLflow caches one store per URI string, so a relative one would outlive the chdir
     (tmp_path / "conf/local/mlflow.yml").write_text(
-        f"server:\n  mlflow_tracking_uri: sqlite:///{tmp_path / 'mlflow.db'}\n")
+        f"server:\n  mlflow_tracking_uri: sqlite:///{tmp_path / 'mlflow.db'}\n"
+    )
     shutil.copy(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
     shutil.copy(ROOT / ".telemetry", tmp_path / ".telemetry")  # the project's telemetry opt-out
     (tmp_path / "data/01_raw").mkdir(parents=True)
@@ -32,14 +34,12 @@ def project(tmp_path, monkeypatch) -> Path:
     yield tmp_path
 
 
-def run_pipeline(project: Path, name: str, params: dict | None = None, env: str | None = None) -> None:
-    """Run one pipeline of the project copy in a fresh KedroSession."""
+@pytest.fixture(scope="session")
+def empty_mlflow_store(tmp_path_factory) -> Path:
+    """An MLflow SQLite store with its schema made, once per session (making one takes seconds): copy it, do not
+    write to it."""
     import mlflow
-    from kedro.framework.session import KedroSession
-    from kedro.framework.startup import bootstrap_project
 
-    bootstrap_project(project)
-    with KedroSession.create(project_path=project, runtime_params=params or {}, env=env) as session:
-        session.run(pipeline_names=[name])
-    while mlflow.active_run():  # a failed run must not leak into the next test
-        mlflow.end_run()
+    db = tmp_path_factory.mktemp("empty_store") / "mlflow.db"
+    mlflow.MlflowClient(tracking_uri=f"sqlite:///{db}").search_experiments()
+    return db

@@ -73,8 +73,10 @@ def test_a_failed_image_folder_write_keeps_the_old_folder(tmp_path, monkeypatch)
         written.append(sorted(p.name for p in folder.iterdir()))
         raise RuntimeError("encoder crashed")
 
-    original = datasets._write_images
-    monkeypatch.setattr(datasets, "_write_images", one_image_then_fail)
+    from overproj_pipeline.framework.datasets import images
+
+    original = images._write_images
+    monkeypatch.setattr(images, "_write_images", one_image_then_fail)
     with pytest.raises(DatasetError, match="encoder crashed"):
         dataset.save({"c": white, "d": white})
     assert written == [["c.png"]]

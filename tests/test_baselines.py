@@ -11,7 +11,7 @@ from overproj_pipeline.fitting.baselines import (PREDICTION_COLUMNS, baseline_pr
 from overproj_pipeline.fitting.camera_fit import GAUGE_HEIGHT, fit_camera
 from overproj_pipeline.core.metrics import pixel_metrics
 from overproj_pipeline.core.simulation import simulate_set
-from tests.small_set import SMALL_SET
+from tests.helpers.small_set import SMALL_SET
 
 SET = copy.deepcopy(SMALL_SET)
 SET["split"] = {"train": 0.1, "val": 0.05, "test": 0.2}
@@ -57,6 +57,7 @@ def test_oracle_on_noisy_boxes_is_close_but_not_exact(frames):
     assert 0.8 < scores["acc"] < 1.0 and 1.0 < scores["ME"] < 6.0, scores
 
 
+@pytest.mark.slow
 def test_fitted_camera_recovers_truth_on_noise_free_pairs(frames, fitted_no_dev):
     camera, obj, truth = fitted_no_dev["camera"], fitted_no_dev["object"], SET["camera"]
     assert fitted_no_dev["residual"]["rms_box_px"] < 0.02 and fitted_no_dev["residual"]["rms_proj_px"] < 0.02
@@ -95,6 +96,7 @@ def test_predictions_table_and_scores(frames):
                                    W, H)
 
 
+@pytest.mark.slow
 def test_fit_is_deterministic_for_a_seed(frames, fitted_no_dev):
     assert fit_camera(_split(frames["no_dev"], "train"), W, H, seed=0) == fitted_no_dev
 

@@ -8,8 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from overproj_pipeline.reporting import beyond
 from overproj_pipeline.core.config import ConfigError
+from overproj_pipeline.reporting import beyond
 
 PAPER = json.loads(Path(__file__).parents[1].joinpath("data/01_raw/paper_tables.json").read_text())
 
@@ -85,7 +85,7 @@ def test_seeds_and_ct_markdown_read_the_frames():
                                  "share_better": 0.3}])}
     frame = beyond.ct_frame(ct)
     assert frame[["by", "group"]].values.tolist() == [["all", "all"], ["arch", "M"]]
-    assert "| arch | M | 10 | -0.010 | [-0.020, +0.000] | 0.30 |" in beyond.ct_markdown(ct)
+    assert "| arch | M | 10 | -0.010 | [-0.020, 0.000] | 0.30 |" in beyond.ct_markdown(ct)  # zero has no sign
 
 
 @pytest.mark.parametrize("params, key", [({"bootstrap": {"draws": 5}}, "beyond.bootstrap.draws"),

@@ -182,7 +182,7 @@ def test_an_empty_mapping_is_fine_where_base_is_empty_too(tmp_path):
 def _invoke(args, default_map=None):
     from click.testing import CliRunner
 
-    from overproj_pipeline.framework.cli import params_option
+    from overproj_pipeline.cli import params_option
 
     seen = {}
     command = click.Command("run", params=[params_option()], callback=lambda params: seen.update(params=params))
@@ -229,6 +229,7 @@ def test_command_line_params_override_the_config_file_key_by_key():
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_the_documented_list_command_trains_three_seeds(project):
     """`kedro run --pipeline=train --env quick --params train.grid.seed=[0,1,2]`, on one small set and arch."""
     kedro = [sys.executable, "-m", "kedro", "run"]

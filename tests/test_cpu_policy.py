@@ -28,6 +28,7 @@ def _spin_count_seen_by_libgomp(code: str, env: dict) -> int:
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_package_import_makes_libgomp_wait_passively():
     env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
     code = "import overproj_pipeline, torch; torch.ones(2, 2) @ torch.ones(2, 2)"
@@ -37,6 +38,7 @@ def test_package_import_makes_libgomp_wait_passively():
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_a_users_wait_policy_is_kept():
     env = {**os.environ, "OMP_WAIT_POLICY": "ACTIVE"}
     assert _spin_count_seen_by_libgomp("import overproj_pipeline, torch; torch.ones(1)", env) > 300000
@@ -90,6 +92,7 @@ def _xl_runs(n: int) -> list[RunConfig]:
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_worker_processes_give_the_numbers_of_one_stack():
     """An XL stack split over two worker processes: every run's weights, history and best epoch as in one stack."""
     one = train_stack(_xl_runs(3), "XL", 8, "one_cycle", epochs=3, workers=1)
@@ -102,12 +105,12 @@ def test_worker_processes_give_the_numbers_of_one_stack():
 
 
 def test_small_stacks_stay_in_process(monkeypatch):
-    from overproj_pipeline.core.training import worker
+    from overproj_pipeline.core.training import stacked
 
     def no_workers(jobs):
         raise AssertionError("a small stack must not start worker processes")
 
-    monkeypatch.setattr(worker, "run_workers", no_workers)
+    monkeypatch.setattr(stacked, "run_workers", no_workers)
     X, Y, Xv, Yv = synthetic_set(40, 20)
     runs = [RunConfig(seed=s, lr=1e-3, eps=1e-8, weight_decay=0.0, X_train=X, Y_train=Y, X_val=Xv, Y_val=Yv)
             for s in range(4)]
@@ -117,8 +120,9 @@ def test_small_stacks_stay_in_process(monkeypatch):
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_a_failing_worker_is_reported():
-    from overproj_pipeline.core.training.worker import run_workers
+    from overproj_pipeline.core.training.workers import run_workers
 
     with pytest.raises(RuntimeError, match=r"training worker \(pid \d+\) failed with exit code 1"):
         run_workers([("not a job",)])
@@ -140,6 +144,7 @@ def test_block_means():
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_bench_busy_starts_and_stops_competitors():
     """``bench train --busy 1`` runs a default-threaded competitor and leaves no process behind."""
     out = subprocess.run([sys.executable, "-m", "overproj_pipeline.tools.bench", "train", "--arch", "XS", "--runs", "2",

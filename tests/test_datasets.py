@@ -8,28 +8,15 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 import pytest
 from kedro.io import DatasetError
 
 from overproj_pipeline.framework import datasets
-from overproj_pipeline.pipelines.simulate.nodes import export_coordinates
 from overproj_pipeline.framework.datasets import (CSVDataset, JSONDataset, ParquetDataset, SimulatedCoordinatesDataset,
                                         SimulatedPosesDataset, SimulatedSetDataset, TextDataset)
-
-MODES = ("no_dev", "both_dev")
-
-
-def _set(seed: int) -> dict:
-    """A tiny set as the simulate node returns it; the seed changes one projection."""
-    rng = np.random.default_rng(seed)
-    table = pd.DataFrame({"x_l": [1.0, 2.0, 3.0], "y_t": 3.0, "x_r": 5.0, "y_b": 7.0, "proj_x": rng.uniform(1, 9, 3),
-                          "proj_y": 9.0, "width": 20, "height": 20, "split": ["train", "val", "test"]})
-    return {"camera": {"set": "Set01", "seed": seed, "camera": {"width": 20}},
-            "poses": {m: table for m in MODES},
-            "coordinates": {m: export_coordinates(table) for m in MODES},
-            "previews": {"frame_1": np.full((4, 6, 3), seed, np.uint8)}}
+from tests.helpers import ROOT
+from tests.helpers.datasets import MODES, tiny_set as _set
 
 
 def _no_temporaries(folder: Path) -> bool:
@@ -122,10 +109,9 @@ _KILL_MID_WRITE = """
 import os, signal, sys
 from pathlib import Path
 import numpy as np
-sys.path.insert(0, {tests!r})
-from test_datasets import _set
+sys.path.insert(0, {root!r})
+from tests.helpers.datasets import tiny_set as _set
 from overproj_pipeline.framework import datasets
-from overproj_pipeline.pipelines.simulate.nodes import export_coordinates
 
 where = sys.argv[2]
 if where == "write":
@@ -142,16 +128,17 @@ else:  # killed between moving the old set aside and moving the new one in
         original_replace(src, dst)
         if str(dst).endswith(".old"):
             os.kill(os.getpid(), signal.SIGKILL)
-    datasets.os.replace = replace
+    os.replace = replace
 datasets.SimulatedSetDataset(sys.argv[1]).save(_set(2))
 """
 
 
 @pytest.mark.parametrize("where", ["write", "swap"])
+@pytest.mark.process
 def test_a_set_killed_mid_write_keeps_the_old_one(tmp_path, where):
     folder = tmp_path / "data/Set01"
     SimulatedSetDataset(str(folder)).save(_set(1))
-    script = _KILL_MID_WRITE.format(tests=str(Path(__file__).parent))
+    script = _KILL_MID_WRITE.format(root=str(ROOT))
     proc = subprocess.Popen([sys.executable, "-c", script, str(folder), where], stderr=subprocess.PIPE, text=True)
     assert proc.wait() == -9, proc.stderr.read()
     left = sorted(p.name for p in folder.parent.iterdir() if p.name != "Set01")
@@ -165,6 +152,7 @@ def test_a_set_killed_mid_write_keeps_the_old_one(tmp_path, where):
     assert _no_temporaries(tmp_path) and [p.name for p in folder.parent.iterdir()] == ["Set01"]
 
 
+@pytest.mark.process
 def test_only_temporaries_of_dead_processes_are_removed(tmp_path):
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()

@@ -13,13 +13,13 @@ import pandas as pd
 import pytest
 
 from overproj_pipeline.framework import distributed
-from overproj_pipeline.core import runs
+from overproj_pipeline.core import evaluation, runs
 from overproj_pipeline.core.config import ConfigError
 from overproj_pipeline.core.experiment import run_specs, validate_experiment
 from overproj_pipeline.core.simulation import simulate_set
 from overproj_pipeline.tracking.mlflow_tracker import MlflowTracker
 from overproj_pipeline.core.training.stacked import sub_stacks
-from tests.small_set import SMALL_SET
+from tests.helpers.small_set import SMALL_SET
 
 PRESETS = {
     "XS": {"batch_size": 16, "lr": 5.81e-3, "scheduler": "one_cycle_momentum", "eps": 1.43e-10, "weight_decay": 1.52e-5},
@@ -41,12 +41,12 @@ def grid():
         return {"table": tables[set_name], "camera": SMALL_SET["camera"], "digest": set_name, "source": set_name}
 
     inputs = runs.preprocess(specs, load, "train")
-    local = runs.evaluate(specs, inputs, runs.train(specs, inputs, reuse=False))[1]
+    local = evaluation.evaluate(specs, inputs, runs.train(specs, inputs, reuse=False))[1]
     return specs, inputs, local
 
 
 def _results(specs, inputs, checkpoints) -> pd.DataFrame:
-    return runs.evaluate(specs, inputs, checkpoints)[1]
+    return evaluation.evaluate(specs, inputs, checkpoints)[1]
 
 
 def test_runner_settings_are_validated_with_the_key():
@@ -77,6 +77,7 @@ def test_an_unreachable_scheduler_is_a_clear_error(monkeypatch):
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_a_two_worker_local_cluster_gives_the_local_runners_metrics(grid):
     specs, inputs, local = grid
     trained = runs.train(specs, inputs, reuse=False, stack_runner=distributed.DaskStackRunner(workers=2))
@@ -104,6 +105,7 @@ def _kill_worker_training(watcher, marker: str, killed: dict) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_a_worker_killed_mid_stack_has_its_stack_retried_and_each_run_logged_once(grid, tmp_path):
     from dask.distributed import Client, LocalCluster
 
@@ -138,8 +140,8 @@ def test_a_worker_killed_mid_stack_has_its_stack_retried_and_each_run_logged_onc
         ckpt = trained["M-B-both_dev-s0"]
         boxes = pd.DataFrame(inputs["B/both_dev/ct"]["boxes_test"][:5], columns=["x_l", "y_t", "x_r", "y_b"])
         served = mlflow.pyfunc.load_model(f"runs:/{ckpt['run_id']}/model").predict(boxes)
-        model = runs.model_from_weights(ckpt["settings"], ckpt["state_dict"])
-        expected = runs.predict_pixels(model, boxes.to_numpy(), SMALL_SET["camera"]["width"],
+        model = evaluation.model_from_weights(ckpt["settings"], ckpt["state_dict"])
+        expected = evaluation.predict_pixels(model, boxes.to_numpy(), SMALL_SET["camera"]["width"],
                                        SMALL_SET["camera"]["height"], True)
         assert abs(pd.DataFrame(served).to_numpy() - expected).max() < 1e-3
     finally:

@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 from overproj_pipeline.reporting.figures import box_groups, ct_difference_plot, ct_differences
-from overproj_pipeline.pipelines.experiment.nodes import make_figure, make_figures
+from overproj_pipeline.reporting.layouts import make_figure, make_figures
 
 ARCHS = ["XL", "M", "XS", "linear"]  # not in the paper's order
 

@@ -1,4 +1,4 @@
-"""Geometry conventions (README, Conventions): a wrong sign or order fails here."""
+"""Geometry conventions (docs/pipelines.md, Conventions): a wrong sign or order fails here."""
 
 import numpy as np
 import pytest

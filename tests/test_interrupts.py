@@ -11,14 +11,14 @@ import mlflow
 import pytest
 
 from overproj_pipeline.framework.datasets import SimulatedSetDataset
-from tests.conftest import run_pipeline
+from tests.helpers.pipelines import run_pipeline
 
 TINY = {"simulate": {"generate": ["Set01"], "preview_frames": 1, "sets": {"Set01": {"grid": {"z": {"count": 10}}}}}}
 SET01 = "data/01_raw/OverheadSimIntenseye/Set01"
 # a slower simulate of Set01 with another seed; 100 previews keep the set's write going for a while
 SLOW = "simulate.generate=[Set01],simulate.seed=7,simulate.preview_frames=100"
 
-pytestmark = pytest.mark.slow  # real kedro processes, killed
+pytestmark = [pytest.mark.slow, pytest.mark.process]  # real kedro processes, killed
 
 
 def _kedro(project, *args) -> subprocess.Popen:

@@ -67,6 +67,7 @@ main()
 
 @pytest.mark.slow
 @pytest.mark.parametrize("opt_out", [True, False], ids=["with .telemetry", "control: without .telemetry"])
+@pytest.mark.process
 def test_kedro_commands_send_nothing_and_leave_tracked_files_alone(project, tmp_path_factory, opt_out):
     if not opt_out:
         (project / ".telemetry").unlink()
@@ -89,6 +90,7 @@ def test_kedro_commands_send_nothing_and_leave_tracked_files_alone(project, tmp_
         assert tried and telemetry_id.exists()
 
 
+@pytest.mark.process
 def test_telemetry_opt_out_is_committed():
     assert (ROOT / ".telemetry").read_text().strip() == "consent: false"
     if not (ROOT / ".git").exists():
@@ -109,6 +111,7 @@ def test_kedro_command_and_runner_name():
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_parent_run_tags_show_the_command_and_the_runner(project):
     from mlflow import MlflowClient
 

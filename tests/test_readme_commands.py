@@ -1,11 +1,13 @@
-"""Every command in README.md's ``bash`` blocks is exercised here, in a small form (one set, a few epochs)."""
+"""Every command in the ``bash`` blocks of README.md and of every Markdown file under docs/ is exercised here, in a
+small form (one set, a few epochs)."""
 
 from __future__ import annotations
 
+import ast
+import contextlib
 import csv
 import json
 import os
-import random
 import re
 import shutil
 import signal
@@ -15,17 +17,21 @@ import sys
 import time
 import tomllib
 import urllib.request
-from contextlib import contextmanager
 from importlib.metadata import version
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from packaging.requirements import Requirement
 
+from tests.helpers.servers import free_port as _free_port, server as _server, stop as _stop, subprocess_env as _env
+
 ROOT = Path(__file__).resolve().parents[1]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]  # every file whose bash blocks are tested
 SMALL_TRAIN = "train.epochs=2,train.grid.set=[Set02],train.grid.arch=[XS]"
 
-# README command -> the test below that runs its small form (None: the test command itself).
+# Command of a bash block (README.md, docs/**/*.md) -> the test below that runs its small form (None: the test
+# command itself; "<file>::<test>": a test of another file).
 COVERED_BY = {
     "pip install -e .": "test_install_pins_match_the_environment",
     "kedro run --pipelines=simulate": "test_kedro_run_simulate_then_train",
@@ -34,6 +40,9 @@ COVERED_BY = {
     "python -m pytest": None,
     "kedro run --pipelines=simulate --params simulate.generate=[Set01]": "test_kedro_run_simulate_then_train",
     "kedro viz run --no-browser --host 127.0.0.1 --port 4141": "test_kedro_viz_serves_both_pipelines",
+    "setsid kedro viz run --no-browser --host 127.0.0.1 --port 4141 > viz.log 2>&1 &":
+        "test_kedro_viz_serves_both_pipelines",
+    "kill -- -$!": "test_kedro_viz_serves_both_pipelines",
     "kedro run --pipelines=train --env quick --params train.grid.seed=[0,1,2]": "test_params_list_of_seeds",
     "mlflow ui --backend-store-uri sqlite:///mlflow.db": "test_mlflow_ui",
     "MLFLOW_TRACKING_URI=sqlite:///mlflow.db mlflow runs list --experiment-id 1": "test_mlflow_runs_list",
@@ -50,9 +59,24 @@ COVERED_BY = {
     "python -m overproj_pipeline.tools.bench train --arch XL --runs 4 --epochs 10 --busy 1": "test_bench_train_busy",
     "python -m overproj_pipeline.tools.fidelity_results readme": "test_fidelity_results_readme",
     "dask scheduler --port 8786": "test_dask_scheduler_and_workers_train_a_grid",
-    "dask worker tcp://<scheduler-host>:8786 --nworkers -1 --nthreads 1": "test_dask_scheduler_and_workers_train_a_grid",
+    "dask worker tcp://<scheduler-host>:8786 --nworkers -1 --nthreads 1":
+        "test_dask_scheduler_and_workers_train_a_grid",
     "kedro run --pipelines=train --env dask --params train.dask.scheduler_address=tcp://<scheduler-host>:8786":
         "test_dask_scheduler_and_workers_train_a_grid",
+    # docs/experiments.md
+    "kedro run --pipelines=ablation_xs_dropout --env quick":
+        "tests/pipelines/test_experiment_registry.py::test_the_worked_example_trains_and_writes_its_tables_and_figure",
+    # docs/own_camera.md
+    'kedro run --pipelines=sweep --env quick --params "annotation_sets=[MyCam],sweep.set=MyCam,'
+    'sweep.study_prefix=MyCam-"': "test_own_camera_walkthrough",
+    'kedro run --pipelines=train --env quick --params "annotation_sets=[MyCam],train.grid.set=[MyCam],'
+    'hyperparameter_source=sweep"': "test_own_camera_walkthrough",
+    "python -c \"import pandas as pd; print(pd.read_csv('data/07_model_output/train/results.csv')"
+    "[['run_name', 'test_acc', 'model_run_id']])\"": "test_own_camera_walkthrough",
+    "mlflow models serve -m runs:/<model_run_id>/model --env-manager local -h 127.0.0.1 -p 5001":
+        "test_own_camera_walkthrough",
+    "curl -s http://127.0.0.1:5001/invocations -H 'Content-Type: application/json' -d '{\"dataframe_split\": "
+    '{"columns": ["x_l", "y_t", "x_r", "y_b"], "data": [[600, 300, 700, 420]]}}\'': "test_own_camera_walkthrough",
 }
 
 
@@ -66,16 +90,32 @@ def readme_commands(text: str) -> list[str]:
     return commands
 
 
+def _test_exists(name: str) -> bool:
+    """Whether the test ``name`` (of this file, or ``<file>::<test>``) exists; another file is parsed, not imported."""
+    if "::" not in name:
+        return callable(globals().get(name))
+    path, test = name.split("::")
+    tree = ast.parse((ROOT / path).read_text())
+    return any(isinstance(n, ast.FunctionDef) and n.name == test for n in tree.body)
+
+
+def doc_commands(name: str) -> list[str]:
+    """The commands of the bash blocks of ``docs/<name>``."""
+    return readme_commands((ROOT / "docs" / name).read_text())
+
+
 def test_every_readme_command_has_a_test():
-    commands = set(readme_commands((ROOT / "README.md").read_text()))
-    assert commands - COVERED_BY.keys() == set(), "README commands without a test: add them to COVERED_BY"
-    assert COVERED_BY.keys() - commands == set(), "COVERED_BY lists commands the README no longer has"
-    missing = {c: t for c, t in COVERED_BY.items() if t is not None and not callable(globals().get(t))}
+    where = {c: path.relative_to(ROOT) for path in DOCS for c in readme_commands(path.read_text())}
+    untested = {c: str(f) for c, f in where.items() if c not in COVERED_BY}
+    assert not untested, f"commands without a test (add them to COVERED_BY): {untested}"
+    assert COVERED_BY.keys() - where.keys() == set(), "COVERED_BY lists commands no Markdown file has any more"
+    missing = {c: t for c, t in COVERED_BY.items() if t is not None and not _test_exists(t)}
     assert not missing, f"no such test: {missing}"
 
 
 def test_readme_commands_parser():
-    text = "x\n```bash\na && b   # c && d\n\n# only a comment\npython -m x   # columns x_l,y_t\n```\n```yaml\ne: 1\n```\n"
+    text = ("x\n```bash\na && b   # c && d\n\n# only a comment\npython -m x   # columns x_l,y_t\n```\n"
+            "```yaml\ne: 1\n```\n")
     assert readme_commands(text) == ["a", "b", "python -m x"]
 
 
@@ -93,21 +133,14 @@ def test_install_pins_match_the_environment():
 
 # --- a project copy that simulated Set02 and trained one small model ---------------------------------------------
 
-def _env(**extra: str) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
-    return {**env, "OMP_NUM_THREADS": "1", **extra}
-
-
 def _run(command: list[str], cwd: Path, timeout: float = 300, **env: str) -> str:
     done = subprocess.run(command, cwd=cwd, env=_env(**env), capture_output=True, text=True, timeout=timeout)
     assert done.returncode == 0, f"{command} failed:\n{done.stdout[-2000:]}\n{done.stderr[-4000:]}"
     return done.stdout
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory) -> dict:
-    """The small forms of the README's main command, run in a copy of the project."""
-    project = tmp_path_factory.mktemp("readme")
+def _project_copy(project: Path) -> Path:
+    """A copy of the project's conf/ and files in ``project``, with its own data/ and MLflow store."""
     shutil.copytree(ROOT / "conf", project / "conf", ignore=shutil.ignore_patterns("local"))
     (project / "conf/local").mkdir()
     (project / "conf/local/mlflow.yml").write_text(f"server:\n  mlflow_tracking_uri: sqlite:///{project}/mlflow.db\n")
@@ -115,6 +148,13 @@ def trained(tmp_path_factory) -> dict:
         (project / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(ROOT / name, project / name)
     (project / "src").mkdir()  # the package itself is imported from the installed project
+    return project
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> dict:
+    """The small forms of the README's main command, run in a copy of the project."""
+    project = _project_copy(tmp_path_factory.mktemp("readme"))
     _run(["kedro", "run", "--pipelines=simulate", "--params", "simulate.generate=[Set02]"], project)
     _run(["kedro", "run", "--pipelines=train", "--env", "quick", "--params", SMALL_TRAIN], project)
     with open(project / "data/07_model_output/train/results.csv") as f:
@@ -123,6 +163,7 @@ def trained(tmp_path_factory) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_kedro_run_simulate_then_train(trained):
     project, results = trained["project"], trained["results"]
     assert (project / "data/01_raw/OverheadSimIntenseye/Set02").is_dir()
@@ -132,6 +173,7 @@ def test_kedro_run_simulate_then_train(trained):
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_mlflow_runs_list(trained):
     out = _run(["mlflow", "runs", "list", "--experiment-id", "1"], trained["project"],
                MLFLOW_TRACKING_URI=trained["uri"])
@@ -143,6 +185,7 @@ BOXES = [[600.0 + 40 * i, 300.0, 700.0 + 40 * i, 420.0] for i in range(3)]  # we
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_mlflow_models_predict(trained, tmp_path):
     boxes = tmp_path / "boxes.csv"
     boxes.write_text("x_l,y_t,x_r,y_b\n" + "".join(",".join(map(str, b)) + "\n" for b in BOXES))
@@ -154,52 +197,6 @@ def test_mlflow_models_predict(trained, tmp_path):
     assert len(predictions) == 3 and all(set(p) == {"proj_x", "proj_y"} for p in predictions)
 
 
-def _free_port() -> int:
-    """A free loopback port below 49152 (kedro-viz refuses higher ones)."""
-    for _ in range(100):
-        port = random.randint(20000, 49000)
-        with socket.socket() as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-            return port
-    raise RuntimeError("no free port")
-
-
-@contextmanager
-def _server(command: list[str], cwd: Path, url: str, log: Path, timeout: float = 180, **env: str):
-    """Start a server, wait (bounded) until ``url`` answers 200, yield, then stop its whole process group."""
-    with open(log, "w") as out:
-        proc = subprocess.Popen(command, cwd=cwd, env=_env(**env), stdout=out, stderr=subprocess.STDOUT,
-                                start_new_session=True)
-    try:
-        deadline = time.monotonic() + timeout
-        while True:
-            assert proc.poll() is None, f"{command[:3]} exited:\n{log.read_text()[-4000:]}"
-            try:
-                with urllib.request.urlopen(url, timeout=5) as response:
-                    if response.status == 200:
-                        break
-            except OSError:
-                pass
-            assert time.monotonic() < deadline, f"{url} did not answer in {timeout} s:\n{log.read_text()[-4000:]}"
-            time.sleep(1)
-        yield
-    finally:
-        _stop(proc)
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    """End a process started in its own session, and its children: SIGTERM, then SIGKILL after 20 s."""
-    os.killpg(proc.pid, signal.SIGTERM)
-    try:
-        proc.wait(timeout=20)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=20)
-
-
 def _get_json(url: str, data: dict | None = None):
     body = None if data is None else json.dumps(data).encode()
     request = urllib.request.Request(url, data=body, headers={"Content-Type": "application/json"})
@@ -208,6 +205,7 @@ def _get_json(url: str, data: dict | None = None):
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_mlflow_models_serve(trained, tmp_path):
     port, run_id = _free_port(), trained["results"][0]["model_run_id"]
     with _server(["mlflow", "models", "serve", "-m", f"runs:/{run_id}/model", "--env-manager", "local",
@@ -219,6 +217,7 @@ def test_mlflow_models_serve(trained, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_mlflow_ui(trained, tmp_path):
     port = _free_port()
     with _server(["mlflow", "ui", "--backend-store-uri", trained["uri"], "--host", "127.0.0.1", "--port", str(port)],
@@ -228,21 +227,105 @@ def test_mlflow_ui(trained, tmp_path):
     assert "overproj_pipeline" in {e["name"] for e in experiments}
 
 
+def _wait_for(url: str, pid: int, log: Path, timeout: float = 180) -> None:
+    """Wait (bounded) until ``url`` answers 200 while process ``pid`` lives."""
+    deadline = time.monotonic() + timeout
+    while True:
+        os.kill(pid, 0)  # ProcessLookupError: the server exited (see the log)
+        try:
+            with urllib.request.urlopen(url, timeout=5) as response:
+                if response.status == 200:
+                    return
+        except OSError:
+            pass
+        assert time.monotonic() < deadline, f"{url} did not answer in {timeout} s:\n{log.read_text()[-4000:]}"
+        time.sleep(1)
+
+
+def _group_ended(pgid: int, timeout: float = 30) -> bool:
+    """Whether every process of group ``pgid`` ends within ``timeout`` seconds (a zombie counts as ended)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if not [pid for pid, (_, group, _) in _processes().items() if group == pgid]:
+            return True
+        time.sleep(0.5)
+    return False
+
+
+def _processes() -> dict[int, tuple[int, int, str]]:
+    """``{pid: (parent pid, process group, command)}`` of every live (not zombie) process, from /proc."""
+    found = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+            cmdline = (stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:  # ended meanwhile
+            continue
+        state, ppid, pgrp = text[text.rindex(")") + 2:].split()[:3]
+        if state != "Z":
+            found[int(stat.parent.name)] = (int(ppid), int(pgrp), cmdline.strip())
+    return found
+
+
+def _descendants(pid: int) -> dict[int, str]:
+    """``{pid: command}`` of every live descendant of ``pid``."""
+    processes, found, todo = _processes(), {}, [pid]
+    while todo:
+        parent = todo.pop()
+        for child, (ppid, _, command) in processes.items():
+            if ppid == parent and child not in found:
+                found[child] = command
+                todo.append(child)
+    return found
+
+
+def _port_closed(port: int) -> bool:
+    """Whether nothing accepts a connection on 127.0.0.1:``port``."""
+    with socket.socket() as s:
+        s.settimeout(5)
+        return s.connect_ex(("127.0.0.1", port)) != 0
+
+
 @pytest.mark.slow
-def test_kedro_viz_serves_both_pipelines(trained, tmp_path):
-    port = _free_port()
+@pytest.mark.process
+def test_kedro_viz_serves_both_pipelines(trained):
+    """``kedro viz run`` serves both pipelines' graphs. Started as docs/pipelines.md starts it in a script
+    (``setsid ... &``: a session and process group of its own), its documented ``kill -- -$!`` stops it and its
+    children (multiprocessing's server and resource tracker): none of them is left, and nothing answers on the port.
+    (Signalling the PID alone leaves the server child answering, orphaned.)"""
+    start, stop = (next(c for c in doc_commands("pipelines.md") if c.startswith(prefix))
+                   for prefix in ("setsid kedro viz run", "kill -- -$!"))
+    project, port = trained["project"], _free_port()
     api = f"http://127.0.0.1:{port}/api"
-    with _server(["kedro", "viz", "run", "--no-browser", "--host", "127.0.0.1", "--port", str(port)],
-                 trained["project"], f"{api}/main", tmp_path / "viz.log"):
+    pid = int(_run(["bash", "-c", f"{start.replace('4141', str(port))}\necho $!"], project).split()[-1])
+    children: dict[int, str] = {}
+    try:
+        _wait_for(f"{api}/main", pid, project / "viz.log")
+        children = _descendants(pid)
+        assert os.getpgid(pid) == pid and os.getsid(pid) == pid, "setsid did not give kedro viz a group of its own"
         pipelines = {p["id"] for p in _get_json(f"{api}/main")["pipelines"]}
         tasks = {name: {n["name"] for n in _get_json(f"{api}/pipelines/{name}")["nodes"] if n["type"] == "task"}
                  for name in ("simulate", "train")}
+    finally:
+        _run(["bash", "-c", stop.replace("$!", str(pid))], project)
+        ended = _group_ended(pid)
+        left = {p: c for p, c in _processes().items() if p in children or p == pid}
+        for leftover in left:  # whatever the recipe left, so that no test process outlives the test
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(leftover, signal.SIGKILL)
+        if not ended:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(pid, signal.SIGKILL)
+    assert children, "kedro viz started no child process (its server)"
+    assert ended and not left, f"kill -- -<pid> left processes of kedro viz running: {left}"
+    assert _port_closed(port), f"something still answers on 127.0.0.1:{port} after kill -- -<pid>"
     assert {"simulate", "train"} <= pipelines
     assert "simulate_sets" in tasks["simulate"], tasks
-    assert {"build_run_specs", "preprocess", "train", "evaluate", "report"} <= tasks["train"], tasks
+    assert {"build_run_specs", "preprocess", "train", "evaluate", "report", "figures"} <= tasks["train"], tasks
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_bench_simulate(tmp_path):
     out = _run([sys.executable, "-m", "overproj_pipeline.tools.bench", "simulate", "--set", "Set02", "--repeats", "1"],
                tmp_path)
@@ -250,6 +333,7 @@ def test_bench_simulate(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_bench_train(tmp_path):
     out = _run([sys.executable, "-m", "overproj_pipeline.tools.bench", "train", "--arch", "XS", "--runs", "2",
                 "--epochs", "2"], tmp_path)
@@ -257,6 +341,7 @@ def test_bench_train(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_bench_train_busy(tmp_path):
     out = _run([sys.executable, "-m", "overproj_pipeline.tools.bench", "train", "--arch", "XS", "--runs", "2",
                 "--epochs", "2", "--busy", "1"], tmp_path).strip().splitlines()
@@ -270,6 +355,7 @@ def _results(project: Path) -> list[dict]:
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_rerun_evaluation_only(trained):
     """``--from-nodes=train.evaluate`` re-evaluates the stored checkpoints: same numbers, no training."""
     project = trained["project"]
@@ -284,6 +370,7 @@ def test_rerun_evaluation_only(trained):
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_reuse_false_trains_again(trained):
     project = trained["project"]
     _run(["kedro", "run", "--pipelines=train", "--env", "quick", "--params", SMALL_TRAIN], project)
@@ -294,6 +381,7 @@ def test_reuse_false_trains_again(trained):
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_params_list_of_seeds(trained):
     """A list with commas in ``--params`` (the project's ``run`` command; Kedro's own splits it, kedro #2552)."""
     project = trained["project"]
@@ -304,6 +392,7 @@ def test_params_list_of_seeds(trained):
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_kedro_run_an_ablation(trained):
     project = trained["project"]
     small = ("ablation_deviations.epochs=2,ablation_deviations.grid.set=[Set02],ablation_deviations.grid.arch=[XS],"
@@ -315,6 +404,7 @@ def test_kedro_run_an_ablation(trained):
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_kedro_run_qualitative_then_report(trained):
     project = trained["project"]
     _run(["kedro", "run", "--pipelines=qualitative"], project)
@@ -331,20 +421,29 @@ def test_kedro_run_qualitative_then_report(trained):
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_fidelity_results_readme(tmp_path):
-    """The README's generated sections, rebuilt from a copy of the committed results: a hand-edited cell reverts."""
+    """docs/results.md's generated sections, rebuilt from a copy of the committed results: a hand-edited cell
+    reverts, and ``--check`` fails on the edited page and passes on the rebuilt one."""
     shutil.copytree(ROOT / "results", tmp_path / "results")
     (tmp_path / "data/01_raw").mkdir(parents=True)
     shutil.copy(ROOT / "data/01_raw/paper_tables.json", tmp_path / "data/01_raw/paper_tables.json")
-    text = (ROOT / "README.md").read_text()
-    (tmp_path / "README.md").write_text(text.replace("| Set01 | .882 (.891) |", "| Set01 | .900 (.891) |"))
-    out = _run([sys.executable, "-m", "overproj_pipeline.tools.fidelity_results", "readme"], tmp_path)
-    assert "generated sections updated" in out and (tmp_path / "README.md").read_text() == text
+    text = (ROOT / "docs/results.md").read_text()
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs/results.md").write_text(text.replace("| Set01 | .882 (.891) |", "| Set01 | .900 (.891) |"))
+    command = [sys.executable, "-m", "overproj_pipeline.tools.fidelity_results", "readme"]
+    stale = subprocess.run([*command, "--check"], cwd=tmp_path, env=_env(), capture_output=True, text=True)
+    assert stale.returncode != 0 and "docs/results.md differs" in stale.stderr
+    out = _run(command, tmp_path)
+    assert "generated sections updated" in out and (tmp_path / "docs/results.md").read_text() == text
+    assert "up to date" in _run([*command, "--check"], tmp_path)
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_dask_scheduler_and_workers_train_a_grid(trained, tmp_path):
-    """The README's two terminals (``dask scheduler``, ``dask worker``) and a run on them: the local runner's metrics."""
+    """docs/distributed.md's two terminals (``dask scheduler``, ``dask worker``) and a run on them: the local
+    runner's metrics."""
     project, port = trained["project"], _free_port()
     address = f"tcp://127.0.0.1:{port}"
     commands = {"scheduler": ["dask", "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
@@ -363,3 +462,55 @@ def test_dask_scheduler_and_workers_train_a_grid(trained, tmp_path):
     assert "Receive client connection" in (tmp_path / "scheduler.log").read_text()
     keep = ("run_name", "status", "test_acc", "test_ME", "best_epoch")
     assert [{k: r[k] for k in keep} for r in _results(project)] == [{k: r[k] for k in keep} for r in trained["results"]]
+
+
+# --- docs/own_camera.md: annotation files -> sweep -> train -> serve ---------------------------------------------
+
+SMALL_SWEEP = "sweep.studies=[XS],sweep.n_trials=2,sweep.parallel_trials=2,sweep.epochs=2"
+
+
+@pytest.mark.slow
+@pytest.mark.process
+def test_own_camera_walkthrough(trained, tmp_path):
+    """The walkthrough of docs/own_camera.md in a small form, in a project copy that has no simulated set: its
+    Python block writes the annotation files of ``MyCam`` from a table of labels (here the labelled poses of the
+    simulated Set02), a sweep of one study and a training of XS (2 epochs each) run on them, and the model is served
+    and asked for a projection with the page's own ``curl`` command."""
+    doc = (ROOT / "docs/own_camera.md").read_text()
+    commands = doc_commands("own_camera.md")
+    project = _project_copy(tmp_path / "mycam")
+    poses = pd.read_parquet(trained["project"] / "data/01_raw/OverheadSimIntenseye/Set02/both_dev/poses.parquet")
+    columns = ["split", "x_l", "y_t", "x_r", "y_b", "proj_x", "proj_y", "width", "height"]
+    poses.loc[poses["split"] != "unused", columns].to_csv(project / "labels.csv", index=False)
+
+    (write_files,) = re.findall(r"^```python\n(.*?)^```", doc, flags=re.S | re.M)
+    counts = _run([sys.executable, "-c", write_files], project)
+    folder = project / "data/01_raw/annotations/MyCam"
+    assert sorted(p.name for p in folder.iterdir()) == [f"coordinates_{s}.json" for s in ("test", "train", "val")]
+    frame = next(iter(json.loads((folder / "coordinates_train.json").read_text()).values()))
+    assert set(frame) == {"image_path", "image_dimensions", "objects", "any_labelled"} and "train" in counts
+
+    sweep, train = (next(c for c in commands if c.startswith(f"kedro run --pipelines={name}")).split()
+                    for name in ("sweep", "train"))
+    _run([*sweep[:-1], sweep[-1].strip('"') + "," + SMALL_SWEEP], project)
+    (best,) = (project / "data/06_models/sweep/best_hyperparameters.json").glob("*/best_hyperparameters.json")
+    record = json.loads(best.read_text())
+    assert set(record["hyperparameters"]) == {"XS"} and record["studies"]["XS"]["study_name"] == "MyCam-XS"
+    _run([*train[:-1], train[-1].strip('"') + ",train.grid.arch=[XS],train.epochs=2"], project)
+    (row,) = _results(project)
+    assert (row["set"], row["arch"], row["status"]) == ("MyCam", "XS", "ok")
+    swept = json.loads(best.read_text())["hyperparameters"]["XS"]
+    specs = pd.read_csv(project / "data/05_model_input/train/run_specs.csv")
+    assert specs.loc[0, "lr"] == pytest.approx(swept["lr"])  # the sweep's values, not Table 3's
+
+    listing = next(c for c in commands if c.startswith("python -c"))
+    assert row["model_run_id"] in _run(["bash", "-c", listing], project)
+    serve = next(c for c in commands if c.startswith("mlflow models serve"))
+    curl = next(c for c in commands if c.startswith("curl"))
+    port = _free_port()
+    serve = serve.replace("<model_run_id>", row["model_run_id"]).replace("5001", str(port)).split()
+    # no MLFLOW_TRACKING_URI: as the page says, MLflow finds the project's mlflow.db in the working folder
+    with _server(serve, project, f"http://127.0.0.1:{port}/ping", tmp_path / "serve.log"):
+        answer = json.loads(_run(["bash", "-c", curl.replace("5001", str(port))], project))
+    (prediction,) = answer["predictions"]
+    assert set(prediction) == {"proj_x", "proj_y"} and all(v == v for v in prediction.values())

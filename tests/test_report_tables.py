@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 from overproj_pipeline.core.config import ConfigError
-from overproj_pipeline.pipelines.experiment.nodes import make_table
+from overproj_pipeline.reporting.layouts import make_table
 from overproj_pipeline.reporting.tables import paper_table
 
 PAPER = {

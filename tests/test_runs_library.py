@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from tests.small_set import SMALL_SET
+from tests.helpers.small_set import SMALL_SET
 
 GRID_RUN = """
 import json, sys
@@ -32,6 +32,7 @@ print(json.dumps({"names": list(results["run_name"]), "status": sorted(set(resul
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_grid_runs_in_python_with_the_null_tracker_and_without_kedro_or_mlflow():
     env = {**os.environ, "OMP_NUM_THREADS": "1", "KEDRO_DISABLE_TELEMETRY": "true"}
     out = subprocess.run([sys.executable, "-c", GRID_RUN], env=env, capture_output=True, text=True, timeout=300)

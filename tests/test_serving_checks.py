@@ -1,31 +1,54 @@
-"""The served pyfunc model: integer or float pixels in, and the annotation format's box rules on its input."""
+"""The served pyfunc model: integer or float pixels in, and the annotation format's box rules on its input; a real
+``mlflow models serve`` answers a bad request with HTTP 400, the reason in its message and no server paths."""
 
 from __future__ import annotations
+
+import json
+import shutil
+import sys
+import tempfile
+import urllib.error
+import urllib.request
+from pathlib import Path
 
 import mlflow
 import numpy as np
 import pandas as pd
 import pytest
+import torch
+from mlflow.exceptions import MlflowException
 
-from overproj_pipeline.tracking import serving
 from overproj_pipeline.core.models import OverProjNet
 from overproj_pipeline.core.preprocess import BOX
+from overproj_pipeline.tracking import serving
+from tests.helpers import ROOT
+from tests.helpers.servers import free_port, server
 
 SETTINGS = {"hidden": [8], "batch_norm": False, "dropout": 0.0, "width": 1280, "height": 720, "transform": True}
 BOXES = pd.DataFrame([[100, 50, 200, 150], [600, 300, 700, 500], [10, 10, 20, 700]], columns=BOX)
 
 
 @pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    """A tiny model logged to a sqlite store and loaded back as an MLflow pyfunc."""
+def logged(tmp_path_factory, empty_mlflow_store) -> dict:
+    """A tiny model logged to a sqlite store: ``{"folder", "uri", "run_id"}``."""
     tmp = tmp_path_factory.mktemp("serving")
-    mlflow.set_tracking_uri(f"sqlite:///{tmp / 'mlflow.db'}")
+    shutil.copy(empty_mlflow_store, tmp / "mlflow.db")
+    uri = f"sqlite:///{tmp / 'mlflow.db'}"
+    mlflow.set_tracking_uri(uri)
     mlflow.set_experiment("serving")
     with mlflow.start_run() as run:
         serving.log_model(OverProjNet(SETTINGS["hidden"]), SETTINGS, BOXES.astype("float64"))
-    return mlflow.pyfunc.load_model(f"runs:/{run.info.run_id}/model")
+    return {"folder": tmp, "uri": uri, "run_id": run.info.run_id}
 
 
+@pytest.fixture(scope="module")
+def model(logged):
+    """The tiny model loaded back as an MLflow pyfunc."""
+    mlflow.set_tracking_uri(logged["uri"])
+    return mlflow.pyfunc.load_model(f"runs:/{logged['run_id']}/model")
+
+
+@pytest.mark.slow
 def test_integer_and_float_pixels_give_the_same_projection(model):
     ints = model.predict(BOXES.astype("int64"))
     floats = model.predict(BOXES.astype("float64"))
@@ -42,6 +65,7 @@ def test_integer_and_float_pixels_give_the_same_projection(model):
     ([100, 50, 5000, 150], "row 7: box (100.0, 50.0, 5000.0, 150.0) lies outside the 1280x720 image"),
     ([-40, 50, 100, 150], "row 7: box (-40.0, 50.0, 100.0, 150.0) lies outside the 1280x720 image"),
 ])
+@pytest.mark.slow
 def test_impossible_boxes_are_rejected_naming_row_and_rule(model, row, message):
     table = pd.concat([BOXES, pd.DataFrame([row], columns=BOX, index=[7])])
     with pytest.raises(Exception) as info:
@@ -67,3 +91,106 @@ def test_many_bad_rows_are_counted():
         serving.boxes_from_input(bad, 1280, 720)
     assert "8 invalid box(es)" in str(info.value) and "(and 3 more)" in str(info.value)
     assert "row 0:" in str(info.value) and "row 5:" not in str(info.value)
+
+
+def test_an_empty_input_says_no_boxes_given(model):
+    with pytest.raises(MlflowException) as info:
+        model.predict(pd.DataFrame({c: pd.Series([], dtype=object) for c in BOX}))  # as a request of no rows
+    assert info.value.error_code == "INVALID_PARAMETER_VALUE" and "no boxes given" in info.value.message
+    assert "dtype" not in info.value.message
+
+
+def test_input_errors_are_mlflow_invalid_parameter_values():
+    """The scoring server answers an MlflowException with its own message (HTTP 400), any other exception with a
+    generic one and the traceback."""
+    for bad in (BOXES.iloc[:0], BOXES.assign(x_l="a"), BOXES.assign(x_r=0), BOXES.drop(columns="x_l")):
+        with pytest.raises(serving.ModelInputError) as info:
+            serving.boxes_from_input(bad, 1280, 720)
+        assert isinstance(info.value, MlflowException) and isinstance(info.value, ValueError)
+        assert info.value.get_http_status_code() == 400 and "stack_trace" not in info.value.serialize_as_json()
+
+
+@pytest.mark.slow
+@pytest.mark.process
+def test_a_model_logged_the_previous_way_still_loads(tmp_path, empty_mlflow_store):
+    """Models logged before (their code folder: tracking/ only) load with this code, and answer the same."""
+    shutil.copy(empty_mlflow_store, tmp_path / "mlflow.db")
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    mlflow.set_experiment("old")
+    tracking = Path(serving.__file__).parent
+    weights, meta = tmp_path / "weights.pt", tmp_path / "settings.json"
+    torch.save(OverProjNet(SETTINGS["hidden"]).state_dict(), weights)
+    meta.write_text(json.dumps(SETTINGS))
+    with mlflow.start_run() as run:
+        mlflow.pyfunc.log_model(name="model", python_model=str(tracking / "pyfunc_model.py"),
+                                artifacts={"weights": str(weights), "settings": str(meta)},
+                                signature=serving.SIGNATURE, code_paths=[str(tracking)])
+    old = mlflow.pyfunc.load_model(f"runs:/{run.info.run_id}/model")
+    assert np.isfinite(old.predict(BOXES.astype("int64")).to_numpy()).all()
+    with pytest.raises(MlflowException, match="no boxes given"):
+        old.predict(BOXES.iloc[:0])
+
+
+OLD_PYFUNC = """from mlflow.models import set_model
+
+from overproj_pipeline.serving import OverProjPyfunc
+
+set_model(OverProjPyfunc())
+"""
+
+
+@pytest.mark.slow
+def test_a_model_logged_before_the_layers_loads_in_a_process_that_imported_the_package(tmp_path, empty_mlflow_store):
+    """A model logged before the package had layers runs a pyfunc_model.py that imports
+    ``overproj_pipeline.serving``; loaded where the package is already imported (as here), that path must work."""
+    shutil.copy(empty_mlflow_store, tmp_path / "mlflow.db")
+    mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    mlflow.set_experiment("before_layers")
+    code = tmp_path / "pyfunc_model.py"
+    code.write_text(OLD_PYFUNC)
+    weights, meta = tmp_path / "weights.pt", tmp_path / "settings.json"
+    torch.save(OverProjNet(SETTINGS["hidden"]).state_dict(), weights)
+    meta.write_text(json.dumps(SETTINGS))
+    with mlflow.start_run() as run:
+        mlflow.pyfunc.log_model(name="model", python_model=str(code), signature=serving.SIGNATURE,
+                                artifacts={"weights": str(weights), "settings": str(meta)})
+    old = mlflow.pyfunc.load_model(f"runs:/{run.info.run_id}/model")
+    assert np.isfinite(old.predict(BOXES.astype("float64")).to_numpy()).all()
+
+
+def _post(url: str, body: str) -> tuple[int, str]:
+    request = urllib.request.Request(url, data=body.encode(), headers={"Content-Type": "application/json"})
+    try:
+        with urllib.request.urlopen(request, timeout=60) as response:
+            return response.status, response.read().decode()
+    except urllib.error.HTTPError as err:
+        return err.code, err.read().decode()
+
+
+@pytest.mark.slow
+@pytest.mark.process
+def test_the_served_model_answers_bad_requests_with_the_reason_and_no_server_paths(logged):
+    """``mlflow models serve`` on 127.0.0.1: an empty request and malformed ones get HTTP 400 with the reason in the
+    top-level message, no ``stack_trace`` and no path of the server; a good one still gets its projections."""
+    port = free_port()
+    url = f"http://127.0.0.1:{port}/invocations"
+    split = lambda rows: json.dumps({"dataframe_split": {"columns": BOX, "data": rows}})  # noqa: E731
+    with server(["mlflow", "models", "serve", "-m", f"runs:/{logged['run_id']}/model", "--env-manager", "local",
+                 "-h", "127.0.0.1", "-p", str(port)], logged["folder"], f"http://127.0.0.1:{port}/ping",
+                logged["folder"] / "serve.log", MLFLOW_TRACKING_URI=logged["uri"]):
+        good = _post(url, split([[100, 50, 200, 150], [600.5, 300, 700, 500]]))
+        answers = {reason: _post(url, body) for reason, body in [
+            ("no boxes given", split([])),
+            ("row 0: box must have x_r > x_l and y_b > y_t", split([[200, 50, 100, 150]])),
+            ("row 1: box (600.0, 300.0, 700.0, 900.0) lies outside the 1280x720 image",
+             split([[100, 50, 200, 150], [600, 300, 700, 900]])),
+            ("column x_l must hold int or float pixels", split([["a", 50, 100, 150]])),
+        ]}
+    assert good[0] == 200 and len(json.loads(good[1])["predictions"]) == 2
+    server_paths = [str(ROOT), sys.prefix, str(logged["folder"]), tempfile.gettempdir() + "/"]
+    for reason, (status, body) in answers.items():
+        answer = json.loads(body)
+        assert status == 400 and answer["error_code"] == "INVALID_PARAMETER_VALUE", (reason, body)
+        assert reason in answer["message"], (reason, body)
+        assert "stack_trace" not in answer and "Traceback" not in body, body
+        assert not [p for p in server_paths if p in body], body

@@ -11,7 +11,11 @@ import sys
 import time
 from pathlib import Path
 
-from overproj_pipeline.tuning import summary as sweep_report, sweep  # first: sets the CPU policy before torch loads
+import overproj_pipeline  # noqa: F401  (first: sets the CPU policy before torch loads)
+from overproj_pipeline.tuning import settings as sweep_settings
+from overproj_pipeline.tuning import storage as sweep_storage
+from overproj_pipeline.tuning import sweep
+from overproj_pipeline.tuning import summary as sweep_report
 from overproj_pipeline.core.config import ConfigError
 from overproj_pipeline.core.training import RunConfig, StackedTrainer
 
@@ -22,29 +26,15 @@ import pytest
 import torch
 import yaml
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.helpers import ROOT
+from tests.helpers.sweep import DATA, SMALL, SPACE, toy_data
+
 PAPER = json.loads((ROOT / "data/01_raw/paper_tables.json").read_text())
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 
 
-def _data(n, seed):
-    rng = np.random.default_rng(seed)
-    X = rng.random((n, 4), dtype=np.float32)
-    Y = (0.012 * X[:, :2] + 0.004 * X[:, 2:] ** 2 + 0.001 * rng.standard_normal((n, 2))).astype(np.float32)
-    return X, Y
-
-
-DATA = dict(zip(("X_train", "Y_train"), _data(48, 0))) | dict(zip(("X_val", "Y_val"), _data(32, 1)))
-SPACE = {"batch_size": {"choices": [8, 16]}, "lr": {"low": 3e-3, "high": 1e-1, "log": True},
-         "scheduler": {"choices": ["one_cycle", "time_based_decay"]},
-         "eps": {"low": 1e-12, "high": 1e-8, "log": True}, "weight_decay": {"low": 1e-7, "high": 1e-4, "log": True}}
-SMALL = {"set": "Set01", "studies": ["XS"], "n_trials": 8, "epochs": 30, "parallel_trials": 8,
-         "pruning": {"startup_trials": 2, "warmup_epochs": 3}, "sampler": {"startup_trials": 4},
-         "search_space": SPACE}
-
-
 def _cfg(**changes) -> sweep.Sweep:
-    return sweep.validate_sweep({**copy.deepcopy(SMALL), **changes})
+    return sweep_settings.validate_sweep({**copy.deepcopy(SMALL), **changes})
 
 
 def _trials(storage, name="XS"):
@@ -52,7 +42,7 @@ def _trials(storage, name="XS"):
 
 
 def _journal(path: Path):
-    return sweep.open_storage(str(path))
+    return sweep_storage.open_storage(str(path))
 
 
 # --- the trainer's pruning hook ---------------------------------------------------------------------------------
@@ -60,7 +50,7 @@ def _journal(path: Path):
 
 @pytest.mark.parametrize("optimizer", ["vector", "fused"])
 def test_a_pruned_run_is_frozen_and_the_others_stay_bit_identical(optimizer):
-    runs = [RunConfig(10 + k, lr, 1e-8, 1e-4, *_data(40, k), *_data(20, 9 + k))
+    runs = [RunConfig(10 + k, lr, 1e-8, 1e-4, *toy_data(40, k), *toy_data(20, 9 + k))
             for k, lr in enumerate((1e-3, 5e-3, 2e-3))]
 
     def fit(on_epoch=None):
@@ -101,15 +91,15 @@ def test_a_pruned_run_is_frozen_and_the_others_stay_bit_identical(optimizer):
 ])
 def test_bad_config_names_its_sweep_key(change, message):
     with pytest.raises(ConfigError) as info:
-        sweep.validate_sweep({k: v for k, v in {**copy.deepcopy(SMALL), **change}.items() if v is not None})
+        sweep_settings.validate_sweep({k: v for k, v in {**copy.deepcopy(SMALL), **change}.items() if v is not None})
     assert message in str(info.value)
 
 
 def test_project_config_is_table3s_search_space_log_uniform_where_it_spans_decades():
     base = yaml.safe_load((ROOT / "conf/base/parameters_sweep.yml").read_text())["sweep"]
     quick = yaml.safe_load((ROOT / "conf/quick/parameters_sweep.yml").read_text())["sweep"]
-    cfg, paper = sweep.validate_sweep(base), PAPER["table3_hyperparameters"]["search_space"]
-    merged = sweep.validate_sweep({**base, **quick, "pruning": {**base["pruning"], **quick["pruning"]},
+    cfg, paper = sweep_settings.validate_sweep(base), PAPER["table3_hyperparameters"]["search_space"]
+    merged = sweep_settings.validate_sweep({**base, **quick, "pruning": {**base["pruning"], **quick["pruning"]},
                                    "sampler": {**base["sampler"], **quick["sampler"]}})
     assert merged.n_trials < cfg.n_trials and merged.storage != cfg.storage
     assert cfg.studies == ["XS", "S", "M", "L", "XL", "M/mhoe", "linear"] and cfg.set == "Set01"
@@ -124,6 +114,7 @@ def test_project_config_is_table3s_search_space_log_uniform_where_it_spans_decad
 # --- studies ----------------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_rounds_train_stacks_of_one_key_and_a_seeded_study_is_reproducible(monkeypatch):
     stacks = []
     train_round = sweep._train_round
@@ -151,6 +142,7 @@ def test_rounds_train_stacks_of_one_key_and_a_seeded_study_is_reproducible(monke
     assert all(max(t.intermediate_values) == 30 for t in _trials(unpruned))
 
 
+@pytest.mark.slow
 def test_a_rerun_continues_the_study_without_replaying_parameters(tmp_path):
     storage = _journal(tmp_path / "s.journal")
     sweep.run_study(storage, _cfg(n_trials=6, parallel_trials=3), "XS", DATA, "digest")
@@ -171,13 +163,14 @@ def _dead_pid() -> int:
     return int(done.stdout)
 
 
+@pytest.mark.process
 def test_a_dead_workers_running_trial_is_failed_and_its_parameters_retried(tmp_path):
     storage, cfg = _journal(tmp_path / "s.journal"), _cfg(n_trials=4, parallel_trials=2)
-    study = sweep.open_study(storage, cfg, "XS", "digest")
-    orphan = study.ask(sweep.distributions(cfg.search_space))
+    study = sweep_storage.open_study(storage, cfg, "XS", "digest")
+    orphan = study.ask(sweep_settings.distributions(cfg.search_space))
     for attr, value in {"worker_host": os.uname().nodename, "worker_pid": _dead_pid(), "heartbeat": time.time()}.items():
         orphan.set_user_attr(attr, value)
-    alive = study.ask(sweep.distributions(cfg.search_space))  # another host, fresh heartbeat: left alone
+    alive = study.ask(sweep_settings.distributions(cfg.search_space))  # another host, fresh heartbeat: left alone
     alive.set_user_attr("worker_host", "elsewhere")
     alive.set_user_attr("heartbeat", time.time())
     sweep.run_study(storage, cfg, "XS", DATA, "digest")
@@ -186,7 +179,7 @@ def test_a_dead_workers_running_trial_is_failed_and_its_parameters_retried(tmp_p
     assert trials[alive.number].state.name == "RUNNING"
     (retry,) = [t for t in trials.values() if t.user_attrs.get("retry_of") == orphan.number]
     assert retry.params == orphan.params and retry.state.name in ("COMPLETE", "PRUNED")
-    assert sweep.used_budget(optuna.load_study(study_name="XS", storage=storage)) == 4
+    assert sweep_storage.used_budget(optuna.load_study(study_name="XS", storage=storage)) == 4
 
 
 def test_heartbeats_decide_for_trials_of_other_hosts():
@@ -195,14 +188,15 @@ def test_heartbeats_decide_for_trials_of_other_hosts():
     def trial(**attrs):
         return optuna.trial.create_trial(state=optuna.trial.TrialState.RUNNING, user_attrs=attrs)
 
-    assert sweep._is_stale(trial(worker_host="elsewhere", heartbeat=now - 400), 300, now)
-    assert not sweep._is_stale(trial(worker_host="elsewhere", heartbeat=now - 200), 300, now)
-    assert not sweep._is_stale(trial(worker_host=os.uname().nodename, worker_pid=os.getpid(), heartbeat=0), 300, now)
+    assert sweep_storage._is_stale(trial(worker_host="elsewhere", heartbeat=now - 400), 300, now)
+    assert not sweep_storage._is_stale(trial(worker_host="elsewhere", heartbeat=now - 200), 300, now)
+    assert not sweep_storage._is_stale(trial(worker_host=os.uname().nodename, worker_pid=os.getpid(), heartbeat=0), 300, now)
 
 
 # --- results ----------------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_best_hyperparameters_table3_and_plots():
     storage, cfg = optuna.storages.InMemoryStorage(), _cfg(n_trials=6, studies=["XS", "M/mhoe"])
     for key in cfg.studies:
@@ -236,19 +230,22 @@ def test_presets_come_from_the_paper_or_the_latest_sweep():
 
 WORKER = """
 import sys, numpy as np, optuna
+from overproj_pipeline.tuning import settings as sweep_settings
+from overproj_pipeline.tuning import storage as sweep_storage
 from overproj_pipeline.tuning import sweep
 sys.path.insert(0, sys.argv[3])
-from test_sweep import DATA, SMALL
-cfg = sweep.validate_sweep({**SMALL, "n_trials": 12, "epochs": int(sys.argv[2]), "parallel_trials": 4})
-sweep.run_study(sweep.open_storage(sys.argv[1]), cfg, "XS", DATA, "digest")
+from tests.helpers.sweep import DATA, SMALL
+cfg = sweep_settings.validate_sweep({**SMALL, "n_trials": 12, "epochs": int(sys.argv[2]), "parallel_trials": 4})
+sweep.run_study(sweep_storage.open_storage(sys.argv[1]), cfg, "XS", DATA, "digest")
 """
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_sigkill_mid_study_then_a_rerun_finishes_it(tmp_path):
     path = tmp_path / "s.journal"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    worker = subprocess.Popen([sys.executable, "-c", WORKER, str(path), "150", str(Path(__file__).parent)], env=env)
+    worker = subprocess.Popen([sys.executable, "-c", WORKER, str(path), "150", str(ROOT)], env=env)
     try:
         deadline = time.time() + 600  # imports alone take minutes on a loaded machine
         while time.time() < deadline:
@@ -286,9 +283,12 @@ def _free_port() -> int:
 
 @pytest.fixture
 def postgres_url():
-    """A PostgreSQL server of its own (Debian's `postgresql` binaries, run as user postgres when we are root),
-    stopped afterwards; skipped, saying why, where none can be started."""
+    """A PostgreSQL server of its own (Debian's `postgresql` binaries, run as user postgres when we are root) on
+    127.0.0.1, stopped afterwards; skipped, saying why, where none can be started. Password authentication
+    (scram-sha-256, a random password made here) for every connection, TCP and socket: no local user connects as the
+    superuser without the password."""
     import glob
+    import secrets
     import shutil
     import tempfile
 
@@ -302,12 +302,17 @@ def postgres_url():
     bindir = Path(os.path.realpath(found)).parent
     as_user = ["runuser", "-u", "postgres", "--"] if os.geteuid() == 0 else []
     root = Path(tempfile.mkdtemp(prefix="overproj-pg-"))
+    password, pwfile = secrets.token_urlsafe(24), root / "pwfile"
+    pwfile.write_text(password + "\n")
+    pwfile.chmod(0o600)
     if as_user:
         shutil.chown(root, "postgres")
+        shutil.chown(pwfile, "postgres")
     port, db = _free_port(), root / "db"
     try:
-        subprocess.run([*as_user, bindir / "initdb", "-D", db, "-U", "postgres", "--auth=trust"],
-                       check=True, capture_output=True, timeout=120)
+        subprocess.run([*as_user, bindir / "initdb", "-D", db, "-U", "postgres", "--auth=scram-sha-256",
+                        f"--pwfile={pwfile}"], check=True, capture_output=True, timeout=120)
+        pwfile.unlink()
         subprocess.run([*as_user, bindir / "pg_ctl", "-D", db, "-l", root / "log", "-w", "-o",
                         f"-p {port} -k {root} -c listen_addresses=127.0.0.1", "start"],
                        check=True, capture_output=True, timeout=120)
@@ -315,26 +320,57 @@ def postgres_url():
         shutil.rmtree(root, ignore_errors=True)
         pytest.skip(f"PostgreSQL test skipped: the server could not be started ({err})")
     try:
-        yield f"postgresql+pg8000://postgres@127.0.0.1:{port}/postgres"
+        yield f"postgresql+pg8000://postgres:{password}@127.0.0.1:{port}/postgres"
     finally:
         subprocess.run([*as_user, bindir / "pg_ctl", "-D", db, "-m", "immediate", "stop"], capture_output=True)
         shutil.rmtree(root, ignore_errors=True)
 
 
+def test_the_postgresql_server_wants_the_password(postgres_url):
+    """scram-sha-256 on 127.0.0.1: psql without a password, and an empty or wrong one, are refused; the URL's connects,
+    and every rule of pg_hba.conf (TCP and socket) asks for the password."""
+    import glob
+    import shutil
+
+    import pg8000
+    from sqlalchemy.engine import make_url
+
+    url = make_url(postgres_url)
+    psql = shutil.which("psql") or next(iter(sorted(glob.glob("/usr/lib/postgresql/*/bin/psql"))[-1:]), None)
+    if psql:
+        env = {k: v for k, v in os.environ.items() if not k.startswith("PG")}
+        done = subprocess.run([psql, "-w", "-h", "127.0.0.1", "-p", str(url.port), "-U", "postgres", "-c", "SELECT 1"],
+                              env=env, capture_output=True, text=True, timeout=60)
+        assert done.returncode != 0 and "password" in done.stderr, (done.returncode, done.stdout, done.stderr)
+    for password in ("", "wrong"):
+        with pytest.raises(pg8000.exceptions.DatabaseError, match="password authentication failed"):
+            pg8000.connect(user="postgres", host="127.0.0.1", port=url.port, database="postgres", password=password)
+    connection = pg8000.connect(user="postgres", host="127.0.0.1", port=url.port, database="postgres",
+                                password=url.password)
+    try:
+        assert [list(row) for row in connection.run("SHOW password_encryption")] == [["scram-sha-256"]]
+        assert {row[0] for row in connection.run("SELECT auth_method FROM pg_hba_file_rules")} == {"scram-sha-256"}
+    finally:
+        connection.close()
+
+
 PG_WORKER = """
 import sys
+from overproj_pipeline.tuning import settings as sweep_settings
+from overproj_pipeline.tuning import storage as sweep_storage
 from overproj_pipeline.tuning import sweep
 sys.path.insert(0, sys.argv[3])
-from test_sweep import DATA, SMALL
-cfg = sweep.validate_sweep({**SMALL, "n_trials": 8, "parallel_trials": 2, "worker": int(sys.argv[2])})
-sweep.run_study(sweep.open_storage(sys.argv[1]), cfg, "XS", DATA, "digest")
+from tests.helpers.sweep import DATA, SMALL
+cfg = sweep_settings.validate_sweep({**SMALL, "n_trials": 8, "parallel_trials": 2, "worker": int(sys.argv[2])})
+sweep.run_study(sweep_storage.open_storage(sys.argv[1]), cfg, "XS", DATA, "digest")
 """
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_two_workers_share_a_postgresql_study(postgres_url):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    workers = [subprocess.Popen([sys.executable, "-c", PG_WORKER, postgres_url, str(w), str(Path(__file__).parent)],
+    workers = [subprocess.Popen([sys.executable, "-c", PG_WORKER, postgres_url, str(w), str(ROOT)],
                                 env=env) for w in (0, 1)]
     try:
         codes = [w.wait(timeout=900) for w in workers]
@@ -342,7 +378,7 @@ def test_two_workers_share_a_postgresql_study(postgres_url):
         for w in workers:
             w.kill()
     assert codes == [0, 0]
-    trials = _trials(sweep.open_storage(postgres_url))
+    trials = _trials(sweep_storage.open_storage(postgres_url))
     counted = [t for t in trials if not any(a in t.user_attrs for a in sweep.UNCOUNTED)]
     assert len(counted) == 8 and all(t.state.name in ("COMPLETE", "PRUNED") for t in counted)
     assert {t.user_attrs["worker"] for t in counted} == {0, 1}

@@ -13,7 +13,7 @@ from overproj_pipeline.core.simulation import simulate_set
 from overproj_pipeline.core.experiment import Augment
 from overproj_pipeline.fitting import synthetic
 from overproj_pipeline.fitting.synthetic import box_sigma, synthetic_pairs
-from tests.small_set import SMALL_SET
+from tests.helpers.small_set import SMALL_SET
 
 SET = copy.deepcopy(SMALL_SET)
 SET["split"] = {"train": 0.05, "val": 0.05, "test": 0.2}  # about 75 labels: a camera fit takes seconds
@@ -45,6 +45,7 @@ def _train(table):
     return table[table["split"] == "train"]
 
 
+@pytest.mark.slow
 def test_noise_free_synthetic_pairs_obey_the_true_geometry(frames):
     rows, summary = synthetic_pairs(_train(frames["no_dev"]), W, H, Augment(samples=300, seed=1))
     assert len(rows) == 300 and summary["box_sigma_px"] < 0.05
@@ -55,6 +56,7 @@ def test_noise_free_synthetic_pairs_obey_the_true_geometry(frames):
     assert np.median(err) < 0.5 and np.mean(err < 2.0) > 0.95
 
 
+@pytest.mark.slow
 def test_box_noise_is_estimated_from_the_residuals(frames):
     rows, summary = synthetic_pairs(_train(frames["both_dev"]), W, H, Augment(samples=200, seed=0))
     assert 0.6 < summary["box_sigma_px"] < 1.4  # the simulated sigma is 1.0 px
@@ -65,6 +67,7 @@ def test_box_noise_is_estimated_from_the_residuals(frames):
     assert not rows.equals(other)
 
 
+@pytest.mark.slow
 def test_augmented_inputs_add_rows_and_change_the_run_key(frames):
     table = frames["both_dev"]
     data = {"table": table, "camera": None, "digest": "d0", "source": "mem"}

@@ -14,19 +14,11 @@ from overproj_pipeline.core.experiment import run_specs
 PRESETS = {"M": {"batch_size": 8, "lr": 1e-3, "scheduler": "one_cycle", "eps": 1.3e-10, "weight_decay": 3.26e-7}}
 
 
-@pytest.fixture(scope="module")
-def empty_store(tmp_path_factory):
-    """An MLflow SQLite store with its schema made once (making one takes seconds)."""
-    db = tmp_path_factory.mktemp("store") / "mlflow.db"
-    mlflow.MlflowClient(tracking_uri=f"sqlite:///{db}").search_experiments()
-    return db
-
-
 @pytest.fixture
-def store(tmp_path, empty_store):
+def store(tmp_path, empty_mlflow_store):
     import shutil
 
-    shutil.copy(empty_store, tmp_path / "mlflow.db")
+    shutil.copy(empty_mlflow_store, tmp_path / "mlflow.db")
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
     mlflow.create_experiment("t", artifact_location=(tmp_path / "mlruns").as_uri())
     mlflow.set_experiment("t")
@@ -90,6 +82,7 @@ def test_history_is_logged_at_a_stride(store):
     assert sorted(steps) == [10, 20, 25]
 
 
+@pytest.mark.process
 def test_runs_of_dead_processes_end_as_killed_and_live_ones_stay(store):
     import os
     import socket

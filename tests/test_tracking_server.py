@@ -15,9 +15,9 @@ import pytest
 
 from overproj_pipeline.core.coords_json import to_coordinates
 from overproj_pipeline.core.simulation import simulate_set
-from tests.pipelines.conftest import make_catalog, pipelines
-from tests.small_set import SMALL_SET
-from tests.test_readme_commands import _free_port, _server
+from tests.helpers.pipelines import make_catalog, pipelines
+from tests.helpers.small_set import SMALL_SET
+from tests.helpers.servers import free_port as _free_port, server as _server
 
 PARAMS = {"annotation_sets": ["A"], "reuse": False,
           "train": {"epochs": 3, "grid": {"set": ["A"], "arch": ["XS"], "seed": [0, 1]}}}
@@ -71,6 +71,7 @@ def _record(uri: str, parent_id: str) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_runs_models_and_tables_land_on_a_tracking_server_as_in_the_local_store(project, tmp_path, monkeypatch):
     _annotation_set(project)
     previous = mlflow.get_tracking_uri()

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from tests.small_set import SMALL_SET
+from tests.helpers.small_set import SMALL_SET
 
 LIBRARY_RUN = """
 import json, sys
@@ -50,6 +50,7 @@ def _run(code: str) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_library_trains_and_evaluates_without_kedro_or_mlflow():
     report = _run(LIBRARY_RUN)
     assert report["imported"] == []
@@ -59,6 +60,7 @@ def test_library_trains_and_evaluates_without_kedro_or_mlflow():
     assert trained["ME"] < untrained["ME"] / 10
 
 
+@pytest.mark.process
 def test_the_import_check_sees_kedro():
     """Control: the same sys.modules check reports Kedro where a module does import it."""
     code = ("import json, sys\nimport overproj_pipeline.framework.datasets\n"

@@ -25,3 +25,19 @@ annotation_sets: []
 # Reuse runs already trained: a run whose key (spec, data hash, training code version) has a FINISHED MLflow run
 # is not trained again (`--params reuse=false`, or `<experiment>.reuse: false`, trains every run).
 reuse: true
+
+# How every experiment trains its stacks: `local` (here, one after another) or `dask` (each stack a task on Dask
+# distributed; `--env dask` sets it for every experiment). An experiment's own `runner:` and `dask:` keys win
+# (`--params train.runner=dask`, `train.dask.scheduler_address=...`). Without scheduler_address a run starts a
+# LocalCluster of `workers` single-threaded worker processes (null: one per core); with it, the run joins that
+# cluster (`dask scheduler` + `dask worker`). A task that raised is tried again `retries` times; a lost worker's
+# task is rescheduled by Dask.
+runner: local
+dask:
+  scheduler_address: null   # e.g. tcp://10.0.0.5:8786, or tls://10.0.0.5:8786 with tls below
+  workers: null             # LocalCluster workers (null: one per core)
+  retries: 2
+  # TLS to a scheduler on other machines (its address then tls://...): PEM files of the cluster's certificate
+  # authority and of this client's certificate and key, e.g. {ca_file: ca.pem, cert: client.pem, key: client-key.pem}.
+  # A scheduler runs the code its clients send: see docs/distributed.md (Security) before starting one.
+  tls: null

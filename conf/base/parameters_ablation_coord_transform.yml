@@ -1,9 +1,9 @@
 # Table 7: the five OSI sets x XS-XL x all four deviation modes without the coordinate transform. The runs with CT
 # are those of Tables 4 and 6 (reused from MLflow when those pipelines ran first), so CT and no-CT pair up.
 ablation_coord_transform:
-  epochs: 5000
+  epochs: ${globals:epochs}
   grid:
-    set: [Set01, Set02, Set03, Set04, Set05]
+    set: ${globals:sets}
     mode: [both_dev, proj_dev, bbox_dev, no_dev]
     arch: [XS, S, M, L, XL]
     transform: [false, true]

@@ -1,9 +1,9 @@
 # Table 6: the five OSI sets x XS-XL with the coordinate transform, on data with less annotation noise:
 # (a) no bbox deviation (proj_dev), (b) no projection deviation (bbox_dev), (c) no deviation (no_dev).
 ablation_deviations:
-  epochs: 5000
+  epochs: ${globals:epochs}
   grid:
-    set: [Set01, Set02, Set03, Set04, Set05]
+    set: ${globals:sets}
     mode: [proj_dev, bbox_dev, no_dev]
     arch: [XS, S, M, L, XL]
     transform: [true]

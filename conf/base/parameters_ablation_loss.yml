@@ -1,10 +1,9 @@
 # Table 8: M with MSE and with MHOE (mean 4th power), with and without CT. The paper ran it on CraneIntenseye only
 # (not public): here on the five OSI sets, and on CRI too when its files are listed in annotation_sets.
 ablation_loss:
-  epochs: 5000
+  epochs: ${globals:epochs}
   grid:
-    set: [Set01, Set02, Set03, Set04, Set05]
-    mode: [both_dev]
+    set: ${globals:sets}
     arch: [M]
     transform: [true, false]
     loss: [mse, mhoe]

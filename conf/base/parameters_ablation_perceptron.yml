@@ -1,10 +1,9 @@
 # Table 11: the linear perceptron (4 -> 2) with and without CT, beside M. The paper ran it on CraneIntenseye only:
 # here on the five OSI sets.
 ablation_perceptron:
-  epochs: 5000
+  epochs: ${globals:epochs}
   grid:
-    set: [Set01, Set02, Set03, Set04, Set05]
-    mode: [both_dev]
+    set: ${globals:sets}
     arch: [linear, M]
     transform: [true, false]
   tables:

@@ -1,10 +1,10 @@
 # Table 9 (M with and without BatchNorm) and Table 10 (M with dropout p = 0, 0.10, 0.25, 0.50), each with and
 # without CT. The paper ran them on CraneIntenseye only: here on the five OSI sets.
 ablation_regularization:
-  epochs: 5000
+  epochs: ${globals:epochs}
   grid:
-    - {set: [Set01, Set02, Set03, Set04, Set05], mode: [both_dev], arch: [M], transform: [true, false], batch_norm: [false, true]}
-    - {set: [Set01, Set02, Set03, Set04, Set05], mode: [both_dev], arch: [M], transform: [true, false], dropout: [0.1, 0.25, 0.5]}
+    - {set: "${globals:sets}", arch: [M], transform: [true, false], batch_norm: [false, true]}
+    - {set: "${globals:sets}", arch: [M], transform: [true, false], dropout: [0.1, 0.25, 0.5]}
   tables:
     table9_ct:
       kind: grid

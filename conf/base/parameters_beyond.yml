@@ -4,11 +4,10 @@
 # the Table 4 grid over five seeds, with and without CT (XL is left out: at 5000 epochs its 50 runs would take
 # about 4 hours on 2 cores) ...
 beyond_seeds:
-  epochs: 5000
+  epochs: ${globals:epochs}
   progress: false
   grid:
-    set: [Set01, Set02, Set03, Set04, Set05]
-    mode: [both_dev]
+    set: ${globals:sets}
     arch: [XS, S, M, L]
     transform: [true, false]
     seed: [0, 1, 2, 3, 4]
@@ -20,8 +19,7 @@ beyond_recipe:
   progress: false
   augment: {method: fitted_camera, samples: 20000, seed: 0}
   grid:
-    set: [Set01, Set02, Set03, Set04, Set05]
-    mode: [both_dev]
+    set: ${globals:sets}
     arch: [M]
     transform: [true]
     seed: [0, 1, 2, 3, 4]
@@ -33,8 +31,7 @@ beyond_data_rich:
   training_split: train+unused
   progress: false
   grid:
-    set: [Set01, Set02, Set03, Set04, Set05]
-    mode: [both_dev]
+    set: ${globals:sets}
     arch: [XS, S, M, L]
     transform: [true]
     seed: [0]

@@ -1,8 +1,9 @@
 # The report (`kedro run --pipelines=report`): the experiments it rebuilds from MLflow, in this order. Each is read
 # with its own parameter block (grid, tables, figures), so `--env quick` reports the quick runs.
 report:
-  experiments: [train, ablation_deviations, ablation_coord_transform, ablation_loss, ablation_regularization,
-                ablation_perceptron]
+  # the registry's experiments with report=True (src/overproj_pipeline/pipelines/experiments.py), train first;
+  # a list narrows it, e.g. --params "report.experiments=[train,ablation_loss]"
+  experiments: ${experiments:report}
   qualitative: true            # embed the newest `qualitative` run's frames (Figures 18 and 21)
   sweep_and_throughput: true   # the newest `sweep` run's Table 3 and plots, the newest `throughput` run's Table 12
   results_folder: null         # e.g. results/paper_fidelity: its committed <experiment>.csv files replace MLflow's runs

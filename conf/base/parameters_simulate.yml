@@ -1,4 +1,4 @@
-# OverheadSimIntenseye simulation sets (paper Table 1; conventions in the README).
+# OverheadSimIntenseye simulation sets (paper Table 1; conventions in docs/pipelines.md).
 # Add a camera of your own by adding an entry under `sets`.
 simulate:
   seed: 2023

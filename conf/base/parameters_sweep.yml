@@ -1,5 +1,5 @@
 # Hyperparameter sweep (paper Table 3): one Optuna study per preset key, objective = best validation accuracy on
-# `set` (test data never used). `kedro run --pipelines=sweep`; extra workers on the same storage: see README.
+# `set` (test data never used). `kedro run --pipelines=sweep`; extra workers on the same storage: see docs/results.md (sweep).
 sweep:
   set: Set01                   # the paper swept on OSI Set01
   mode: both_dev

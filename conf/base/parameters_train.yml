@@ -1,15 +1,16 @@
 # The Table 4 experiment: five OverheadSimIntenseye sets x XS-XL, both_dev, with the coordinate transform.
-# Axes of `grid` form a Cartesian product (a list of such mappings is their union). Paper fidelity: 5000 epochs.
+# Axes of `grid` form a Cartesian product (a list of such mappings is their union); an axis left out takes its
+# default (mode: [both_dev], transform: [true], loss: [mse], batch_norm: [false], dropout: [0.0], seed: [0]).
+# The set list and the paper's 5000 epochs are globals (conf/base/globals.yml), shared by every grid.
 train:
-  epochs: 5000
+  epochs: ${globals:epochs}
   training_split: train          # or train+unused: every pose outside val/test (data-rich ceiling)
   max_stack: 64                  # most runs trained together in one stack
   progress: true
   history_stride: 10             # validation history logged to MLflow every N epochs
   reuse: true                    # false: train every run again, even those already trained
   grid:
-    set: [Set01, Set02, Set03, Set04, Set05]
-    mode: [both_dev]
+    set: ${globals:sets}
     arch: [XS, S, M, L, XL]
     transform: [true]
     loss: [mse]

@@ -1,6 +1,5 @@
-# CI profile (`--env ci`): two cells of Table 6 (XS on proj_dev and no_dev, Set01).
+# CI profile (`--env ci`): two cells of Table 6 (XS on proj_dev and no_dev, Set01), 400 epochs (globals.yml here).
 ablation_deviations:
-  epochs: 400
   progress: false
   grid:
     set: [Set01]

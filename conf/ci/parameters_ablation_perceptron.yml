@@ -1,6 +1,5 @@
-# CI profile (`--env ci`): Table 11 on Set01 with CT: the linear perceptron beside M (reused).
+# CI profile (`--env ci`): Table 11 on Set01 with CT: the linear perceptron beside M (reused; 400 epochs, globals.yml).
 ablation_perceptron:
-  epochs: 400
   progress: false
   grid:
     set: [Set01]

@@ -1,34 +1,22 @@
-# CI profile (`--env ci`): the beyond pipeline on the two ci sets: XS over two seeds with and without CT (the seed-0
-# runs with CT are train's, reused), the recipe (M, one seed, 2000 synthetic pairs, 20 epochs), XS data-rich
-# (2 epochs) and the baselines on both_dev.
+# CI profile (`--env ci`): the beyond pipeline on the two ci sets (globals.yml here): XS over two seeds with and
+# without CT at 400 epochs (the seed-0 runs with CT are train's, reused), the recipe (M, one seed, 2000 synthetic
+# pairs, 20 epochs), XS data-rich (2 epochs) and the baselines on both_dev.
 beyond_seeds:
-  epochs: 400
   progress: false
   grid:
-    set: [Set01, Set03]
-    mode: [both_dev]
     arch: [XS]
-    transform: [true, false]
     seed: [0, 1]
 beyond_recipe:
   epochs: 20
   progress: false
   augment: {samples: 2000}
   grid:
-    set: [Set01, Set03]
-    mode: [both_dev]
-    arch: [M]
-    transform: [true]
     seed: [0]
 beyond_data_rich:
   epochs: 2
   progress: false
   grid:
-    set: [Set01, Set03]
-    mode: [both_dev]
     arch: [XS]
-    transform: [true]
-    seed: [0]
 beyond:
   data_rich_arch: XS
   bootstrap: {draws: 500}

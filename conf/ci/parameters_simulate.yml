@@ -1,7 +1,7 @@
 # CI profile (`--env ci`): two sets (Set01 and the hard Set03), a coarser depth grid, larger split shares, so that
 # train / val / test keep a few hundred poses each; no preview frames.
 simulate:
-  generate: [Set01, Set03]
+  generate: ${globals:sets}   # the ci sets (globals.yml here)
   preview_frames: 0
   sets:
     Set01:

@@ -1,16 +1,19 @@
 """Kedro settings for overproj_pipeline."""
 
-from overproj_pipeline.framework.hooks import InterruptedRunsHook
-from overproj_pipeline.framework.run_tags import RunTagsHook, quiet_upstream
 from overproj_pipeline.framework.config_loader import ProjectConfigLoader as CONFIG_LOADER_CLASS  # noqa: F401
+from overproj_pipeline.framework.hooks import InterruptedRunsHook, StartChecksHook
+from overproj_pipeline.framework.run_tags import RunTagsHook, quiet_upstream
+from overproj_pipeline.pipelines import experiments
 
 quiet_upstream()  # upstream warnings and progress bars: see overproj_pipeline.framework.run_tags
 
-HOOKS = (InterruptedRunsHook(), RunTagsHook())
+HOOKS = (StartChecksHook(), InterruptedRunsHook(), RunTagsHook())
 
 CONFIG_LOADER_ARGS = {
     "base_env": "base",
     "default_run_env": "local",
     # An env (e.g. conf/quick) overrides single keys instead of whole top-level blocks.
     "merge_strategy": {"parameters": "soft"},
+    # ${experiments:report} (or :all, :paper) in parameter files: names from the registry, pipelines/experiments.py
+    "custom_resolvers": {"experiments": experiments.resolve},
 }

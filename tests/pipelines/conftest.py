@@ -1,118 +1,28 @@
-"""Pipelines on a catalog in the temporary project copy, run with SequentialRunner (no KedroSession, no hooks).
-
-The MLflow parent run that kedro-mlflow opens for a ``kedro run`` is opened here by hand.
-"""
+"""Fixtures of the pipeline tests: the project copy with the session's empty MLflow store, and with small Set01 and
+Set02 simulated. The helpers that run the pipelines are in tests/helpers/pipelines.py."""
 
 from __future__ import annotations
 
 import os
 import shutil
-from contextlib import contextmanager
-from pathlib import Path
 
-import mlflow
-import pandas as pd
 import pytest
 
-from tests.conftest import ROOT
-
-SIM = {"simulate": {"generate": ["Set01", "Set02"], "preview_frames": 0,
-                    "sets": {"Set01": {"grid": {"z": {"count": 12}}}, "Set02": {"grid": {"z": {"count": 12}}}}}}
-
-
-def params_of(project: Path, runtime_params: dict | None = None, env: str | None = None) -> dict:
-    from overproj_pipeline.framework.config_loader import ProjectConfigLoader
-    from overproj_pipeline.settings import CONFIG_LOADER_ARGS
-
-    loader = ProjectConfigLoader(str(project / "conf"), env=env, runtime_params=runtime_params or {},
-                                 **CONFIG_LOADER_ARGS)
-    return loader
-
-
-def make_catalog(project: Path, runtime_params: dict | None = None, env: str | None = None):
-    """The project's catalog (paths relative to the project copy, the working folder) with ``params:<key>``."""
-    from kedro.io import DataCatalog
-
-    loader = params_of(project, runtime_params, env)
-    catalog = DataCatalog.from_config(loader["catalog"])
-    catalog["parameters"] = loader["parameters"]  # as a KedroContext adds it
-    for key, value in loader["parameters"].items():
-        catalog[f"params:{key}"] = value
-    return catalog
-
-
-_EMPTY_STORE: Path | None = None  # an MLflow SQLite store with its schema made (creating one takes seconds)
-
-
-def _store(project: Path) -> str:
-    db = project / "mlflow.db"
-    if not db.exists() and _EMPTY_STORE is not None:
-        shutil.copy(_EMPTY_STORE, db)
-    uri = f"sqlite:///{db}"
-    mlflow.set_tracking_uri(uri)
-    if mlflow.get_experiment_by_name("overproj_pipeline") is None:
-        mlflow.create_experiment("overproj_pipeline", artifact_location=(project / "mlruns").as_uri())
-    return uri
-
-
-@contextmanager
-def parent_run(project: Path, name: str):
-    _store(project)
-    mlflow.set_experiment("overproj_pipeline")
-    try:
-        with mlflow.start_run(run_name=name, tags={"pipeline_names": str([name])}) as run:  # as kedro-mlflow tags it
-            yield run
-    finally:
-        while mlflow.active_run():
-            mlflow.end_run("KILLED")
-
-
-def run(project: Path, name: str, runtime_params: dict | None = None, env: str | None = None, from_nodes=None,
-        tracked: bool = True):
-    """Run the pipeline ``name`` (optionally ``from_nodes``) of the project copy in an MLflow parent run
-    (``tracked=False``: without MLflow; returns ``None``)."""
-    from kedro.runner import SequentialRunner
-
-    pipeline = pipelines()[name]
-    if from_nodes:
-        pipeline = pipeline.from_nodes(*from_nodes)
-    catalog = make_catalog(project, runtime_params, env)
-    if not tracked:
-        SequentialRunner().run(pipeline, catalog)
-        return None
-    with parent_run(project, name) as parent:
-        SequentialRunner().run(pipeline, catalog)
-    return parent.info.run_id
-
-
-def pipelines() -> dict:
-    """The project's registered pipelines (the package configured, no session started)."""
-    from kedro.framework.project import configure_project
-
-    from overproj_pipeline.pipeline_registry import register_pipelines
-
-    configure_project("overproj_pipeline")
-    return register_pipelines()
-
-
-def children(project: Path, parent_id: str | None = None):
-    if not (project / "mlflow.db").exists():
-        return pd.DataFrame()
-    _store(project)
-    runs = mlflow.search_runs(experiment_names=["overproj_pipeline"], order_by=["attributes.start_time ASC"])
-    if "tags.mlflow.parentRunId" not in runs:
-        return runs.iloc[0:0]
-    runs = runs.dropna(subset=["tags.mlflow.parentRunId"])
-    return runs if parent_id is None else runs[runs["tags.mlflow.parentRunId"] == parent_id]
+from tests.helpers import ROOT, pipelines as helpers
+from tests.helpers.pipelines import SIM, run
 
 
 @pytest.fixture(scope="session")
-def _templates(tmp_path_factory):
-    """Made once per session: an empty MLflow store, and small Set01 / Set02 simulated (SIM)."""
-    global _EMPTY_STORE
+def _store_template(empty_mlflow_store):
+    """Each project copy gets the session's empty MLflow store (see tests/helpers/pipelines.py)."""
+    helpers.EMPTY_STORE = empty_mlflow_store
+    return empty_mlflow_store
+
+
+@pytest.fixture(scope="session")
+def _templates(tmp_path_factory, _store_template):
+    """Made once per session: small Set01 / Set02 simulated (SIM)."""
     root = tmp_path_factory.mktemp("templates")
-    _EMPTY_STORE = root / "mlflow.db"
-    mlflow.MlflowClient(tracking_uri=f"sqlite:///{_EMPTY_STORE}").search_experiments()
     shutil.copytree(ROOT / "conf", root / "conf", ignore=shutil.ignore_patterns("local"))
     (root / "conf/local").mkdir()
     cwd = os.getcwd()
@@ -125,7 +35,7 @@ def _templates(tmp_path_factory):
 
 
 @pytest.fixture
-def project(project, _templates):
+def project(project, _store_template):
     """The project copy of tests/conftest.py, with the session's empty MLflow store."""
     return project
 

@@ -1,4 +1,5 @@
-"""The ablation pipelines: each is a grid plus table layouts on the generic experiment pipeline."""
+"""The experiments of the registry (train, the ablations, beyond's three): each is a grid plus table layouts on the
+generic experiment pipeline."""
 
 from __future__ import annotations
 
@@ -8,27 +9,41 @@ import pandas as pd
 import pytest
 
 from overproj_pipeline.core.experiment import run_specs, validate_experiment
+from overproj_pipeline.pipelines import experiments
 from overproj_pipeline.reporting.tables import PaperCells, paper_table
-from tests.conftest import ROOT
-from tests.pipelines.conftest import params_of, run
+from tests.helpers import ROOT
+from tests.helpers.pipelines import params_of, pipelines, run
 
-ABLATIONS = {  # pipeline -> runs in its grid (five OSI sets)
+# Expected values, not a list of the experiments (that is the registry): the runs of each grid (five OSI sets) and
+# its epochs in the quick profile, as the YAML's comments give them. They check that the shared facts
+# (conf/*/globals.yml) and the defaults left out of the grids resolve to the grids of the paper. An experiment added
+# without an entry here is checked for everything else.
+GRID_RUNS = {
+    "train": 5 * 5,
     "ablation_deviations": 5 * 3 * 5,
     "ablation_coord_transform": 5 * 4 * 5 * 2,
     "ablation_loss": 5 * 2 * 2,
     "ablation_regularization": 5 * 2 * 2 + 5 * 2 * 3,
     "ablation_perceptron": 5 * 2 * 2,
+    "beyond_seeds": 5 * 4 * 2 * 5,
+    "beyond_recipe": 5 * 5,
+    "beyond_data_rich": 5 * 4,
 }
-QUICK_EPOCHS = {"ablation_deviations": 500, "ablation_coord_transform": 200}  # the others: 2000
-QUICK_EPOCHS = {name: QUICK_EPOCHS.get(name, 2000) for name in ABLATIONS}
+QUICK_EPOCHS = {"ablation_deviations": 500, "ablation_coord_transform": 200, "beyond_recipe": 20,
+                "beyond_data_rich": 5}  # the others: the quick profile's 2000 (conf/quick/globals.yml)
 PAPER = json.loads((ROOT / "data/01_raw/paper_tables.json").read_text())
+STAGES = ("build_run_specs", "preprocess", "train", "evaluate", "figures", "report")
 
 
-@pytest.mark.parametrize("name", ABLATIONS)
+def test_expected_values_name_registered_experiments():
+    assert set(GRID_RUNS) | set(QUICK_EPOCHS) <= set(experiments.names())
+
+
+@pytest.mark.parametrize("name", experiments.names())
 def test_grid_and_tables_are_valid(project, name):
     params = params_of(project)["parameters"]
     specs = run_specs(name, params[name], params["hyperparameters"], list(params["simulate"]["sets"]))
-    assert len(specs) == ABLATIONS[name] and specs["run_name"].is_unique
+    assert len(specs) == GRID_RUNS.get(name, len(specs)) and specs["run_name"].is_unique
     exp = validate_experiment(name, params[name])
     for table, layout in exp.tables.items():
         if layout.paper and "{" in layout.paper:  # a template (Tables 8-11): a CRI value for every column
@@ -37,17 +52,19 @@ def test_grid_and_tables_are_valid(project, name):
                 assert cells.value({"set": "CRI_Set01", layout.col: value}, "acc") > 0, (table, value)
         elif layout.paper:  # every paper table a layout names exists, with the five OSI sets
             assert {f"OSI/Set0{i}" for i in range(1, 6)} <= set(paper_table(PAPER, layout.paper)), table
-    assert params_of(project, env="quick")["parameters"][name]["epochs"] == QUICK_EPOCHS[name]
+    if name in GRID_RUNS:  # an experiment of this project: its quick epochs as the YAML's comments give them
+        assert params_of(project, env="quick")["parameters"][name]["epochs"] == QUICK_EPOCHS.get(name, 2000)
 
 
-def test_the_ablations_are_registered_pipelines():
-    from overproj_pipeline.pipeline_registry import register_pipelines
-
-    found = register_pipelines()
-    for name in ABLATIONS:
-        assert {n.name for n in found[name].nodes} == {f"{name}.{s}" for s in
-                                                       ("build_run_specs", "preprocess", "train", "evaluate", "figures",
-                                                        "report")}
+def test_every_experiment_is_on_its_registered_pipeline():
+    found = pipelines()
+    for pipeline, names in experiments.pipelines().items():
+        nodes = {n.name for n in found[pipeline].nodes}
+        assert {f"{name}.{stage}" for name in names for stage in STAGES} <= nodes, pipeline
+        if names == (pipeline,):  # a pipeline of its own: the generic pipeline's six nodes, nothing else
+            assert nodes == {f"{pipeline}.{stage}" for stage in STAGES}
+    assert {n.name for n in found["beyond"].nodes if not n.name.startswith("beyond_")} == {"beyond.baselines",
+                                                                                           "beyond.summarise"}
 
 
 @pytest.mark.slow

@@ -9,7 +9,7 @@ import pytest
 
 from overproj_pipeline.tools import fidelity_results
 from overproj_pipeline.tools import readme_sections
-from tests.pipelines.conftest import SIM, children, run
+from tests.helpers.pipelines import SIM, children, run
 
 SEEDS = {"epochs": 3, "progress": False, "grid": {"set": ["Set01", "Set02"], "arch": ["XS"],
                                                   "transform": [True, False], "seed": [0, 1]}}

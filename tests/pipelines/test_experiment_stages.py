@@ -17,8 +17,8 @@ from kedro.io import DatasetError
 from overproj_pipeline.core import runs
 from overproj_pipeline.framework.datasets import NpzDataset, TorchDataset
 from overproj_pipeline.core.runs import DataError
-from tests.pipelines.conftest import SIM, children, make_catalog, run
-from tests.pipelines.conftest import pipelines as registered
+from tests.helpers.pipelines import SIM, children, make_catalog, run
+from tests.helpers.pipelines import pipelines as registered
 
 GRID = {"set": ["Set01", "Set02"], "mode": ["both_dev"], "arch": ["XS", "M"], "seed": [0]}
 SCORES = ["test_acc", "test_ME", "test_MXE", "test_MME", "test_MME_ref", "best_epoch", "best_val_acc",
@@ -49,6 +49,7 @@ def counting(monkeypatch):
     return state
 
 
+@pytest.mark.slow
 def test_stages_write_inputs_checkpoints_predictions_and_results(simulated, counting):
     project = simulated
     parent = run(project, "train", _params())
@@ -91,6 +92,7 @@ def test_stages_write_inputs_checkpoints_predictions_and_results(simulated, coun
     assert (project / "data/08_reporting/train/table5.md").read_text().count("MME_ref") >= 2
 
 
+@pytest.mark.slow
 def test_evaluate_reruns_from_stored_models_without_training(simulated, counting):
     project = simulated
     run(project, "train", _params())
@@ -107,6 +109,7 @@ def test_evaluate_reruns_from_stored_models_without_training(simulated, counting
     assert (project / "data/08_reporting/train/table4.md").exists()
 
 
+@pytest.mark.slow
 def test_rerun_reuses_finished_runs_and_resumes_after_an_interrupt(simulated, counting):
     project = simulated
     counting["fail_at"] = 2  # Ctrl-C while the second stack (M) trains
@@ -144,6 +147,7 @@ def test_rerun_reuses_finished_runs_and_resumes_after_an_interrupt(simulated, co
     pd.testing.assert_frame_equal(resumed[SCORES], _results(project)[SCORES])
 
 
+@pytest.mark.slow
 def test_a_run_key_changes_with_spec_and_data(simulated, counting):
     project = simulated
     grid = {**GRID, "set": ["Set01"], "arch": ["XS"]}
@@ -156,6 +160,7 @@ def test_a_run_key_changes_with_spec_and_data(simulated, counting):
     assert counting["calls"] == [1, 1, 1] and _results(project)["run_key"].iloc[0] != key
 
 
+@pytest.mark.slow
 def test_a_camera_edited_without_resimulating_is_refused(simulated, counting):
     params = _params()
     params["simulate"] = {**params["simulate"], "sets": {**params["simulate"]["sets"],
@@ -182,6 +187,7 @@ def test_a_set_with_a_file_from_another_simulate_run_is_refused(simulated):
         run(simulated, "train", _params())
 
 
+@pytest.mark.slow
 def test_annotation_sets_train_and_have_an_mme_only_with_a_camera(simulated):
     folder = simulated / "data/01_raw/annotations/MyCam"
     folder.mkdir(parents=True)
@@ -267,6 +273,7 @@ def test_simulated_sets_load_as_a_lazy_mapping(simulated):
 
 
 @pytest.mark.parametrize("switch", [{"reuse": False}, {"train": {"reuse": False}}])
+@pytest.mark.slow
 def test_reuse_false_trains_again(simulated, counting, switch):
     grid = {**GRID, "set": ["Set01"], "arch": ["XS"]}
     run(simulated, "train", _params(grid=grid))

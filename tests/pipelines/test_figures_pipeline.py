@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 from overproj_pipeline.core.config import ConfigError
-from tests.pipelines.conftest import run
+from tests.helpers.pipelines import run
 
 NAME = "ablation_coord_transform"
 TINY = {f"{NAME}.epochs": 2, f"{NAME}.progress": False, f"{NAME}.grid.set": ["Set01"],

@@ -11,7 +11,7 @@ import pytest
 
 from overproj_pipeline.core.config import ConfigError
 from overproj_pipeline.reporting.qualitative import FIGURE_WIDTH
-from tests.pipelines.conftest import SIM, run
+from tests.helpers.pipelines import SIM, run
 
 GRID = {"set": ["Set01", "Set02"], "mode": ["both_dev"], "arch": ["XS", "S"], "seed": [0]}
 FIGURES = "data/08_reporting/qualitative/figures"
@@ -25,6 +25,7 @@ def trained(simulated):
     return simulated
 
 
+@pytest.mark.slow
 def test_figures_come_from_stored_predictions(trained):
     parent = run(trained, "qualitative", SIM)
     names = sorted(p.name for p in (trained / FIGURES).iterdir())
@@ -37,6 +38,7 @@ def test_figures_come_from_stored_predictions(trained):
     assert logged == {f"figures/{n}" for n in names}
 
 
+@pytest.mark.slow
 def test_bad_parameter_names_its_key(trained):
     with pytest.raises(ConfigError, match=r"qualitative\.worst_frames"):
         run(trained, "qualitative", {**SIM, "qualitative": {"worst_frames": 0}}, tracked=False)

@@ -7,7 +7,7 @@ import shutil
 import pandas as pd
 import pytest
 
-from tests.pipelines.conftest import SIM, make_catalog, run
+from tests.helpers.pipelines import SIM, make_catalog, run
 
 TRAIN = {"epochs": 2, "progress": False, "grid": {"set": ["Set01", "Set02"], "arch": ["XS"]}}
 LOSS = {"epochs": 2, "progress": False, "grid": {"set": ["Set01"], "arch": ["M"], "transform": [True, False],
@@ -30,6 +30,7 @@ def reported(project):
     return project
 
 
+@pytest.mark.slow
 def test_report_has_every_table_beside_the_paper(reported):
     md = (reported / "data/08_reporting/report.md").read_text()
     tables = _report_tables(reported)
@@ -52,6 +53,7 @@ def test_report_has_every_table_beside_the_paper(reported):
     assert "2 of 2 runs of the grid found in MLflow" in md and "MSE beats MHOE" in md
 
 
+@pytest.mark.slow
 def test_report_rebuilds_from_mlflow_alone(reported):
     before = _report_tables(reported)
     for folder in ("01_raw/OverheadSimIntenseye", "05_model_input", "06_models", "07_model_output", "08_reporting"):
@@ -63,6 +65,7 @@ def test_report_rebuilds_from_mlflow_alone(reported):
         pd.testing.assert_frame_equal(after[name], before[name], obj=name)
 
 
+@pytest.mark.slow
 def test_report_names_missing_runs(project):
     run(project, "simulate", PARAMS)
     run(project, "train", PARAMS)
@@ -73,9 +76,9 @@ def test_report_names_missing_runs(project):
     assert "0 of 4 runs" in md  # ablation_loss never ran
 
 
+@pytest.mark.slow
 def test_report_shows_table12_of_the_newest_throughput_run(project):
-    from tests.pipelines.test_throughput_pipeline import TINY
-    from tests.test_throughput import checkpoint, model_inputs
+    from tests.helpers.throughput import PIPELINE_TINY as TINY, checkpoint, model_inputs
 
     catalog = make_catalog(project)
     catalog.save("train.models", {c["run_name"]: c for c in [checkpoint("XS")]})
@@ -89,6 +92,7 @@ def test_report_shows_table12_of_the_newest_throughput_run(project):
     assert list(zip(table["arch"], table["backend"], table["batch"])) == [("XS", "torch_eager", 4)]
 
 
+@pytest.mark.slow
 def test_with_swept_hyperparameters_a_grid_cell_matches_on_its_axes(project):
     run(project, "simulate", PARAMS)
     run(project, "train", PARAMS)

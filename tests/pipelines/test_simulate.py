@@ -11,8 +11,8 @@ import pytest
 
 from overproj_pipeline.core.coords_json import read_coordinates
 from overproj_pipeline.core.simulation import MODES
-from tests.conftest import run_pipeline
-from tests.pipelines.conftest import run
+from tests.helpers.pipelines import run_pipeline
+from tests.helpers.pipelines import run
 
 REDUCED = {"simulate": {"generate": ["Set01"], "preview_frames": 2,
                         "sets": {"Set01": {"grid": {"z": {"count": 10}}}}}}
@@ -57,6 +57,7 @@ def test_simulate_writes_tables_json_and_previews(project):
     assert len(artifacts) == 2
 
 
+@pytest.mark.slow
 def test_same_seed_same_tables(project):
     run(project, "simulate", REDUCED, tracked=False)
     first = pd.read_parquet(_raw(project) / "poses.parquet")

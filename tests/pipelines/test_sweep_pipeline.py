@@ -11,7 +11,7 @@ import pytest
 from kedro.runner import SequentialRunner
 
 from overproj_pipeline.core.config import ConfigError
-from tests.pipelines.conftest import SIM, children, make_catalog, pipelines, run
+from tests.helpers.pipelines import SIM, children, make_catalog, pipelines, run
 
 SWEEP = {"sweep": {"studies": ["XS", "linear"], "n_trials": 3, "epochs": 3, "parallel_trials": 3}}
 
@@ -23,6 +23,7 @@ def _specs(project, params: dict, name: str = "train") -> pd.DataFrame:
     return pd.read_csv(project / f"data/05_model_input/{name}/run_specs.csv")
 
 
+@pytest.mark.slow
 def test_sweep_writes_studies_trial_runs_best_hyperparameters_and_table3(simulated):
     project = simulated
     parent = run(project, "sweep", {**SIM, **SWEEP})
@@ -71,6 +72,7 @@ def test_sweep_switch_without_a_sweep_names_the_command(project):
         _specs(project, {"hyperparameter_source": "sweep"})
 
 
+@pytest.mark.slow
 def test_bad_sweep_parameters_name_their_key(simulated):
     with pytest.raises(ConfigError, match="sweep.set names unknown set 'Set09'"):
         run(simulated, "sweep", {**SIM, "sweep": {"set": "Set09"}}, tracked=False)

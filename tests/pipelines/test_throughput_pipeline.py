@@ -10,12 +10,11 @@ import pandas as pd
 import pytest
 
 from overproj_pipeline.core.config import ConfigError
-from tests.pipelines.conftest import SIM, make_catalog, run
-from tests.test_throughput import checkpoint, model_inputs
+from tests.helpers.pipelines import SIM, make_catalog, run
+from tests.helpers.throughput import PIPELINE_TINY, checkpoint, model_inputs
 
 TABLE = "data/08_reporting/throughput/table12"
-TINY = {"backends": ["torch_eager", "onnxruntime", "cuda_eager"], "batch_sizes": [1, 64], "threads": [1],
-        "warmup": 1, "iterations": 4, "where": {"arch": ["XS", "S"]}, "serve": {"enabled": False}}
+TINY = PIPELINE_TINY
 
 
 @pytest.fixture
@@ -28,6 +27,7 @@ def stored(project):
     return project
 
 
+@pytest.mark.slow
 def test_table12_from_the_trained_checkpoints(stored):
     parent = run(stored, "throughput", {"throughput": TINY})
     table = pd.read_csv(stored / f"{TABLE}.csv")
@@ -42,6 +42,7 @@ def test_table12_from_the_trained_checkpoints(stored):
     assert len(back["data"]) == len(table)
 
 
+@pytest.mark.slow
 def test_bad_parameter_names_its_key(stored):
     with pytest.raises(ConfigError, match=r"throughput\.batch_sizes\.0"):
         run(stored, "throughput", {"throughput": {**TINY, "batch_sizes": [-1]}}, tracked=False)
@@ -51,6 +52,7 @@ def test_bad_parameter_names_its_key(stored):
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_served_model_latency(simulated):
     """A tiny trained XS served by `mlflow models serve` (started and stopped by the pipeline)."""
     grid = {"set": ["Set01"], "mode": ["both_dev"], "arch": ["XS"], "seed": [0]}

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from tests.conftest import run_pipeline
+from tests.helpers.pipelines import run_pipeline
 
 pytestmark = pytest.mark.slow
 

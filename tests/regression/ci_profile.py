@@ -17,14 +17,14 @@ from pathlib import Path
 
 import pandas as pd
 
+from overproj_pipeline.pipelines import experiments
 from overproj_pipeline.tools import regression
-from tests.conftest import ROOT
+from tests.helpers import ROOT
 
 BASELINE = ROOT / "tests/regression/baseline_metrics.json"
 ENV = "ci"
-PIPELINES = ("simulate", "sweep", "train", "ablation_deviations", "ablation_coord_transform", "ablation_loss",
-             "ablation_regularization", "ablation_perceptron", "beyond", "report")
-BEYOND_EXPERIMENTS = ("beyond_seeds", "beyond_recipe", "beyond_data_rich")  # the experiments of `beyond`
+# simulate and sweep first, every pipeline of the experiment registry (train, the ablations, beyond), the report last
+PIPELINES = ("simulate", "sweep", *experiments.pipelines(), "report")
 
 
 def copy_project(folder: Path) -> Path:
@@ -40,7 +40,7 @@ def copy_project(folder: Path) -> Path:
 
 def run_profile(project: Path, params: dict | None = None, pipelines=PIPELINES) -> dict[str, float]:
     """Run ``pipelines`` of the ci env in ``project`` (the working folder) and return their metrics."""
-    from tests.pipelines.conftest import run
+    from tests.helpers.pipelines import run
 
     cwd = os.getcwd()
     os.chdir(project)
@@ -72,12 +72,11 @@ def collect(project: Path) -> dict[str, float]:
 
 def seed_params(seed: int) -> dict:
     """Runtime parameters that train every experiment's runs and the sweep's trials with ``seed``."""
-    experiments = [p for p in PIPELINES if p not in ("simulate", "sweep", "beyond", "report")] + list(BEYOND_EXPERIMENTS)
-    return {**{name: {"grid": _seeded(name, seed)} for name in experiments}, "sweep": {"seed": seed}}
+    return {**{name: {"grid": _seeded(name, seed)} for name in experiments.names()}, "sweep": {"seed": seed}}
 
 
 def _seeded(name: str, seed: int):
-    from tests.pipelines.conftest import params_of
+    from tests.helpers.pipelines import params_of
 
     grid = params_of(ROOT, env=ENV)["parameters"][name]["grid"]
     return [{**g, "seed": [seed]} for g in grid] if isinstance(grid, list) else {"seed": [seed]}

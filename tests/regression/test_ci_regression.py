@@ -14,8 +14,8 @@ import pytest
 
 from overproj_pipeline.tools import regression
 from overproj_pipeline.core.training import adamw
-from tests.conftest import ROOT
-from tests.pipelines.conftest import params_of
+from tests.helpers import ROOT
+from tests.helpers.pipelines import params_of
 from tests.regression.ci_profile import BASELINE, ENV, collect, copy_project, run_profile
 
 REGENERATE = "python -m tests.regression.ci_profile --update"
@@ -77,6 +77,7 @@ def test_a_learning_rate_times_1_1_is_a_regression(ci_run, tmp_path, monkeypatch
 
 
 @pytest.mark.slow
+@pytest.mark.process
 def test_other_cpu_kernels_are_not_a_regression(ci_run, tmp_path):
     """MKL_CBWR=COMPATIBLE (MKL's code path of another CPU) moves some numbers; its fingerprint differs, so the
     comparison takes the baseline's tolerances, and the metrics stay inside them."""

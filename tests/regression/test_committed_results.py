@@ -1,39 +1,70 @@
-"""The README's paper-fidelity numbers are generated from the committed results/ files, and the report can read
-them too."""
+"""The paper-fidelity numbers of docs/results.md are generated from the committed results/ files, and the report
+can read them too."""
 
 from __future__ import annotations
 
+import ast
 import json
+from pathlib import Path
 
 import pandas as pd
 import pytest
 
-from overproj_pipeline.tools import fidelity_results
-from overproj_pipeline.tools import readme_sections
-from tests.conftest import ROOT
-from tests.pipelines.conftest import run
+from overproj_pipeline.tools import committed, fidelity_results, readme_sections
+from tests.helpers import ROOT
+from tests.helpers.pipelines import run
 
-COMMAND = "python -m overproj_pipeline.tools.fidelity_results readme"
-
-
-def test_readme_sections_equal_what_the_committed_results_produce():
-    text = (ROOT / "README.md").read_text()
-    assert readme_sections.render_readme(text, ROOT) == text, f"README is stale: run `{COMMAND}`"
+DOCUMENT = ROOT / readme_sections.DOCUMENT  # docs/results.md
 
 
-def test_a_hand_edited_number_is_regenerated():
-    text = (ROOT / "README.md").read_text()
+def test_generated_sections_equal_what_the_committed_results_produce():
+    text = DOCUMENT.read_text()
+    assert readme_sections.render_sections(text, ROOT) == text, (
+        f"{readme_sections.DOCUMENT} is stale: run `{readme_sections.COMMAND}`")
+    readme_sections.update_document(ROOT, check=True)  # what `... readme --check` runs: no SystemExit
+
+
+@pytest.mark.slow
+def test_a_hand_edited_number_is_regenerated(tmp_path):
+    text = DOCUMENT.read_text()
     cell = "| Set01 | .882 (.891) |"
     assert cell in text
     edited = text.replace(cell, "| Set01 | .890 (.891) |")
-    assert readme_sections.render_readme(edited, ROOT) == text
+    assert readme_sections.render_sections(edited, ROOT) == text
+    (tmp_path / "docs").mkdir()
+    for name in ("results", "data"):
+        (tmp_path / name).symlink_to(ROOT / name)
+    (tmp_path / readme_sections.DOCUMENT).write_text(edited)
+    with pytest.raises(SystemExit, match=r"docs/results.md differs from what results/ produces: run `python -m "
+                                         r"overproj_pipeline.tools.fidelity_results readme`"):
+        readme_sections.update_document(tmp_path, check=True)
+    assert (tmp_path / readme_sections.DOCUMENT).read_text() == edited  # --check writes nothing
+    assert "updated" in readme_sections.update_document(tmp_path)
+    assert (tmp_path / readme_sections.DOCUMENT).read_text() == text
+
+
+def test_the_generated_sections_live_in_docs_not_in_the_readme():
+    assert not readme_sections.MARKER.search((ROOT / "README.md").read_text())
+    assert "](../results/beyond/limit.png)" in DOCUMENT.read_text()  # links relative to docs/
+    assert (DOCUMENT.parent / "../results/beyond/limit.png").is_file()
 
 
 def test_a_missing_marker_or_results_folder_is_named(tmp_path):
-    with pytest.raises(ValueError, match="no marker pair for section.*paper_fidelity_table4"):
-        readme_sections.render_readme("no markers here\n", ROOT)
+    with pytest.raises(ValueError, match=r"docs/results.md: no marker pair for section.*paper_fidelity_table4"):
+        readme_sections.render_sections("no markers here\n", ROOT)
     with pytest.raises(FileNotFoundError, match=r"results/paper_fidelity: no result files.*export"):
         readme_sections.render("paper_fidelity_table4", tmp_path)
+
+
+def test_the_export_and_the_generated_sections_share_one_reader_and_no_cycle():
+    assert fidelity_results.FOLDER == committed.PAPER_FIDELITY and fidelity_results.load is committed.load
+    imported = set()  # what readme_sections imports, lazily or not (fidelity_results imports it)
+    for node in ast.walk(ast.parse(Path(readme_sections.__file__).read_text())):
+        if isinstance(node, ast.Import):
+            imported |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            imported |= {f"{node.module}.{a.name}" for a in node.names}
+    assert not {name for name in imported if "fidelity_results" in name}, imported
 
 
 def test_committed_results_cover_the_fidelity_grids_with_provenance():

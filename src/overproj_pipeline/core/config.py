@@ -210,3 +210,8 @@ def _describe(error: dict, prefix: str) -> str:
 
 
 __all__ = ["ConfigError", "Simulate", "SimSet", "distortion_problem", "validate", "MODES"]
+
+
+def known_sets(simulate: dict, annotation_sets: list[str] | None) -> list[str]:
+    """Simulated sets plus annotation sets read from the public JSON format."""
+    return list(simulate.get("sets", {})) + list(annotation_sets or [])

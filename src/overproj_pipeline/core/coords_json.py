@@ -3,8 +3,10 @@
 One JSON object per split (``coordinates_{train,val,test}.json``) keyed by frame name; each value is
 ``{"image_path", "image_dimensions": {"width", "height"}, "objects": [{"id", "bbox_coords":
 {"x_l", "y_t", "x_r", "y_b"}, "projection": {"x", "y"}}], "any_labelled"}``. Objects whose
-projection x is -1 are unlabelled. Frame keys are unique within a file, and no frame (key or image_path) may
-appear in two splits; each split needs at least one labelled object.
+projection x is -1 are unlabelled. Frame keys are unique within a file, and no frame may appear in two splits: not
+its key, not its image_path (compared normalised: ``./frames/a.png``, ``frames//a.png`` and ``frames\\a.png`` are
+``frames/a.png``), and no labelled object with the same box and projection (all six values); each split needs at least
+one labelled object.
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ from __future__ import annotations
 import json
 import logging
 import math
+import posixpath
+import re
 from collections import Counter
 from pathlib import Path
 
@@ -23,6 +27,7 @@ from overproj_pipeline.core.preprocess import BOX, PROJ, SPLITS
 COLUMNS = ["frame", "object_id", *BOX, *PROJ, "width", "height", "split"]  # bbox_coords keys are BOX
 
 log = logging.getLogger(__name__)
+MAX_LISTED_COPIES = 5  # copied objects named in one error
 
 
 class AnnotationError(ValueError):
@@ -110,21 +115,57 @@ def read_coordinates(folder: str | Path) -> pd.DataFrame:
     sizes = table[["width", "height"]].drop_duplicates()
     if len(sizes) > 1:
         raise AnnotationError(f"{folder}: splits have mixed image sizes {sizes.values.tolist()}; one size per set")
+    _check_no_copied_records(paths, table)
     return table
 
 
+def normalised_image_path(path: str) -> str:
+    """``path`` as one spelling: backslashes as slashes, no repeated slashes, no ``.`` or ``x/..`` parts."""
+    return posixpath.normpath(re.sub(r"/+", "/", path.replace("\\", "/")))
+
+
 def _check_no_leak(paths: dict[str, Path], frames: dict[str, dict]) -> None:
-    """No frame key or image_path may appear in two splits (a train/test leak)."""
-    seen: dict[tuple[str, str], str] = {}
+    """No frame key or image_path (normalised) may appear in two splits (a train/test leak)."""
+    seen: dict[tuple[str, str], tuple[str, str]] = {}  # (what, value) -> (split, frame key)
     for split, split_frames in frames.items():
         for key, frame in split_frames.items():
             image = frame.get("image_path") if isinstance(frame, dict) else None
-            for what in [("frame", key)] + ([("image_path", image)] if isinstance(image, str) else []):
-                other = seen.setdefault(what, split)
-                if other != split:
-                    where = f"frame {key!r}" if what[0] == "frame" else f"image_path {image!r} (frame {key!r})"
-                    raise AnnotationError(f"{where} appears in both {paths[other]} and {paths[split]}: "
-                                          "a frame must belong to one split (train/test leak)")
+            checks = [("frame", key)]
+            if isinstance(image, str):
+                checks.append(("image_path", normalised_image_path(image)))
+            for what in checks:
+                other, other_key = seen.setdefault(what, (split, key))
+                if other == split:
+                    continue
+                if what[0] == "frame":
+                    where = f"frame {key!r} appears in both {paths[other]} and {paths[split]}"
+                elif frames[other][other_key]["image_path"] == image:
+                    where = f"image_path {image!r} (frame {key!r}) appears in both {paths[other]} and {paths[split]}"
+                else:
+                    where = (f"image_path {frames[other][other_key]['image_path']!r} (frame {other_key!r}) in "
+                             f"{paths[other]} and image_path {image!r} (frame {key!r}) in {paths[split]} are the "
+                             f"same file {what[1]!r}")
+                raise AnnotationError(f"{where}: a frame must belong to one split (train/test leak)")
+
+
+def _check_no_copied_records(paths: dict[str, Path], table: pd.DataFrame) -> None:
+    """No labelled object may have the same box and projection (all six values) in two splits (a frame copied
+    into another split under another key and image name)."""
+    values = BOX + PROJ
+    first = table.drop_duplicates([*values, "split"])
+    copied = first[first.duplicated(values, keep=False)]
+    if copied.empty:
+        return
+    groups = list(copied.groupby(values, sort=False))
+    listed = []
+    for _, rows in groups[:MAX_LISTED_COPIES]:
+        where = "; ".join(f"{paths[r.split]} frame {r.frame!r} object {r.object_id}" for r in rows.itertuples())
+        box = tuple(float(v) for v in rows.iloc[0][BOX])
+        proj = tuple(float(v) for v in rows.iloc[0][PROJ])
+        listed.append(f"box {box}, projection {proj}: {where}")
+    more = f" (and {len(groups) - MAX_LISTED_COPIES} more)" if len(groups) > MAX_LISTED_COPIES else ""
+    raise AnnotationError(f"{len(groups)} labelled object(s) have the same box and projection in two splits, a "
+                          f"frame copied into another split (train/test leak): " + " | ".join(listed) + more)
 
 
 def to_coordinates(table: pd.DataFrame, image_prefix: str = "frames") -> dict:

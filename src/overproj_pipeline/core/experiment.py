@@ -163,6 +163,7 @@ class DaskSettings(Strict):
     scheduler_address: Annotated[str, Field(min_length=1, pattern=r"^\S+$")] | None = None
     workers: Annotated[Int, Field(ge=1)] | None = None
     retries: Annotated[Int, Field(ge=0, le=10)] = 2
+    tls: dict[str, Any] | None = None  # {ca_file, cert, key}: checked by framework.distributed.tls_files
 
 
 class Experiment(Strict):

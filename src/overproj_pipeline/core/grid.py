@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pandas as pd
 
-from overproj_pipeline.core import runs
+from overproj_pipeline.core import evaluation, runs
 from overproj_pipeline.core.tracker import NullTracker, Tracker
 
 
@@ -26,4 +26,4 @@ def run_grid(specs: pd.DataFrame, tables: dict[str, pd.DataFrame], cameras: dict
     inputs = runs.preprocess(specs, load, training_split)
     checkpoints = runs.train(specs, inputs, tracker, training_split, max_stack, progress, history_stride,
                              reuse=False)
-    return runs.evaluate(specs, inputs, checkpoints, tracker, training_split)[1]
+    return evaluation.evaluate(specs, inputs, checkpoints, tracker, training_split)[1]

@@ -29,8 +29,8 @@ import torch
 
 from overproj_pipeline.core import metrics
 from overproj_pipeline.core.experiment import PARAM_FIELDS, stacks
-from overproj_pipeline.core.models import ARCHITECTURES, OverProjNet
-from overproj_pipeline.core.preprocess import BOX, PROJ, UNUSED, decode_targets, diagonal, encode_boxes, image_size, model_arrays
+from overproj_pipeline.core.models import ARCHITECTURES
+from overproj_pipeline.core.preprocess import BOX, PROJ, UNUSED, diagonal, image_size, model_arrays
 from overproj_pipeline.core.tracker import NullTracker, Tracker
 from overproj_pipeline.core.training.stacked import RunConfig, train_stack
 
@@ -41,6 +41,7 @@ log = logging.getLogger(__name__)
 TRAINING_VERSION = 1
 SCORES = ("acc", "ME", "MXE", "MME", "MME_ref")
 TRAIN_SCORES = ("best_epoch", "best_val_acc", "best_val_loss", "train_seconds")
+WAIT_POLL_S = 5.0  # how often (seconds) train() looks whether the runs that other processes train have finished
 ARRAYS = ("X_train", "Y_train", "X_val", "Y_val", "X_test", "Y_test", "boxes_test", "proj_test", "sample_test")
 
 
@@ -205,6 +206,12 @@ def train(specs: pd.DataFrame, model_inputs: Mapping[str, object], tracker: Trac
     Stacks are formed from the runs that need training only, so a rerun after an interrupt trains what had not
     finished. A checkpoint holds the spec, run key, run id (this run's record in the tracker), the run that trained
     it (``model_run_id``), ``reused_from``, status / reason, the training scores, settings, weights and history.
+
+    With ``reuse``, a run whose key another live process is training (:meth:`Tracker.find_running`, e.g. a second
+    ``kedro run`` of the grid started beside this one) is not trained again: the others are trained first, then it
+    is waited for (polled every :data:`WAIT_POLL_S`) and reused; if the other process dies or its run ends unfinished,
+    it is trained here. Each stack's runs are checked and opened inside :meth:`Tracker.claiming`, and a run of a key
+    that another process opened before this one is dropped and waited for, so that each key is trained once.
     """
     tracker = tracker or NullTracker()
     records = specs.to_dict("records")
@@ -216,28 +223,95 @@ def train(specs: pd.DataFrame, model_inputs: Mapping[str, object], tracker: Trac
                             f"{training_split!r}: rerun the preprocess step")
     keys = {r["run_name"]: run_key(r, metas[spec_part(r)]["digest"], training_split) for r in records}
     out: dict[str, dict] = {}
-    todo = []
-    for r in records:
-        part, key = spec_part(r), keys[r["run_name"]]
-        old = tracker.find_finished(key) if reuse else None
-        content = tracker.load_checkpoint(old) if old else None
-        if content is None:
-            todo.append(r)
-            continue
-        ckpt = checkpoint_from_bytes(content)
-        scores = {k: ckpt[k] for k in TRAIN_SCORES}
-        ckpt["run_id"] = tracker.record_reuse(r, _tags(key, metas[part]), _input_record(r, inputs[part],
-                                              metas[part]), scores, old)
-        ckpt["reused_from"] = old
-        out[r["run_name"]] = ckpt
-        log.info("%s: reused run %s (run key %s), not trained again", r["run_name"], old, key)
-    if reuse:
-        log.info("%d of %d runs reused (finished before with the same run key), %d to train", len(out),
-                 len(records), len(todo))
-    if todo:
-        out.update(_train_stacks(pd.DataFrame(todo), inputs, metas, keys, tracker, max_stack, progress,
-                                 history_stride, stack_runner))
+    pending, first = records, True
+    while pending:
+        todo, elsewhere = _sort_out(pending, keys, tracker, inputs, metas, out) if reuse else (pending, {})
+        if reuse and first:
+            log.info("%d of %d runs reused (finished before with the same run key), %d being trained by another "
+                     "process, %d to train", len(out), len(records), len(elsewhere), len(todo))
+        first = False
+        if todo:
+            trained, given_up = _train_stacks(pd.DataFrame(todo), inputs, metas, keys, tracker, max_stack, progress,
+                                              history_stride, stack_runner, claim=reuse)
+            out.update(trained)
+            elsewhere.update(given_up)
+        reused, pending = _await_others(elsewhere, keys, tracker, inputs, metas)
+        out.update(reused)
     return {r["run_name"]: out[r["run_name"]] for r in records}
+
+
+def _reused(r: dict, key: str, tracker, inputs, metas) -> dict | None:
+    """The checkpoint of the tracker's finished run of ``key``, recorded as reused by this run; None if none."""
+    part = spec_part(r)
+    old = tracker.find_finished(key)
+    content = tracker.load_checkpoint(old) if old else None
+    if content is None:
+        return None
+    ckpt = checkpoint_from_bytes(content)
+    scores = {k: ckpt[k] for k in TRAIN_SCORES}
+    ckpt["run_id"] = tracker.record_reuse(r, _tags(key, metas[part]), _input_record(r, inputs[part], metas[part]),
+                                          scores, old)
+    ckpt["reused_from"] = old
+    log.info("%s: reused run %s (run key %s), not trained again", r["run_name"], old, key)
+    return ckpt
+
+
+def _sort_out(rows: list[dict], keys, tracker, inputs, metas,
+              reused: dict[str, dict]) -> tuple[list[dict], dict[str, tuple[dict, str | None]]]:
+    """(the rows to train here, ``{run name: (spec row, run id)}`` of those another live process is training); the
+    checkpoints of those the tracker finished before go to ``reused``, recorded as reused."""
+    todo, elsewhere = [], {}
+    for r in rows:
+        key = keys[r["run_name"]]
+        ckpt = _reused(r, key, tracker, inputs, metas)
+        if ckpt is not None:
+            reused[r["run_name"]] = ckpt
+            continue
+        other = tracker.find_running(key)
+        if other:
+            elsewhere[r["run_name"]] = (r, other)
+        else:
+            todo.append(r)
+    return todo, elsewhere
+
+
+def _await_others(elsewhere: dict[str, tuple[dict, str | None]], keys, tracker, inputs,
+                  metas) -> tuple[dict[str, dict], list[dict]]:
+    """Wait for the runs that other processes train (``{run name: (spec row, their run id)}``): (the checkpoints
+    of those that finished, reused; the spec rows to train here after all). Returns as soon as one is to be trained
+    here (its process died, or its run ended unfinished), so that it is not left waiting behind the others."""
+    waiting, reused, again = dict(elsewhere), {}, []
+    for name, (_, other) in waiting.items():
+        if other:
+            log.info("%s: run key %s is being trained by %s (MLflow run %s): waiting for it, to reuse it", name,
+                     keys[name], tracker.owner(other), other)
+    next_note = time.monotonic() + 60
+    while waiting:
+        check = time.monotonic()
+        for name, (r, other) in list(waiting.items()):
+            ckpt = _reused(r, keys[name], tracker, inputs, metas)
+            if ckpt is not None:
+                reused[name] = ckpt
+                del waiting[name]
+                continue
+            now = tracker.find_running(keys[name])
+            if now is None:
+                log.warning("%s: run key %s is no longer being trained by another process (run %s ended unfinished "
+                            "or its process is gone): training it here", name, keys[name], other)
+                again.append(r)
+                del waiting[name]
+            elif now != other:
+                log.info("%s: run key %s is now being trained by %s (MLflow run %s): waiting for it", name,
+                         keys[name], tracker.owner(now), now)
+                waiting[name] = (r, now)
+        if again or not waiting:
+            break
+        if time.monotonic() > next_note:
+            log.info("still waiting for %d runs that other processes train (%s)", len(waiting),
+                     ", ".join(list(waiting)[:5]) + (", ..." if len(waiting) > 5 else ""))
+            next_note = time.monotonic() + 60
+        time.sleep(max(WAIT_POLL_S, 2 * (time.monotonic() - check)))  # a long grid's checks take a while
+    return reused, again
 
 
 def _stack_job(stack: pd.DataFrame, inputs) -> tuple[list[dict], list[str], tuple]:
@@ -265,18 +339,54 @@ def _open_stack(tracker, stack: pd.DataFrame, rows, parts, inputs, metas, keys) 
                              [_input_record(r, inputs[p], metas[p]) for r, p in zip(rows, parts)])
 
 
+def _claim_stack(tracker, stack: pd.DataFrame, inputs, metas, keys, out: dict[str, dict],
+                 elsewhere: dict[str, tuple[dict, str | None]]) -> tuple[pd.DataFrame, list]:
+    """The rows of ``stack`` to train here and their opened (RUNNING) runs. The rows whose key the tracker finished
+    meanwhile are reused (into ``out``), those another process trains are left to it (into ``elsewhere``,
+    ``{run name: (spec row, its run id)}``).
+
+    The check and the opening are made inside :meth:`Tracker.claiming` (a lock of the processes of this host): a
+    process that checks after this one sees its runs. Then a run of a key that another process opened before this
+    one (a process that did not take the lock, e.g. on a system without one) is dropped and left to that process:
+    the earliest opened run of a key is trained.
+    """
+    with tracker.claiming():
+        rows, found = _sort_out(stack.to_dict("records"), keys, tracker, inputs, metas, out)
+        elsewhere.update(found)
+        free = {r["run_name"] for r in rows}
+        stack = stack[stack["run_name"].isin(free)]
+        run_ids = _open_stack(tracker, stack, rows, [spec_part(r) for r in rows], inputs, metas, keys) if rows else []
+    kept = []
+    with tracker.closing_on_error(run_ids):
+        for i, (r, run_id) in enumerate(zip(rows, run_ids)):
+            earlier = tracker.find_running(keys[r["run_name"]], before=run_id) if run_id else None
+            if earlier:
+                tracker.drop_run(run_id)
+                elsewhere[r["run_name"]] = (r, earlier)
+            else:
+                kept.append(i)
+    return stack.iloc[kept], [run_ids[i] for i in kept]
+
+
 def _train_stacks(todo: pd.DataFrame, inputs, metas, keys, tracker, max_stack, progress, history_stride,
-                  stack_runner=None):
+                  stack_runner=None, claim: bool = False) -> tuple[dict[str, dict], dict[str, tuple[dict, str | None]]]:
     """Train the stacks of ``todo`` here, one after another, or with ``stack_runner`` (e.g.
-    :class:`overproj_pipeline.framework.distributed.DaskStackRunner`: ``train_stacks(groups, inputs, metas, keys, tracker,
-    history_stride)``)."""
+    :class:`overproj_pipeline.framework.distributed.DaskStackRunner`: ``train_stacks(groups, inputs, metas, keys,
+    tracker, history_stride)``): (one checkpoint per trained run name, ``{run name: (spec row, run id)}`` of the
+    runs left to another process, see :func:`_claim_stack`, with ``claim`` and no ``stack_runner``)."""
     groups = stacks(todo, max_stack)
     if stack_runner is not None:
-        return stack_runner.train_stacks(groups, inputs, metas, keys, tracker, history_stride)
-    out = {}
+        return stack_runner.train_stacks(groups, inputs, metas, keys, tracker, history_stride), {}
+    out, elsewhere = {}, {}
     for number, stack in enumerate(groups, 1):
+        if claim:
+            stack, run_ids = _claim_stack(tracker, stack, inputs, metas, keys, out, elsewhere)
+            if stack.empty:
+                log.info("stack %d/%d: its runs are reused or trained by other processes", number, len(groups))
+                continue
         rows, parts, (configs, hidden, batch_size, scheduler, options) = _stack_job(stack, inputs)
-        run_ids = _open_stack(tracker, stack, rows, parts, inputs, metas, keys)
+        if not claim:
+            run_ids = _open_stack(tracker, stack, rows, parts, inputs, metas, keys)
         desc, epochs = _stack_desc(stack), options["epochs"]
         log.info("stack %d/%d (%s): training %d runs x %d epochs", number, len(groups), desc, len(stack), epochs)
         start = time.perf_counter()
@@ -289,7 +399,7 @@ def _train_stacks(todo: pd.DataFrame, inputs, metas, keys, tracker, max_stack, p
             for r, part, result, run_id in zip(rows, parts, trained, run_ids):
                 out[r["run_name"]] = _finish(r, part, result, run_id, keys[r["run_name"]], metas[part], inputs[part],
                                              tracker, history_stride, seconds / len(stack))
-    return out
+    return out, elsewhere
 
 
 def _finish(spec, part, result, run_id, key, m, inputs, tracker, history_stride, seconds) -> dict:
@@ -314,85 +424,3 @@ def _finish(spec, part, result, run_id, key, m, inputs, tracker, history_stride,
     return ckpt
 
 
-# --- evaluate ---------------------------------------------------------------------------------------------------
-
-
-def predict(model: OverProjNet, boxes: np.ndarray, width: int, height: int,
-            transform: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(normalised inputs `[n, 4]`, normalised outputs `[n, 2]`, projection pixels `[n, 2]`) for raw boxes."""
-    inputs = encode_boxes(boxes, width, height, transform)
-    model.eval()
-    with torch.no_grad():
-        out = model(torch.from_numpy(inputs)).numpy()
-    return inputs, out, decode_targets(boxes, out, width, height, transform)
-
-
-def predict_pixels(model: OverProjNet, boxes: np.ndarray, width: int, height: int, transform: bool) -> np.ndarray:
-    """Projection pixels `[n, 2]` for raw boxes `[n, 4]`."""
-    return predict(model, boxes, width, height, transform)[2]
-
-
-def model_from_weights(settings: dict, state_dict: dict) -> OverProjNet:
-    """An OverProjNet in eval mode from its settings (``hidden``, ``batch_norm``, ``dropout``) and weights."""
-    model = OverProjNet(settings["hidden"], batch_norm=settings["batch_norm"], dropout=settings["dropout"])
-    model.load_state_dict(state_dict)
-    return model.eval()
-
-
-def scores(model, inputs: Mapping[str, np.ndarray], m: dict, transform: bool) -> tuple[dict[str, float], np.ndarray]:
-    """Test acc / ME / MXE (pixels), MME and MME_ref (metres, NaN without a camera) and the predicted pixels."""
-    boxes, true = inputs["boxes_test"], inputs["proj_test"]
-    width, height = int(m["width"]), int(m["height"])
-    x, out, pred = predict(model, boxes, width, height, transform)
-    result = metrics.pixel_metrics(pred, true, width, height)
-    camera = m.get("camera")
-    result["MME"] = metrics.metric_error(pred, true, camera) if camera else float("nan")
-    result["MME_ref"] = metrics.metric_error_ref(out, inputs["Y_test"], x, camera) if camera else float("nan")
-    return result, pred
-
-
-def evaluate(specs: pd.DataFrame, model_inputs: Mapping[str, object], checkpoints: Mapping[str, object],
-             tracker: Tracker | None = None, training_split: str = "train",
-             produced_by: str = "the train step") -> tuple[pd.DataFrame, pd.DataFrame]:
-    """(per-sample test predictions with their boxes, one result row per run) from the stored checkpoints.
-
-    Each run's test metrics go to the tracker's run stored in its checkpoint. A checkpoint that is missing, or whose
-    run key no longer matches the spec and data, is an error naming ``produced_by``.
-    """
-    tracker = tracker or NullTracker()
-    rows, predictions, inputs = [], [], {}
-    for r in specs.to_dict("records"):
-        name, part = r["run_name"], spec_part(r)
-        if part not in inputs:
-            inputs[part] = _inputs(model_inputs, part)
-        m = meta(inputs[part])
-        if name not in checkpoints:
-            raise MissingCheckpoint(f"run {name} has no checkpoint; run {produced_by}")
-        ckpt = _load(checkpoints[name])
-        key = run_key(r, m["digest"], training_split)
-        if ckpt["run_key"] != key:
-            raise MissingCheckpoint(f"the checkpoint of run {name} was trained for another spec, data or training "
-                                    f"code (run key {ckpt['run_key']}, now {key}); run {produced_by}")
-        test = {f"test_{k}": float("nan") for k in SCORES}
-        if ckpt["status"] == "ok":
-            model = model_from_weights(ckpt["settings"], ckpt["state_dict"])
-            result, pred = scores(model, inputs[part], m, bool(r["transform"]))
-            test = {f"test_{k}": v for k, v in result.items()}
-            true, boxes = inputs[part]["proj_test"], inputs[part]["boxes_test"]
-            predictions.append(pd.DataFrame({
-                "run_name": name, "sample": inputs[part]["sample_test"],
-                **{c: boxes[:, i] for i, c in enumerate(BOX)}, "proj_x": true[:, 0], "proj_y": true[:, 1],
-                "pred_x": pred[:, 0], "pred_y": pred[:, 1], "error_px": metrics.pixel_errors(pred, true)}))
-        n = m["n"]
-        sizes = {"n_train": n["train"], "n_val": n["val"], "n_test": n["test"], "width": m["width"],
-                 "height": m["height"], "has_camera": float(bool(m.get("camera")))}
-        tracker.log_metrics(ckpt["run_id"], {**test, **sizes})  # sizes too: tables rebuild from the tracker
-        rows.append({**r, **test, **{k: ckpt[k] for k in TRAIN_SCORES},
-                     "status": ckpt["status"], "reason": ckpt["reason"], "run_id": ckpt["run_id"],
-                     "n_train": n["train"], "n_val": n["val"], "n_test": n["test"], "width": int(m["width"]),
-                     "height": int(m["height"]), "run_key": ckpt["run_key"],
-                     "model_run_id": ckpt["model_run_id"], "reused_from": ckpt["reused_from"],
-                     "camera": bool(m.get("camera"))})
-    columns = ["run_name", "sample", *BOX, "proj_x", "proj_y", "pred_x", "pred_y", "error_px"]
-    preds = pd.concat(predictions, ignore_index=True) if predictions else pd.DataFrame(columns=columns)
-    return preds, pd.DataFrame(rows)

@@ -2,6 +2,11 @@
 
 :class:`~overproj_pipeline.tracking.mlflow_tracker.MlflowTracker` implements it with MLflow child runs; the core
 library knows only this protocol.
+
+Runs that another live process is training are found with :meth:`Tracker.find_running`, so that two runs of one
+grid at once train each run once (see :func:`overproj_pipeline.core.runs.train`): a process checks and opens its
+runs inside :meth:`Tracker.claiming`, and after opening them gives up (:meth:`Tracker.drop_run`) each run of a key
+that another process opened before it.
 """
 
 from __future__ import annotations
@@ -36,6 +41,21 @@ class Tracker(Protocol):
     def find_finished(self, run_key: str) -> str | None:
         """The id of a FINISHED run that trained the run ``run_key`` (not a reuse record), if any."""
 
+    def find_running(self, run_key: str, before: str | None = None) -> str | None:
+        """The id of a RUNNING run of ``run_key`` (not a reuse record) that another process, still alive, is
+        training, if any (the earliest opened). With ``before`` (a run this process opened), only one opened before
+        it (by start time, then run id)."""
+
+    def owner(self, run_id: str) -> str:
+        """The process that opened ``run_id``, in words (for a log line)."""
+
+    def claiming(self):
+        """A context in which no other process of this tracker's store checks for running runs and opens its own
+        (a lock): a check made inside it and the runs opened inside it are seen together by the others."""
+
+    def drop_run(self, run_id: str) -> None:
+        """Remove a run this process opened and will not train (another process trains its run key)."""
+
     def load_checkpoint(self, run_id: str) -> bytes | None:
         """The checkpoint bytes logged by :meth:`log_model` on ``run_id``, ``None`` if it has none."""
 
@@ -68,6 +88,19 @@ class NullTracker:
 
     def find_finished(self, run_key):
         return None
+
+    def find_running(self, run_key, before=None):
+        return None
+
+    def owner(self, run_id):
+        return "another process"
+
+    @contextmanager
+    def claiming(self):
+        yield
+
+    def drop_run(self, run_id):
+        pass
 
     def load_checkpoint(self, run_id):
         return None

@@ -11,14 +11,24 @@ the files of an env (``--env quick``) are merged into ``conf/base``. Three overr
   since a soft merge of ``{}`` changes nothing.
 
 The last two are now a :class:`ConfigError` naming the key and what to do instead.
+
+A runtime parameter at a top-level key that no parameter file defines (``--params resue=false``, or
+``trian.epochs=5``) was added as a new parameter that nothing reads, so the run went on as if it had not been given;
+it is now a :class:`ConfigError` that lists the known top-level keys. (A typo below a known key, such as
+``train.epoch``, is caught by the block's schema: ``extra="forbid"`` in :mod:`overproj_pipeline.core.config`.)
+
+A fourth went wrong silently: a list given at a key whose conf value is a ``${globals:...}`` list
+(``--params train.grid.set=[Set02]`` over ``set: ${globals:sets}``) was merged into the globals themselves, so every
+other grid that reads ``${globals:sets}`` took it too. The globals resolver now hands out a copy.
 """
 
 from __future__ import annotations
 
+from difflib import get_close_matches
 from typing import Any
 
 from kedro.config import OmegaConfigLoader
-from omegaconf import OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from overproj_pipeline.core.config import ConfigError
 
@@ -31,6 +41,17 @@ class ProjectConfigLoader(OmegaConfigLoader):
     def __init__(self, conf_source: str, *args: Any, runtime_params: dict[str, Any] | None = None, **kwargs: Any):
         super().__init__(conf_source, *args, runtime_params=nest_dotted(runtime_params or {}), **kwargs)
 
+    def _get_globals_value(self, variable: str, *default: Any) -> Any:
+        # Kedro returns the globals' own node, and OmegaConf merges an override of an interpolated key into the node
+        # the interpolation points at: a copy keeps one block's override out of the globals and the other blocks.
+        value = super()._get_globals_value(variable, *default)
+        return OmegaConf.to_container(value) if isinstance(value, (DictConfig, ListConfig)) else value
+
+    def _resolve_from_raw_config(self, key: str, base_configs: dict, env_configs: dict, *args: Any) -> dict[str, Any]:
+        if key == "parameters" and self.runtime_params:
+            check_known_keys([*base_configs.values(), *env_configs.values()], self.runtime_params)
+        return super()._resolve_from_raw_config(key, base_configs, env_configs, *args)
+
     def _merge_and_resolve(self, key: str, config_per_file: dict) -> dict[str, Any]:
         # runtime parameters are merged into the files of base and of the env, one folder at a time
         if key == "parameters" and self.runtime_params and config_per_file:
@@ -42,6 +63,25 @@ class ProjectConfigLoader(OmegaConfigLoader):
         if key == "parameters" and str(self.merge_strategy.get(key, "")).lower() == "soft":
             check_override(config, env_config, env_path)
         return super()._merge_configs(config, env_config, key, env_path)
+
+
+def check_known_keys(files: list, runtime: dict[str, Any]) -> None:
+    """A top-level key of the runtime parameters that none of the parameter ``files`` (of base and the env)
+    defines is a :class:`ConfigError` listing the known top-level keys."""
+    known = sorted({str(k) for conf in files for k in (conf or {})})
+    unknown = {str(k): v for k, v in runtime.items() if str(k) not in known}
+    if unknown:
+        given = ", ".join(path for k, v in unknown.items() for path in _leaves(v, k))
+        close = [m for k in unknown for m in get_close_matches(k, known, 1)]
+        hint = f"did you mean {', '.join(close)}? " if close else ""
+        raise ConfigError(f"{RUNTIME} {given}: {', '.join(unknown)} is not a known top-level parameter ({hint}check "
+                          f"the spelling); known: {', '.join(known)}")
+
+
+def _leaves(value: Any, path: str) -> list[str]:
+    if isinstance(value, dict) and value:
+        return [leaf for k, v in value.items() for leaf in _leaves(v, f"{path}.{k}")]
+    return [path]
 
 
 def nest_dotted(params: dict[str, Any], prefix: str = "") -> dict[str, Any]:

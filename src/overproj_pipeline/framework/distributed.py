@@ -9,17 +9,27 @@ The driver keeps the tracker: it opens every run before the tasks are submitted 
 from the result that Dask returns. A task that raised is retried ``retries`` times, and the task of a worker lost
 mid-stack is rescheduled on another worker by Dask itself; either way its runs are logged once. A task that fails
 for good ends its still-open runs as FAILED (KILLED on Ctrl-C), as the local runner does.
+
+A scheduler runs the code its clients send (tasks are pickles), so a cluster on other machines must be reachable
+only by its own clients: ``dask.tls`` (``{ca_file, cert, key}``, PEM files) connects to a ``tls://`` scheduler with
+a client certificate and requires encryption (:func:`tls_files`, :meth:`DaskStackRunner.security`); the scheduler
+and workers, started with the same CA's certificates, refuse a peer without one (docs/distributed.md).
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import time
 import uuid
 from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import Annotated, Any
+
+from pydantic import Field
 
 from overproj_pipeline.core import cpu
+from overproj_pipeline.core.config import ConfigError, Strict, validate
 from overproj_pipeline.core.training.stacked import sub_stacks, train_part
 
 log = logging.getLogger(__name__)
@@ -44,14 +54,64 @@ def _cost(job: tuple) -> int:
     return len(configs) * steps * params
 
 
+PemFile = Annotated[str, Field(min_length=1)]
+
+
+class DaskTls(Strict):
+    """``dask.tls``: the PEM files of the client's TLS connection to the scheduler."""
+
+    ca_file: PemFile  # the certificate authority that signed the scheduler's and workers' certificates
+    cert: PemFile  # this client's certificate (signed by the same authority)
+    key: PemFile  # its private key
+
+
+def tls_files(tls: dict[str, Any] | None, scheduler_address: str | None,
+              prefix: str = "dask.tls") -> tuple[str, str, str] | None:
+    """``(ca_file, cert, key)`` of the ``dask.tls`` settings, or ``None`` without them; a :class:`ConfigError` names
+    the key of a missing, unknown or unreadable file, and a ``dask.tls`` without a ``tls://`` scheduler address."""
+    if tls is None:
+        if str(scheduler_address or "").startswith("tls://"):
+            import dask
+
+            if not dask.config.get("distributed.comm.tls.ca-file", None):
+                raise ConfigError(f"dask.scheduler_address {scheduler_address} is a TLS address: set {prefix} "
+                                  "({ca_file: ..., cert: ..., key: ...}, PEM files) to connect to it")
+        return None
+    settings = validate(DaskTls, dict(tls), prefix)
+    if not str(scheduler_address or "").startswith("tls://"):
+        raise ConfigError(f"{prefix} is set, so dask.scheduler_address must be the scheduler's tls:// address (e.g. "
+                          f"tls://10.0.0.5:8786), got {scheduler_address!r} (a LocalCluster, no address, needs no TLS)")
+    files = []
+    for key in DaskTls.model_fields:
+        path = os.path.expanduser(getattr(settings, key))
+        if not os.path.isfile(path):
+            raise ConfigError(f"{prefix}.{key} is {path!r}, which is not a file")
+        if not os.access(path, os.R_OK):
+            raise ConfigError(f"{prefix}.{key} is {path!r}, which this process cannot read")
+        files.append(path)
+    return tuple(files)
+
+
 @dataclass(frozen=True)
 class DaskStackRunner:
     """Trains stacks as Dask tasks: on the cluster at ``scheduler_address``, else on a LocalCluster of ``workers``
-    single-threaded worker processes (default: one per core, :func:`overproj_pipeline.core.cpu.training_workers`)."""
+    single-threaded worker processes (default: one per core, :func:`overproj_pipeline.core.cpu.training_workers`).
+    ``tls``: ``(ca_file, cert, key)`` of a TLS connection to the scheduler (:func:`tls_files`)."""
 
     scheduler_address: str | None = None
     workers: int | None = None
     retries: int = 2
+    tls: tuple[str, str, str] | None = None
+
+    def security(self):
+        """The client's ``distributed.Security``: TLS with this client's certificate, encryption required; ``None``
+        without ``tls`` (Dask's own configuration applies)."""
+        if self.tls is None:
+            return None
+        from distributed.security import Security
+
+        ca_file, cert, key = self.tls
+        return Security(tls_ca_file=ca_file, tls_client_cert=cert, tls_client_key=key, require_encryption=True)
 
     @contextmanager
     def client(self):
@@ -59,7 +119,7 @@ class DaskStackRunner:
 
         if self.scheduler_address:
             try:
-                client = Client(self.scheduler_address, timeout=CONNECT_TIMEOUT_S)
+                client = Client(self.scheduler_address, timeout=CONNECT_TIMEOUT_S, security=self.security())
             except (OSError, TimeoutError) as err:
                 raise ConnectionError(f"dask.scheduler_address {self.scheduler_address}: no Dask scheduler answered "
                                       f"within {CONNECT_TIMEOUT_S} s ({err}); start one with `dask scheduler` and "
@@ -126,4 +186,5 @@ def stack_runner(runner: str, dask_settings) -> DaskStackRunner | None:
     """The stack runner of an experiment's ``runner`` and ``dask`` settings (``None``: train here)."""
     if runner == "local":
         return None
-    return DaskStackRunner(dask_settings.scheduler_address, dask_settings.workers, dask_settings.retries)
+    tls = tls_files(getattr(dask_settings, "tls", None), dask_settings.scheduler_address)
+    return DaskStackRunner(dask_settings.scheduler_address, dask_settings.workers, dask_settings.retries, tls)

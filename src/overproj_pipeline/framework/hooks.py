@@ -2,13 +2,89 @@
 
 import atexit
 import logging
+import os
+import re
 import signal
 import threading
 from pathlib import Path
 
+import yaml
 from kedro.framework.hooks import hook_impl
 
+from overproj_pipeline.core.config import ConfigError
+
 log = logging.getLogger(__name__)
+
+PROBE_TIMEOUT_S = 5.0  # for an http(s) tracking server to answer /health (MLflow itself retries for minutes)
+
+
+class StartChecksHook:
+    """Checks made once the context exists and before kedro-mlflow sets up tracking (``tryfirst``), so that a
+    wrong setting fails at once, with its name, and creates nothing:
+
+    - the run env (``--env NAME``, default ``local``) must be a folder of ``conf/``: Kedro would run without it,
+      and kedro-mlflow, finding no ``mlflow.yml``, would fall back to a ``mlruns/`` file store that MLflow refuses;
+    - an ``http(s)`` tracking URI must answer within :data:`PROBE_TIMEOUT_S` (MLflow retries a dead server for
+      about four minutes before it fails); the error names the URI and the file that sets it.
+    """
+
+    @hook_impl(tryfirst=True)
+    def after_context_created(self, context) -> None:
+        loader = context.config_loader
+        conf = Path(loader.conf_source)
+        if not conf.is_dir():  # a packaged (archived) conf: nothing to look at here
+            return
+        env = loader.env or loader.default_run_env
+        check_env(conf, env, loader.base_env, loader.env is None)
+        check_tracking_server(conf, [env, loader.base_env], Path(context.project_path))
+
+
+def check_env(conf: Path, env: str, base: str, default: bool) -> None:
+    """A run env without its folder under ``conf`` is a :class:`ConfigError` listing the folders there."""
+    if not env or env == base or (conf / env).is_dir():
+        return
+    envs = sorted(p.name for p in conf.iterdir() if p.is_dir() and p.name != base and not p.name.startswith("."))
+    known = f"the envs are the folders of {conf.name}/: {', '.join(envs) or '(none)'} (--env {base}: {base} alone)"
+    if default:
+        raise ConfigError(f"{conf.name}/{env}, the default env, does not exist: create it (`mkdir {conf.name}/{env}`, "
+                          f"it holds local settings such as mlflow.yml) or pass --env; {known}")
+    raise ConfigError(f"--env {env}: there is no folder {conf.name}/{env}; {known}")
+
+
+def tracking_uri_source(conf: Path, envs: list[str]) -> tuple[str | None, Path | None]:
+    """The ``server.mlflow_tracking_uri`` of the first env of ``envs`` whose ``mlflow*.yml`` sets it (as
+    kedro-mlflow merges them: the run env over base) and that file; else ``MLFLOW_TRACKING_URI`` and ``None``."""
+    for env in dict.fromkeys(e for e in envs if e):
+        for path in sorted((conf / env).rglob("mlflow*.y*ml")) if (conf / env).is_dir() else []:
+            try:
+                uri = ((yaml.safe_load(path.read_text()) or {}).get("server") or {}).get("mlflow_tracking_uri")
+            except (yaml.YAMLError, AttributeError, OSError):
+                continue  # kedro-mlflow reports a broken file itself
+            if uri:
+                return str(uri), path
+    return os.environ.get("MLFLOW_TRACKING_URI"), None
+
+
+def check_tracking_server(conf: Path, envs: list[str], project: Path) -> None:
+    """An ``http(s)`` tracking URI whose server does not answer is a ``ConnectionError`` naming the URI and where
+    it was set."""
+    import requests
+
+    uri, path = tracking_uri_source(conf, envs)
+    if not uri or not uri.startswith(("http://", "https://")):
+        return
+    where = f"server.mlflow_tracking_uri in {os.path.relpath(path, project)}" if path else "MLFLOW_TRACKING_URI"
+    try:
+        requests.get(f"{uri.rstrip('/')}/health", timeout=PROBE_TIMEOUT_S)
+    except requests.Timeout:
+        reason = f"no answer within {PROBE_TIMEOUT_S:g} s"
+    except requests.RequestException as err:
+        found = re.search(r"\[Errno -?\d+\] [^'\")]+", str(err))
+        reason = found.group(0) if found else type(err).__name__
+    else:
+        return
+    raise ConnectionError(f"the MLflow tracking server {uri} ({where}) does not answer: {reason}. Start it (see "
+                          f"docs/mlflow.md) or set {where} to a running server (or sqlite:///mlflow.db)")
 
 
 class InterruptedRunsHook:

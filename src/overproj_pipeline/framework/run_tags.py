@@ -1,8 +1,10 @@
 """Readable tags on each ``kedro run``'s parent MLflow run, and the upstream log noise the project opts out of.
 
 kedro-mlflow tags the parent run with ``kedro_command`` rebuilt from a few run parameters (it drops ``--env``,
-``--params``, ``--runner`` ...) and with ``runner`` as the runner object's repr. :class:`RunTagsHook` runs after
-it and sets ``kedro_command`` to the command line as typed and ``runner`` to the runner's class name.
+``--params``, ``--runner`` ...), with ``env`` (only when one is given) and with ``runner`` as the runner object's
+repr. :class:`RunTagsHook` runs after it and sets ``kedro_command`` to the command line as typed and ``runner`` to
+the runner's class name. The report reads a run's profile from ``env`` (``base`` without it) and shows its own
+``kedro_command``.
 """
 
 from __future__ import annotations
@@ -38,18 +40,25 @@ def runner_name(runner: str) -> str:
 class RunTagsHook:
     """Sets ``kedro_command`` (the real command line, with ``--env`` and ``--params``) and ``runner`` (a class
     name) on the parent run. Outside the ``kedro`` CLI (a KedroSession in Python) ``kedro_command`` stays
-    kedro-mlflow's."""
+    kedro-mlflow's, with ``--env`` added when the session has an env."""
 
     @hook_impl(trylast=True)  # after kedro-mlflow's before_pipeline_run has opened the parent run
     def before_pipeline_run(self, run_params: dict) -> None:
         import mlflow
 
-        if mlflow.active_run() is None:  # tracking disabled for this pipeline
+        from overproj_pipeline.tracking.store import command_with_env
+
+        active = mlflow.active_run()
+        if active is None:  # tracking disabled for this pipeline
             return
         tags = {"runner": runner_name(str(run_params.get("runner") or "SequentialRunner"))}
         command = kedro_command(sys.argv)
         if command:
             tags["kedro_command"] = command
+        elif run_params.get("env"):
+            rebuilt = mlflow.MlflowClient().get_run(active.info.run_id).data.tags.get("kedro_command")
+            if rebuilt:
+                tags["kedro_command"] = command_with_env(rebuilt, run_params["env"])
         mlflow.set_tags(tags)
 
 

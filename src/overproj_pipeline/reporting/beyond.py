@@ -2,8 +2,9 @@
 
 Rows the paper does not have, built from results the other modules produce:
 
-- seeds: each Table 4 cell as mean ± std over seeds with a bootstrap interval (:mod:`overproj_pipeline.reporting.seed_stats`),
-  and the CT-vs-no-CT difference paired over sets, architectures and seeds;
+- seeds: each Table 4 cell as mean ± std over seeds with a bootstrap interval
+  (:mod:`overproj_pipeline.reporting.seed_stats`), and the CT-vs-no-CT difference paired over sets, architectures
+  and seeds;
 - the recipe: a seed ensemble (the mean prediction of every run the recipe's ``where`` selects per set, trained on
   the same labels as the paper's runs);
 - the data-rich ceiling: the same architectures trained on every visible pose outside val/test;
@@ -22,10 +23,10 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from pydantic import Field
 
+from overproj_pipeline.core.config import Float, Int, Mode, Strict, validate
 from overproj_pipeline.reporting import seed_stats
 from overproj_pipeline.reporting.figures import bgr_image
-from overproj_pipeline.core.config import Float, Int, Mode, Strict, validate
-from overproj_pipeline.reporting.tables import paper_key
+from overproj_pipeline.reporting.tables import number, paper_key
 
 PAPER_TABLE4 = "table4_main_both_dev_with_ct"
 
@@ -137,7 +138,7 @@ def limit_table(paper_tables: dict, seeds: pd.DataFrame, seed_summary: pd.DataFr
 
 
 def _f(value, decimals: int = 3) -> str:
-    return "–" if value is None or value != value else f"{value:.{decimals}f}"
+    return "–" if value is None or value != value else number(value, decimals)
 
 
 def limit_markdown(table: pd.DataFrame, recipe_name: str, data_rich_arch: str, ensemble_name: str = "") -> str:
@@ -148,9 +149,9 @@ def limit_markdown(table: pd.DataFrame, recipe_name: str, data_rich_arch: str, e
         seeds = (f"{_f(r.get('ours_mean'))} ± {_f(r.get('ours_std'))} [{_f(r.get('ours_lo'))}, "
                  f"{_f(r.get('ours_hi'))}] ({r.get('ours_mean_arch', '')})") if "ours_mean" in r else "–"
         lines.append(f"| {r['set']} | {_f(r['paper_best'])} ({r['paper_arch']}) | {_f(r['ours_seed0'])} "
-                     f"({r['ours_arch']}) | {seeds} | {_f(r.get('ensemble'))} | {_f(r['recipe'])} | {_f(r['data_rich'])} "
-                     f"({_f(r['data_rich_best'])} {r['data_rich_arch']}) | {_f(r['fitted_camera'])} | "
-                     f"{_f(r['oracle'])} | {_f(r['gap_closed'], 2)} |")
+                     f"({r['ours_arch']}) | {seeds} | {_f(r.get('ensemble'))} | {_f(r['recipe'])} | "
+                     f"{_f(r['data_rich'])} ({_f(r['data_rich_best'])} {r['data_rich_arch']}) | "
+                     f"{_f(r['fitted_camera'])} | {_f(r['oracle'])} | {_f(r['gap_closed'], 2)} |")
     return (f"### Table 4 beyond the paper: test accuracy per set\n\nSeed ensemble: {ensemble_name}. Recipe: "
             f"{recipe_name}. Gap closed: (recipe − "
             "paper best) / (oracle − paper best). The oracle is a reference, not a strict bound: it fits the pose to "
@@ -195,8 +196,9 @@ def ct_markdown(ct: dict[str, pd.DataFrame]) -> str:
     lines = ["| pairs of | group | pairs | CT − no CT (accuracy) | 95 % interval | share where CT wins |",
              "|---|---|---|---|---|---|"]
     for r in frame.to_dict("records"):
-        lines.append(f"| {r['by']} | {r['group']} | {r['pairs']} | {r['diff_mean']:+.3f} | "
-                     f"[{r['diff_lo']:+.3f}, {r['diff_hi']:+.3f}] | {r['share_better']:.2f} |")
+        lines.append(f"| {r['by']} | {r['group']} | {r['pairs']} | {number(r['diff_mean'], 3, sign=True)} | "
+                     f"[{number(r['diff_lo'], 3, sign=True)}, {number(r['diff_hi'], 3, sign=True)}] | "
+                     f"{number(r['share_better'], 2)} |")
     return ("### The coordinate transform, paired over sets, architectures and seeds\n\nEach pair: two runs that "
             "differ only in CT. The interval resamples test samples (per set) and pairs (a readable form of the "
             "paper's Figs. 12-15).\n\n" + "\n".join(lines))

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from overproj_pipeline.reporting.tables import our_set
+from overproj_pipeline.reporting.tables import number, our_set
 
 DEPTH = ["linear", "XS", "S", "M", "L", "XL"]  # by number of hidden layers
 FAR_WORSE = 0.10  # "far worse": at least this much lower test accuracy
@@ -102,7 +102,8 @@ def ct_helps_deeper_less(results: pd.DataFrame) -> Verdict:
         return Verdict(0, 0)
     depth = np.arange(len(gain))
     rho = pd.Series(depth).corr(pd.Series(gain.to_numpy()).rank(), method="spearman")
-    detail = ", ".join(f"{a} {g:+.3f}" for a, g in gain.items()) + f"; Spearman rho(depth, gain) = {rho:+.2f}"
+    detail = (", ".join(f"{a} {number(g, 3, sign=True)}" for a, g in gain.items())
+              + f"; Spearman rho(depth, gain) = {number(rho, 2, sign=True)}")
     return Verdict(int(rho < 0), 1, [detail])
 
 

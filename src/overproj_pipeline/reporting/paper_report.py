@@ -3,23 +3,26 @@
 :func:`build_report` reads each experiment's runs back from MLflow (:mod:`overproj_pipeline.tracking.store`), lays
 them out with the experiment's own table and figure layouts, and adds Tables 1-3 (data and presets), the paper's
 conclusions of Tables 7-11 checked on our runs, and the qualitative frames logged by ``qualitative``.
+
+The grids and presets are this report's parameters (its ``--env``); the runs shown may be another profile's
+(:mod:`overproj_pipeline.reporting.profiles`, ``report.profile``), and every title says whose.
 """
 
 from __future__ import annotations
 
 import logging
-from datetime import datetime, timezone
+from collections import Counter
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from overproj_pipeline.reporting import conclusions
-from overproj_pipeline.tools import fidelity_results
-from overproj_pipeline.tracking import store as mlflow_store
-from overproj_pipeline.reporting import tables as report
+from overproj_pipeline.core.config import known_sets
 from overproj_pipeline.core.experiment import AXIS_NAMES, PARAM_FIELDS, run_specs, validate_experiment
-from overproj_pipeline.pipelines.experiment import nodes as experiment_nodes
+from overproj_pipeline.reporting import conclusions, layouts, profiles, tables as report
+from overproj_pipeline.reporting.tables import unsigned_zeros
+from overproj_pipeline.tracking import store as mlflow_store
 
 log = logging.getLogger(__name__)
 
@@ -34,19 +37,21 @@ def _md(frame: pd.DataFrame) -> str:
 def _beside(ours, paper) -> str:
     """``ours`` alone when it equals the paper's value, else ``ours (paper)``."""
     def fmt(v):
-        return f"{v:g}" if isinstance(v, float) else str(v)
+        return f"{0.0 if v == 0 else v:g}" if isinstance(v, float) else str(v)  # never "-0"
     if paper is None or (isinstance(paper, float) and paper != paper):
         return fmt(ours)
     return fmt(ours) if np.isclose(float(ours), float(paper)) else f"{fmt(ours)} ({fmt(paper)})"
 
 
-def table1(summaries: dict[str, dict], paper_tables: dict, sets: list[str]) -> tuple[pd.DataFrame, str]:
-    """Table 1: each simulated set's camera, object, grid and sigma, and its pose counts, beside the paper's."""
+def table1(summaries: dict[str, dict], paper_tables: dict, sets: list[str], source: str = "",
+           command: str = "kedro run --pipelines=simulate") -> tuple[pd.DataFrame, str]:
+    """Table 1: each simulated set's camera, object, grid and sigma, and its pose counts, beside the paper's
+    (``source``: whose ``simulate`` runs, in the title; ``command``: the one that simulates a missing set)."""
     spec = paper_tables["table1_simulation_sets"]
     rows, lines = [], []
     for name in sets:
         if name not in summaries:
-            lines.append(f"| {name} | not in MLflow: run `kedro run --pipelines=simulate` |" + " |" * 9)
+            lines.append(f"| {name} | not in MLflow: run `{command}` |" + " |" * 9)
             continue
         cfg, poses = summaries[name]["config"], summaries[name]["poses"]
         paper = dict(zip(spec["columns"], spec[name])) if name in spec else {}
@@ -72,15 +77,16 @@ def table1(summaries: dict[str, dict], paper_tables: dict, sets: list[str]) -> t
             f"{row['visible']}", b["n_train"], b["n_val"], f"{b['n_test']} |"]))
     head = ("| set | camera (HFOV, distortion, image) | position (m), angles (°) | object w × h × l (m) | "
             "grid (m) | σ bbox / proj (px) | visible poses | train | val | test |\n|" + "---|" * 10)
-    text = ("## Table 1: simulated sets (OverheadSimIntenseye)\n\nFrom the sets' `simulate` runs in MLflow. Cells: "
+    title = "## Table 1: simulated sets (OverheadSimIntenseye" + (f"; {source}" if source else "") + ")"
+    text = (f"{title}\n\nFrom the sets' `simulate` runs in MLflow. Cells: "
             "ours, with the paper's value in brackets where it differs. y is up-negative as in the paper (our grid "
             "gives heights). Counts are of the both_dev mode (every mode shares the poses).\n\n"
             + head + "\n" + "\n".join(lines) + "\n")
     return pd.DataFrame(rows), text
 
 
-def table2(results: dict[str, pd.DataFrame], annotation_sets: list[str],
-           paper_tables: dict) -> tuple[pd.DataFrame, str]:
+def table2(results: dict[str, pd.DataFrame], annotation_sets: list[str], paper_tables: dict,
+           source: str = "") -> tuple[pd.DataFrame, str]:
     """Table 2: the annotation sets present (public JSON format) with their sizes, beside the paper's CRI sets."""
     found = [r for r in results.values() if not r.empty]
     runs = pd.concat(found, ignore_index=True) if found else pd.DataFrame()
@@ -110,14 +116,15 @@ def table2(results: dict[str, pd.DataFrame], annotation_sets: list[str],
         paper_cells = [f"{ref['width_px']}×{ref['height_px']}", *counts] if ref else ["—"] * 4
         shown.append({"set": r["set"], **{c: f"{o} ({p})" for c, o, p in zip(("image", "train", "val", "test"), ours,
                                                                                paper_cells)}})
-    text = ("## Table 2: annotation sets (public JSON format)\n\nThe sets listed in `annotation_sets`, sizes from "
+    title = "## Table 2: annotation sets (public JSON format" + (f"; {source}" if source else "") + ")"
+    text = (f"{title}\n\nThe sets listed in `annotation_sets`, sizes from "
             "their runs in MLflow; cells: ours (paper). CraneIntenseye is not public: without its files its rows "
             f"read \"{NOT_PUBLIC}\".\n\n" + _md(pd.DataFrame(shown)) + "\n")
     return frame, text
 
 
-def table3(hyperparameters: dict, paper_tables: dict) -> tuple[pd.DataFrame, str]:
-    """Table 3: the optimiser presets in use beside the paper's."""
+def table3(hyperparameters: dict, paper_tables: dict, source: str = "") -> tuple[pd.DataFrame, str]:
+    """Table 3: the optimiser presets in use beside the paper's (``source``: whose presets, in the title)."""
     paper = paper_tables["table3_hyperparameters"]
     rows = []
     for arch, hp in hyperparameters.items():
@@ -128,7 +135,8 @@ def table3(hyperparameters: dict, paper_tables: dict) -> tuple[pd.DataFrame, str
                      "eps": _beside(hp["eps"], ref.get("adamw_eps")),
                      "weight_decay": _beside(hp["weight_decay"], ref.get("weight_decay"))})
     frame = pd.DataFrame(rows)
-    text = ("## Table 3: optimiser presets (AdamW)\n\nOurs (paper, where it differs). `one_cycle_momentum` is the "
+    title = "## Table 3: optimiser presets (AdamW" + (f"; {source}" if source else "") + ")"
+    text = (f"{title}\n\nOurs (paper, where it differs). `one_cycle_momentum` is the "
             "paper's one-cycle with AdamW's β1 cycled as its reference trainer ran it; `linear` and `M/mhoe` come "
             "from the paper's text.\n\n" + _md(frame) + "\n")
     return frame, text
@@ -138,169 +146,270 @@ def _missing_sets(annotation_sets: list[str]) -> dict[str, str]:
     return {s: NOT_PUBLIC if s not in annotation_sets else "not run" for s in CRI_SETS}
 
 
-def experiment_section(name: str, experiment: dict, results: pd.DataFrame, missing: pd.DataFrame, paper_tables: dict,
-                       annotation_sets: list[str]) -> tuple[dict, dict, str]:
-    """(tables, figures, Markdown) of one experiment from its results rebuilt from MLflow."""
+def _titled(layout, choice: profiles.Choice) -> dict:
+    """The layout (a dict) with the profile and epochs of the runs shown in its title."""
+    spec = layout.model_dump()
+    spec["title"] = f"{spec['title']} ({choice.label})"
+    return spec
+
+
+def _found_line(name: str, choice: profiles.Choice, total: int, requested: str) -> str:
+    """``N of M runs of the grid found in MLflow (...): <profile, epochs> (why).``"""
+    line = f"{len(choice.results)} of {total} runs of the grid found in MLflow (`tags.experiment = '{name}'`)"
+    if choice.results.empty:
+        return line + f" for the {choice.label} ({choice.why})."
+    line += f": {choice.label} ({choice.why})."
+    if choice.profile != requested and not choice.committed:
+        line += (f" The grid is this report's ({requested} profile); `kedro run --pipelines=report"
+                 f"{profiles.env_option(choice.profile)}` reports the {choice.profile} profile's own grid.")
+    return line
+
+
+def experiment_section(name: str, experiment: dict, choice: profiles.Choice, paper_tables: dict,
+                       annotation_sets: list[str], requested: str = profiles.BASE_PROFILE,
+                       used: str | None = None) -> tuple[dict, dict, str]:
+    """(tables, figures, Markdown) of one experiment from the runs of its grid ``choice`` shows (one profile's, read
+    from MLflow); ``requested``: this report's profile; ``used``: the profile of the other experiments' runs where
+    it is not this report's (the hint for a grid without runs names it too)."""
     exp = validate_experiment(name, experiment)
+    results, missing = choice.results, choice.missing
     total = len(results) + len(missing)
-    parts = [f"# `{name}`", "", f"{len(results)} of {total} runs of the grid found in MLflow "
-             f"(`tags.experiment = '{name}'`)."]
+    parts = [f"# `{name}`", "", _found_line(name, choice, total, requested)]
+    if choice.others:
+        parts.append("Also in MLflow: " + "; ".join(f"{other} ({n} of {total} runs)" for other, n in choice.others)
+                     + "; pick one with `--params report.profile=<profile>` (and `report.epochs=<n>`).")
     if not missing.empty:
+        command = profiles.train_command(name, choice, requested, exp.epochs)
+        same = choice.command.replace("--pipeline=", "--pipelines=") == command
+        came_from = (f"; the runs found came from `{choice.command}`"
+                     if choice.command and not same and not results.empty else "")
+        hint = f"`{command}` ({choice.label}{came_from})"
+        if results.empty and used and used != choice.profile:
+            hint = (f"`kedro run --pipelines={name}{profiles.env_option(used)}` ({used} profile, as the runs above) "
+                    f"or {hint}")
         parts.append(f"Missing (not trained, or not evaluated yet): {', '.join(missing['run_name'][:20])}"
-                     + (" ..." if len(missing) > 20 else "") + f"; run `kedro run --pipelines={name}`.")
+                     + (" ..." if len(missing) > 20 else "") + f"; run {hint}.")
     tables, images = {}, {}
     if results.empty:
         return tables, images, "\n".join(parts) + "\n"
     for table, layout in exp.tables.items():
         try:
-            frame, text = experiment_nodes.make_table(results, paper_tables, layout.model_dump(), f"{name}.{table}",
-                                                      _missing_sets(annotation_sets))
+            frame, text = layouts.make_table(results, paper_tables, _titled(layout, choice), f"{name}.{table}",
+                                             _missing_sets(annotation_sets))
         except report.NoMatchingRuns as err:
             parts += ["", f"{table}: {err}"]
             continue
         tables[f"{name}.{table}"] = frame
         parts += ["", text]
     for figure, layout in exp.figures.items():
-        key = f"{name}.{figure}"
+        key, spec = f"{name}.{figure}", _titled(layout, choice)
         try:
-            images[key] = experiment_nodes.make_figure(results, layout.model_dump(), key)
+            images[key] = layouts.make_figure(results, spec, key)
         except ValueError as err:  # no runs, or no pairs with and without CT
             parts += ["", f"{figure}: not drawn ({err})"]
             continue
-        parts += ["", f"## {layout.title}", "", f"![{layout.title}](report/figures/{key}.png)"]
+        parts += ["", f"## {spec['title']}", "", f"![{spec['title']}](report/figures/{key}.png)"]
     return tables, images, "\n".join(parts) + "\n"
 
 
-def conclusions_section(results: dict[str, pd.DataFrame], paper_tables: dict) -> tuple[pd.DataFrame, str]:
-    """Each of the paper's conclusions (Tables 7-11): the paper's verdict (from its values) beside ours."""
+def conclusions_section(results: dict[str, pd.DataFrame], paper_tables: dict,
+                        labels: dict[str, str] | None = None) -> tuple[pd.DataFrame, str]:
+    """Each of the paper's conclusions (Tables 7-11): the paper's verdict (from its values) beside ours
+    (``labels``: ``{experiment: profile and epochs of its runs}``, shown beside each of ours)."""
     paper = conclusions.paper_results(paper_tables)
+    labels = labels or {}
     rows = []
     for table, (claim, check, experiment) in conclusions.CLAIMS.items():
         theirs = check(paper[table])
         ours_runs = results.get(experiment)
         ours = check(ours_runs) if ours_runs is not None and not ours_runs.empty else conclusions.Verdict(0, 0)
         source = "OSI" if table == "table7" else "CRI"
+        where = f"{experiment}: {labels[experiment]}" if experiment in labels else experiment
         rows.append({"table": table, "claim": claim, "paper": f"{theirs.text()} ({source})",
-                     "ours": f"{ours.text()} ({experiment})", "ours_details": "; ".join(ours.details),
+                     "ours": f"{ours.text()} ({where})", "ours_details": "; ".join(ours.details),
                      "paper_details": "; ".join(theirs.details)})
     frame = pd.DataFrame(rows)
     shown = frame[["table", "claim", "paper", "ours"]]
     details = "\n".join(f"- **{r['table']}**, ours: {r['ours_details'] or 'no runs'}" for r in rows)
-    text = ("# Conclusions of the paper, checked\n\nEach claim is checked per (set, with/without CT) on mean test "
+    checked = {experiment for _, _, experiment in conclusions.CLAIMS.values()}
+    shown_labels = sorted({v for k, v in labels.items() if k in checked})
+    title = "# Conclusions of the paper, checked" + (f" (ours: {'; '.join(shown_labels)})" if shown_labels else "")
+    text = (f"{title}\n\nEach claim is checked per (set, with/without CT) on mean test "
             "accuracy; the paper's verdict applies the same rule to its own values (CraneIntenseye for Tables 8-11, "
             "the OSI Tables 4, 6 and 7 for the transform). yes / partly / no (comparisons where it holds / all).\n\n"
             + _md(shown) + "\n\n" + details + "\n")
     return frame, text
 
 
-def sweep_and_throughput(experiment_id: str, paper_tables: dict) -> tuple[dict, dict, str]:
+def _from_run(pipeline: str, run_id: str) -> str:
+    """``the `sweep` run <id> (quick profile)``."""
+    return f"the `{pipeline}` run {run_id} ({profiles.label(mlflow_store.run_profile(run_id))})"
+
+
+def _no_run(pipeline: str, requested: str, used: str | None = None) -> str:
+    """No run yet: the command of this report's profile, and of ``used`` (the profile of the runs shown) first."""
+    hint = f"`kedro run --pipelines={pipeline}{profiles.env_option(requested)}`"
+    if used and used != requested:
+        hint = (f"`kedro run --pipelines={pipeline}{profiles.env_option(used)}` ({used} profile, as the runs above) "
+                f"or {hint} ({requested} profile)")
+    return f"No `{pipeline}` run in MLflow yet: run {hint}."
+
+
+def sweep_and_throughput(experiment_id: str, paper_tables: dict, requested: str = profiles.BASE_PROFILE,
+                         used: str | None = None) -> tuple[dict, dict, str]:
     """(tables, figures, Markdown) of the newest ``sweep`` (Table 3 from the search, its plots) and ``throughput``
-    (Table 12) runs in MLflow."""
-    from overproj_pipeline.throughput import measure as throughput
+    (Table 12) runs in MLflow, of any profile (each named); ``requested``: this report's profile."""
+    from overproj_pipeline.reporting import table12
 
     tables, figures, parts = {}, {}, ["# Hyperparameter search (Table 3) and inference speed (Table 12)", ""]
     texts, run_id = mlflow_store.pipeline_texts(experiment_id, "sweep", "tables")
     if "table3" in texts:
-        parts += [f"From the `sweep` run {run_id}.", "", texts["table3"]]
+        parts += [f"From {_from_run('sweep', run_id)}.", "", unsigned_zeros(texts["table3"])]
         plots, _ = mlflow_store.pipeline_images(experiment_id, "sweep", "sweep")
         for key, image in plots.items():
             figures[f"sweep.{key}"] = image
             parts += [f"![{key}](report/figures/sweep.{key}.png)", ""]
     else:
-        parts += ["No `sweep` run in MLflow yet: run `kedro run --pipelines=sweep`.", ""]
+        parts += [_no_run("sweep", requested, used), ""]
     found, run_id = mlflow_store.pipeline_tables(experiment_id, "throughput", "throughput")
     if "table12" in found:
         tables["throughput.table12"] = found["table12"]
-        text = throughput.table12_markdown(found["table12"], paper_tables)
-        parts += [f"From the `throughput` run {run_id}.", "", text]
+        text = table12.table12_markdown(found["table12"], paper_tables)
+        parts += [f"From {_from_run('throughput', run_id)}.", "", text]
     else:
-        parts += ["No `throughput` run in MLflow yet: run `kedro run --pipelines=throughput`."]
+        parts += [_no_run("throughput", requested, used)]
     return tables, figures, "\n".join(parts) + "\n"
 
 
 BEYOND_TABLES = ("limit", "seeds", "recipe", "ct_paired", "data_rich", "baselines")
 
 
-def beyond_section(experiment_id: str) -> tuple[dict, dict, str]:
+def beyond_section(experiment_id: str, requested: str = profiles.BASE_PROFILE,
+                   used: str | None = None) -> tuple[dict, dict, str]:
     """(tables, figures, Markdown) of the newest ``beyond`` run in MLflow: Table 4 beyond the paper (limit table and
     plot), Table 4 over seeds, the paired CT difference, the data-rich ceiling and the classical baselines."""
     texts, run_id = mlflow_store.pipeline_texts(experiment_id, "beyond", "beyond")
     parts = ["# Beyond the paper: how close is OverProjNet to the limit?", ""]
     if not texts:
-        return {}, {}, "\n".join(parts + ["No `beyond` run in MLflow yet: run `kedro run --pipelines=beyond`.", ""])
+        return {}, {}, "\n".join(parts + [_no_run("beyond", requested, used), ""])
     found, _ = mlflow_store.pipeline_tables(experiment_id, "beyond", "beyond")
     images, _ = mlflow_store.pipeline_images(experiment_id, "beyond", "beyond")
-    parts += [f"From the `beyond` run {run_id}. These rows are not in the paper.", ""]
+    parts += [f"From {_from_run('beyond', run_id)}. These rows are not in the paper.", ""]
     figures = {f"beyond.{k}": v for k, v in images.items()}
     for key in BEYOND_TABLES:
         if key in texts:
-            parts += [texts[key], ""]
+            parts += [unsigned_zeros(texts[key]), ""]
         if key == "limit" and "limit" in images:
             parts += ["![limit](report/figures/beyond.limit.png)", ""]
     return {f"beyond.{k}": v for k, v in found.items() if k in BEYOND_TABLES}, figures, "\n".join(parts)
 
 
-def build_report(parameters: dict, paper_tables: dict, experiment_id: str) -> dict:
-    """``{"markdown", "tables", "figures"}`` of the report, from the MLflow experiment ``experiment_id`` alone."""
+def _committed(folder: Path) -> dict[str, pd.DataFrame]:
+    """``{experiment: results}`` of every ``<experiment>.csv`` in ``folder``, as ``tools.fidelity_results`` exports
+    them (read here: the report sits below the tools)."""
+    return {p.stem: pd.read_csv(p) for p in sorted(folder.glob("*.csv"))}
+
+
+def report_command(command: str | None, requested: str) -> str:
+    """The report's command as typed (its parent run's ``kedro_command``), with ``--env`` where the tag lacks it."""
+    return mlflow_store.command_with_env(command or "kedro run --pipelines=report", requested)
+
+
+def _header(command: str, requested: str, wanted: str, epochs, choices: dict[str, profiles.Choice]) -> str:
+    """The report's header: the command, this report's profile and the profile and epochs of each experiment's runs."""
+    now = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+    by_label: dict[str, list[str]] = {}
+    for name, choice in choices.items():
+        key = choice.label if not choice.results.empty else "no runs"
+        by_label.setdefault(key, []).append(f"`{name}`")
+    env = "no `--env`" if requested == profiles.BASE_PROFILE else f"`--env {requested}`"
+    pick = f"`report.profile: {wanted}`" + (f", `report.epochs: {epochs}`" if epochs is not None else "")
+    lines = [f"# OverProjNet: our results beside the paper's\n\nRebuilt from the MLflow store alone (`{command}`, "
+             f"{now}). Cells read ours (± std over seeds) (paper, ours − paper); \"{NOT_PUBLIC}\" marks paper values "
+             "on CraneIntenseye, which is not public.\n",
+             f"Profile of this report: {requested} ({env}: the grids and presets below are its parameters). "
+             f"Runs shown, of any profile ({pick}):\n"]
+    lines += [f"- {key}: {', '.join(names)}" for key, names in by_label.items()]
+    return "\n".join(lines) + "\n"
+
+
+def build_report(parameters: dict, paper_tables: dict, experiment_id: str, profile: str = profiles.BASE_PROFILE,
+                 command: str | None = None) -> dict:
+    """``{"markdown", "tables", "figures"}`` of the report, from the MLflow experiment ``experiment_id`` alone.
+
+    ``profile``: this report's profile (the env of its ``kedro run``), ``command``: its ``kedro_command`` tag."""
     cfg = parameters["report"]
+    wanted, epochs = profiles.options(cfg)
     simulate, annotation_sets = parameters["simulate"], list(parameters.get("annotation_sets") or [])
     sim_sets = [s for s in simulate["sets"] if s not in annotation_sets]
-    known = experiment_nodes.known_sets(simulate, annotation_sets)
-    results, missing = {}, {}
-    # with swept hyperparameters (held under data/, not in MLflow) a grid cell is matched on its axes and epochs
-    fields = PARAM_FIELDS if parameters.get("hyperparameter_source", "paper") == "paper" else AXIS_NAMES + ["epochs"]
+    known = known_sets(simulate, annotation_sets)
+    choices: dict[str, profiles.Choice] = {}
+    # a grid cell is matched on its axes and presets, not its epochs (a profile's), so every profile's runs are found;
+    # with swept hyperparameters (held under data/, not in MLflow) on its axes alone
+    fields = PARAM_FIELDS if parameters.get("hyperparameter_source", "paper") == "paper" else AXIS_NAMES
     # report.results_folder: the experiments with a committed <name>.csv there are read from it, not from MLflow
-    committed = fidelity_results.load(Path(cfg["results_folder"])) if cfg.get("results_folder") else {}
+    committed = _committed(Path(cfg["results_folder"])) if cfg.get("results_folder") else {}
     for name in cfg["experiments"]:
         if name not in parameters:
             raise KeyError(f"report.experiments names {name!r}, which has no parameter block")
         specs = run_specs(name, parameters[name], parameters["hyperparameters"], known)
-        runs = (committed[name].assign(evaluated=True) if name in committed
-                else mlflow_store.child_runs(experiment_id, name))
-        results[name], missing[name] = mlflow_store.results_for_specs(specs, runs, fields)
-        log.info("report: %s: %d of %d runs found in MLflow", name, len(results[name]), len(specs))
+        if name in committed:
+            found = mlflow_store.profiles_for_specs(specs, committed[name].assign(evaluated=True), fields,
+                                                    cfg["results_folder"])
+        else:
+            found = mlflow_store.profiles_for_specs(specs, mlflow_store.child_runs(experiment_id, name, True), fields)
+        choices[name] = profiles.choose(found, specs, wanted, profile, epochs, committed=name in committed)
+        log.info("report: %s: %d of %d runs found in MLflow (%s)", name, len(choices[name].results), len(specs),
+                 choices[name].label)
+    results = {name: c.results for name, c in choices.items()}
+    # the profile most of the runs shown are of, where this report's profile has none: hints for what is not run yet
+    shown = Counter(c.profile for c in choices.values() if not c.results.empty and not c.committed)
+    used = shown.most_common(1)[0][0] if shown and profile not in shown else None
+    labels = {name: c.label for name, c in choices.items() if not c.results.empty}
     summaries = mlflow_store.set_summaries(experiment_id, sim_sets)
-    t1, t1_md = table1(summaries, paper_tables, sim_sets)
-    t2, t2_md = table2(results, annotation_sets, paper_tables)
-    t3, t3_md = table3(parameters["hyperparameters"], paper_tables)
+    sim_profiles = sorted({mlflow_store.run_profile(s.get("run_id")) for s in summaries.values()})
+    t1, t1_md = table1(summaries, paper_tables, sim_sets,
+                       f"`simulate` runs of the {', '.join(sim_profiles)} profile" if sim_profiles else "",
+                       f"kedro run --pipelines=simulate{profiles.env_option(profile)}")
+    t2, t2_md = table2(results, annotation_sets, paper_tables,
+                       f"sizes from the runs of: {'; '.join(sorted(set(labels.values())))}" if labels else "")
+    t3, t3_md = table3(parameters["hyperparameters"], paper_tables, f"this report's {profile} profile")
     tables = {"table1": t1, "table2": t2, "table3": t3}
     figures: dict[str, np.ndarray] = {}
-    now = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    parts = [f"# OverProjNet: our results beside the paper's\n\nRebuilt from the MLflow store alone "
-             f"(`kedro run --pipelines=report`, {now}). Cells read ours (± std over seeds) (paper, ours − paper); "
-             f"\"{NOT_PUBLIC}\" marks paper values on CraneIntenseye, which is not public.\n", t1_md, t2_md, t3_md]
+    parts = [_header(report_command(command, profile), profile, wanted, epochs, choices), t1_md, t2_md, t3_md]
     if committed:
-        parts.insert(1, f"The runs of {', '.join(n for n in cfg['experiments'] if n in committed)} are read from the "
-                        f"committed results in `{cfg['results_folder']}/` (`report.results_folder`), not from MLflow.\n")
+        names = ", ".join(n for n in cfg["experiments"] if n in committed)
+        parts.insert(1, f"The runs of {names} are read from the committed results in `{cfg['results_folder']}/` "
+                        "(`report.results_folder`), not from MLflow.\n")
     for name in cfg["experiments"]:
-        t, f, text = experiment_section(name, parameters[name], results[name], missing[name], paper_tables,
-                                        annotation_sets)
+        t, f, text = experiment_section(name, parameters[name], choices[name], paper_tables, annotation_sets, profile,
+                                        used)
         tables.update(t)
         figures.update(f)
         parts.append(text)
         if name == cfg["experiments"][0] and cfg.get("beyond", True):  # after Table 4 (train comes first)
-            t, f, text = beyond_section(experiment_id)
+            t, f, text = beyond_section(experiment_id, profile, used)
             tables.update(t)
             figures.update(f)
             parts.append(text)
     if cfg.get("sweep_and_throughput", True):
-        t, f, text = sweep_and_throughput(experiment_id, paper_tables)
+        t, f, text = sweep_and_throughput(experiment_id, paper_tables, profile, used)
         tables.update(t)
         figures.update(f)
         parts.append(text)
-    c, c_md = conclusions_section(results, paper_tables)
+    c, c_md = conclusions_section(results, paper_tables, labels)
     tables["conclusions"] = c
     parts.append(c_md)
     if cfg.get("qualitative", True):
         images, run_id = mlflow_store.pipeline_images(experiment_id, "qualitative")
         lines = ["# Qualitative frames (Figures 18 and 21)", ""]
         if not images:
-            lines.append("No `qualitative` run in MLflow yet: run `kedro run --pipelines=qualitative`.")
+            lines.append(_no_run("qualitative", profile, used))
         for key, image in images.items():
             figures[f"qualitative.{key}"] = image
             lines += [f"![{key}](report/figures/qualitative.{key}.png)", ""]
         if images:
-            lines.insert(2, f"From the `qualitative` run {run_id}: the box, the true projection (star) and each "
+            lines.insert(2, f"From {_from_run('qualitative', run_id)}: the box, the true projection (star) and each "
                             "architecture's prediction (circle).\n")
         parts.append("\n".join(lines) + "\n")
     return {"markdown": "\n".join(parts), "tables": tables, "figures": figures}

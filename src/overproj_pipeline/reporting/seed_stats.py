@@ -1,7 +1,7 @@
 """Statistics over seeds from stored per-sample predictions: mean ± std, bootstrap intervals, paired differences
 and seed ensembles.
 
-Every function takes the ``predictions`` frame of :func:`overproj_pipeline.core.runs.evaluate` (one row per run and
+Every function takes the ``predictions`` frame of :func:`overproj_pipeline.core.evaluation.evaluate` (one row per run and
 test sample, with ``error_px``) and its ``results`` (one row per run: the axes, ``test_acc``, ``width`` and
 ``height``). A run's accuracy is the share of its test samples with ``error_px <= 0.005 * diagonal``, exactly as
 :func:`overproj_pipeline.core.metrics.pixel_metrics` counts it.

@@ -9,6 +9,19 @@ import pandas as pd
 
 METRICS = ("acc", "ME", "MXE")
 DECIMALS = {"acc": 3, "ME": 2, "MXE": 2, "MME": 2, "MME_ref": 2}
+_SIGNED_ZERO = re.compile(r"(?<![\w.])[-+\u2212](0\.0+)(?![\d])")
+
+
+def number(value: float, decimals: int = 3, sign: bool = False) -> str:
+    """``value`` with ``decimals`` decimals (``sign``: with its sign, ``+0.012``). A value that rounds to zero reads
+    ``0.000``: never ``-0.000`` (nor ``+0.000``)."""
+    text = f"{value:+.{decimals}f}" if sign else f"{value:.{decimals}f}"
+    return f"{0:.{decimals}f}" if value == value and float(text) == 0 else text
+
+
+def unsigned_zeros(markdown: str) -> str:
+    """``markdown`` with every ``-0.000`` (or ``+0.000``) as ``0.000``: for tables rendered elsewhere (logged texts)."""
+    return _SIGNED_ZERO.sub(r"\1", markdown)
 
 
 def paper_key(set_name: str) -> str:
@@ -202,10 +215,10 @@ def best_arch_table(results: pd.DataFrame, paper: dict, metrics=("acc", "ME", "M
 
 def _cell(value, std, ref, decimals: int, note: str = "") -> str:
     if value != value:
-        return f"{note} ({ref:.{decimals}f})" if note and ref == ref else (note or "n/a")
-    text = f"{value:.{decimals}f}" + (f" ± {std:.{decimals}f}" if std == std else "")
+        return f"{note} ({number(ref, decimals)})" if note and ref == ref else (note or "n/a")
+    text = number(value, decimals) + (f" ± {number(std, decimals)}" if std == std else "")
     if ref == ref:
-        text += f" ({ref:.{decimals}f}, {value - ref:+.{decimals}f})"
+        text += f" ({number(ref, decimals)}, {number(value - ref, decimals, sign=True)})"
     return text
 
 

@@ -15,14 +15,14 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def project_parameters(env: str | None = None) -> dict:
     """The parameters as the pipelines get them: the project's config loader and settings on its ``conf/``."""
     from kedro.framework.project import configure_project, settings
 
-    configure_project(__package__)
+    configure_project("overproj_pipeline")
     loader = settings.CONFIG_LOADER_CLASS(conf_source=str(ROOT / settings.CONF_SOURCE), env=env,
                                           **settings.CONFIG_LOADER_ARGS)
     return loader["parameters"]

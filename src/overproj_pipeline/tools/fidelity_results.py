@@ -1,17 +1,18 @@
 """Committed results: the paper-fidelity runs exported from an MLflow store into ``results/<folder>/`` (one CSV per
-experiment, as :func:`mlflow_store.results_for_specs` rebuilds it, and ``provenance.json``), and the README
-sections generated from those files (:mod:`overproj_pipeline.tools.readme_sections`).
+experiment, as :func:`mlflow_store.results_for_specs` rebuilds it, and ``provenance.json``), and the generated
+sections of docs/results.md (:mod:`overproj_pipeline.tools.readme_sections`).
 
 ``python -m overproj_pipeline.tools.fidelity_results export --store /path/to/mlflow.db`` exports (the store is copied
 first, never written); ``export-tables --store ... --pipeline beyond`` exports the newest ``beyond`` run's tables
-and plot into ``results/beyond/``; ``python -m overproj_pipeline.tools.fidelity_results readme`` regenerates the README
-sections.
+and plot into ``results/beyond/``; ``python -m overproj_pipeline.tools.fidelity_results readme`` regenerates the
+sections of docs/results.md (``--check``: only say whether they are up to date).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sqlite3
 import subprocess
 import tempfile
@@ -20,13 +21,13 @@ from pathlib import Path
 
 import pandas as pd
 
-from overproj_pipeline.tracking import store as mlflow_store
-from overproj_pipeline.tools import regression
 from overproj_pipeline.core.experiment import run_specs
+from overproj_pipeline.pipelines import experiments as registry
+from overproj_pipeline.tools import regression, results_merge
+from overproj_pipeline.tools.committed import PAPER_FIDELITY as FOLDER, load as load  # load: re-exported
+from overproj_pipeline.tracking import store as mlflow_store
 
-FOLDER = Path("results/paper_fidelity")
-EXPERIMENTS = ("train", "ablation_deviations", "ablation_coord_transform", "ablation_loss", "ablation_regularization",
-               "ablation_perceptron")
+EXPERIMENTS = registry.paper()  # the paper's grids, from the experiment registry (pipelines/experiments.py)
 PROVENANCE = "provenance.json"
 _DROP = ("run_id", "reused_from", "reason", "model_run_id")  # store-specific ids: the run_key identifies a run
 
@@ -61,40 +62,94 @@ def _utc(ms: float) -> str:
     return datetime.fromtimestamp(ms / 1000, timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
 
 
+def _machine() -> dict:
+    """The exporting machine, as the provenance records it (no path, no host name)."""
+    fp = regression.fingerprint()
+    return {"cpu_model": fp.get("cpu_model"), "cpu_flags": fp.get("cpu_flags"), "torch": fp.get("torch")}
+
+
 def _write_provenance(folder: Path, db: Path, **fields) -> None:
-    """``provenance.json``: the store, its checkout's commit, ``fields``, when and on what machine it was exported."""
-    provenance = {"store": str(db), "source_commit": _source_commit(db), **fields,
+    """``provenance.json`` of a table export: its checkout's commit, ``fields``, when and on what machine it was
+    exported (the store is named by ``fields``' ids, never by its path)."""
+    provenance = {"source_commit": _source_commit(db), **fields,
                   "exported": _utc(datetime.now(timezone.utc).timestamp() * 1000),
                   "exported_on": regression.fingerprint()}
-    (folder / PROVENANCE).write_text(json.dumps(provenance, indent=1) + "\n")
+    _write_atomic(folder / PROVENANCE, json.dumps(provenance, indent=1) + "\n")
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    partial = path.with_name(f".{path.name}.partial")
+    partial.write_text(text)
+    os.replace(partial, path)
+
+
+def _sources(previous: dict) -> list[dict]:
+    """The sources an earlier provenance.json lists (a file of the first format is one source, its path left out)."""
+    if "sources" in previous:
+        return list(previous["sources"])
+    if not previous:
+        return []
+    keep = ("source_commit", "runs_started", "hosts", "exported")
+    legacy = {k: previous[k] for k in keep if k in previous}
+    legacy["cpu_model"] = previous.get("exported_on", {}).get("cpu_model")
+    legacy["store_id"] = None  # the first export named its store by a local path, not kept
+    return [legacy]
 
 
 def export(parameters: dict, db: Path, folder: Path, experiments=EXPERIMENTS) -> dict[str, pd.DataFrame]:
-    """Write ``<folder>/<experiment>.csv`` (the grid's runs found in the store ``db``, in grid order) and
-    ``provenance.json`` (store, its checkout's commit, run dates and hosts, runs missing, the exporting machine);
-    returns the tables."""
+    """Merge the grids' runs found in the store ``db`` into ``<folder>/<experiment>.csv`` and ``provenance.json``;
+    returns the tables.
+
+    A partial store adds rows and never drops committed ones (:func:`results_merge.merge`); a spec that another
+    experiment's CSV holds (Table 7's with-CT runs are Table 4's and 6's) is taken from it; every row gets its data's
+    sizes and camera flag (:func:`results_merge.fill_metadata`). ``provenance.json`` lists each source (the store's
+    id, its checkout's commit, run dates, hosts, CPU, the runs it added) and the runs still missing.
+    """
     import mlflow
 
     known = list(parameters["simulate"]["sets"]) + list(parameters.get("annotation_sets") or [])
     folder.mkdir(parents=True, exist_ok=True)
-    tables, missing, hosts, times = {}, {}, set(), []
+    committed = {n: t for n, t in load(folder).items() if n in experiments}
+    exported, grids, hosts, times = {}, {}, set(), []
     with tempfile.TemporaryDirectory() as tmp:
         experiment_id = _open_copy(db, tmp)
         client = mlflow.MlflowClient()
         for name in experiments:
-            specs = run_specs(name, parameters[name], parameters["hyperparameters"], known)
-            results, absent = mlflow_store.results_for_specs(specs, mlflow_store.child_runs(experiment_id, name))
-            if results.empty:
-                raise ValueError(f"{db}: none of the {len(specs)} runs of {name}'s grid is in the store")
-            for run_id in results["run_id"]:
+            grids[name] = run_specs(name, parameters[name], parameters["hyperparameters"], known)
+            results, _ = mlflow_store.results_for_specs(grids[name], mlflow_store.child_runs(experiment_id, name))
+            for run_id in results.get("run_id", []):
                 run = client.get_run(run_id)
                 hosts.add(run.data.tags.get("host", "unknown"))
                 times.append(run.info.start_time)
-            tables[name] = results.drop(columns=[c for c in _DROP if c in results.columns])
-            tables[name].to_csv(folder / f"{name}.csv", index=False)
-            missing[name] = list(absent["run_name"])
-    _write_provenance(folder, db, runs_started=[_utc(min(times)), _utc(max(times))], hosts=sorted(hosts),
-                      missing=missing)
+            exported[name] = results.drop(columns=[c for c in _DROP if c in results.columns])
+    if not times:
+        raise ValueError(f"{db}: none of the runs of {', '.join(experiments)} is in the store")
+    tables, added, missing = {}, {}, {}
+    for name in experiments:
+        order = list(grids[name]["run_name"])
+        merged, new = results_merge.merge(committed.get(name), exported[name], order)
+        absent = grids[name][~grids[name]["run_name"].isin(merged["run_name"])]
+        others = {n: t for n, t in {**committed, **tables}.items() if n != name and len(t)}
+        if len(absent) and others:
+            reused, found = results_merge.reuse_rows(name, absent, others)
+            merged, more = results_merge.merge(merged, reused, order)
+            new += more
+        if merged.empty:
+            raise ValueError(f"{db}: none of the {len(order)} runs of {name}'s grid is in the store or committed")
+        tables[name], added[name] = merged, new
+        missing[name] = [r for r in order if r not in set(merged["run_name"])]
+    tables = results_merge.fill_metadata(tables)
+    for name, table in tables.items():
+        _write_atomic(folder / f"{name}.csv", table.to_csv(index=False))
+    path = folder / PROVENANCE
+    previous = json.loads(path.read_text()) if path.is_file() else {}
+    source = {"store_id": results_merge.store_id(exported), "source_commit": _source_commit(db),
+              "runs_started": [_utc(min(times)), _utc(max(times))], "hosts": sorted(hosts), **_machine(),
+              "exported": _utc(datetime.now(timezone.utc).timestamp() * 1000),
+              "added": {n: r for n, r in added.items() if r}}
+    provenance = {"sources": [*_sources(previous), source], "source_commit": source["source_commit"],
+                  "missing": missing, "exported": source["exported"], "exported_on": regression.fingerprint()}
+    _write_atomic(path, json.dumps(provenance, indent=1) + "\n")
     return tables
 
 
@@ -125,11 +180,6 @@ def export_tables(db: Path, folder: Path, pipeline: str = "beyond", artifact: st
     return written
 
 
-def load(folder: Path) -> dict[str, pd.DataFrame]:
-    """``{experiment: results}`` of every ``<experiment>.csv`` in ``folder`` (``{}`` if there is none)."""
-    return {p.stem: pd.read_csv(p) for p in sorted(Path(folder).glob("*.csv"))}
-
-
 def _parameters(root: Path) -> dict:
     from overproj_pipeline.framework.config_loader import ProjectConfigLoader
     from overproj_pipeline.settings import CONFIG_LOADER_ARGS
@@ -140,7 +190,8 @@ def _parameters(root: Path) -> dict:
 def main(argv=None) -> None:
     from overproj_pipeline.tools import readme_sections
 
-    parser = argparse.ArgumentParser(description="committed paper-fidelity results and the README sections")
+    parser = argparse.ArgumentParser(description="committed paper-fidelity results and the sections of "
+                                     "docs/results.md generated from them")
     sub = parser.add_subparsers(dest="command", required=True)
     ex = sub.add_parser("export", help="export the runs of conf/base's grids from an MLflow SQLite store")
     ex.add_argument("--store", type=Path, required=True, help="the mlflow.db of the paper-fidelity checkout")
@@ -148,8 +199,8 @@ def main(argv=None) -> None:
     et = sub.add_parser("export-tables", help="export the newest run's tables and figures of a pipeline (beyond)")
     et.add_argument("--store", type=Path, required=True, help="the mlflow.db of the paper-fidelity checkout")
     et.add_argument("--pipeline", default="beyond")
-    rd = sub.add_parser("readme", help="regenerate the README's generated sections from results/")
-    rd.add_argument("--check", action="store_true", help="only report whether the README is up to date")
+    rd = sub.add_parser("readme", help=f"regenerate the generated sections of {readme_sections.DOCUMENT}")
+    rd.add_argument("--check", action="store_true", help=f"only say whether {readme_sections.DOCUMENT} is up to date")
     for p in (ex, et, rd):
         p.add_argument("--root", type=Path, default=Path.cwd(), help="the project folder (default: here)")
     args = parser.parse_args(argv)
@@ -162,14 +213,7 @@ def main(argv=None) -> None:
         files = export_tables(args.store, folder, args.pipeline, args.pipeline)
         print(f"{folder}: {', '.join(files)}")
         return
-    readme = args.root / "README.md"
-    text = readme.read_text()
-    new = readme_sections.render_readme(text, args.root)
-    if args.check:
-        raise SystemExit(0 if new == text else f"{readme} differs from what results/ produces: run "
-                         "`python -m overproj_pipeline.tools.fidelity_results readme`")
-    readme.write_text(new)
-    print(f"{readme}: generated sections {'updated' if new != text else 'already up to date'}")
+    print(readme_sections.update_document(args.root, check=args.check))
 
 
 if __name__ == "__main__":

@@ -1,14 +1,17 @@
-"""README sections generated from committed result files, between ``<!-- results:<name> -->`` and
-``<!-- /results:<name> -->``.
+"""The generated sections of docs/results.md: Markdown rendered from the committed result files under
+``results/``, between ``<!-- results:<name> -->`` and ``<!-- /results:<name> -->``.
 
-:data:`SECTIONS` maps a section name to (results folder, renderer); a renderer takes ``{experiment: results}`` of
-that folder (:func:`fidelity_results.load`) and the paper's tables and returns Markdown. To show another committed
-result: export it into a folder under ``results/``, add a renderer here and the marker pair in the README.
+:data:`SECTIONS` maps a section name to (results folder, renderer); a renderer takes ``{name: table}`` of that
+folder (:func:`overproj_pipeline.tools.committed.load`) and the paper's tables and returns Markdown.
+:func:`update_document` rewrites the sections of :data:`DOCUMENT` (``python -m
+overproj_pipeline.tools.fidelity_results readme``; ``--check`` only compares). To show another committed result:
+export it into a folder under ``results/``, add a renderer here and the marker pair in docs/results.md.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import re
 import textwrap
 from pathlib import Path
@@ -16,9 +19,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from overproj_pipeline.tools import fidelity_results
 from overproj_pipeline.reporting import tables as report
+from overproj_pipeline.tools import committed
 
+DOCUMENT = Path("docs/results.md")  # the Markdown file holding the marked sections, relative to the project root
+COMMAND = "python -m overproj_pipeline.tools.fidelity_results readme"
 PAPER_TABLES = Path("data/01_raw/paper_tables.json")
 ARCHS = ["XS", "S", "M", "L", "XL"]
 WITHIN = 0.03  # "close to the paper": |ours - paper| in test accuracy
@@ -32,8 +37,13 @@ def _gain(v: float) -> str:
     return f"{v:+.3f}".replace("0.", ".", 1)
 
 
+def _link(path: str) -> str:
+    """``path`` (relative to the project root) as a link target from :data:`DOCUMENT`."""
+    return Path(os.path.relpath(path, DOCUMENT.parent)).as_posix()
+
+
 def _wrap(text: str) -> str:
-    """A paragraph wrapped at the README's line width."""
+    """A paragraph wrapped at the document's line width."""
     return textwrap.fill(text, width=116, break_long_words=False, break_on_hyphens=False) + "\n"
 
 
@@ -63,7 +73,7 @@ def table4(tables: dict, paper: dict) -> str:
             f"in accuracy and {np.mean(np.abs(me['ours'] - me['paper'])):.2f} px in mean pixel error. Table 5, best "
             f"architecture per set ({', '.join(best['arch'])}): MME_ref {join('MME_ref')} m against the paper's "
             f"{join('paper_MME')} m; the project's undistorted closed form (MME) gives {join('MME')} m at equal pixel "
-            "error (see Conventions)."))
+            f"error (see [Conventions]({_link('docs/pipelines.md')}#conventions))."))
 
 
 def _m_cell(rows: pd.DataFrame, **where) -> str:
@@ -79,8 +89,9 @@ def tables8_11(tables: dict, paper: dict) -> str:
     loss, reg, lin = tables["ablation_loss"], tables["ablation_regularization"], tables["ablation_perceptron"]
     rows = []
     for s in dict.fromkeys(loss["set"]):
-        def of(frame):
+        def of(frame, s=s):
             return frame[frame["set"] == s]
+
         drop = of(reg)[(~of(reg)["batch_norm"]) & (of(reg)["dropout"] > 0)]
         dropout = " / ".join(" ".join(_acc(drop[(drop["transform"] == t) & (drop["dropout"] == p)]["test_acc"]
                                            .mean()) for p in sorted(drop["dropout"].unique())) for t in (True, False))
@@ -110,10 +121,10 @@ def tables6_7(tables: dict, paper: dict) -> str:
     pairs = ct.pivot_table(index=["set", "mode", "arch"], columns="transform", values="test_acc").dropna()
     gain = (pairs[True] - pairs[False]).groupby(level="arch").mean()
     archs = [a for a in ARCHS if a in gain.index]
-    return _wrap(f"Tables 6 and 7 at fidelity cover {', '.join(archs)} ({len(cells)} cells): {int((gap <= WITHIN).sum())} "
-            f"are within {WITHIN} of the paper's (largest gap {gap.max():.3f}). The CT gain per architecture (Table 7 "
-            f"against Tables 4 and 6, mean over sets and modes) is "
-            + ", ".join(f"{a} {_gain(gain[a])}" for a in archs) + ".")
+    return _wrap(f"Tables 6 and 7 at fidelity cover {', '.join(archs)} ({len(cells)} cells): "
+                 f"{int((gap <= WITHIN).sum())} are within {WITHIN} of the paper's (largest gap {gap.max():.3f}). "
+                 "The CT gain per architecture (Table 7 against Tables 4 and 6, mean over sets and modes) is "
+                 + ", ".join(f"{a} {_gain(gain[a])}" for a in archs) + ".")
 
 
 def beyond_limit(tables: dict, paper: dict) -> str:
@@ -145,16 +156,17 @@ def beyond_limit(tables: dict, paper: dict) -> str:
             + f" CT minus no CT, paired over {int(overall['pairs'])} (set, architecture, seed) pairs: "
             f"{_gain(overall['diff_mean'])} [{_gain(overall['diff_lo'])}, {_gain(overall['diff_hi'])}], CT better "
             f"in {overall['share_better']:.0%} of the pairs.")
+    plot = _link((committed.BEYOND / "limit.png").as_posix())
     return ("\n" + _md(pd.DataFrame(rows)) + "\n\n![accuracy per set: paper, ours, the recipe, the data-rich "
-            "ceiling and the oracle](results/beyond/limit.png)\n\n" + _wrap(text) + "\nThe classical baselines "
-            "(test accuracy):\n\n" + _md(pd.DataFrame(brow)) + "\n")
+            f"ceiling and the oracle]({plot})\n\n" + _wrap(text) + "\nThe classical baselines (test accuracy):\n\n"
+            + _md(pd.DataFrame(brow)) + "\n")
 
 
 SECTIONS = {  # name -> (results folder, renderer)
-    "paper_fidelity_table4": (fidelity_results.FOLDER, table4),
-    "paper_fidelity_tables8_11": (fidelity_results.FOLDER, tables8_11),
-    "paper_fidelity_tables6_7": (fidelity_results.FOLDER, tables6_7),
-    "beyond_limit": (Path("results/beyond"), beyond_limit),
+    "paper_fidelity_table4": (committed.PAPER_FIDELITY, table4),
+    "paper_fidelity_tables8_11": (committed.PAPER_FIDELITY, tables8_11),
+    "paper_fidelity_tables6_7": (committed.PAPER_FIDELITY, tables6_7),
+    "beyond_limit": (committed.BEYOND, beyond_limit),
 }
 MARKER = re.compile(r"(<!-- results:(\w+) -->\n)(.*?)(<!-- /results:\2 -->)", re.S)
 
@@ -162,20 +174,36 @@ MARKER = re.compile(r"(<!-- results:(\w+) -->\n)(.*?)(<!-- /results:\2 -->)", re
 def render(name: str, root: Path) -> str:
     """The Markdown of section ``name`` from the committed files under ``root``."""
     if name not in SECTIONS:
-        raise KeyError(f"README marker results:{name} names no section; known: {', '.join(SECTIONS)}")
+        raise KeyError(f"{DOCUMENT}: marker results:{name} names no section; known: {', '.join(SECTIONS)}")
     folder, renderer = SECTIONS[name]
-    tables = fidelity_results.load(root / folder)
+    tables = committed.load(root / folder)
     if not tables:
         raise FileNotFoundError(f"{root / folder}: no result files (export them with "
                                 "`python -m overproj_pipeline.tools.fidelity_results export --store <mlflow.db>`)")
     return renderer(tables, json.loads((root / PAPER_TABLES).read_text()))
 
 
-def render_readme(text: str, root: Path) -> str:
-    """``text`` with every marked section replaced by what the committed files produce."""
+def render_sections(text: str, root: Path) -> str:
+    """``text`` (the document's Markdown) with every marked section replaced by what the committed files under
+    ``root`` produce; every section of :data:`SECTIONS` needs its marker pair."""
     names = [m.group(2) for m in MARKER.finditer(text)]
     missing = sorted(set(SECTIONS) - set(names))
     if missing:
-        raise ValueError(f"README: no marker pair for section(s) {', '.join(missing)} "
+        raise ValueError(f"{DOCUMENT}: no marker pair for section(s) {', '.join(missing)} "
                          "(<!-- results:<name> --> ... <!-- /results:<name> -->)")
     return MARKER.sub(lambda m: m.group(1) + render(m.group(2), root) + m.group(4), text)
+
+
+def update_document(root: Path, check: bool = False) -> str:
+    """Rewrite the generated sections of ``root /`` :data:`DOCUMENT` from the committed files; a line saying what
+    changed. With ``check`` nothing is written, and a stale document exits (SystemExit) naming the command."""
+    path = root / DOCUMENT
+    text = path.read_text()
+    new = render_sections(text, root)
+    if check:
+        if new != text:
+            raise SystemExit(f"{path} differs from what results/ produces: run `{COMMAND}`")
+        return f"{path}: generated sections up to date"
+    if new != text:
+        path.write_text(new)
+    return f"{path}: generated sections {'updated' if new != text else 'already up to date'}"

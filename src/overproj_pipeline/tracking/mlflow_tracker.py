@@ -5,19 +5,23 @@ from Python and the benchmarks, :class:`MlflowTracker` inside Kedro nodes (one c
 under the active parent run that kedro-mlflow opens for each ``kedro run``).
 
 Every MLflow run carries the ``host``, ``pid`` and ``pid_start`` of the process that opened it, so a later
-run can end the runs of a killed process (:func:`end_orphaned_runs`).
+run can end the runs of a killed process (:func:`end_orphaned_runs`), and a run started beside another one waits
+for the runs that the other is training instead of training them again (:meth:`MlflowTracker.find_running`; the
+liveness of a process is known on its own host only, so runs of other hosts are not waited for).
 """
 
 from __future__ import annotations
 
+import hashlib
+import logging
 import os
 import signal
 import socket
+import tempfile
 import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Protocol
 
 import pandas as pd
 
@@ -25,6 +29,9 @@ from overproj_pipeline.core.experiment import PARAM_FIELDS, TAG_FIELDS
 from overproj_pipeline.core.processes import process_alive, process_tags
 
 CHECKPOINT_ARTIFACT = "checkpoint/checkpoint.pt"  # the run's checkpoint (weights, history, scores), for reuse
+CLAIM_LOCK_TIMEOUT_S = 120.0  # MlflowTracker.claiming goes on without the lock after this long
+
+log = logging.getLogger(__name__)
 
 
 # MLflow is imported where it is used, so the library (overproj_pipeline.core.runs, NullTracker) runs without it.
@@ -126,6 +133,55 @@ def _experiment_id() -> str:
     return experiment or _default_experiment()
 
 
+def _store_id() -> str:
+    """The tracking store and experiment, as one id: the same for every process of this host that uses them."""
+    import mlflow
+
+    uri = mlflow.get_tracking_uri()
+    if uri.startswith("sqlite:///"):
+        uri = "sqlite:///" + str(Path(uri[len("sqlite:///"):]).resolve())
+    elif "://" not in uri:  # a plain path: a file store
+        uri = str(Path(uri).resolve())
+    return hashlib.sha256(f"{uri}\n{_experiment_id()}".encode()).hexdigest()[:16]
+
+
+@contextmanager
+def claim_lock(timeout_s: float = CLAIM_LOCK_TIMEOUT_S):
+    """An exclusive lock of this host's processes on the current store and experiment (``flock`` of a file in the
+    temporary folder; the kernel releases it when its holder dies). Without ``fcntl`` (Windows), or after
+    ``timeout_s`` waiting, the block runs without it."""
+    try:
+        import fcntl
+    except ImportError:
+        yield
+        return
+    path = Path(tempfile.gettempdir()) / f"overproj-claims-{_store_id()}.lock"
+    try:
+        handle = open(path, "a+b")
+    except OSError as err:
+        log.warning("could not open the lock file %s (%s): checking for runs trained elsewhere without it", path, err)
+        yield
+        return
+    with handle:
+        end = time.monotonic() + timeout_s
+        while True:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                locked = True
+                break
+            except BlockingIOError:
+                if time.monotonic() > end:
+                    log.warning("%s stayed locked for %.0f s: going on without it", path, timeout_s)
+                    locked = False
+                    break
+                time.sleep(0.05)
+        try:
+            yield
+        finally:
+            if locked:
+                fcntl.flock(handle, fcntl.LOCK_UN)
+
+
 def _interrupt(signum, frame):
     raise KeyboardInterrupt(f"terminated by signal {signal.Signals(signum).name}")
 
@@ -210,8 +266,6 @@ class MlflowTracker:
         self.client.log_batch(run_id, metrics=[Metric(k, v, now, 0) for k, v in finite.items()])
 
     def log_model(self, run_id, model, settings, example, checkpoint):
-        import tempfile
-
         import mlflow
 
         from overproj_pipeline.tracking import serving
@@ -238,9 +292,36 @@ class MlflowTracker:
         trained = [r for r in runs if "reused_from" not in r.data.tags]
         return trained[0].info.run_id if trained else None
 
-    def load_checkpoint(self, run_id):
-        import tempfile
+    def find_running(self, run_key, before=None):
+        runs = self.client.search_runs(
+            [_experiment_id()], f"tags.run_key = '{run_key}' and attributes.status = 'RUNNING'", max_results=1000)
+        if before is not None:
+            mine = self.client.get_run(before).info
+            limit = (mine.start_time, mine.run_id)
+        host, me = socket.gethostname(), str(os.getpid())
+        found = []
+        for run in runs:
+            tags, rank = run.data.tags, (run.info.start_time, run.info.run_id)
+            if "reused_from" in tags or tags.get("host") != host or tags.get("pid") == me:
+                continue  # a reuse record, a run of another host (its process can't be checked) or this process's
+            if before is not None and rank >= limit:
+                continue
+            if tags.get("pid", "").isdigit() and process_alive(int(tags["pid"]), tags.get("pid_start", "")):
+                found.append(rank)
+        return min(found)[1] if found else None
 
+    def owner(self, run_id):
+        tags = self.client.get_run(run_id).data.tags
+        return f"process {tags.get('pid', '?')} on {tags.get('host', '?')}"
+
+    def claiming(self):
+        return claim_lock()
+
+    def drop_run(self, run_id):
+        self.client.set_terminated(run_id, "KILLED")
+        self.client.delete_run(run_id)
+
+    def load_checkpoint(self, run_id):
         import mlflow
 
         try:

@@ -1,8 +1,10 @@
 """Results read back from the MLflow store, so the report needs no local file beyond it.
 
 * :func:`child_runs`: every trained or reused model of an experiment (its child runs: params, tags, metrics).
-* :func:`results_for_specs`: the results table of a grid (as ``runs.evaluate`` makes it), one row per spec: the
+* :func:`results_for_specs`: the results table of a grid (as ``evaluation.evaluate`` makes it), one row per spec: the
   latest evaluated child run with the spec's params.
+* :func:`profiles_for_specs`: the same per profile (the Kedro env a run was trained under, see :func:`profile_of`)
+  and epochs, matched on the grid's axes without the epochs, so runs of any profile are found.
 * :func:`set_summaries` and :func:`pipeline_images`: what ``simulate`` and ``qualitative`` logged to their
   parent runs.
 """
@@ -11,6 +13,7 @@ from __future__ import annotations
 
 import json
 import logging
+import shlex
 import tempfile
 from pathlib import Path
 
@@ -47,8 +50,73 @@ def _param(field: str, text):
     return str(text)
 
 
-def child_runs(experiment_id: str, experiment: str) -> pd.DataFrame:
-    """The FINISHED and FAILED child runs tagged ``experiment``, newest first: spec params, metrics and ids."""
+BASE_PROFILE = "base"
+
+
+def profile_of(tags: dict | None) -> str:
+    """The profile a parent run was made with: the Kedro env (kedro-mlflow's ``env`` tag of the ``kedro run``),
+    ``base`` without one (no ``--env``; ``local``, Kedro's default run env, is the base profile with the user's
+    overrides)."""
+    env = str((tags or {}).get("env") or "")
+    return env if env and env != "local" else BASE_PROFILE
+
+
+def run_profile(run_id: str | None) -> str:
+    """The profile (:func:`profile_of`) of the parent run ``run_id``; ``base`` when there is none."""
+    if not run_id:
+        return BASE_PROFILE
+    try:
+        return profile_of(_client().get_run(run_id).data.tags)
+    except Exception:  # noqa: BLE001 - a deleted run
+        return BASE_PROFILE
+
+
+def active_run_context() -> tuple[str, str | None]:
+    """(profile, ``kedro_command`` tag) of the active MLflow run (a ``kedro run``'s parent run, its tags as set by
+    kedro-mlflow and :class:`~overproj_pipeline.framework.run_tags.RunTagsHook`); ``("base", None)`` without one."""
+    import mlflow
+
+    active = mlflow.active_run()
+    if active is None:
+        return BASE_PROFILE, None
+    tags = _client().get_run(active.info.run_id).data.tags  # the active run object holds its tags at start only
+    return profile_of(tags), tags.get("kedro_command")
+
+
+def names_env(command: str) -> bool:
+    """Whether the command line ``command`` names an env (``--env quick``, ``--env=quick``, ``-e quick``)."""
+    try:
+        tokens = shlex.split(command)
+    except ValueError:
+        tokens = command.split()
+    return any(t in ("-e", "--env") or t.startswith("--env=") for t in tokens)
+
+
+def command_with_env(command: str, env: str | None) -> str:
+    """``command`` with ``--env <env>`` added where it names none (kedro-mlflow's own ``kedro_command`` drops it);
+    ``command`` as it is for no env, ``base`` or ``local``."""
+    if not env or env in (BASE_PROFILE, "local") or names_env(command):
+        return command
+    return f"{command} --env {shlex.quote(env)}"
+
+
+def _parents(client, parent_ids) -> dict[str, tuple[str, str]]:
+    """``{parent run id: (profile, kedro_command)}``."""
+    found = {}
+    for rid in parent_ids:
+        try:
+            tags = client.get_run(rid).data.tags
+        except Exception:  # noqa: BLE001 - a deleted parent
+            tags = {}
+        found[rid] = (profile_of(tags), tags.get("kedro_command") or "")
+    return found
+
+
+def child_runs(experiment_id: str, experiment: str, with_profile: bool = False) -> pd.DataFrame:
+    """The FINISHED and FAILED child runs tagged ``experiment``, newest first: spec params, metrics and ids.
+
+    ``with_profile``: also ``profile`` (:func:`profile_of` of the parent run) and ``parent_command`` (the parent's
+    ``kedro_command`` tag)."""
     client, rows, token = _client(), [], None
     query = f"tags.experiment = '{experiment}' and attributes.status != 'RUNNING'"
     while True:
@@ -66,10 +134,16 @@ def child_runs(experiment_id: str, experiment: str) -> pd.DataFrame:
                         "reason": tags.get("failure"), "run_id": run.info.run_id, "run_key": tags["run_key"],
                         "reused_from": tags.get("reused_from"), "start_time": run.info.start_time,
                         "evaluated": "test_acc" in values or run.info.status == "FAILED"})
+            if with_profile:
+                row["parent_run_id"] = tags.get("mlflow.parentRunId") or ""
             rows.append(row)
         token = page.token
         if not token:
             break
+    if with_profile:
+        parents = _parents(client, sorted({r["parent_run_id"] for r in rows if r["parent_run_id"]}))
+        for r in rows:
+            r["profile"], r["parent_command"] = parents.get(r.pop("parent_run_id"), (BASE_PROFILE, ""))
     return pd.DataFrame(rows)
 
 
@@ -82,7 +156,8 @@ def results_for_specs(specs: pd.DataFrame, runs: pd.DataFrame,
     """(results, missing specs): per spec row, the newest evaluated child run with its params (any data digest;
     ``fields``: the params that must match, all of them by default).
 
-    The results have the columns of ``runs.evaluate``'s table; ``camera`` tells whether the run had a metric error.
+    The results have the columns of ``evaluation.evaluate``'s table; ``camera`` tells whether the run had a metric
+    error.
     """
     latest: dict[tuple, dict] = {}
     for r in (runs.to_dict("records") if not runs.empty else []):
@@ -100,6 +175,34 @@ def results_for_specs(specs: pd.DataFrame, runs: pd.DataFrame,
             row[n] = int(run[n]) if run[n] == run[n] else np.nan
         rows.append(row)
     return pd.DataFrame(rows), pd.DataFrame(missing, columns=specs.columns)
+
+
+def profiles_for_specs(specs: pd.DataFrame, runs: pd.DataFrame, fields: list[str] = PARAM_FIELDS,
+                       profile: str = BASE_PROFILE) -> list[dict]:
+    """The grid's runs found per (profile, epochs) of ``runs``: ``{"profile", "epochs", "results", "missing",
+    "newest", "command"}`` for each that holds at least one spec, most specs first.
+
+    A spec matches on ``fields`` but the epochs (:func:`results_for_specs`), so runs of any profile are found;
+    ``results`` and ``missing`` carry the group's epochs. ``runs`` without a ``profile`` column (committed results)
+    are of ``profile``; ``newest`` is the start time of the group's newest run, ``command`` its parent's
+    ``kedro_command``.
+    """
+    if runs.empty:
+        return []
+    runs = runs if "profile" in runs.columns else runs.assign(profile=profile)
+    keys = [f for f in fields if f != "epochs"] + ["epochs"]
+    found = []
+    for (name, epochs), group in runs[runs["evaluated"].astype(bool)].groupby(["profile", "epochs"], sort=False):
+        epochs = int(epochs) if epochs == epochs else epochs
+        runs_ = group.drop(columns=["profile", "parent_command"], errors="ignore")
+        results, missing = results_for_specs(specs.assign(epochs=epochs), runs_, keys)
+        if results.empty:
+            continue
+        start = group["start_time"] if "start_time" in group.columns else pd.Series([0])
+        command = group["parent_command"].iloc[0] if "parent_command" in group.columns else ""
+        found.append({"profile": name, "epochs": epochs, "results": results, "missing": missing,
+                      "newest": float(start.max()) if start.notna().any() else 0.0, "command": command or ""})
+    return sorted(found, key=lambda f: (-len(f["results"]), -f["newest"]))
 
 
 def _download(run_id: str, path: str, dst: str) -> Path | None:

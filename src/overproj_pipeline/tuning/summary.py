@@ -1,17 +1,17 @@
 """The sweep's results: trials and studies tables, the best hyperparameters, our Table 3 beside the paper's,
-Optuna's plots, and one MLflow run per trial (:class:`MlflowTrialTracker`)."""
+and Optuna's plots (one MLflow run per trial: :mod:`overproj_pipeline.tuning.trial_runs`)."""
 
 from __future__ import annotations
 
 import io
-import json
 import logging
-import time
 
 import numpy as np
 import pandas as pd
 
-from overproj_pipeline.tuning.sweep import Sweep, best_hyperparameters, study_arch_loss, study_name
+from overproj_pipeline.tuning.settings import Sweep
+from overproj_pipeline.tuning.storage import study_name
+from overproj_pipeline.tuning.sweep import best_hyperparameters
 
 log = logging.getLogger(__name__)
 
@@ -103,8 +103,8 @@ def table3_markdown(best: dict, studies_summary: pd.DataFrame, paper_tables: dic
             theirs = paper.get(key, {}).get(PAPER_NAMES.get(name, name)) if "/" not in key else None
             cells.append(f"{_cell(name, ours)} ({_cell(name, theirs)})" if theirs is not None else _cell(name, ours))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    lines.append("| Trials (complete / pruned / failed) | " + " | ".join(
-        f"{int(r.trials)} ({int(r.complete)} / {int(r.pruned)} / {int(r.failed)})" for r in summary.itertuples()) + " |")
+    counts = [f"{int(r.trials)} ({int(r.complete)} / {int(r.pruned)} / {int(r.failed)})" for r in summary.itertuples()]
+    lines.append("| Trials (complete / pruned / failed) | " + " | ".join(counts) + " |")
     lines.append("| Best validation accuracy | " + " | ".join(
         "–" if not np.isfinite(r.best_value) else f"{r.best_value:.3f}" for r in summary.itertuples()) + " |")
     sweep = best.get("sweep", {})
@@ -148,107 +148,3 @@ def study_plots(storage, cfg: Sweep) -> dict[str, np.ndarray]:
     return images
 
 
-class MlflowTrialTracker:
-    """A nested MLflow run per trial under the active (parent) run: params, value, state, trial number and study
-    name as tags, the per-epoch validation accuracy as ``history_val_acc``."""
-
-    def __init__(self):
-        from overproj_pipeline.tracking.mlflow_tracker import MlflowClient
-
-        self.client = MlflowClient()
-
-    def open(self, study_name, key, trial):
-        import mlflow
-
-        from overproj_pipeline.core.processes import process_tags
-        from overproj_pipeline.tracking.mlflow_tracker import Param, _experiment_id
-
-        arch, loss = study_arch_loss(key)
-        tags = {"mlflow.runName": f"{study_name}-trial{trial.number}", "study_name": study_name,
-                "trial_number": str(trial.number), "state": "RUNNING", "experiment": "sweep", "arch": arch,
-                "loss": loss, **process_tags()}
-        parent = mlflow.active_run()
-        if parent:
-            tags["mlflow.parentRunId"] = parent.info.run_id
-        run = self.client.create_run(_experiment_id(), tags=tags)
-        self.client.log_batch(run.info.run_id, params=[Param(k, str(v)) for k, v in trial.params.items()])
-        return run.info.run_id
-
-    def close(self, run_id, study_name, trial):
-        from overproj_pipeline.tracking.mlflow_tracker import Metric
-
-        now = int(time.time() * 1000)
-        metrics = [Metric("history_val_acc", float(v), now, int(step)) for step, v in trial.intermediate_values.items()]
-        if trial.value is not None:
-            metrics.append(Metric("value", float(trial.value), now, 0))
-        if isinstance(trial.user_attrs.get("best_epoch"), int):
-            metrics.append(Metric("best_epoch", float(trial.user_attrs["best_epoch"]), now, 0))
-        for i in range(0, len(metrics), 1000):
-            self.client.log_batch(run_id, metrics=metrics[i:i + 1000])
-        self.client.set_tag(run_id, "state", trial.state.name)
-        for attr in ("reason", "stale"):
-            if trial.user_attrs.get(attr):
-                self.client.set_tag(run_id, attr, str(trial.user_attrs[attr])[:5000])
-        status = {"COMPLETE": "FINISHED", "PRUNED": "FINISHED", "FAIL": "FAILED"}.get(trial.state.name, "KILLED")
-        self.client.set_terminated(run_id, status)
-
-
-def bench_sweep(arch: str, n_trials: int, epochs: int, parallel: list[int], pruning: bool, workers: int = 1,
-                env: str | None = None) -> list[dict]:
-    """Trials per minute of one study on Set01 both_dev (generated in memory), for each ``parallel_trials`` in
-    ``parallel`` at the same budget (``n_trials`` x ``epochs``); ``workers`` processes share a journal file."""
-    import os
-    import subprocess
-    import sys
-    import tempfile
-
-    from overproj_pipeline.tools import bench
-    from overproj_pipeline.core import cpu
-    from overproj_pipeline.tuning.sweep import validate_sweep
-
-    params = bench.project_parameters(env)
-    base = {**params["sweep"], "studies": [arch], "n_trials": n_trials, "epochs": epochs,
-            "pruning": {**params["sweep"]["pruning"], "enabled": pruning}}
-    print(f"{arch}, {n_trials} trials x {epochs} epochs, pruning {'on' if pruning else 'off'}, {workers} worker(s) "
-          f"of {validate_sweep(base).threads} thread(s); {cpu.describe()}", flush=True)
-    rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        data = os.path.join(tmp, "set01.npz")
-        np.savez(data, **_bench_data(params))
-        for p in parallel:
-            cfg = {**base, "parallel_trials": p, "storage": os.path.join(tmp, f"p{p}.journal")}
-            procs = [subprocess.Popen([sys.executable, "-c", BENCH_WORKER, json.dumps({**cfg, "worker": w}), data],
-                                      stdout=subprocess.PIPE, text=True) for w in range(workers)]
-            outputs = [proc.communicate()[0] for proc in procs]
-            if any(proc.returncode != 0 for proc in procs):
-                raise RuntimeError("a benchmark worker failed; its traceback is above")
-            spans = [json.loads(out.strip().splitlines()[-1]) for out in outputs]  # imports not counted
-            seconds = max(end for _, end in spans) - min(start for start, _ in spans)
-            row = {"parallel_trials": p, "workers": workers, "seconds": seconds,
-                   "trials_per_minute": 60 * n_trials / seconds}
-            print(", ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)
-            rows.append(row)
-    return rows
-
-
-def _bench_data(params: dict) -> dict:
-    from overproj_pipeline.tools import bench
-    from overproj_pipeline.core.preprocess import model_arrays
-    from overproj_pipeline.core.runs import split_tables
-    from overproj_pipeline.core.simulation import simulate_set
-
-    parts = split_tables(simulate_set(*bench.simulated_set(params, "Set01"))["both_dev"], "train")
-    (X_train, Y_train), (X_val, Y_val) = model_arrays(parts["train"], True), model_arrays(parts["val"], True)
-    return {"X_train": X_train, "Y_train": Y_train, "X_val": X_val, "Y_val": Y_val}
-
-
-BENCH_WORKER = """
-import json, sys, time, numpy as np
-from overproj_pipeline.tuning import sweep
-cfg = sweep.validate_sweep(json.loads(sys.argv[1]))
-with np.load(sys.argv[2]) as data:
-    arrays = {k: data[k] for k in data.files}
-start = time.time()
-sweep.run_study(sweep.open_storage(cfg.storage), cfg, cfg.studies[0], arrays, "bench")
-print(json.dumps([start, time.time()]))
-"""

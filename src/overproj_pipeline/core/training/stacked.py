@@ -36,6 +36,7 @@ from .adamw import FusedAdamW, VectorAdamW
 from .losses import LOSS_POWERS
 from .schedules import CYCLED_BETA1, SCHEDULERS, PlateauLR, one_cycle_beta1, step_lr
 from .stacked_net import BN_MOMENTUM, StackedMLP
+from .workers import run_workers
 
 # Runs of at least this many parameters use torch's fused AdamW (XL), smaller ones the whole-buffer one. The choice
 # depends on the run alone, never on the stack, so a run's numbers do not depend on which runs it trains with.
@@ -403,8 +404,6 @@ def train_stack(runs: Sequence[RunConfig], hidden: Sequence[int] | str, batch_si
     if len(chunks) < 2:
         return StackedTrainer(runs, hidden, batch_size, scheduler, **options).fit(progress=progress, desc=desc)
     jobs = [([runs[i] for i in c], hidden, batch_size, scheduler, options) for c in chunks]
-    from .worker import run_workers  # not at the top: the worker module is also run as ``python -m``
-
     return [result for part in run_workers(jobs) for result in part]
 
 

@@ -1,17 +1,17 @@
-"""``beyond``: rows beyond the paper. Three experiments on the generic pipeline (``beyond_seeds``: the Table 4 grid
-over seeds, with and without CT; ``beyond_recipe``: trained on the paper's labels plus synthetic pairs from a
-camera fitted to them; ``beyond_data_rich``: trained on every visible pose outside val/test), the classical
-baselines (geometry oracle, fitted camera) and one summary step: seeds with intervals, the paired CT difference,
-the seed ensembles, and the limit table and plot."""
+"""``beyond``: rows beyond the paper. The pipeline is three experiments on the generic pipeline, added by
+``pipeline_registry.py`` from the experiment registry (:mod:`overproj_pipeline.pipelines.experiments`:
+``beyond_seeds``: the Table 4 grid over seeds, with and without CT; ``beyond_recipe``: trained on the paper's labels
+plus synthetic pairs from a camera fitted to them; ``beyond_data_rich``: trained on every visible pose outside
+val/test), and the two nodes made here: the classical baselines (geometry oracle, fitted camera) and one summary
+step: seeds with intervals, the paired CT difference, the seed ensembles, and the limit table and plot."""
 
 from kedro.pipeline import Pipeline, node
 
 from overproj_pipeline.pipelines.beyond import nodes
-from overproj_pipeline.pipelines.experiment.pipeline import experiment_pipeline
 
 
 def create_pipeline(**kwargs) -> Pipeline:
-    own = Pipeline([
+    return Pipeline([
         node(nodes.run_baselines,
              {"specs": "beyond_seeds.run_specs", "simulated_sets": "simulated_sets",
               "beyond_params": "params:beyond", "annotation_sets": "params:annotation_sets"},
@@ -23,5 +23,3 @@ def create_pipeline(**kwargs) -> Pipeline:
               "paper_tables": "paper_tables", "beyond_params": "params:beyond"},
              ["beyond.tables", "beyond.figures"], name="summarise", namespace="beyond"),
     ], tags="beyond")
-    experiments = [experiment_pipeline(name) for name in ("beyond_seeds", "beyond_recipe", "beyond_data_rich")]
-    return sum(experiments, Pipeline([])) + own

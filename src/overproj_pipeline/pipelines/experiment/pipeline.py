@@ -5,7 +5,8 @@ table and figure layouts), with nodes in the namespace ``name`` (``train.preproc
 ``train.evaluate``, ``train.report``, ``train.figures``) and datasets ``<name>.run_specs``, ``.model_inputs``,
 ``.models``, ``.predictions``, ``.results``, ``.tables`` and ``.figures`` (``conf/base/catalog.yml``). The graph
 does not depend on the parameters: which sets, runs, tables and figures exist is decided when the nodes run, so
-``--env`` and ``--params`` apply as Kedro documents.
+``--env`` and ``--params`` apply as Kedro documents. Which experiments exist, and which pipeline trains each, is
+listed once in :mod:`overproj_pipeline.pipelines.experiments` (``pipeline_registry.py`` builds them from it).
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ def experiment_pipeline(name: str) -> Pipeline:
              f"{name}.model_inputs", name="preprocess", namespace=name),
         node(_named(nodes.train, name=name),
              {"specs": f"{name}.run_specs", "model_inputs": f"{name}.model_inputs", "experiment": p,
-              "reuse": "params:reuse"},
+              "reuse": "params:reuse", "runner": "params:runner", "dask": "params:dask"},
              f"{name}.models", name="train", namespace=name),
         node(_named(nodes.evaluate, name=name),
              {"specs": f"{name}.run_specs", "model_inputs": f"{name}.model_inputs",

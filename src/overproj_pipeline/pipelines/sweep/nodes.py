@@ -9,16 +9,19 @@ import numpy as np
 import pandas as pd
 
 from overproj_pipeline.tuning import summary as sweep_report
-from overproj_pipeline.core.config import ConfigError
+from overproj_pipeline.core.config import ConfigError, known_sets
 from overproj_pipeline.pipelines.experiment import nodes as experiment_nodes
-from overproj_pipeline.tuning.sweep import open_storage, run_studies, validate_sweep
+from overproj_pipeline.tuning.settings import validate_sweep
+from overproj_pipeline.tuning.storage import open_storage
+from overproj_pipeline.tuning.sweep import run_studies
+from overproj_pipeline.tuning.trial_runs import MlflowTrialTracker
 
 
 def preprocess(sweep: dict, simulate: dict, annotation_sets: list[str] | None, simulated_sets: Mapping,
                annotations: Mapping) -> dict[str, dict]:
     """The model inputs of the sweep's set / mode (the trials use its train and val splits only)."""
     cfg = validate_sweep(sweep)
-    known = experiment_nodes.known_sets(simulate, annotation_sets)
+    known = known_sets(simulate, annotation_sets)
     if cfg.set not in known:
         raise ConfigError(f"sweep.set names unknown set {cfg.set!r}; known: {', '.join(known)}")
     specs = pd.DataFrame([{"set": cfg.set, "mode": cfg.mode, "transform": cfg.transform}])
@@ -31,7 +34,7 @@ def preprocess(sweep: dict, simulate: dict, annotation_sets: list[str] | None, s
 def optimize(sweep: dict, model_inputs: Mapping) -> tuple[pd.DataFrame, dict]:
     """Run every study to its budget (each trial a nested MLflow run); all trials, and the best hyperparameters."""
     cfg = validate_sweep(sweep)
-    run_studies(cfg, model_inputs, sweep_report.MlflowTrialTracker())
+    run_studies(cfg, model_inputs, MlflowTrialTracker())
     storage = open_storage(cfg.storage)
     summary = sweep_report.studies_summary(storage, cfg)
     return sweep_report.trials_frame(storage, cfg), sweep_report.best_record(summary, cfg)

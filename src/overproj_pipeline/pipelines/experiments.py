@@ -1,0 +1,87 @@
+"""The experiments of the project, listed once (docs/experiments.md).
+
+An experiment is a parameter block of ``conf/base/parameters_<pipeline>.yml`` (a grid plus table and figure layouts,
+:class:`overproj_pipeline.core.experiment.Experiment`) trained by the generic experiment pipeline
+(:func:`overproj_pipeline.pipelines.experiment.pipeline.experiment_pipeline`): its nodes are in the namespace
+``<name>``, its datasets are ``<name>.run_specs`` ... ``<name>.figures`` and its MLflow child runs are tagged
+``experiment=<name>``. Everything that lists experiments reads :data:`EXPERIMENTS`:
+
+- the Kedro pipelines (``pipeline_registry.py``): a pipeline is its experiments, in order, plus the nodes of
+  ``pipelines/<pipeline>/`` where that folder exists (``beyond``'s baselines and summary);
+- ``report.experiments`` (``${experiments:report}`` in conf/base/parameters_report.yml, a resolver of settings.py);
+- the fidelity export (``overproj_pipeline.tools.fidelity_results.EXPERIMENTS``: the experiments with ``paper``);
+- the ``ci`` profile (tests/regression/ci_profile.py) and the tests.
+
+Every experiment falls back to the top-level ``runner`` and ``dask`` parameters (conf/base/parameters.yml), so
+``--env dask`` (conf/dask/parameters.yml: ``runner: dask``) covers every experiment listed here.
+
+This module imports nothing of the project (settings.py reads it when Kedro starts).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One experiment: its parameter block ``name``, the pipeline that trains it (default: a pipeline of its own,
+    also called ``name``), whether the report shows its tables (``report``) and whether they are the paper's, with
+    committed paper-fidelity results in results/paper_fidelity/ (``paper``)."""
+
+    name: str
+    pipeline: str | None = None
+    report: bool = True
+    paper: bool = False
+
+    @property
+    def pipeline_name(self) -> str:
+        return self.pipeline or self.name
+
+
+EXPERIMENTS: tuple[Experiment, ...] = (
+    Experiment("train", paper=True),                      # Tables 4 and 5
+    Experiment("ablation_deviations", paper=True),        # Table 6
+    Experiment("ablation_coord_transform", paper=True),   # Table 7, Figures 12-15
+    Experiment("ablation_loss", paper=True),              # Table 8
+    Experiment("ablation_regularization", paper=True),    # Tables 9 and 10
+    Experiment("ablation_perceptron", paper=True),        # Table 11
+    # beyond the paper: the beyond pipeline's three experiments (its own section of the report, after Table 4)
+    Experiment("beyond_seeds", pipeline="beyond", report=False),
+    Experiment("beyond_recipe", pipeline="beyond", report=False),
+    Experiment("beyond_data_rich", pipeline="beyond", report=False),
+)
+
+
+def names() -> tuple[str, ...]:
+    """Every experiment, in the order of :data:`EXPERIMENTS`."""
+    return tuple(e.name for e in EXPERIMENTS)
+
+
+def pipelines() -> dict[str, tuple[str, ...]]:
+    """``{pipeline: the experiments it trains, in order}``, pipelines in the order of their first experiment."""
+    out: dict[str, tuple[str, ...]] = {}
+    for e in EXPERIMENTS:
+        out[e.pipeline_name] = (*out.get(e.pipeline_name, ()), e.name)
+    return out
+
+
+def reported() -> tuple[str, ...]:
+    """The experiments whose tables the report shows, in its order (``train`` first: beyond's section follows it)."""
+    return tuple(e.name for e in EXPERIMENTS if e.report)
+
+
+def paper() -> tuple[str, ...]:
+    """The experiments of the paper's tables, exported to results/paper_fidelity/ (the fidelity export)."""
+    return tuple(e.name for e in EXPERIMENTS if e.paper)
+
+
+SELECTIONS = {"all": names, "report": reported, "paper": paper}
+
+
+def resolve(selection: str = "all") -> list[str]:
+    """The OmegaConf resolver ``${experiments:<selection>}`` (``all``, ``report`` or ``paper``): a list of names."""
+    if selection not in SELECTIONS:
+        raise ValueError(f"${{experiments:{selection}}}: unknown selection {selection!r}; "
+                         f"one of {', '.join(SELECTIONS)}")
+    return list(SELECTIONS[selection]())

@@ -1,5 +1,0 @@
-"""The ``train`` pipeline."""
-
-from overproj_pipeline.pipelines.train.pipeline import create_pipeline
-
-__all__ = ["create_pipeline"]

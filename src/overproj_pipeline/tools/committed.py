@@ -1,0 +1,20 @@
+"""The committed result files under ``results/``: where they live and how they are read.
+
+Shared by the export (:mod:`overproj_pipeline.tools.fidelity_results`, which writes them) and the generated
+sections of docs/results.md (:mod:`overproj_pipeline.tools.readme_sections`, which renders them), so that neither
+imports the other for them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+PAPER_FIDELITY = Path("results/paper_fidelity")  # one <experiment>.csv per experiment of the paper, provenance.json
+BEYOND = Path("results/beyond")  # the tables and the limit plot of the newest `beyond` run
+
+
+def load(folder: Path) -> dict[str, pd.DataFrame]:
+    """``{name: table}`` of every ``<name>.csv`` in ``folder`` (``{}`` if there is none)."""
+    return {p.stem: pd.read_csv(p) for p in sorted(Path(folder).glob("*.csv"))}

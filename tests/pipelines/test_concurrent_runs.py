@@ -1,0 +1,294 @@
+"""Two runs of one grid at once on one MLflow store (two ``kedro run --pipelines=train``, or two processes of the
+library's ``runs.train``): each run key is trained once, by one of them; the other waits for it and records a
+reuse, or trains it itself if the process training it dies."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import mlflow
+import pytest
+import torch
+
+from overproj_pipeline.core.tracker import NullTracker
+from tests.helpers import ROOT, pipelines as helpers
+from tests.helpers.servers import subprocess_env
+
+# 4 runs in 2 stacks (XS, S); enough epochs that a stack trains for longer than the two processes' start-ups differ
+PARAMS = "train.epochs=300,train.progress=false,train.grid.set=[Set01,Set02],train.grid.arch=[XS,S]"
+
+
+def _store(project):
+    """The project copy's store with the experiment made (not by the two runs at once)."""
+    db = project / "mlflow.db"
+    shutil.copy(helpers.EMPTY_STORE, db)
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{db}")
+    client.create_experiment("overproj_pipeline", artifact_location=(project / "mlruns").as_uri())
+    return client
+
+
+@pytest.mark.slow
+@pytest.mark.process
+def test_two_runs_of_one_grid_at_once_train_each_run_once(simulated):
+    project = simulated
+    client = _store(project)
+    logs = [project / f"kedro-{i}.log" for i in (1, 2)]
+    procs = []
+    try:
+        for log in logs:
+            with open(log, "w") as out:
+                procs.append(subprocess.Popen(["kedro", "run", "--pipelines=train", "--params", PARAMS], cwd=project,
+                                              env=subprocess_env(COLUMNS="400"), stdout=out, stderr=subprocess.STDOUT))
+        end = time.monotonic() + 900
+        while any(p.poll() is None for p in procs) and time.monotonic() < end:
+            time.sleep(0.5)
+        for proc, log in zip(procs, logs):
+            assert proc.poll() == 0, f"a kedro run failed or hung:\n{log.read_text()[-5000:]}"
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+
+    experiment = client.get_experiment_by_name("overproj_pipeline").experiment_id
+    runs = client.search_runs([experiment], max_results=1000)
+    parents = [r for r in runs if "mlflow.parentRunId" not in r.data.tags]
+    children = [r for r in runs if "mlflow.parentRunId" in r.data.tags]
+    assert len(parents) == 2 and {r.info.status for r in parents} == {"FINISHED"}
+    assert len(children) == 8 and {r.info.status for r in children} == {"FINISHED"}, \
+        [(r.info.run_name, r.info.status) for r in children]
+    keys = {r.data.tags["run_key"] for r in children}
+    assert len(keys) == 4
+    for key in keys:
+        of_key = [r for r in children if r.data.tags["run_key"] == key]
+        trained = [r for r in of_key if "reused_from" not in r.data.tags]
+        assert len(trained) == 1, f"run key {key} was trained {len(trained)} times"
+        (reuse,) = [r for r in of_key if "reused_from" in r.data.tags]
+        assert reuse.data.tags["reused_from"] == trained[0].info.run_id
+        assert {r.data.tags["mlflow.parentRunId"] for r in of_key} == {p.info.run_id for p in parents}
+        assert reuse.data.metrics["best_epoch"] == trained[0].data.metrics["best_epoch"]
+    # they ran at once: one of them waited for runs the other was training (log lines unwrapped: COLUMNS)
+    assert any("is being trained by process" in log.read_text() for log in logs)
+
+
+# --- the library's runs.train in two processes, released at one instant (the race at the claim) ----------------
+
+# One process of runs.train with an MlflowTracker on the store argv[1], in a parent run: it prepares a small grid
+# (the architectures argv[4], seeds 0 and 1, argv[3] epochs), writes <argv[2]>.ready, waits for <argv[2]>.go, trains,
+# and prints
+# {run name: [run id, reused_from]}. Both processes make the same data, so their runs have the same keys.
+LIBRARY_RUN = """
+import json, logging, sys, time
+from pathlib import Path
+
+import mlflow
+
+from overproj_pipeline.core import runs
+from overproj_pipeline.core.experiment import run_specs
+from overproj_pipeline.core.simulation import simulate_set
+from overproj_pipeline.tracking.mlflow_tracker import MlflowTracker
+from tests.helpers.small_set import SMALL_SET
+
+logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(process)d %(message)s")
+store, mark, epochs, archs = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3]), sys.argv[4].split(",")
+runs.WAIT_POLL_S = 0.5
+poses = simulate_set(SMALL_SET, seed=0, modes=["no_dev"])["no_dev"]
+hp = {"batch_size": 16, "lr": 5.81e-3, "scheduler": "one_cycle", "eps": 1.43e-10, "weight_decay": 1.52e-5}
+specs = run_specs("lib", {"epochs": epochs, "grid": {"set": ["A"], "mode": ["no_dev"], "arch": archs,
+                  "seed": [0, 1]}}, {a: hp for a in archs}, ["A"])
+data = {"table": poses, "camera": SMALL_SET["camera"], "digest": "d" * 16, "source": "A/no_dev"}
+inputs = runs.preprocess(specs, lambda s, m: data, "train")
+mlflow.set_tracking_uri(store)
+mlflow.set_experiment("lib")
+with mlflow.start_run(run_name="lib"):
+    mark.with_suffix(".ready").touch()
+    go = mark.with_suffix(".go")
+    while not go.exists():
+        time.sleep(0.0005)
+    checkpoints = runs.train(specs, inputs, MlflowTracker(), "train", reuse=True)
+print(json.dumps({name: [c["run_id"], c["reused_from"]] for name, c in checkpoints.items()}))
+"""
+
+
+@pytest.fixture
+def lib_store(tmp_path, _templates):
+    """An empty store (the session's) with the experiment ``lib``."""
+    db = tmp_path / "mlflow.db"
+    shutil.copy(helpers.EMPTY_STORE, db)
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{db}")
+    client.create_experiment("lib", artifact_location=(tmp_path / "mlruns").as_uri())
+    return f"sqlite:///{db}", client
+
+
+def _library_run(store: str, mark: Path, epochs: int, archs: str) -> subprocess.Popen:
+    env = subprocess_env(PYTHONPATH=str(ROOT))
+    with open(mark.with_suffix(".log"), "w") as err:
+        return subprocess.Popen([sys.executable, "-c", LIBRARY_RUN, store, str(mark), str(epochs), archs],
+                                cwd=mark.parent, env=env, stdout=subprocess.PIPE, stderr=err, text=True)
+
+
+def _wait_for(condition, what: str, procs, timeout: float = 300):
+    end = time.monotonic() + timeout
+    while not condition():
+        for proc in procs:
+            assert proc.poll() is None, f"a process ended early while waiting for {what}"
+        assert time.monotonic() < end, f"timed out waiting for {what}"
+        time.sleep(0.02)
+
+
+def _stop(procs):
+    for proc in procs:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
+        if proc.stdout:
+            proc.stdout.close()
+
+
+def _trained_per_key(client) -> dict[str, list]:
+    experiment = client.get_experiment_by_name("lib").experiment_id
+    children = [r for r in client.search_runs([experiment], max_results=1000) if "run_key" in r.data.tags]
+    out: dict[str, list] = {}
+    for r in children:
+        out.setdefault(r.data.tags["run_key"], []).append(r)
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.process
+def test_two_processes_released_at_once_train_each_run_once(tmp_path, lib_store):
+    store, client = lib_store
+    marks = [tmp_path / "a", tmp_path / "b"]
+    procs = [_library_run(store, mark, 100, "XS,S") for mark in marks]
+    try:
+        _wait_for(lambda: all(m.with_suffix(".ready").exists() for m in marks), "both to be ready", procs)
+        for mark in marks:  # within a millisecond of each other: both look for running runs before either opens
+            mark.with_suffix(".go").touch()
+        outs = [json.loads(proc.communicate(timeout=600)[0].strip().splitlines()[-1]) for proc in procs]
+        assert [p.returncode for p in procs] == [0, 0], [m.with_suffix(".log").read_text()[-3000:] for m in marks]
+    finally:
+        _stop(procs)
+    per_key = _trained_per_key(client)
+    assert len(per_key) == 4
+    for key, of_key in per_key.items():
+        trained = [r for r in of_key if "reused_from" not in r.data.tags]
+        assert len(trained) == 1, f"run key {key} was trained {len(trained)} times"
+        assert trained[0].info.status == "FINISHED"
+        assert [r.data.tags["reused_from"] for r in of_key if r is not trained[0]] == [trained[0].info.run_id]
+    for name in outs[0]:  # each process got a checkpoint of every run: one trained it, the other reused it
+        (a_id, a_from), (b_id, b_from) = outs[0][name], outs[1][name]
+        assert (a_from is None) != (b_from is None) and (a_from or b_from) in (a_id, b_id)
+
+
+@pytest.mark.slow
+@pytest.mark.process
+def test_a_run_whose_trainer_is_killed_is_trained_by_the_waiting_process(tmp_path, lib_store):
+    store, client = lib_store
+    first, second = tmp_path / "first", tmp_path / "second"
+    procs = [_library_run(store, mark, 400, "XS") for mark in (first, second)]  # one stack
+    try:
+        _wait_for(lambda: first.with_suffix(".ready").exists() and second.with_suffix(".ready").exists(),
+                  "both to be ready", procs)
+        first.with_suffix(".go").touch()
+        _wait_for(lambda: any(r.info.status == "RUNNING" for rs in _trained_per_key(client).values() for r in rs),
+                  "the first process's runs to be open", procs)
+        second.with_suffix(".go").touch()
+        log = second.with_suffix(".log")
+        _wait_for(lambda: "is being trained by process" in log.read_text(), "the second to wait", procs)
+        procs[0].send_signal(signal.SIGKILL)
+        procs[0].wait()
+        out, _ = procs[1].communicate(timeout=600)
+        assert procs[1].returncode == 0, log.read_text()[-3000:]
+    finally:
+        _stop(procs)
+    assert "is no longer being trained by another process" in log.read_text()
+    checkpoints = json.loads(out.strip().splitlines()[-1])
+    finished = {r.info.run_id for rs in _trained_per_key(client).values() for r in rs
+                if r.info.status == "FINISHED" and "reused_from" not in r.data.tags}
+    # the first process trained no run to its end: the second trained each itself
+    assert all(reused_from is None and run_id in finished for run_id, reused_from in checkpoints.values())
+    assert len(finished) == 2
+
+
+# --- the waiting logic, with a tracker that tells what other processes do ---------------------------------------
+
+class _Elsewhere(NullTracker):
+    """A tracker whose every run key is first being trained elsewhere: for ``polls`` looks, then finished (with the
+    checkpoint ``done``) or, where ``done`` is None, no longer trained (its process died, its run failed)."""
+
+    def __init__(self, polls: int, done: bytes | None):
+        self.polls, self.done, self.looks, self.reuses, self.opened = polls, done, {}, [], 0
+
+    def find_running(self, run_key, before=None):
+        if before is not None:
+            return None
+        self.looks[run_key] = self.looks.get(run_key, 0) + 1
+        return "other-run" if self.looks[run_key] <= self.polls else None
+
+    def find_finished(self, run_key):
+        return "other-run" if self.done is not None and self.looks.get(run_key, 0) >= self.polls else None
+
+    def load_checkpoint(self, run_id):
+        return self.done
+
+    def record_reuse(self, spec, tags, inputs, metrics, reused_from):
+        self.reuses.append(reused_from)
+        return f"reuse-{len(self.reuses)}"
+
+    def open_runs(self, specs, tags=None, inputs=None):
+        self.opened += len(specs)
+        return [None] * len(specs)
+
+
+def _small_grid(epochs: int = 2):
+    from overproj_pipeline.core import runs
+    from overproj_pipeline.core.experiment import run_specs
+    from overproj_pipeline.core.simulation import simulate_set
+    from tests.helpers.small_set import SMALL_SET
+
+    poses = simulate_set(SMALL_SET, seed=0, modes=["no_dev"])["no_dev"]
+    hp = {"batch_size": 16, "lr": 5.81e-3, "scheduler": "one_cycle", "eps": 1.43e-10, "weight_decay": 1.52e-5}
+    specs = run_specs("lib", {"epochs": epochs, "grid": {"set": ["A"], "mode": ["no_dev"], "arch": ["XS"],
+                      "seed": [0, 1]}}, {"XS": hp}, ["A"])
+    data = {"table": poses, "camera": SMALL_SET["camera"], "digest": "d" * 16, "source": "A/no_dev"}
+    return specs, runs.preprocess(specs, lambda s, m: data, "train")
+
+
+def test_a_run_trained_elsewhere_is_waited_for_and_reused(monkeypatch, caplog):
+    from overproj_pipeline.core import runs
+
+    monkeypatch.setattr(runs, "WAIT_POLL_S", 0.01)
+    specs, inputs = _small_grid()
+    done = runs.train(specs, inputs)  # trained here: its checkpoints stand for those of the other process
+    content = runs.checkpoint_bytes(done[specs["run_name"].iloc[0]])
+    tracker = _Elsewhere(polls=3, done=content)
+    with caplog.at_level("INFO", logger=runs.__name__):
+        out = runs.train(specs, inputs, tracker)
+    assert tracker.opened == 0 and tracker.reuses == ["other-run", "other-run"]
+    assert [c["run_id"] for c in out.values()] == ["reuse-1", "reuse-2"]
+    assert all(c["reused_from"] == "other-run" for c in out.values())
+    assert "is being trained by another process (MLflow run other-run): waiting for it" in caplog.text
+
+
+def test_a_run_no_longer_trained_elsewhere_is_trained_here(monkeypatch, caplog):
+    from overproj_pipeline.core import runs
+
+    monkeypatch.setattr(runs, "WAIT_POLL_S", 0.01)
+    specs, inputs = _small_grid()
+    tracker = _Elsewhere(polls=2, done=None)
+    with caplog.at_level("INFO", logger=runs.__name__):
+        out = runs.train(specs, inputs, tracker)
+    assert tracker.opened == 2 and tracker.reuses == []
+    assert all(n > 2 for n in tracker.looks.values()) and len(tracker.looks) == 2  # waited, then looked again
+    assert caplog.text.count("is no longer being trained by another process") == 2
+    assert all(c["reused_from"] is None and c["status"] == "ok" for c in out.values())
+    assert list(out) == list(specs["run_name"])
+    plain = runs.train(specs, inputs)  # the same numbers as a run that never waited
+    for name, c in out.items():
+        assert all(torch.equal(c["state_dict"][k], v) for k, v in plain[name]["state_dict"].items())
