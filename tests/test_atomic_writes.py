@@ -53,7 +53,7 @@ def test_a_failed_file_write_keeps_the_old_file(tmp_path, monkeypatch, kind, int
     monkeypatch.setattr(cls, "_write", half_write)
     with pytest.raises(raised):
         dataset.save(new)
-    (name, size, full), = written
+    ((name, size, full),) = written
     assert PARTIAL.match(name) and 0 < size < full  # part of the new data really was on disk
     assert [p.name for p in tmp_path.iterdir()] == ["target"]  # and is gone again
     _assert_equal(dataset.load(), old)

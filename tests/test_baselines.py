@@ -6,11 +6,17 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from overproj_pipeline.fitting.baselines import (PREDICTION_COLUMNS, baseline_predictions, baseline_run, baseline_scores,
-                                         oracle_predictions, oracle_solution)
-from overproj_pipeline.fitting.camera_fit import GAUGE_HEIGHT, fit_camera
 from overproj_pipeline.core.metrics import pixel_metrics
 from overproj_pipeline.core.simulation import simulate_set
+from overproj_pipeline.fitting.baselines import (
+    PREDICTION_COLUMNS,
+    baseline_predictions,
+    baseline_run,
+    baseline_scores,
+    oracle_predictions,
+    oracle_solution,
+)
+from overproj_pipeline.fitting.camera_fit import GAUGE_HEIGHT, fit_camera
 from tests.helpers.small_set import SMALL_SET
 
 SET = copy.deepcopy(SMALL_SET)
@@ -52,8 +58,9 @@ def test_oracle_inverts_noise_free_boxes(frames):
 
 def test_oracle_on_noisy_boxes_is_close_but_not_exact(frames):
     test = _split(frames["both_dev"], "test")
-    scores = pixel_metrics(oracle_predictions(test, SET["camera"], SET["object"], YAW),
-                           test[["proj_x", "proj_y"]].to_numpy(), W, H)
+    scores = pixel_metrics(
+        oracle_predictions(test, SET["camera"], SET["object"], YAW), test[["proj_x", "proj_y"]].to_numpy(), W, H
+    )
     assert 0.8 < scores["acc"] < 1.0 and 1.0 < scores["ME"] < 6.0, scores
 
 
@@ -67,8 +74,10 @@ def test_fitted_camera_recovers_truth_on_noise_free_pairs(frames, fitted_no_dev)
     for key in ("width", "height", "length"):
         assert obj[key] * scale == pytest.approx(SET["object"][key], rel=1e-3), key
     test = _split(frames["no_dev"], "test")
-    err = np.linalg.norm(oracle_predictions(test, camera, obj, fitted_no_dev["yaw_range"])
-                         - test[["proj_x", "proj_y"]].to_numpy(), axis=1)
+    err = np.linalg.norm(
+        oracle_predictions(test, camera, obj, fitted_no_dev["yaw_range"]) - test[["proj_x", "proj_y"]].to_numpy(),
+        axis=1,
+    )
     assert np.median(err) < 0.02 and err.max() < THR
 
 
@@ -92,8 +101,9 @@ def test_predictions_table_and_scores(frames):
     err = np.hypot(predictions["pred_x"] - predictions["proj_x"], predictions["pred_y"] - predictions["proj_y"])
     np.testing.assert_allclose(predictions["error_px"], err)
     scores = baseline_scores(predictions, W, H)
-    assert scores == pixel_metrics(predictions[["pred_x", "pred_y"]].to_numpy(), test[["proj_x", "proj_y"]].to_numpy(),
-                                   W, H)
+    assert scores == pixel_metrics(
+        predictions[["pred_x", "pred_y"]].to_numpy(), test[["proj_x", "proj_y"]].to_numpy(), W, H
+    )
 
 
 @pytest.mark.slow
@@ -107,11 +117,14 @@ def _bad(table, column, row, value):
     return table
 
 
-@pytest.mark.parametrize("mutate, match", [
-    (lambda t: t.drop(columns=["y_b"]), r"missing column\(s\) \['y_b'\]"),
-    (lambda t: _bad(t, "x_l", 0, np.nan), r"non-finite value\(s\), first in row .* column 'x_l'"),
-    (lambda t: _bad(t, "x_r", 1, -5.0), r"inverted box\(es\) \(need x_r > x_l and y_b > y_t\)"),
-])
+@pytest.mark.parametrize(
+    "mutate, match",
+    [
+        (lambda t: t.drop(columns=["y_b"]), r"missing column\(s\) \['y_b'\]"),
+        (lambda t: _bad(t, "x_l", 0, np.nan), r"non-finite value\(s\), first in row .* column 'x_l'"),
+        (lambda t: _bad(t, "x_r", 1, -5.0), r"inverted box\(es\) \(need x_r > x_l and y_b > y_t\)"),
+    ],
+)
 def test_bad_tables_are_named(frames, mutate, match):
     table = _split(frames["no_dev"], "test").iloc[:5]
     with pytest.raises((KeyError, ValueError), match=match):

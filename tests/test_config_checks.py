@@ -62,14 +62,17 @@ def test_fold_back_beyond_the_corner_is_rejected():
     assert g.max() > 2 and g[-1] < np.sqrt(2)
 
 
-@pytest.mark.parametrize("key, value, message", [
-    ("width", True, "simulate.sets.Set03.camera.width must be a valid integer, got True"),
-    ("width", "1280", "simulate.sets.Set03.camera.width must be a valid integer, got '1280'"),
-    ("width", 1280.0, "simulate.sets.Set03.camera.width must be a valid integer, got 1280.0"),
-    ("hfov_deg", "60", "simulate.sets.Set03.camera.hfov_deg must be a valid number, got '60'"),
-    ("k1", False, "simulate.sets.Set03.camera.k1 must be a valid number, got False"),
-    ("position", [0.0, "-8", 0.0], "simulate.sets.Set03.camera.position.1 must be a valid number, got '-8'"),
-])
+@pytest.mark.parametrize(
+    "key, value, message",
+    [
+        ("width", True, "simulate.sets.Set03.camera.width must be a valid integer, got True"),
+        ("width", "1280", "simulate.sets.Set03.camera.width must be a valid integer, got '1280'"),
+        ("width", 1280.0, "simulate.sets.Set03.camera.width must be a valid integer, got 1280.0"),
+        ("hfov_deg", "60", "simulate.sets.Set03.camera.hfov_deg must be a valid number, got '60'"),
+        ("k1", False, "simulate.sets.Set03.camera.k1 must be a valid number, got False"),
+        ("position", [0.0, "-8", 0.0], "simulate.sets.Set03.camera.position.1 must be a valid number, got '-8'"),
+    ],
+)
 def test_camera_numbers_are_strict(key, value, message):
     with pytest.raises(ConfigError) as info:
         validate(Simulate, _with_camera(**{key: value}), "simulate")
@@ -81,15 +84,18 @@ def test_ints_are_fine_for_floats():
     assert cfg.sets["Set03"].camera.hfov_deg == 60.0 and isinstance(cfg.sets["Set03"].camera.hfov_deg, float)
 
 
-@pytest.mark.parametrize("path, value, message", [
-    (("seed",), "2023", "simulate.seed must be a valid integer, got '2023'"),
-    (("preview_frames",), True, "simulate.preview_frames must be a valid integer, got True"),
-    (("sets", "Set01", "grid", "z", "count"), "50", "simulate.sets.Set01.grid.z.count must be a valid integer"),
-    (("sets", "Set01", "grid", "x", "step"), "0.5", "simulate.sets.Set01.grid.x.step must be a valid number"),
-    (("sets", "Set01", "object", "width"), True, "simulate.sets.Set01.object.width must be a valid number"),
-    (("sets", "Set01", "sigma", "bbox"), "1", "simulate.sets.Set01.sigma.bbox must be a valid number"),
-    (("sets", "Set01", "split", "train"), "0.004", "simulate.sets.Set01.split.train must be a valid number"),
-])
+@pytest.mark.parametrize(
+    "path, value, message",
+    [
+        (("seed",), "2023", "simulate.seed must be a valid integer, got '2023'"),
+        (("preview_frames",), True, "simulate.preview_frames must be a valid integer, got True"),
+        (("sets", "Set01", "grid", "z", "count"), "50", "simulate.sets.Set01.grid.z.count must be a valid integer"),
+        (("sets", "Set01", "grid", "x", "step"), "0.5", "simulate.sets.Set01.grid.x.step must be a valid number"),
+        (("sets", "Set01", "object", "width"), True, "simulate.sets.Set01.object.width must be a valid number"),
+        (("sets", "Set01", "sigma", "bbox"), "1", "simulate.sets.Set01.sigma.bbox must be a valid number"),
+        (("sets", "Set01", "split", "train"), "0.004", "simulate.sets.Set01.split.train must be a valid number"),
+    ],
+)
 def test_other_simulate_numbers_are_strict(path, value, message):
     data = copy.deepcopy(SIMULATE)
     target = data
@@ -101,19 +107,28 @@ def test_other_simulate_numbers_are_strict(path, value, message):
     assert message in str(info.value)
 
 
-@pytest.mark.parametrize("experiment, message", [
-    ({"epochs": 1, "grid": []}, "train.grid is empty ([]): give it axes"),
-    ({"epochs": 1, "grid": {}}, "train.grid is empty ({}): give it axes"),
-    ({"epochs": 1, "grid": [{"set": ["Set01"], "arch": ["M"]}, {}]}, "train.grid.1 is empty ({})"),
-    ({"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"], "seed": []}},
-     "train.grid.seed is an empty list, so the grid has no runs: list at least one value, or remove it to use "
-     "the default [0]"),
-    ({"epochs": 1, "grid": {"set": [], "arch": ["M"]}}, "train.grid.set is an empty list, so the grid has no runs: "
-     "list at least one value"),
-    ({"epochs": "1", "grid": {"set": ["Set01"], "arch": ["M"]}}, "train.epochs must be a valid integer, got '1'"),
-    ({"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"], "seed": [True]}},
-     "train.grid.seed.0 must be a valid integer, got True"),
-])
+@pytest.mark.parametrize(
+    "experiment, message",
+    [
+        ({"epochs": 1, "grid": []}, "train.grid is empty ([]): give it axes"),
+        ({"epochs": 1, "grid": {}}, "train.grid is empty ({}): give it axes"),
+        ({"epochs": 1, "grid": [{"set": ["Set01"], "arch": ["M"]}, {}]}, "train.grid.1 is empty ({})"),
+        (
+            {"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"], "seed": []}},
+            "train.grid.seed is an empty list, so the grid has no runs: list at least one value, or remove it to use "
+            "the default [0]",
+        ),
+        (
+            {"epochs": 1, "grid": {"set": [], "arch": ["M"]}},
+            "train.grid.set is an empty list, so the grid has no runs: list at least one value",
+        ),
+        ({"epochs": "1", "grid": {"set": ["Set01"], "arch": ["M"]}}, "train.epochs must be a valid integer, got '1'"),
+        (
+            {"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"], "seed": [True]}},
+            "train.grid.seed.0 must be a valid integer, got True",
+        ),
+    ],
+)
 def test_empty_grids_and_axes_and_strict_experiment_numbers(experiment, message):
     with pytest.raises(ConfigError) as info:
         validate_experiment("train", experiment)
@@ -143,31 +158,46 @@ def test_settings_use_the_project_loader():
 
 
 def test_dotted_and_nested_runtime_params_both_apply(tmp_path):
-    train = _loader(tmp_path, runtime={"train.grid.seed": [0, 1, 2], "train": {"grid": {"arch": ["XS"]}}})["parameters"]["train"]
+    train = _loader(tmp_path, runtime={"train.grid.seed": [0, 1, 2], "train": {"grid": {"arch": ["XS"]}}})[
+        "parameters"
+    ]["train"]
     assert train["grid"] == {"set": ["Set01"], "arch": ["XS"], "seed": [0, 1, 2]} and train["epochs"] == 2
     with pytest.raises(ConfigError, match=r"train.grid.seed is given twice \(\[1\] and \[2\]\)"):
         _loader(tmp_path, runtime={"train.grid.seed": [1], "train": {"grid": {"seed": [2]}}})
 
 
-@pytest.mark.parametrize("runtime, message", [
-    ({"train": {"grid": []}}, "runtime parameter train.grid=[] cannot replace train.grid, which the parameter files "
-     "define as a mapping"),
-    ({"train": {"grid": [{"set": ["Set01"], "arch": ["M"]}]}}, "a list does not merge with a mapping"),
-    ({"train": {"grid": {}}}, "runtime parameter train.grid={} would change nothing"),
-    ({"train": {"grid": {"seed": {}}}}, "train.grid.seed={} cannot replace train.grid.seed, which the parameter "
-     "files define as a list"),
-])
+@pytest.mark.parametrize(
+    "runtime, message",
+    [
+        (
+            {"train": {"grid": []}},
+            "runtime parameter train.grid=[] cannot replace train.grid, which the parameter files define as a mapping",
+        ),
+        ({"train": {"grid": [{"set": ["Set01"], "arch": ["M"]}]}}, "a list does not merge with a mapping"),
+        ({"train": {"grid": {}}}, "runtime parameter train.grid={} would change nothing"),
+        (
+            {"train": {"grid": {"seed": {}}}},
+            "train.grid.seed={} cannot replace train.grid.seed, which the parameter files define as a list",
+        ),
+    ],
+)
 def test_runtime_params_that_would_crash_or_do_nothing(tmp_path, runtime, message):
     with pytest.raises(ConfigError) as info:
         _loader(tmp_path, runtime=runtime)["parameters"]
     assert message in str(info.value) and "--params train.grid" in str(info.value)
 
 
-@pytest.mark.parametrize("env_params, message", [
-    ({"train": {"grid": {}}}, "quick: train.grid: {} would change nothing"),
-    ({"train": {"grid": [{"set": ["Set01"], "arch": ["M"]}]}}, "quick: train.grid: [{'arch': ['M'], 'set': "
-     "['Set01']}] cannot replace train.grid, which the parameter files define as a mapping"),
-])
+@pytest.mark.parametrize(
+    "env_params, message",
+    [
+        ({"train": {"grid": {}}}, "quick: train.grid: {} would change nothing"),
+        (
+            {"train": {"grid": [{"set": ["Set01"], "arch": ["M"]}]}},
+            "quick: train.grid: [{'arch': ['M'], 'set': "
+            "['Set01']}] cannot replace train.grid, which the parameter files define as a mapping",
+        ),
+    ],
+)
 def test_env_overrides_that_would_crash_or_do_nothing(tmp_path, env_params, message):
     with pytest.raises(ConfigError) as info:
         _loader(tmp_path, env_params=env_params)["parameters"]
@@ -190,29 +220,38 @@ def _invoke(args, default_map=None):
     return result, seen.get("params")
 
 
-
-@pytest.mark.parametrize("args, expected", [
-    (["--params", "train.grid.seed=[0,1,2]"], {"train": {"grid": {"seed": [0, 1, 2]}}}),
-    (["--params", "simulate.generate=[Set02],train.epochs=1"], {"simulate": {"generate": ["Set02"]},
-                                                               "train": {"epochs": 1}}),
-    (["--params", "train.grid.seed=[0,1]", "--params", "train.epochs=3"],
-     {"train": {"grid": {"seed": [0, 1]}, "epochs": 3}}),
-    (["--params", "a={b: 1, c: [2, 3]},d='x,y'"], {"a": {"b": 1, "c": [2, 3]}, "d": "x,y"}),
-    ([], {}),
-])
+@pytest.mark.parametrize(
+    "args, expected",
+    [
+        (["--params", "train.grid.seed=[0,1,2]"], {"train": {"grid": {"seed": [0, 1, 2]}}}),
+        (
+            ["--params", "simulate.generate=[Set02],train.epochs=1"],
+            {"simulate": {"generate": ["Set02"]}, "train": {"epochs": 1}},
+        ),
+        (
+            ["--params", "train.grid.seed=[0,1]", "--params", "train.epochs=3"],
+            {"train": {"grid": {"seed": [0, 1]}, "epochs": 3}},
+        ),
+        (["--params", "a={b: 1, c: [2, 3]},d='x,y'"], {"a": {"b": 1, "c": [2, 3]}, "d": "x,y"}),
+        ([], {}),
+    ],
+)
 def test_params_take_lists_and_repeat(args, expected):
     result, params = _invoke(args)
     assert result.exit_code == 0, result.output
     assert params == expected
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--params", "train.epochs=1", "--params", "train.epochs=2"], "train.epochs is given twice (1 and 2)"),
-    (["--params", "train.epochs=1,train.epochs=2"], "train.epochs is given twice"),
-    (["--params", "train.grid=[],train.grid.seed=[1]"], "train.grid is given twice"),
-    (["--params", "train.grid.seed=[0,1"], "unclosed bracket in 'train.grid.seed=[0,1'"),
-    (["--params", "train.epochs"], "item 'train.epochs' must be key=value"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--params", "train.epochs=1", "--params", "train.epochs=2"], "train.epochs is given twice (1 and 2)"),
+        (["--params", "train.epochs=1,train.epochs=2"], "train.epochs is given twice"),
+        (["--params", "train.grid=[],train.grid.seed=[1]"], "train.grid is given twice"),
+        (["--params", "train.grid.seed=[0,1"], "unclosed bracket in 'train.grid.seed=[0,1'"),
+        (["--params", "train.epochs"], "item 'train.epochs' must be key=value"),
+    ],
+)
 def test_bad_or_conflicting_params_fail_loudly(args, message):
     result, params = _invoke(args)
     assert result.exit_code == 2 and params is None
@@ -235,9 +274,18 @@ def test_the_documented_list_command_trains_three_seeds(project):
     kedro = [sys.executable, "-m", "kedro", "run"]
     env = {**os.environ, "KEDRO_DISABLE_TELEMETRY": "true", "OMP_NUM_THREADS": "1"}
     small = "simulate.generate=[Set02],simulate.preview_frames=0,simulate.sets.Set02.grid.z.count=8"
-    for args in (["--pipeline=simulate", "--params", small],
-                 ["--pipeline=train", "--env", "quick", "--params", "train.grid.seed=[0,1,2]",
-                  "--params", "train.grid.set=[Set02],train.grid.arch=[XS],train.epochs=1,train.progress=false"]):
+    for args in (
+        ["--pipeline=simulate", "--params", small],
+        [
+            "--pipeline=train",
+            "--env",
+            "quick",
+            "--params",
+            "train.grid.seed=[0,1,2]",
+            "--params",
+            "train.grid.set=[Set02],train.grid.arch=[XS],train.epochs=1,train.progress=false",
+        ],
+    ):
         done = subprocess.run(kedro + args, cwd=project, env=env, capture_output=True, text=True, timeout=600)
         assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     specs = pd.read_csv(project / "data/05_model_input/train/run_specs.csv")

@@ -14,8 +14,13 @@ def _frame(box=(100.0, 50.0, 200.0, 150.0), proj=(150.0, 300.0), size=(1280, 720
     return {
         "image_path": image or f"frames/{box}-{proj}-{size}.png",
         "image_dimensions": {"width": size[0], "height": size[1]},
-        "objects": [{"id": obj_id, "bbox_coords": dict(zip(("x_l", "y_t", "x_r", "y_b"), box)),
-                     "projection": {"x": proj[0], "y": proj[1]}}],
+        "objects": [
+            {
+                "id": obj_id,
+                "bbox_coords": dict(zip(("x_l", "y_t", "x_r", "y_b"), box)),
+                "projection": {"x": proj[0], "y": proj[1]},
+            }
+        ],
         "any_labelled": True,
     }
 
@@ -28,16 +33,26 @@ def _write(folder, train, val=None, test=None):
 
 
 def test_round_trip(tmp_path):
-    table = pd.DataFrame({"x_l": [10.0, 20.5], "y_t": [5.0, 6.0], "x_r": [30.0, 40.0], "y_b": [50.0, 60.0],
-                          "proj_x": [25.0, 33.0], "proj_y": [100.0, 200.0], "width": 1280, "height": 720})
+    table = pd.DataFrame(
+        {
+            "x_l": [10.0, 20.5],
+            "y_t": [5.0, 6.0],
+            "x_r": [30.0, 40.0],
+            "y_b": [50.0, 60.0],
+            "proj_x": [25.0, 33.0],
+            "proj_y": [100.0, 200.0],
+            "width": 1280,
+            "height": 720,
+        }
+    )
     for i, split in enumerate(("train", "val", "test")):  # one pose table, split by its rows
-        part = table.set_axis([2 * i, 2 * i + 1])
+        part = table.assign(x_l=table["x_l"] + i, x_r=table["x_r"] + i).set_axis([2 * i, 2 * i + 1])  # no leak
         (tmp_path / f"coordinates_{split}.json").write_text(json.dumps(to_coordinates(part)))
     back = read_coordinates(tmp_path)
     assert len(back) == 6 and set(back["split"]) == {"train", "val", "test"}
     assert list(back["frame"]) == [f"frame_{i:06d}" for i in range(6)]  # named after the pose table's rows
     cols = ["x_l", "y_t", "x_r", "y_b", "proj_x", "proj_y"]
-    assert (back[back["split"] == "train"][cols].to_numpy() == table[cols].to_numpy()).all()
+    assert (back[back["split"] == "train"][cols].to_numpy() == table[cols].to_numpy()).all()  # train: i = 0
 
 
 def test_unlabelled_objects_are_skipped_and_logged(tmp_path, caplog):
@@ -56,19 +71,34 @@ def _raw_x_l(token: str) -> str:
     return text.replace('"x_l": 123.25', f'"x_l": {token}')
 
 
-@pytest.mark.parametrize("content, message", [
-    ("{not json", "not valid JSON"),
-    (_raw_x_l("NaN"), "NaN is not allowed"),
-    (_raw_x_l("-Infinity"), "-Infinity is not allowed"),
-    (json.dumps({"f1": {k: v for k, v in _frame().items() if k != "objects"}}), "frame 'f1': missing key 'objects'"),
-    (json.dumps({"f1": _frame(box=(200.0, 50.0, 100.0, 150.0))}), "frame 'f1', object 0: box must have x_r > x_l"),
-    (json.dumps({"f1": _frame(box=(100.0, 150.0, 200.0, 50.0))}), "frame 'f1', object 0: box must have x_r > x_l and y_b > y_t"),
-    (json.dumps({"f1": _frame(box=(100.0, 50.0, 1300.0, 150.0))}), "frame 'f1', object 0: box (100.0, 50.0, 1300.0, 150.0) lies outside"),
-    (json.dumps({"f1": _frame(proj=(150.0, 800.0))}), "frame 'f1', object 0: projection (150.0, 800.0) lies outside"),
-    (json.dumps({"f1": _frame(), "f2": _frame(size=(1920, 1080))}), "frame 'f2': image size 1920x1080 differs"),
-    (json.dumps({"f1": _frame(box=(100.0, "a", 200.0, 150.0))}), "'y_t' must be a finite number, got 'a'"),
-    (json.dumps([1, 2]), "expected a JSON object keyed by frame name"),
-])
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ("{not json", "not valid JSON"),
+        (_raw_x_l("NaN"), "NaN is not allowed"),
+        (_raw_x_l("-Infinity"), "-Infinity is not allowed"),
+        (
+            json.dumps({"f1": {k: v for k, v in _frame().items() if k != "objects"}}),
+            "frame 'f1': missing key 'objects'",
+        ),
+        (json.dumps({"f1": _frame(box=(200.0, 50.0, 100.0, 150.0))}), "frame 'f1', object 0: box must have x_r > x_l"),
+        (
+            json.dumps({"f1": _frame(box=(100.0, 150.0, 200.0, 50.0))}),
+            "frame 'f1', object 0: box must have x_r > x_l and y_b > y_t",
+        ),
+        (
+            json.dumps({"f1": _frame(box=(100.0, 50.0, 1300.0, 150.0))}),
+            "frame 'f1', object 0: box (100.0, 50.0, 1300.0, 150.0) lies outside",
+        ),
+        (
+            json.dumps({"f1": _frame(proj=(150.0, 800.0))}),
+            "frame 'f1', object 0: projection (150.0, 800.0) lies outside",
+        ),
+        (json.dumps({"f1": _frame(), "f2": _frame(size=(1920, 1080))}), "frame 'f2': image size 1920x1080 differs"),
+        (json.dumps({"f1": _frame(box=(100.0, "a", 200.0, 150.0))}), "'y_t' must be a finite number, got 'a'"),
+        (json.dumps([1, 2]), "expected a JSON object keyed by frame name"),
+    ],
+)
 def test_malformed_files_name_file_and_frame(tmp_path, content, message):
     _write(tmp_path, content)
     with pytest.raises(AnnotationError) as info:
@@ -103,10 +133,13 @@ def test_duplicate_keys_in_one_file_are_errors(tmp_path):
         read_coordinates(tmp_path)
 
 
-@pytest.mark.parametrize("val, message", [
-    ({"a": _frame(image="frames/other.png")}, "frame 'a' appears in both"),
-    ({"b": _frame(image="frames/a.png")}, "image_path 'frames/a.png' (frame 'b') appears in both"),
-])
+@pytest.mark.parametrize(
+    "val, message",
+    [
+        ({"a": _frame(image="frames/other.png")}, "frame 'a' appears in both"),
+        ({"b": _frame(image="frames/a.png")}, "image_path 'frames/a.png' (frame 'b') appears in both"),
+    ],
+)
 def test_a_frame_in_two_splits_is_a_leak(tmp_path, val, message):
     _write(tmp_path, {"a": _frame(image="frames/a.png")}, val=val)
     with pytest.raises(AnnotationError) as info:

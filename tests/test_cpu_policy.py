@@ -87,8 +87,19 @@ def test_stacks_train_single_threaded_unless_asked(monkeypatch):
 
 def _xl_runs(n: int) -> list[RunConfig]:
     X, Y, Xv, Yv = synthetic_set(120, 40)
-    return [RunConfig(seed=s, lr=1e-3, eps=1e-8, weight_decay=1e-5, X_train=X[: 60 + 20 * s], Y_train=Y[: 60 + 20 * s],
-                      X_val=Xv, Y_val=Yv) for s in range(n)]
+    return [
+        RunConfig(
+            seed=s,
+            lr=1e-3,
+            eps=1e-8,
+            weight_decay=1e-5,
+            X_train=X[: 60 + 20 * s],
+            Y_train=Y[: 60 + 20 * s],
+            X_val=Xv,
+            Y_val=Yv,
+        )
+        for s in range(n)
+    ]
 
 
 @pytest.mark.slow
@@ -112,8 +123,10 @@ def test_small_stacks_stay_in_process(monkeypatch):
 
     monkeypatch.setattr(stacked, "run_workers", no_workers)
     X, Y, Xv, Yv = synthetic_set(40, 20)
-    runs = [RunConfig(seed=s, lr=1e-3, eps=1e-8, weight_decay=0.0, X_train=X, Y_train=Y, X_val=Xv, Y_val=Yv)
-            for s in range(4)]
+    runs = [
+        RunConfig(seed=s, lr=1e-3, eps=1e-8, weight_decay=0.0, X_train=X, Y_train=Y, X_val=Xv, Y_val=Yv)
+        for s in range(4)
+    ]
     assert len(train_stack(runs, "M", 8, "one_cycle", epochs=1, workers=2)) == 4
     with pytest.raises(AssertionError, match="must not start worker"):  # while a large one does
         train_stack(_xl_runs(2), "XL", 8, "one_cycle", epochs=1, workers=2)
@@ -147,10 +160,29 @@ def test_block_means():
 @pytest.mark.process
 def test_bench_busy_starts_and_stops_competitors():
     """``bench train --busy 1`` runs a default-threaded competitor and leaves no process behind."""
-    out = subprocess.run([sys.executable, "-m", "overproj_pipeline.tools.bench", "train", "--arch", "XS", "--runs", "2",
-                          "--epochs", "3", "--busy", "1", "--report-every", "2"],
-                         capture_output=True, text=True, check=True, timeout=300,
-                         env={k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"})
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "overproj_pipeline.tools.bench",
+            "train",
+            "--arch",
+            "XS",
+            "--runs",
+            "2",
+            "--epochs",
+            "3",
+            "--busy",
+            "1",
+            "--report-every",
+            "2",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=300,
+        env={k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"},
+    )
     lines = out.stdout.splitlines()
     competitor = next(ln for ln in lines if ln.startswith("competitor pid"))
     assert "OMP_WAIT_POLICY=(unset)" in competitor  # the competitor spins as a default-threaded process does

@@ -13,8 +13,15 @@ import pytest
 from kedro.io import DatasetError
 
 from overproj_pipeline.framework import datasets
-from overproj_pipeline.framework.datasets import (CSVDataset, JSONDataset, ParquetDataset, SimulatedCoordinatesDataset,
-                                        SimulatedPosesDataset, SimulatedSetDataset, TextDataset)
+from overproj_pipeline.framework.datasets import (
+    CSVDataset,
+    JSONDataset,
+    ParquetDataset,
+    SimulatedCoordinatesDataset,
+    SimulatedPosesDataset,
+    SimulatedSetDataset,
+    TextDataset,
+)
 from tests.helpers import ROOT
 from tests.helpers.datasets import MODES, tiny_set as _set
 
@@ -37,8 +44,12 @@ def umask():
 def test_files_get_the_mode_the_umask_gives(tmp_path, umask, mask):
     umask(mask)
     table = pd.DataFrame({"a": [1, 2]})
-    for kind, name, data in [(ParquetDataset, "t.parquet", table), (CSVDataset, "t.csv", table),
-                             (JSONDataset, "t.json", {"a": 1}), (TextDataset, "t.md", "x")]:
+    for kind, name, data in [
+        (ParquetDataset, "t.parquet", table),
+        (CSVDataset, "t.csv", table),
+        (JSONDataset, "t.json", {"a": 1}),
+        (TextDataset, "t.md", "x"),
+    ]:
         kind(str(tmp_path / name)).save(data)
     SimulatedSetDataset(str(tmp_path / "Set01")).save(_set(1))
     files = [p for p in tmp_path.rglob("*") if p.is_file()]
@@ -55,7 +66,11 @@ def test_a_set_round_trips_with_its_manifest(tmp_path):
     manifest = json.loads((tmp_path / "Set01/manifest.json").read_text())
     assert manifest["seed"] == 1 and manifest["modes"] == list(MODES) and len(manifest["config_sha256"]) == 64
     per_mode = ("poses.parquet", "coordinates_train.json", "coordinates_val.json", "coordinates_test.json")
-    assert set(manifest["files"]) == {"camera.json", "previews/frame_1.png", *(f"{m}/{f}" for m in MODES for f in per_mode)}
+    assert set(manifest["files"]) == {
+        "camera.json",
+        "previews/frame_1.png",
+        *(f"{m}/{f}" for m in MODES for f in per_mode),
+    }
     back = SimulatedSetDataset(str(tmp_path / "Set01")).load()
     assert back["camera"] == data["camera"] and (back["previews"]["frame_1"] == 1).all()
     pd.testing.assert_frame_equal(back["poses"]["both_dev"], data["poses"]["both_dev"])
@@ -70,9 +85,12 @@ def test_a_set_mixed_from_two_runs_is_refused(tmp_path):
     SimulatedSetDataset(str(tmp_path / "other")).save(_set(2))
     rel = "both_dev/poses.parquet"  # one file of the set replaced by another run's
     (tmp_path / "Set01" / rel).write_bytes((tmp_path / "other" / rel).read_bytes())
-    with pytest.raises(DatasetError, match=r"Set01/both_dev/poses.parquet does not match .*manifest.json: the files "
-                                           r"of .*Set01 come from different simulate runs; rerun `kedro run "
-                                           r"--pipelines=simulate`"):
+    with pytest.raises(
+        DatasetError,
+        match=r"Set01/both_dev/poses.parquet does not match .*manifest.json: the files "
+        r"of .*Set01 come from different simulate runs; rerun `kedro run "
+        r"--pipelines=simulate`",
+    ):
         SimulatedPosesDataset(str(tmp_path / "Set01"), "both_dev").load()
     with pytest.raises(DatasetError, match="come from different simulate runs"):
         SimulatedCoordinatesDataset(str(tmp_path / "Set01"), "both_dev").load()
@@ -81,8 +99,11 @@ def test_a_set_mixed_from_two_runs_is_refused(tmp_path):
     with pytest.raises(DatasetError, match="come from different simulate runs"):  # the untouched mode neither
         SimulatedPosesDataset(str(tmp_path / "Set01"), "no_dev").load()
     (tmp_path / "Set01/manifest.json").unlink()  # e.g. a folder written before sets had manifests
-    with pytest.raises(DatasetError, match=r"manifest.json does not exist: the files in .*Set01 come from an older "
-                                           r"or interrupted simulate run; rerun `kedro run --pipelines=simulate`"):
+    with pytest.raises(
+        DatasetError,
+        match=r"manifest.json does not exist: the files in .*Set01 come from an older "
+        r"or interrupted simulate run; rerun `kedro run --pipelines=simulate`",
+    ):
         SimulatedPosesDataset(str(tmp_path / "Set01"), "no_dev").load()
 
 
@@ -175,15 +196,24 @@ def test_missing_files_name_the_command_that_makes_them(project):
     from kedro.io import DataCatalog
 
     catalog = DataCatalog.from_config(OmegaConfigLoader("conf", base_env="base", default_run_env="local")["catalog"])
-    with pytest.raises(DatasetError, match=r"data/01_raw/OverheadSimIntenseye/Set01/both_dev/poses.parquet does not "
-                                           r"exist; run `kedro run --pipelines=simulate --params "
-                                           r"simulate.generate=\[Set01\]`"):
+    with pytest.raises(
+        DatasetError,
+        match=r"data/01_raw/OverheadSimIntenseye/Set01/both_dev/poses.parquet does not "
+        r"exist; run `kedro run --pipelines=simulate --params "
+        r"simulate.generate=\[Set01\]`",
+    ):
         catalog.load("Set01.both_dev.poses")
-    with pytest.raises(DatasetError, match=r"data/05_model_input/train/run_specs.csv does not exist; "
-                                           r"run `kedro run --pipelines=train`"):
+    with pytest.raises(
+        DatasetError,
+        match=r"data/05_model_input/train/run_specs.csv does not exist; "
+        r"run `kedro run --pipelines=train`",
+    ):
         catalog.load("train.run_specs")
-    with pytest.raises(DatasetError, match=r"data/01_raw/annotations/MyCam does not exist; put the set's "
-                                           r"coordinates_train.json, coordinates_val.json and coordinates_test.json"):
+    with pytest.raises(
+        DatasetError,
+        match=r"data/01_raw/annotations/MyCam does not exist; put the set's "
+        r"coordinates_train.json, coordinates_val.json and coordinates_test.json",
+    ):
         catalog.load("MyCam.annotations")
     SimulatedSetDataset(str(project / "data/01_raw/OverheadSimIntenseye/Set01")).save(_set(1))
     (project / "data/01_raw/OverheadSimIntenseye/Set01/both_dev/poses.parquet").unlink()

@@ -12,17 +12,23 @@ import mlflow
 import pandas as pd
 import pytest
 
-from overproj_pipeline.framework import distributed
 from overproj_pipeline.core import evaluation, runs
 from overproj_pipeline.core.config import ConfigError
 from overproj_pipeline.core.experiment import run_specs, validate_experiment
 from overproj_pipeline.core.simulation import simulate_set
-from overproj_pipeline.tracking.mlflow_tracker import MlflowTracker
 from overproj_pipeline.core.training.stacked import sub_stacks
+from overproj_pipeline.framework import distributed
+from overproj_pipeline.tracking.mlflow_tracker import MlflowTracker
 from tests.helpers.small_set import SMALL_SET
 
 PRESETS = {
-    "XS": {"batch_size": 16, "lr": 5.81e-3, "scheduler": "one_cycle_momentum", "eps": 1.43e-10, "weight_decay": 1.52e-5},
+    "XS": {
+        "batch_size": 16,
+        "lr": 5.81e-3,
+        "scheduler": "one_cycle_momentum",
+        "eps": 1.43e-10,
+        "weight_decay": 1.52e-5,
+    },
     "M": {"batch_size": 8, "lr": 1.0e-3, "scheduler": "one_cycle_momentum", "eps": 1.3e-10, "weight_decay": 3.26e-7},
 }
 EPOCHS = 60
@@ -32,10 +38,10 @@ METRICS = ["test_acc", "test_ME", "test_MXE", "test_MME", "best_epoch", "best_va
 @pytest.fixture(scope="module")
 def grid():
     """Two small sets x XS / M (two stacks of two runs), their model inputs and the local runner's results."""
-    tables = {name: simulate_set(SMALL_SET, seed=seed, modes=["both_dev"])["both_dev"]
-              for name, seed in (("A", 0), ("B", 1))}
-    specs = run_specs("dist", {"epochs": EPOCHS, "grid": {"set": ["A", "B"], "arch": ["XS", "M"]}}, PRESETS,
-                      ["A", "B"])
+    tables = {
+        name: simulate_set(SMALL_SET, seed=seed, modes=["both_dev"])["both_dev"] for name, seed in (("A", 0), ("B", 1))
+    }
+    specs = run_specs("dist", {"epochs": EPOCHS, "grid": {"set": ["A", "B"], "arch": ["XS", "M"]}}, PRESETS, ["A", "B"])
 
     def load(set_name, mode):
         return {"table": tables[set_name], "camera": SMALL_SET["camera"], "digest": set_name, "source": set_name}
@@ -52,12 +58,22 @@ def _results(specs, inputs, checkpoints) -> pd.DataFrame:
 def test_runner_settings_are_validated_with_the_key():
     exp = validate_experiment("train", {"epochs": 1, "grid": {"set": ["A"], "arch": ["M"]}})
     assert exp.runner == "local" and distributed.stack_runner(exp.runner, exp.dask) is None
-    exp = validate_experiment("train", {"epochs": 1, "grid": {"set": ["A"], "arch": ["M"]}, "runner": "dask",
-                                        "dask": {"scheduler_address": "tcp://10.0.0.5:8786", "retries": 1}})
+    exp = validate_experiment(
+        "train",
+        {
+            "epochs": 1,
+            "grid": {"set": ["A"], "arch": ["M"]},
+            "runner": "dask",
+            "dask": {"scheduler_address": "tcp://10.0.0.5:8786", "retries": 1},
+        },
+    )
     assert distributed.stack_runner(exp.runner, exp.dask) == distributed.DaskStackRunner("tcp://10.0.0.5:8786", None, 1)
-    for bad, key in (({"runner": "ray"}, "train.runner"), ({"dask": {"workers": 0}}, "train.dask.workers"),
-                     ({"dask": {"scheduler_address": "tcp://a b"}}, "train.dask.scheduler_address"),
-                     ({"dask": {"adress": "x"}}, "train.dask.adress")):
+    for bad, key in (
+        ({"runner": "ray"}, "train.runner"),
+        ({"dask": {"workers": 0}}, "train.dask.workers"),
+        ({"dask": {"scheduler_address": "tcp://a b"}}, "train.dask.scheduler_address"),
+        ({"dask": {"adress": "x"}}, "train.dask.adress"),
+    ):
         with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
             validate_experiment("train", {"epochs": 1, "grid": {"set": ["A"], "arch": ["M"]}, **bad})
 
@@ -115,9 +131,13 @@ def test_a_worker_killed_mid_stack_has_its_stack_retried_and_each_run_logged_onc
     experiment = mlflow.create_experiment("dist", artifact_location=(tmp_path / "mlruns").as_uri())
     killed: dict = {}
     try:
-        with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster, \
-                Client(cluster) as watcher:
-            watcher.run(lambda: bool(__import__("overproj_pipeline.framework.distributed")))  # torch loaded before the kill
+        with (
+            LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster,
+            Client(cluster) as watcher,
+        ):
+            watcher.run(
+                lambda: bool(__import__("overproj_pipeline.framework.distributed"))
+            )  # torch loaded before the kill
             killer = threading.Thread(target=_kill_worker_training, args=(watcher, "-M_x2_", killed), daemon=True)
             killer.start()
             runner = distributed.DaskStackRunner(scheduler_address=cluster.scheduler_address, retries=0)
@@ -141,8 +161,9 @@ def test_a_worker_killed_mid_stack_has_its_stack_retried_and_each_run_logged_onc
         boxes = pd.DataFrame(inputs["B/both_dev/ct"]["boxes_test"][:5], columns=["x_l", "y_t", "x_r", "y_b"])
         served = mlflow.pyfunc.load_model(f"runs:/{ckpt['run_id']}/model").predict(boxes)
         model = evaluation.model_from_weights(ckpt["settings"], ckpt["state_dict"])
-        expected = evaluation.predict_pixels(model, boxes.to_numpy(), SMALL_SET["camera"]["width"],
-                                       SMALL_SET["camera"]["height"], True)
+        expected = evaluation.predict_pixels(
+            model, boxes.to_numpy(), SMALL_SET["camera"]["width"], SMALL_SET["camera"]["height"], True
+        )
         assert abs(pd.DataFrame(served).to_numpy() - expected).max() < 1e-3
     finally:
         mlflow.set_tracking_uri(previous_uri)

@@ -19,15 +19,29 @@ def test_grid_is_a_product_with_table3_presets():
     specs = run_specs("exp", {"epochs": 7, "grid": {"set": SETS, "arch": ["XS", "M"], "seed": [0, 1]}}, PRESETS, SETS)
     assert len(specs) == 8 and specs["run_name"].is_unique
     m = specs[specs["arch"] == "M"].iloc[0]
-    assert (m["batch_size"], m["lr"], m["scheduler"], m["eps"], m["weight_decay"]) == (8, 1e-3, "one_cycle_momentum", 1.3e-10, 3.26e-7)
+    assert (m["batch_size"], m["lr"], m["scheduler"], m["eps"], m["weight_decay"]) == (
+        8,
+        1e-3,
+        "one_cycle_momentum",
+        1.3e-10,
+        3.26e-7,
+    )
     assert set(specs["epochs"]) == {7} and set(specs["mode"]) == {"both_dev"} and specs["transform"].all()
     assert [len(s) for s in stacks(specs, 64)] == [4, 4]
     assert [len(s) for s in stacks(specs, 3)] == [3, 1, 3, 1]
 
 
 def test_loss_specific_preset_and_overrides():
-    specs = run_specs("exp", {"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"], "loss": ["mse", "mhoe"]},
-                              "overrides": {"weight_decay": 0.0}}, PRESETS, SETS)
+    specs = run_specs(
+        "exp",
+        {
+            "epochs": 1,
+            "grid": {"set": ["Set01"], "arch": ["M"], "loss": ["mse", "mhoe"]},
+            "overrides": {"weight_decay": 0.0},
+        },
+        PRESETS,
+        SETS,
+    )
     mhoe = specs[specs["loss"] == "mhoe"].iloc[0]
     assert mhoe["lr"] == 4.51e-4 and mhoe["eps"] == 3.07e-11 and mhoe["weight_decay"] == 0.0
     assert specs[specs["loss"] == "mse"].iloc[0]["lr"] == 1e-3
@@ -41,16 +55,29 @@ def test_list_of_grids_is_a_union():
     assert lin["scheduler"] == "time_based_decay" and lin["batch_size"] == 16
 
 
-@pytest.mark.parametrize("experiment, message", [
-    ({"epochs": 1, "grid": [{"set": ["Set01"], "arch": ["M"]}, {"set": ["Set01"], "arch": ["M"], "dropout": [1.5]}]},
-     "exp.grid.1.dropout.0 must be less than 1, got 1.5"),
-    ({"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"], "batch_norm": ["maybe"]}}, "exp.grid.batch_norm.0"),
-    ({"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"]}, "training_split": "all"}, "exp.training_split must be"),
-    ({"epochs": 1, "grid": {"set": ["Set01"]}}, "exp.grid.arch is missing"),
-    ({"grid": {"set": ["Set01"], "arch": ["M"]}}, "exp.epochs is missing"),
-    ({"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"]}, "tables": {"t": {"kind": "pie", "title": "x"}}},
-     "exp.tables.t.kind must be 'grid' or 'best_arch'"),
-])
+@pytest.mark.parametrize(
+    "experiment, message",
+    [
+        (
+            {
+                "epochs": 1,
+                "grid": [{"set": ["Set01"], "arch": ["M"]}, {"set": ["Set01"], "arch": ["M"], "dropout": [1.5]}],
+            },
+            "exp.grid.1.dropout.0 must be less than 1, got 1.5",
+        ),
+        ({"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"], "batch_norm": ["maybe"]}}, "exp.grid.batch_norm.0"),
+        (
+            {"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"]}, "training_split": "all"},
+            "exp.training_split must be",
+        ),
+        ({"epochs": 1, "grid": {"set": ["Set01"]}}, "exp.grid.arch is missing"),
+        ({"grid": {"set": ["Set01"], "arch": ["M"]}}, "exp.epochs is missing"),
+        (
+            {"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"]}, "tables": {"t": {"kind": "pie", "title": "x"}}},
+            "exp.tables.t.kind must be 'grid' or 'best_arch'",
+        ),
+    ],
+)
 def test_errors_name_the_yaml_path(experiment, message):
     with pytest.raises(ConfigError) as info:
         run_specs("exp", experiment, PRESETS, SETS)
@@ -69,16 +96,28 @@ def test_axes_are_defined_once_and_the_rest_is_derived():
 
     names = [a.name for a in AXES]
     assert list(Axes.model_fields) == names and TAG_FIELDS == ["experiment", *names]
-    assert PARAM_FIELDS[:len(names)] == names and {"lr", "eps", "epochs"} <= set(PARAM_FIELDS)
+    assert PARAM_FIELDS[: len(names)] == names and {"lr", "eps", "epochs"} <= set(PARAM_FIELDS)
     assert set(STACK_KEYS) == {"arch", "loss", "batch_norm", "dropout", "batch_size", "scheduler", "epochs"}
     assert (TRACKED_PARAMS, TRACKED_TAGS) == (PARAM_FIELDS, TAG_FIELDS)
     assert {a.name: a.default for a in AXES if a.default is not ...} == {
-        n: f.default[0] for n, f in Axes.model_fields.items() if not f.is_required()}
+        n: f.default[0] for n, f in Axes.model_fields.items() if not f.is_required()
+    }
 
 
 def test_run_names_put_the_architecture_first():
-    grid = {"set": ["Set01"], "arch": ["M"], "transform": [True, False], "loss": ["mse", "mhoe"],
-            "batch_norm": [True], "dropout": [0.25], "seed": [3]}
+    grid = {
+        "set": ["Set01"],
+        "arch": ["M"],
+        "transform": [True, False],
+        "loss": ["mse", "mhoe"],
+        "batch_norm": [True],
+        "dropout": [0.25],
+        "seed": [3],
+    }
     specs = run_specs("exp", {"epochs": 1, "grid": grid}, PRESETS, SETS)
-    assert list(specs["run_name"]) == ["M-Set01-both_dev-bn-do0.25-s3", "M-Set01-both_dev-mhoe-bn-do0.25-s3",
-                                       "M-Set01-both_dev-noCT-bn-do0.25-s3", "M-Set01-both_dev-noCT-mhoe-bn-do0.25-s3"]
+    assert list(specs["run_name"]) == [
+        "M-Set01-both_dev-bn-do0.25-s3",
+        "M-Set01-both_dev-mhoe-bn-do0.25-s3",
+        "M-Set01-both_dev-noCT-bn-do0.25-s3",
+        "M-Set01-both_dev-noCT-mhoe-bn-do0.25-s3",
+    ]

@@ -19,9 +19,24 @@ def _results(archs=ARCHS, sets=("Set01", "Set02"), epochs=2) -> pd.DataFrame:
     rows = []
     for (a, arch), (s, set_name), ct in itertools.product(enumerate(archs), enumerate(sets), [True, False]):
         acc = 0.5 + 0.1 * a + 0.01 * s + (0.2 if ct else 0.001 * a)
-        rows.append({"run_name": f"{arch}-{set_name}{'' if ct else '-noCT'}", "set": set_name, "mode": "both_dev",
-                     "arch": arch, "transform": ct, "loss": "mse", "batch_norm": False, "dropout": 0.0, "seed": 0,
-                     "epochs": epochs, "status": "ok", "test_acc": acc, "test_ME": 4.0 - ct, "test_MXE": 9.0})
+        rows.append(
+            {
+                "run_name": f"{arch}-{set_name}{'' if ct else '-noCT'}",
+                "set": set_name,
+                "mode": "both_dev",
+                "arch": arch,
+                "transform": ct,
+                "loss": "mse",
+                "batch_norm": False,
+                "dropout": 0.0,
+                "seed": 0,
+                "epochs": epochs,
+                "status": "ok",
+                "test_acc": acc,
+                "test_ME": 4.0 - ct,
+                "test_MXE": 9.0,
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -93,8 +108,11 @@ def test_boxes_follow_the_paper_order_of_architectures_and_modes():
 
 
 def test_a_figure_whose_where_matches_no_runs_is_skipped(caplog):
-    experiment = {"epochs": 2, "grid": {"set": ["Set01"], "arch": ["XS"]},
-                  "figures": {"fig13": FIG, "fig_crane": {**FIG, "where": {"set": "CRI_Set01"}}}}
+    experiment = {
+        "epochs": 2,
+        "grid": {"set": ["Set01"], "arch": ["XS"]},
+        "figures": {"fig13": FIG, "fig_crane": {**FIG, "where": {"set": "CRI_Set01"}}},
+    }
     with caplog.at_level("WARNING"):
         images = make_figures("exp", _results(), experiment)
     assert list(images) == ["fig13"] and "figure exp.fig_crane: no runs match" in caplog.text

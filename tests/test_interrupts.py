@@ -50,13 +50,19 @@ def _seed(project) -> int:
 
 def test_a_sigkilled_run_and_its_child_runs_end_as_killed_at_the_next_start(project):
     run_pipeline(project, "simulate", TINY)
-    proc = _kedro(project, "--pipeline=train", "--params",
-                  "train.epochs=100000,train.progress=false,train.grid.set=[Set01],train.grid.arch=[XS]")
+    proc = _kedro(
+        project,
+        "--pipeline=train",
+        "--params",
+        "train.epochs=100000,train.progress=false,train.grid.set=[Set01],train.grid.arch=[XS]",
+    )
 
     def child_running():
         runs = _runs(project)
-        return "tags.mlflow.parentRunId" in runs and (runs["tags.mlflow.parentRunId"].notna()
-                                                      & (runs["status"] == "RUNNING")).any()
+        return (
+            "tags.mlflow.parentRunId" in runs
+            and (runs["tags.mlflow.parentRunId"].notna() & (runs["status"] == "RUNNING")).any()
+        )
 
     _wait_for(child_running, proc, project, pause=0.2)
     proc.send_signal(signal.SIGKILL)

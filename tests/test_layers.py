@@ -37,8 +37,9 @@ LAYERS = [
 ]
 # Kedro's fixed files, directly in the package (cli.py: the project's commands, which Kedro looks for there): the
 # "project" layer, above pipelines/ and below tools/.
-ENTRY_POINTS = {f"{PACKAGE}{name}": "project" for name in ("", ".__main__", ".settings", ".pipeline_registry", ".cli",
-                                                              ".serving")}  # serving: old models' import path
+ENTRY_POINTS = {
+    f"{PACKAGE}{name}": "project" for name in ("", ".__main__", ".settings", ".pipeline_registry", ".cli", ".serving")
+}  # serving: old models' import path
 # What the core never imports, even lazily: the frameworks (Kedro and its plugins, MLflow, Optuna, Dask).
 FRAMEWORKS = {
     "kedro",

@@ -10,8 +10,17 @@ import pytest
 from overproj_pipeline.core.metrics import REF_NO_FLOOR, metric_error_ref, reference_ground_map, reference_lookup_pixels
 
 # 200 x 100 image, HFOV 90 deg: f = 100, principal point (100, 50); camera 10 m above the floor, looking along +Z
-CAMERA = {"hfov_deg": 90.0, "width": 200, "height": 100, "k1": -0.05, "k2": 0.0, "position": [0.0, -10.0, 0.0],
-          "roll_deg": 0.0, "pitch_deg": 0.0, "yaw_deg": 0.0}
+CAMERA = {
+    "hfov_deg": 90.0,
+    "width": 200,
+    "height": 100,
+    "k1": -0.05,
+    "k2": 0.0,
+    "position": [0.0, -10.0, 0.0],
+    "roll_deg": 0.0,
+    "pitch_deg": 0.0,
+    "yaw_deg": 0.0,
+}
 
 
 def _floor(u: float, v: float) -> tuple[float, float]:

@@ -15,8 +15,13 @@ from tests.helpers.pipelines import SIM, run
 
 NOTEBOOK = ROOT / "notebooks/ct_difference.ipynb"
 NAME = "ablation_coord_transform"
-TINY = {f"{NAME}.epochs": 2, f"{NAME}.progress": False, f"{NAME}.grid.set": ["Set01"],
-        f"{NAME}.grid.arch": ["XS", "S"], f"{NAME}.grid.mode": ["both_dev", "no_dev"]}
+TINY = {
+    f"{NAME}.epochs": 2,
+    f"{NAME}.progress": False,
+    f"{NAME}.grid.set": ["Set01"],
+    f"{NAME}.grid.arch": ["XS", "S"],
+    f"{NAME}.grid.mode": ["both_dev", "no_dev"],
+}
 
 
 def test_the_notebook_is_committed_without_outputs():
@@ -36,8 +41,9 @@ def _execute(folder, monkeypatch, project=None) -> list:
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     notebook = nbformat.read(NOTEBOOK, as_version=4)
-    NotebookClient(notebook, timeout=300, kernel_name="python3",
-                   resources={"metadata": {"path": str(folder)}}).execute()  # a cell's error fails the test
+    NotebookClient(
+        notebook, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(folder)}}
+    ).execute()  # a cell's error fails the test
     return [o for c in notebook.cells if c.cell_type == "code" for o in c.outputs]
 
 

@@ -7,14 +7,23 @@ import pandas as pd
 import pytest
 
 from overproj_pipeline.core import metrics
-from overproj_pipeline.reporting import tables as report
 from overproj_pipeline.core.geometry import Camera, distort, project
 from overproj_pipeline.core.preprocess import decode_targets, encode_boxes, encode_targets, model_arrays
+from overproj_pipeline.reporting import tables as report
 
 BOXES = np.array([[100.0, 50.0, 200.0, 150.0], [640.0, 300.0, 700.0, 420.0]])
 PROJ = np.array([[160.0, 400.0], [671.0, 600.0]])
-CAMERA = {"hfov_deg": 60.0, "width": 1280, "height": 720, "k1": -0.05, "k2": 0.0, "position": [-5.0, -8.0, 0.0],
-          "roll_deg": 0.0, "pitch_deg": -10.0, "yaw_deg": -15.0}
+CAMERA = {
+    "hfov_deg": 60.0,
+    "width": 1280,
+    "height": 720,
+    "k1": -0.05,
+    "k2": 0.0,
+    "position": [-5.0, -8.0, 0.0],
+    "roll_deg": 0.0,
+    "pitch_deg": -10.0,
+    "yaw_deg": -15.0,
+}
 
 
 def test_transform_inputs_and_targets():
@@ -31,7 +40,8 @@ def test_transform_inputs_and_targets():
 
 def test_target_distance_times_diagonal_is_pixels():
     table = pd.DataFrame(BOXES, columns=["x_l", "y_t", "x_r", "y_b"]).assign(
-        proj_x=PROJ[:, 0], proj_y=PROJ[:, 1], width=1280, height=720)
+        proj_x=PROJ[:, 0], proj_y=PROJ[:, 1], width=1280, height=720
+    )
     _, y = model_arrays(table, True)
     moved = PROJ + [3.0, 4.0]
     _, y2 = model_arrays(table.assign(proj_x=moved[:, 0], proj_y=moved[:, 1]), True)
@@ -57,17 +67,49 @@ def test_metric_error_is_floor_distance():
 def _results():
     rows = []
     for seed, acc in ((0, 0.90), (1, 0.88)):
-        rows.append({"set": "Set01", "arch": "M", "seed": seed, "status": "ok", "test_acc": acc, "test_ME": 4.0 + seed,
-                     "test_MXE": 16.0, "test_MME": 0.2})
-    rows.append({"set": "Set01", "arch": "XS", "seed": 0, "status": "ok", "test_acc": 0.95, "test_ME": 3.0,
-                 "test_MXE": 12.0, "test_MME": 0.1})
-    rows.append({"set": "Set01", "arch": "XS", "seed": 1, "status": "failed", "test_acc": np.nan, "test_ME": np.nan,
-                 "test_MXE": np.nan, "test_MME": np.nan})
+        rows.append(
+            {
+                "set": "Set01",
+                "arch": "M",
+                "seed": seed,
+                "status": "ok",
+                "test_acc": acc,
+                "test_ME": 4.0 + seed,
+                "test_MXE": 16.0,
+                "test_MME": 0.2,
+            }
+        )
+    rows.append(
+        {
+            "set": "Set01",
+            "arch": "XS",
+            "seed": 0,
+            "status": "ok",
+            "test_acc": 0.95,
+            "test_ME": 3.0,
+            "test_MXE": 12.0,
+            "test_MME": 0.1,
+        }
+    )
+    rows.append(
+        {
+            "set": "Set01",
+            "arch": "XS",
+            "seed": 1,
+            "status": "failed",
+            "test_acc": np.nan,
+            "test_ME": np.nan,
+            "test_MXE": np.nan,
+            "test_MME": np.nan,
+        }
+    )
     return pd.DataFrame(rows)
 
 
 def test_grid_table_beside_paper():
-    paper = {"OSI/Set01": {"M": {"acc": 0.894, "ME": 4.15, "MXE": 17.32}, "XS": {"acc": 0.891, "ME": 4.13, "MXE": 16.0}}}
+    paper = {
+        "OSI/Set01": {"M": {"acc": 0.894, "ME": 4.15, "MXE": 17.32}, "XS": {"acc": 0.891, "ME": 4.13, "MXE": 16.0}}
+    }
     table = report.grid_table(_results(), paper)
     m_acc = table[(table["arch"] == "M") & (table["metric"] == "acc")].iloc[0]
     assert m_acc["ours"] == pytest.approx(0.89) and m_acc["ours_std"] == pytest.approx(np.std([0.9, 0.88], ddof=1))

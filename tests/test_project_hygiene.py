@@ -25,8 +25,9 @@ def _requirement_name(requirement: str) -> str:
 
 
 def test_every_third_party_import_is_a_declared_dependency():
-    declared = {_requirement_name(r) for r in tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
-                ["dependencies"]}
+    declared = {
+        _requirement_name(r) for r in tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    }
     imported = set()
     for path in PACKAGE.rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
@@ -44,8 +45,9 @@ def test_every_third_party_import_is_a_declared_dependency():
 
 
 def _files(folder: Path) -> dict[str, str]:
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in folder.rglob("*") if p.is_file()}
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest() for p in folder.rglob("*") if p.is_file()
+    }
 
 
 # Runs the kedro CLI with every network connection refused and recorded (the real entry point, kedro's main()).
@@ -76,8 +78,14 @@ def test_kedro_commands_send_nothing_and_leave_tracked_files_alone(project, tmp_
     attempts = home / "attempts.txt"
     env = {k: v for k, v in os.environ.items() if k not in ("KEDRO_DISABLE_TELEMETRY", "DO_NOT_TRACK")}
     env.update(XDG_CONFIG_HOME=str(home), OMP_NUM_THREADS="1")
-    done = subprocess.run([sys.executable, "-c", NO_NETWORK, str(attempts), "registry", "list"], cwd=project,
-                          env=env, capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [sys.executable, "-c", NO_NETWORK, str(attempts), "registry", "list"],
+        cwd=project,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     assert "- train" in done.stdout
     changed = sorted(name for name, digest in _files(project).items() if before.get(name, digest) != digest)
@@ -95,15 +103,20 @@ def test_telemetry_opt_out_is_committed():
     assert (ROOT / ".telemetry").read_text().strip() == "consent: false"
     if not (ROOT / ".git").exists():
         pytest.skip("not a git checkout")
-    assert subprocess.run(["git", "ls-files", "--error-unmatch", ".telemetry"], cwd=ROOT,
-                          capture_output=True).returncode == 0, ".telemetry is not tracked"
-    assert subprocess.run(["git", "check-ignore", "-q", ".telemetry"], cwd=ROOT).returncode == 1, \
+    assert (
+        subprocess.run(["git", "ls-files", "--error-unmatch", ".telemetry"], cwd=ROOT, capture_output=True).returncode
+        == 0
+    ), ".telemetry is not tracked"
+    assert subprocess.run(["git", "check-ignore", "-q", ".telemetry"], cwd=ROOT).returncode == 1, (
         ".telemetry is git-ignored"
+    )
 
 
 def test_kedro_command_and_runner_name():
-    assert kedro_command(["/venv/bin/kedro", "run", "--env", "quick", "--params", "a=[1], b=2"]) == \
-        "kedro run --env quick --params 'a=[1], b=2'"
+    assert (
+        kedro_command(["/venv/bin/kedro", "run", "--env", "quick", "--params", "a=[1], b=2"])
+        == "kedro run --env quick --params 'a=[1], b=2'"
+    )
     assert kedro_command(["/usr/lib/python3/site-packages/kedro/__main__.py", "run"]) == "kedro run"
     assert kedro_command(["/venv/bin/pytest", "tests"]) is None
     assert runner_name("<kedro.runner.thread_runner.ThreadRunner object at 0x7f3a2c1d9e50>") == "ThreadRunner"
@@ -115,14 +128,27 @@ def test_kedro_command_and_runner_name():
 def test_parent_run_tags_show_the_command_and_the_runner(project):
     from mlflow import MlflowClient
 
-    command = ["kedro", "run", "--pipelines=simulate", "--env", "quick", "--runner", "ThreadRunner",
-               "--params", "simulate.generate=[Set02]"]
-    done = subprocess.run(command, cwd=project, env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True,
-                          text=True, timeout=400)
+    command = [
+        "kedro",
+        "run",
+        "--pipelines=simulate",
+        "--env",
+        "quick",
+        "--runner",
+        "ThreadRunner",
+        "--params",
+        "simulate.generate=[Set02]",
+    ]
+    done = subprocess.run(
+        command, cwd=project, env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True, timeout=400
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     client = MlflowClient(f"sqlite:///{project / 'mlflow.db'}")
-    (run,) = client.search_runs([client.get_experiment_by_name("overproj_pipeline").experiment_id],
-                                filter_string="attributes.run_name = 'simulate'")
-    assert run.data.tags["kedro_command"] == ("kedro run --pipelines=simulate --env quick --runner ThreadRunner "
-                                              "--params 'simulate.generate=[Set02]'")
+    (run,) = client.search_runs(
+        [client.get_experiment_by_name("overproj_pipeline").experiment_id],
+        filter_string="attributes.run_name = 'simulate'",
+    )
+    assert run.data.tags["kedro_command"] == (
+        "kedro run --pipelines=simulate --env quick --runner ThreadRunner --params 'simulate.generate=[Set02]'"
+    )
     assert run.data.tags["runner"] == "ThreadRunner"

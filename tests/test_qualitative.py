@@ -6,8 +6,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from overproj_pipeline.reporting import qualitative as q
 from overproj_pipeline.core.config import ConfigError, validate
+from overproj_pipeline.reporting import qualitative as q
 from overproj_pipeline.reporting.render import BOX, FLOOR, TARGET
 
 W, H = 1280, 720
@@ -74,10 +74,27 @@ def _runs(sets=("Set01", "Set02"), archs=("XS", "M"), **axes):
     rows = []
     for s in sets:
         for i, a in enumerate(archs):
-            spec = {"set": s, "mode": "both_dev", "arch": a, "transform": True, "loss": "mse", "batch_norm": False,
-                    "dropout": 0.0, "seed": 0, **axes}
-            rows.append({"run_name": f"{a}-{s}-s{spec['seed']}", **spec, "status": "ok", "reason": None,
-                         "test_acc": 0.5 + 0.1 * i, "test_ME": 10.0 - i})
+            spec = {
+                "set": s,
+                "mode": "both_dev",
+                "arch": a,
+                "transform": True,
+                "loss": "mse",
+                "batch_norm": False,
+                "dropout": 0.0,
+                "seed": 0,
+                **axes,
+            }
+            rows.append(
+                {
+                    "run_name": f"{a}-{s}-s{spec['seed']}",
+                    **spec,
+                    "status": "ok",
+                    "reason": None,
+                    "test_acc": 0.5 + 0.1 * i,
+                    "test_ME": 10.0 - i,
+                }
+            )
     return pd.DataFrame(rows)
 
 
@@ -87,10 +104,23 @@ def _predictions(runs, n=40, seed=1):
     x, y = rng.uniform(100, 1100, n), rng.uniform(100, 600, n)
     for name in runs["run_name"]:
         err, angle = rng.uniform(0, 50, n), rng.uniform(0, 2 * np.pi, n)
-        parts.append(pd.DataFrame({"run_name": name, "sample": np.arange(1000, 1000 + n), "x_l": x - 50,
-                                   "y_t": y - 80, "x_r": x + 50, "y_b": y, "proj_x": x, "proj_y": y + 20,
-                                   "pred_x": x + err * np.cos(angle), "pred_y": y + 20 + err * np.sin(angle),
-                                   "error_px": err}))
+        parts.append(
+            pd.DataFrame(
+                {
+                    "run_name": name,
+                    "sample": np.arange(1000, 1000 + n),
+                    "x_l": x - 50,
+                    "y_t": y - 80,
+                    "x_r": x + 50,
+                    "y_b": y,
+                    "proj_x": x,
+                    "proj_y": y + 20,
+                    "pred_x": x + err * np.cos(angle),
+                    "pred_y": y + 20 + err * np.sin(angle),
+                    "error_px": err,
+                }
+            )
+        )
     return pd.concat(parts, ignore_index=True)
 
 
@@ -169,8 +199,14 @@ def test_failed_runs_are_left_out_unless_all_failed():
 def test_attached_predictions_go_by_set_then_architecture():
     runs = _runs(archs=("XL", "S", "XS"))[::-1]
     attached = q.attach_runs(_predictions(runs), runs).drop_duplicates("run_name")
-    assert list(attached["run_name"]) == ["XS-Set01-s0", "S-Set01-s0", "XL-Set01-s0", "XS-Set02-s0", "S-Set02-s0",
-                                          "XL-Set02-s0"]
+    assert list(attached["run_name"]) == [
+        "XS-Set01-s0",
+        "S-Set01-s0",
+        "XL-Set01-s0",
+        "XS-Set02-s0",
+        "S-Set02-s0",
+        "XL-Set02-s0",
+    ]
     assert attached["test_acc"].notna().all()
 
 
@@ -191,13 +227,18 @@ def test_image_size_errors_name_the_set():
             q.figures(preds, q.Qualitative(), {"Set01": size, "Set02": (W, H)})
 
 
-@pytest.mark.parametrize("params, key", [
-    ({"random_frames": 0}, "qualitative.random_frames"), ({"worst_frames": 9}, "qualitative.worst_frames"),
-    ({"seed": -1}, "qualitative.seed"), ({"where": {"sett": "Set01"}}, "qualitative.where.sett"),
-    ({"where": {"mode": "sideways"}}, "qualitative.where.mode"),
-    ({"image_sizes": {"CRI_Set01": [1920]}}, "qualitative.image_sizes.CRI_Set01"),
-    ({"frames": 3}, "qualitative.frames"),
-])
+@pytest.mark.parametrize(
+    "params, key",
+    [
+        ({"random_frames": 0}, "qualitative.random_frames"),
+        ({"worst_frames": 9}, "qualitative.worst_frames"),
+        ({"seed": -1}, "qualitative.seed"),
+        ({"where": {"sett": "Set01"}}, "qualitative.where.sett"),
+        ({"where": {"mode": "sideways"}}, "qualitative.where.mode"),
+        ({"image_sizes": {"CRI_Set01": [1920]}}, "qualitative.image_sizes.CRI_Set01"),
+        ({"frames": 3}, "qualitative.frames"),
+    ],
+)
 def test_bad_parameters_name_their_key(params, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         validate(q.Qualitative, params, "qualitative")
@@ -205,5 +246,11 @@ def test_bad_parameters_name_their_key(params, key):
 
 def test_defaults_pin_every_axis_but_set_and_arch():
     where = validate(q.Qualitative, {}, "qualitative").where.model_dump(exclude_none=True)
-    assert where == {"mode": ["both_dev"], "transform": [True], "loss": ["mse"], "batch_norm": [False],
-                     "dropout": [0.0], "seed": [0]}
+    assert where == {
+        "mode": ["both_dev"],
+        "transform": [True],
+        "loss": ["mse"],
+        "batch_norm": [False],
+        "dropout": [0.0],
+        "seed": [0],
+    }

@@ -9,6 +9,7 @@ import csv
 import json
 import os
 import re
+import shlex
 import shutil
 import signal
 import socket
@@ -40,14 +41,12 @@ COVERED_BY = {
     "python -m pytest": None,
     "kedro run --pipelines=simulate --params simulate.generate=[Set01]": "test_kedro_run_simulate_then_train",
     "kedro viz run --no-browser --host 127.0.0.1 --port 4141": "test_kedro_viz_serves_both_pipelines",
-    "setsid kedro viz run --no-browser --host 127.0.0.1 --port 4141 > viz.log 2>&1 &":
-        "test_kedro_viz_serves_both_pipelines",
+    "setsid kedro viz run --no-browser --host 127.0.0.1 --port 4141 > viz.log 2>&1 &": "test_kedro_viz_serves_both_pipelines",
     "kill -- -$!": "test_kedro_viz_serves_both_pipelines",
     "kedro run --pipelines=train --env quick --params train.grid.seed=[0,1,2]": "test_params_list_of_seeds",
     "mlflow ui --backend-store-uri sqlite:///mlflow.db": "test_mlflow_ui",
     "MLFLOW_TRACKING_URI=sqlite:///mlflow.db mlflow runs list --experiment-id 1": "test_mlflow_runs_list",
-    "mlflow models predict -m runs:/<model_run_id>/model -i boxes.csv -t csv --env-manager local":
-        "test_mlflow_models_predict",
+    "mlflow models predict -m runs:/<model_run_id>/model -i boxes.csv -t csv --env-manager local": "test_mlflow_models_predict",
     "mlflow models serve -m runs:/<model_run_id>/model --env-manager local": "test_mlflow_models_serve",
     "kedro run --pipelines=train --from-nodes=train.evaluate": "test_rerun_evaluation_only",
     "kedro run --pipelines=train --env quick --params reuse=false": "test_reuse_false_trains_again",
@@ -58,14 +57,23 @@ COVERED_BY = {
     "python -m overproj_pipeline.tools.bench train --arch M --runs 40 --epochs 20": "test_bench_train",
     "python -m overproj_pipeline.tools.bench train --arch XL --runs 4 --epochs 10 --busy 1": "test_bench_train_busy",
     "python -m overproj_pipeline.tools.fidelity_results readme": "test_fidelity_results_readme",
-    "dask scheduler --port 8786": "test_dask_scheduler_and_workers_train_a_grid",
-    "dask worker tcp://<scheduler-host>:8786 --nworkers -1 --nthreads 1":
-        "test_dask_scheduler_and_workers_train_a_grid",
-    "kedro run --pipelines=train --env dask --params train.dask.scheduler_address=tcp://<scheduler-host>:8786":
-        "test_dask_scheduler_and_workers_train_a_grid",
+    # docs/distributed.md: a certificate authority and a certificate, then a TLS scheduler, workers and a run on them
+    "mkdir -p conf/local/tls": "test_dask_scheduler_and_workers_train_a_grid",
+    'openssl req -x509 -newkey rsa:3072 -nodes -days 365 -subj "/CN=overproj dask CA" '
+    "-keyout conf/local/tls/ca-key.pem -out conf/local/tls/ca.pem": "test_dask_scheduler_and_workers_train_a_grid",
+    'openssl req -newkey rsa:3072 -nodes -subj "/CN=overproj dask" -keyout conf/local/tls/dask-key.pem '
+    "-out conf/local/tls/dask.csr": "test_dask_scheduler_and_workers_train_a_grid",
+    "openssl x509 -req -in conf/local/tls/dask.csr -CA conf/local/tls/ca.pem -CAkey conf/local/tls/ca-key.pem "
+    "-CAcreateserial -days 365 -out conf/local/tls/dask.pem": "test_dask_scheduler_and_workers_train_a_grid",
+    "dask scheduler --host <scheduler-host> --port 8786 --protocol tls --tls-ca-file conf/local/tls/ca.pem "
+    "--tls-cert conf/local/tls/dask.pem --tls-key conf/local/tls/dask-key.pem --dashboard-address 127.0.0.1:8787": "test_dask_scheduler_and_workers_train_a_grid",
+    "dask worker tls://<scheduler-host>:8786 --host <worker-host> --nworkers -1 --nthreads 1 "
+    "--tls-ca-file conf/local/tls/ca.pem --tls-cert conf/local/tls/dask.pem --tls-key conf/local/tls/dask-key.pem "
+    "--dashboard-address 127.0.0.1:0": "test_dask_scheduler_and_workers_train_a_grid",
+    'kedro run --pipelines=train --env dask --params "dask.scheduler_address=tls://<scheduler-host>:8786,'
+    'dask.tls={ca_file: conf/local/tls/ca.pem, cert: conf/local/tls/dask.pem, key: conf/local/tls/dask-key.pem}"': "test_dask_scheduler_and_workers_train_a_grid",
     # docs/experiments.md
-    "kedro run --pipelines=ablation_xs_dropout --env quick":
-        "tests/pipelines/test_experiment_registry.py::test_the_worked_example_trains_and_writes_its_tables_and_figure",
+    "kedro run --pipelines=ablation_xs_dropout --env quick": "tests/pipelines/test_experiment_registry.py::test_the_worked_example_trains_and_writes_its_tables_and_figure",
     # docs/own_camera.md
     'kedro run --pipelines=sweep --env quick --params "annotation_sets=[MyCam],sweep.set=MyCam,'
     'sweep.study_prefix=MyCam-"': "test_own_camera_walkthrough",
@@ -73,8 +81,7 @@ COVERED_BY = {
     'hyperparameter_source=sweep"': "test_own_camera_walkthrough",
     "python -c \"import pandas as pd; print(pd.read_csv('data/07_model_output/train/results.csv')"
     "[['run_name', 'test_acc', 'model_run_id']])\"": "test_own_camera_walkthrough",
-    "mlflow models serve -m runs:/<model_run_id>/model --env-manager local -h 127.0.0.1 -p 5001":
-        "test_own_camera_walkthrough",
+    "mlflow models serve -m runs:/<model_run_id>/model --env-manager local -h 127.0.0.1 -p 5001": "test_own_camera_walkthrough",
     "curl -s http://127.0.0.1:5001/invocations -H 'Content-Type: application/json' -d '{\"dataframe_split\": "
     '{"columns": ["x_l", "y_t", "x_r", "y_b"], "data": [[600, 300, 700, 420]]}}\'': "test_own_camera_walkthrough",
 }
@@ -114,8 +121,9 @@ def test_every_readme_command_has_a_test():
 
 
 def test_readme_commands_parser():
-    text = ("x\n```bash\na && b   # c && d\n\n# only a comment\npython -m x   # columns x_l,y_t\n```\n"
-            "```yaml\ne: 1\n```\n")
+    text = (
+        "x\n```bash\na && b   # c && d\n\n# only a comment\npython -m x   # columns x_l,y_t\n```\n```yaml\ne: 1\n```\n"
+    )
     assert readme_commands(text) == ["a", "b", "python -m x"]
 
 
@@ -132,6 +140,7 @@ def test_install_pins_match_the_environment():
 
 
 # --- a project copy that simulated Set02 and trained one small model ---------------------------------------------
+
 
 def _run(command: list[str], cwd: Path, timeout: float = 300, **env: str) -> str:
     done = subprocess.run(command, cwd=cwd, env=_env(**env), capture_output=True, text=True, timeout=timeout)
@@ -175,8 +184,9 @@ def test_kedro_run_simulate_then_train(trained):
 @pytest.mark.slow
 @pytest.mark.process
 def test_mlflow_runs_list(trained):
-    out = _run(["mlflow", "runs", "list", "--experiment-id", "1"], trained["project"],
-               MLFLOW_TRACKING_URI=trained["uri"])
+    out = _run(
+        ["mlflow", "runs", "list", "--experiment-id", "1"], trained["project"], MLFLOW_TRACKING_URI=trained["uri"]
+    )
     (result,) = trained["results"]
     assert re.search(rf"{result['run_name']}\s+{result['run_id']}", out), out
 
@@ -191,8 +201,25 @@ def test_mlflow_models_predict(trained, tmp_path):
     boxes.write_text("x_l,y_t,x_r,y_b\n" + "".join(",".join(map(str, b)) + "\n" for b in BOXES))
     out = tmp_path / "pred.json"
     run_id = trained["results"][0]["model_run_id"]
-    _run(["mlflow", "models", "predict", "-m", f"runs:/{run_id}/model", "-i", str(boxes), "-t", "csv",
-          "--env-manager", "local", "-o", str(out)], trained["project"], MLFLOW_TRACKING_URI=trained["uri"])
+    _run(
+        [
+            "mlflow",
+            "models",
+            "predict",
+            "-m",
+            f"runs:/{run_id}/model",
+            "-i",
+            str(boxes),
+            "-t",
+            "csv",
+            "--env-manager",
+            "local",
+            "-o",
+            str(out),
+        ],
+        trained["project"],
+        MLFLOW_TRACKING_URI=trained["uri"],
+    )
     predictions = json.loads(out.read_text())["predictions"]
     assert len(predictions) == 3 and all(set(p) == {"proj_x", "proj_y"} for p in predictions)
 
@@ -208,11 +235,29 @@ def _get_json(url: str, data: dict | None = None):
 @pytest.mark.process
 def test_mlflow_models_serve(trained, tmp_path):
     port, run_id = _free_port(), trained["results"][0]["model_run_id"]
-    with _server(["mlflow", "models", "serve", "-m", f"runs:/{run_id}/model", "--env-manager", "local",
-                  "-h", "127.0.0.1", "-p", str(port)], trained["project"], f"http://127.0.0.1:{port}/ping",
-                 tmp_path / "serve.log", MLFLOW_TRACKING_URI=trained["uri"]):
-        answer = _get_json(f"http://127.0.0.1:{port}/invocations",
-                           {"dataframe_split": {"columns": ["x_l", "y_t", "x_r", "y_b"], "data": BOXES}})
+    with _server(
+        [
+            "mlflow",
+            "models",
+            "serve",
+            "-m",
+            f"runs:/{run_id}/model",
+            "--env-manager",
+            "local",
+            "-h",
+            "127.0.0.1",
+            "-p",
+            str(port),
+        ],
+        trained["project"],
+        f"http://127.0.0.1:{port}/ping",
+        tmp_path / "serve.log",
+        MLFLOW_TRACKING_URI=trained["uri"],
+    ):
+        answer = _get_json(
+            f"http://127.0.0.1:{port}/invocations",
+            {"dataframe_split": {"columns": ["x_l", "y_t", "x_r", "y_b"], "data": BOXES}},
+        )
     assert len(answer["predictions"]) == 3
 
 
@@ -220,10 +265,15 @@ def test_mlflow_models_serve(trained, tmp_path):
 @pytest.mark.process
 def test_mlflow_ui(trained, tmp_path):
     port = _free_port()
-    with _server(["mlflow", "ui", "--backend-store-uri", trained["uri"], "--host", "127.0.0.1", "--port", str(port)],
-                 trained["project"], f"http://127.0.0.1:{port}/health", tmp_path / "ui.log"):
-        experiments = _get_json(f"http://127.0.0.1:{port}/api/2.0/mlflow/experiments/search",
-                                {"max_results": 10})["experiments"]
+    with _server(
+        ["mlflow", "ui", "--backend-store-uri", trained["uri"], "--host", "127.0.0.1", "--port", str(port)],
+        trained["project"],
+        f"http://127.0.0.1:{port}/health",
+        tmp_path / "ui.log",
+    ):
+        experiments = _get_json(f"http://127.0.0.1:{port}/api/2.0/mlflow/experiments/search", {"max_results": 10})[
+            "experiments"
+        ]
     assert "overproj_pipeline" in {e["name"] for e in experiments}
 
 
@@ -261,7 +311,7 @@ def _processes() -> dict[int, tuple[int, int, str]]:
             cmdline = (stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
         except OSError:  # ended meanwhile
             continue
-        state, ppid, pgrp = text[text.rindex(")") + 2:].split()[:3]
+        state, ppid, pgrp = text[text.rindex(")") + 2 :].split()[:3]
         if state != "Z":
             found[int(stat.parent.name)] = (int(ppid), int(pgrp), cmdline.strip())
     return found
@@ -293,8 +343,10 @@ def test_kedro_viz_serves_both_pipelines(trained):
     (``setsid ... &``: a session and process group of its own), its documented ``kill -- -$!`` stops it and its
     children (multiprocessing's server and resource tracker): none of them is left, and nothing answers on the port.
     (Signalling the PID alone leaves the server child answering, orphaned.)"""
-    start, stop = (next(c for c in doc_commands("pipelines.md") if c.startswith(prefix))
-                   for prefix in ("setsid kedro viz run", "kill -- -$!"))
+    start, stop = (
+        next(c for c in doc_commands("pipelines.md") if c.startswith(prefix))
+        for prefix in ("setsid kedro viz run", "kill -- -$!")
+    )
     project, port = trained["project"], _free_port()
     api = f"http://127.0.0.1:{port}/api"
     pid = int(_run(["bash", "-c", f"{start.replace('4141', str(port))}\necho $!"], project).split()[-1])
@@ -304,8 +356,10 @@ def test_kedro_viz_serves_both_pipelines(trained):
         children = _descendants(pid)
         assert os.getpgid(pid) == pid and os.getsid(pid) == pid, "setsid did not give kedro viz a group of its own"
         pipelines = {p["id"] for p in _get_json(f"{api}/main")["pipelines"]}
-        tasks = {name: {n["name"] for n in _get_json(f"{api}/pipelines/{name}")["nodes"] if n["type"] == "task"}
-                 for name in ("simulate", "train")}
+        tasks = {
+            name: {n["name"] for n in _get_json(f"{api}/pipelines/{name}")["nodes"] if n["type"] == "task"}
+            for name in ("simulate", "train")
+        }
     finally:
         _run(["bash", "-c", stop.replace("$!", str(pid))], project)
         ended = _group_ended(pid)
@@ -327,24 +381,58 @@ def test_kedro_viz_serves_both_pipelines(trained):
 @pytest.mark.slow
 @pytest.mark.process
 def test_bench_simulate(tmp_path):
-    out = _run([sys.executable, "-m", "overproj_pipeline.tools.bench", "simulate", "--set", "Set02", "--repeats", "1"],
-               tmp_path)
+    out = _run(
+        [sys.executable, "-m", "overproj_pipeline.tools.bench", "simulate", "--set", "Set02", "--repeats", "1"],
+        tmp_path,
+    )
     assert re.fullmatch(r"seconds=\d+(\.\d+)?", out.strip().splitlines()[-1]), out
 
 
 @pytest.mark.slow
 @pytest.mark.process
 def test_bench_train(tmp_path):
-    out = _run([sys.executable, "-m", "overproj_pipeline.tools.bench", "train", "--arch", "XS", "--runs", "2",
-                "--epochs", "2"], tmp_path)
+    out = _run(
+        [
+            sys.executable,
+            "-m",
+            "overproj_pipeline.tools.bench",
+            "train",
+            "--arch",
+            "XS",
+            "--runs",
+            "2",
+            "--epochs",
+            "2",
+        ],
+        tmp_path,
+    )
     assert re.fullmatch(r"ms_per_model_epoch=\d+(\.\d+)?", out.strip().splitlines()[-1]), out
 
 
 @pytest.mark.slow
 @pytest.mark.process
 def test_bench_train_busy(tmp_path):
-    out = _run([sys.executable, "-m", "overproj_pipeline.tools.bench", "train", "--arch", "XS", "--runs", "2",
-                "--epochs", "2", "--busy", "1"], tmp_path).strip().splitlines()
+    out = (
+        _run(
+            [
+                sys.executable,
+                "-m",
+                "overproj_pipeline.tools.bench",
+                "train",
+                "--arch",
+                "XS",
+                "--runs",
+                "2",
+                "--epochs",
+                "2",
+                "--busy",
+                "1",
+            ],
+            tmp_path,
+        )
+        .strip()
+        .splitlines()
+    )
     assert sum(line.startswith("competitor pid") for line in out) == 1, out
     assert re.fullmatch(r"ms_per_model_epoch=\d+(\.\d+)?", out[-1]), out
 
@@ -361,8 +449,10 @@ def test_rerun_evaluation_only(trained):
     project = trained["project"]
     before = _results(project)
     checkpoints = {p: p.stat().st_mtime_ns for p in (project / "data/06_models/train").glob("*.pt")}
-    _run(["kedro", "run", "--pipelines=train", "--env", "quick", "--params", SMALL_TRAIN,
-          "--from-nodes=train.evaluate"], project)
+    _run(
+        ["kedro", "run", "--pipelines=train", "--env", "quick", "--params", SMALL_TRAIN, "--from-nodes=train.evaluate"],
+        project,
+    )
     after = _results(project)
     assert checkpoints and {p: p.stat().st_mtime_ns for p in checkpoints} == checkpoints  # nothing retrained
     keys = ["run_name", "test_acc", "test_ME", "test_MXE", "test_MME", "model_run_id"]
@@ -385,8 +475,10 @@ def test_reuse_false_trains_again(trained):
 def test_params_list_of_seeds(trained):
     """A list with commas in ``--params`` (the project's ``run`` command; Kedro's own splits it, kedro #2552)."""
     project = trained["project"]
-    _run(["kedro", "run", "--pipelines=train", "--env", "quick", "--params", f"{SMALL_TRAIN},train.grid.seed=[0,1]"],
-         project)
+    _run(
+        ["kedro", "run", "--pipelines=train", "--env", "quick", "--params", f"{SMALL_TRAIN},train.grid.seed=[0,1]"],
+        project,
+    )
     with open(project / "data/07_model_output/train/results.csv") as f:
         assert sorted(int(r["seed"]) for r in csv.DictReader(f)) == [0, 1]
 
@@ -395,8 +487,10 @@ def test_params_list_of_seeds(trained):
 @pytest.mark.process
 def test_kedro_run_an_ablation(trained):
     project = trained["project"]
-    small = ("ablation_deviations.epochs=2,ablation_deviations.grid.set=[Set02],ablation_deviations.grid.arch=[XS],"
-             "ablation_deviations.grid.mode=[no_dev]")
+    small = (
+        "ablation_deviations.epochs=2,ablation_deviations.grid.set=[Set02],ablation_deviations.grid.arch=[XS],"
+        "ablation_deviations.grid.mode=[no_dev]"
+    )
     _run(["kedro", "run", "--pipelines=ablation_deviations", "--env", "quick", "--params", small], project)
     tables = project / "data/08_reporting/ablation_deviations"
     assert (tables / "table6c.md").read_text().startswith("## Table 6c")
@@ -409,9 +503,21 @@ def test_kedro_run_qualitative_then_report(trained):
     project = trained["project"]
     _run(["kedro", "run", "--pipelines=qualitative"], project)
     assert sorted(p.name for p in (project / "data/08_reporting/qualitative/figures").glob("*.png")) == [
-        "fig18_Set02.png", "fig21_Set02.png"]
-    _run(["kedro", "run", "--pipelines=report", "--env", "quick", "--params",
-          f"{SMALL_TRAIN},report.experiments=[train]"], project)
+        "fig18_Set02.png",
+        "fig21_Set02.png",
+    ]
+    _run(
+        [
+            "kedro",
+            "run",
+            "--pipelines=report",
+            "--env",
+            "quick",
+            "--params",
+            f"{SMALL_TRAIN},report.experiments=[train]",
+        ],
+        project,
+    )
     md = (project / "data/08_reporting/report.md").read_text()
     assert "1 of 1 runs of the grid found in MLflow" in md
     assert "report/figures/qualitative.fig18_Set02.png" in md
@@ -439,27 +545,51 @@ def test_fidelity_results_readme(tmp_path):
     assert "up to date" in _run([*command, "--check"], tmp_path)
 
 
+DASK_COMMANDS = ("mkdir", "openssl", "dask scheduler", "dask worker", "kedro run --pipelines=train --env dask")
+
+
 @pytest.mark.slow
 @pytest.mark.process
 def test_dask_scheduler_and_workers_train_a_grid(trained, tmp_path):
-    """docs/distributed.md's two terminals (``dask scheduler``, ``dask worker``) and a run on them: the local
-    runner's metrics."""
+    """docs/distributed.md's commands, run as they stand on 127.0.0.1: the certificate authority and certificate
+    (``openssl``), the TLS scheduler and workers (``dask scheduler``, ``dask worker``) and a run on them (the small
+    grid): the local runner's metrics, over TLS."""
     project, port = trained["project"], _free_port()
-    address = f"tcp://127.0.0.1:{port}"
-    commands = {"scheduler": ["dask", "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                "worker": ["dask", "worker", address, "--nworkers", "-1", "--nthreads", "1", "--no-dashboard"]}
+    commands = [c for c in doc_commands("distributed.md") if c.startswith(DASK_COMMANDS)]
+    assert len(commands) == 7, commands
+    local = {
+        "<scheduler-host>": "127.0.0.1",
+        "<worker-host>": "127.0.0.1",
+        ":8786": f":{port}",
+        "--port 8786": f"--port {port}",
+        "127.0.0.1:8787": "127.0.0.1:0",
+    }
+    for key, value in local.items():
+        commands = [c.replace(key, value) for c in commands]
+    *make_certificates, scheduler, worker, run = commands
+    for command in make_certificates:
+        _run(shlex.split(command), project)
     procs = []
     try:
-        for name, command in commands.items():
+        for name, command in (("scheduler", scheduler), ("worker", worker)):
             with open(tmp_path / f"{name}.log", "w") as log:
-                procs.append(subprocess.Popen(command, cwd=project, env=_env(), stdout=log, stderr=subprocess.STDOUT,
-                                              start_new_session=True))
-        _run(["kedro", "run", "--pipelines=train", "--env", "dask", "--params",
-              f"{SMALL_TRAIN},reuse=false,train.dask.scheduler_address={address}"], project)
+                procs.append(
+                    subprocess.Popen(
+                        shlex.split(command),
+                        cwd=project,
+                        env=_env(),
+                        stdout=log,
+                        stderr=subprocess.STDOUT,
+                        start_new_session=True,
+                    )
+                )
+        *run, params = shlex.split(run)
+        _run([*run, f"{params},{SMALL_TRAIN},reuse=false"], project)
     finally:
         for proc in reversed(procs):
             _stop(proc)
-    assert "Receive client connection" in (tmp_path / "scheduler.log").read_text()
+    scheduler_log = (tmp_path / "scheduler.log").read_text()
+    assert f"Scheduler at:     tls://127.0.0.1:{port}" in scheduler_log and "Receive client connection" in scheduler_log
     keep = ("run_name", "status", "test_acc", "test_ME", "best_epoch")
     assert [{k: r[k] for k in keep} for r in _results(project)] == [{k: r[k] for k in keep} for r in trained["results"]]
 
@@ -490,8 +620,10 @@ def test_own_camera_walkthrough(trained, tmp_path):
     frame = next(iter(json.loads((folder / "coordinates_train.json").read_text()).values()))
     assert set(frame) == {"image_path", "image_dimensions", "objects", "any_labelled"} and "train" in counts
 
-    sweep, train = (next(c for c in commands if c.startswith(f"kedro run --pipelines={name}")).split()
-                    for name in ("sweep", "train"))
+    sweep, train = (
+        next(c for c in commands if c.startswith(f"kedro run --pipelines={name}")).split()
+        for name in ("sweep", "train")
+    )
     _run([*sweep[:-1], sweep[-1].strip('"') + "," + SMALL_SWEEP], project)
     (best,) = (project / "data/06_models/sweep/best_hyperparameters.json").glob("*/best_hyperparameters.json")
     record = json.loads(best.read_text())

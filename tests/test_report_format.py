@@ -16,19 +16,44 @@ PAPER = {"table4_main_both_dev_with_ct": {"OSI/Set01": {"XS": {"acc": 0.5}}}}
 
 # --- -0.000 prints as 0.000 ----------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize(("value", "decimals", "sign", "text"), [
-    (-0.0001, 3, False, "0.000"), (-0.0, 2, False, "0.00"), (-0.0004, 3, True, "0.000"), (0.0004, 3, True, "0.000"),
-    (-0.0123, 3, True, "-0.012"), (0.0123, 3, True, "+0.012"), (-0.004, 2, False, "0.00"),
-    (1.5, 2, False, "1.50"),
-])
+
+@pytest.mark.parametrize(
+    ("value", "decimals", "sign", "text"),
+    [
+        (-0.0001, 3, False, "0.000"),
+        (-0.0, 2, False, "0.00"),
+        (-0.0004, 3, True, "0.000"),
+        (0.0004, 3, True, "0.000"),
+        (-0.0123, 3, True, "-0.012"),
+        (0.0123, 3, True, "+0.012"),
+        (-0.004, 2, False, "0.00"),
+        (1.5, 2, False, "1.50"),
+    ],
+)
 def test_a_number_that_rounds_to_zero_has_no_sign(value, decimals, sign, text):
     assert tables.number(value, decimals, sign) == text
 
 
 def _results(acc: float) -> pd.DataFrame:
-    return pd.DataFrame([{"set": "Set01", "mode": "both_dev", "arch": "XS", "transform": True, "loss": "mse",
-                          "batch_norm": False, "dropout": 0.0, "seed": 0, "status": "ok", "test_acc": acc,
-                          "test_ME": -0.0001, "test_MXE": 1.0, "epochs": 2}])
+    return pd.DataFrame(
+        [
+            {
+                "set": "Set01",
+                "mode": "both_dev",
+                "arch": "XS",
+                "transform": True,
+                "loss": "mse",
+                "batch_norm": False,
+                "dropout": 0.0,
+                "seed": 0,
+                "status": "ok",
+                "test_acc": acc,
+                "test_ME": -0.0001,
+                "test_MXE": 1.0,
+                "epochs": 2,
+            }
+        ]
+    )
 
 
 def test_grid_tables_print_no_negative_zero():
@@ -39,14 +64,26 @@ def test_grid_tables_print_no_negative_zero():
 
 
 def test_embedded_and_other_tables_print_no_negative_zero():
-    ct = {"arch": pd.DataFrame({"arch": ["XS"], "pairs": [3], "diff_mean": [-0.0002], "diff_lo": [-0.0004],
-                                "diff_hi": [0.02], "share_better": [-0.0]})}
+    ct = {
+        "arch": pd.DataFrame(
+            {
+                "arch": ["XS"],
+                "pairs": [3],
+                "diff_mean": [-0.0002],
+                "diff_lo": [-0.0004],
+                "diff_hi": [0.02],
+                "share_better": [-0.0],
+            }
+        )
+    }
     assert "| 0.000 | [0.000, +0.020] | 0.00 |" in beyond.ct_markdown(ct)
     assert beyond._f(-0.0001) == "0.000"
     assert paper_report._beside(-0.0, None) == "0" and paper_report._beside(-0.0, 0.0) == "0"
     assert table12._num(-0.0) == "0"
-    assert tables.unsigned_zeros("| -0.000 | [-0.00, +0.000] | −0.0 | -0.001 | a-0.0 |") == \
-        "| 0.000 | [0.00, 0.000] | 0.0 | -0.001 | a-0.0 |"
+    assert (
+        tables.unsigned_zeros("| -0.000 | [-0.00, +0.000] | −0.0 | -0.001 | a-0.0 |")
+        == "| 0.000 | [0.00, 0.000] | 0.0 | -0.001 | a-0.0 |"
+    )
     gain = pd.Series({"XS": -0.0001, "M": 0.01})
     assert "XS 0.000, M +0.010" in ", ".join(f"{a} {tables.number(g, 3, sign=True)}" for a, g in gain.items())
     assert conclusions.number is tables.number
@@ -54,11 +91,29 @@ def test_embedded_and_other_tables_print_no_negative_zero():
 
 # --- runs of any profile, grouped by profile and epochs -------------------------------------------------------------
 
+
 def _specs(epochs: int = 5000) -> pd.DataFrame:
-    rows = [{"run_name": f"XS-{s}-both_dev-s0", "experiment": "train", "set": s, "mode": "both_dev", "arch": "XS",
-             "transform": True, "loss": "mse", "batch_norm": False, "dropout": 0.0, "seed": 0, "batch_size": 16,
-             "lr": 5.81e-3, "scheduler": "one_cycle_momentum", "eps": 1.43e-10, "weight_decay": 1.52e-5,
-             "epochs": epochs} for s in ("Set01", "Set02")]
+    rows = [
+        {
+            "run_name": f"XS-{s}-both_dev-s0",
+            "experiment": "train",
+            "set": s,
+            "mode": "both_dev",
+            "arch": "XS",
+            "transform": True,
+            "loss": "mse",
+            "batch_norm": False,
+            "dropout": 0.0,
+            "seed": 0,
+            "batch_size": 16,
+            "lr": 5.81e-3,
+            "scheduler": "one_cycle_momentum",
+            "eps": 1.43e-10,
+            "weight_decay": 1.52e-5,
+            "epochs": epochs,
+        }
+        for s in ("Set01", "Set02")
+    ]
     return pd.DataFrame(rows)
 
 
@@ -68,17 +123,31 @@ def _runs(*groups: tuple[str, int, list[str], int]) -> pd.DataFrame:
     for profile, epochs, sets, start in groups:
         for spec in _specs(epochs).to_dict("records"):
             if spec["set"] in sets:
-                rows.append({**spec, "test_acc": 0.8, "n_train": 10, "n_val": 5, "n_test": 5, "has_camera": 1.0,
-                             "status": "ok", "run_id": f"{profile}{epochs}{spec['set']}", "evaluated": True,
-                             "start_time": start, "profile": profile,
-                             "parent_command": f"kedro run --pipelines=train{profiles.env_option(profile)}"})
+                rows.append(
+                    {
+                        **spec,
+                        "test_acc": 0.8,
+                        "n_train": 10,
+                        "n_val": 5,
+                        "n_test": 5,
+                        "has_camera": 1.0,
+                        "status": "ok",
+                        "run_id": f"{profile}{epochs}{spec['set']}",
+                        "evaluated": True,
+                        "start_time": start,
+                        "profile": profile,
+                        "parent_command": f"kedro run --pipelines=train{profiles.env_option(profile)}",
+                    }
+                )
     return pd.DataFrame(rows)
 
 
 def test_runs_of_every_profile_are_found_and_keep_their_epochs():
     found = store.profiles_for_specs(_specs(), _runs(("quick", 2000, ["Set01", "Set02"], 1), ("ci", 400, ["Set01"], 2)))
     assert [(f["profile"], f["epochs"], len(f["results"]), len(f["missing"])) for f in found] == [
-        ("quick", 2000, 2, 0), ("ci", 400, 1, 1)]
+        ("quick", 2000, 2, 0),
+        ("ci", 400, 1, 1),
+    ]
     assert set(found[0]["results"]["epochs"]) == {2000} and list(found[1]["missing"]["epochs"]) == [400]
     assert "profile" not in found[0]["results"] and found[1]["command"] == "kedro run --pipelines=train --env ci"
     # the presets still match: runs trained with another learning rate are not this grid's
@@ -126,11 +195,13 @@ def test_the_hint_for_missing_runs_names_the_profile_shown():
     chosen = _choose(runs)
     assert profiles.train_command("train", chosen, "base", 5000) == "kedro run --pipelines=train --env quick"
     own = _choose(_runs(("quick", 2, ["Set01"], 1)), requested="quick")
-    assert profiles.train_command("train", own, "quick", 2000) == \
-        "kedro run --pipelines=train --env quick --params train.epochs=2"
-    _, _, md = paper_report.experiment_section("train", {"epochs": 5000, "grid": {"set": ["Set01", "Set02"],
-                                                                                         "arch": ["XS"]}},
-                                                      chosen, {}, [], "base")
+    assert (
+        profiles.train_command("train", own, "quick", 2000)
+        == "kedro run --pipelines=train --env quick --params train.epochs=2"
+    )
+    _, _, md = paper_report.experiment_section(
+        "train", {"epochs": 5000, "grid": {"set": ["Set01", "Set02"], "arch": ["XS"]}}, chosen, {}, [], "base"
+    )
     assert "1 of 2 runs of the grid found in MLflow (`tags.experiment = 'train'`): quick profile, 2000 epochs" in md
     assert "run `kedro run --pipelines=train --env quick` (quick profile, 2000 epochs)." in md
 

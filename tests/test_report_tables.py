@@ -25,9 +25,22 @@ def _results() -> pd.DataFrame:
     rows = []
     for mode, seed, arch in itertools.product(["both_dev", "proj_dev"], [0, 1], ["XS", "M"]):
         acc = 0.5 + 0.1 * (mode == "proj_dev") + 0.01 * seed + 0.2 * (arch == "M")
-        rows.append({"set": "Set01", "mode": mode, "arch": arch, "transform": True, "loss": "mse",
-                     "batch_norm": False, "dropout": 0.0, "seed": seed, "status": "ok", "test_acc": acc,
-                     "test_ME": 4.0, "test_MXE": 10.0})
+        rows.append(
+            {
+                "set": "Set01",
+                "mode": mode,
+                "arch": arch,
+                "transform": True,
+                "loss": "mse",
+                "batch_norm": False,
+                "dropout": 0.0,
+                "seed": seed,
+                "status": "ok",
+                "test_acc": acc,
+                "test_ME": 4.0,
+                "test_MXE": 10.0,
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -36,8 +49,13 @@ def _cell(table: pd.DataFrame, arch: str) -> pd.Series:
 
 
 def test_where_selects_the_mode_and_seeds_are_averaged():
-    layout = {"kind": "grid", "title": "T6a", "where": {"mode": "proj_dev"}, "paper": "table6a_no_bbox_dev_with_ct",
-              "metrics": ["acc"]}
+    layout = {
+        "kind": "grid",
+        "title": "T6a",
+        "where": {"mode": "proj_dev"},
+        "paper": "table6a_no_bbox_dev_with_ct",
+        "metrics": ["acc"],
+    }
     table, md = make_table(_results(), PAPER, layout, "t6a")
     m = _cell(table, "M")
     assert m["ours"] == pytest.approx(0.805) and m["n_runs"] == 2 and m["paper"] == 0.992
@@ -50,14 +68,21 @@ def test_where_selects_the_mode_and_seeds_are_averaged():
 
 
 def test_a_varying_axis_is_not_averaged_silently():
-    with pytest.raises(ValueError, match=r"table t4 would average over mode \(\{'mode': \['both_dev', 'proj_dev'\]\}\)"):
+    with pytest.raises(
+        ValueError, match=r"table t4 would average over mode \(\{'mode': \['both_dev', 'proj_dev'\]\}\)"
+    ):
         make_table(_results(), PAPER, {"kind": "grid", "title": "T4", "metrics": ["acc"]}, "t4")
     with pytest.raises(ValueError, match="would average over seed"):
-        make_table(_results(), PAPER, {"kind": "grid", "title": "T4", "where": {"mode": "both_dev"}, "average": [],
-                                       "metrics": ["acc"]}, "t4")
+        make_table(
+            _results(),
+            PAPER,
+            {"kind": "grid", "title": "T4", "where": {"mode": "both_dev"}, "average": [], "metrics": ["acc"]},
+            "t4",
+        )
     # listing the axis as averaged is the explicit way to pool it
-    pooled = make_table(_results(), PAPER, {"kind": "grid", "title": "T", "average": ["mode", "seed"],
-                                            "metrics": ["acc"]}, "t")[0]
+    pooled = make_table(
+        _results(), PAPER, {"kind": "grid", "title": "T", "average": ["mode", "seed"], "metrics": ["acc"]}, "t"
+    )[0]
     assert _cell(pooled, "M")["n_runs"] == 4 and _cell(pooled, "M")["ours"] == pytest.approx(0.755)
 
 
@@ -72,8 +97,13 @@ def test_nested_paper_tables():
     assert paper_table(PAPER, "table10_dropout_M_on_CRI.0.10")["CRI/Set01"]["w_CT"]["acc"] == 0.742
     with pytest.raises(KeyError, match=r"no key 'no_dev' in table7_without_ct; known: \['both_dev'\]"):
         paper_table(PAPER, "table7_without_ct.no_dev")
-    layout = {"kind": "grid", "title": "T7", "where": {"mode": "both_dev"}, "paper": "table7_without_ct.both_dev",
-              "metrics": ["acc"]}
+    layout = {
+        "kind": "grid",
+        "title": "T7",
+        "where": {"mode": "both_dev"},
+        "paper": "table7_without_ct.both_dev",
+        "metrics": ["acc"],
+    }
     assert _cell(make_table(_results(), PAPER, layout, "t7")[0], "M")["paper"] == 0.885
 
 
@@ -84,21 +114,43 @@ def test_bad_layouts_name_the_table():
         make_table(_results(), PAPER, {"kind": "grid", "title": "T", "where": {"mode": "no_dev"}}, "t")
 
 
-CRI_PAPER = {"table9_batchnorm_M_on_CRI": {
-    "without_bn": {"CRI/Set01": {"w_CT": {"acc": 0.742}}, "OSI/Set01": {"w_CT": {"acc": 0.9}}},
-    "with_bn": {"CRI/Set01": {"w_CT": {"acc": 0.379}}}}}
+CRI_PAPER = {
+    "table9_batchnorm_M_on_CRI": {
+        "without_bn": {"CRI/Set01": {"w_CT": {"acc": 0.742}}, "OSI/Set01": {"w_CT": {"acc": 0.9}}},
+        "with_bn": {"CRI/Set01": {"w_CT": {"acc": 0.379}}},
+    }
+}
 
 
 def _bn_results() -> pd.DataFrame:
-    return pd.DataFrame([{"set": "Set01", "mode": "both_dev", "arch": "M", "transform": True, "loss": "mse",
-                          "batch_norm": bn, "dropout": 0.0, "seed": 0, "status": "ok", "test_acc": acc}
-                         for bn, acc in ((False, 0.8), (True, 0.3))])
+    return pd.DataFrame(
+        [
+            {
+                "set": "Set01",
+                "mode": "both_dev",
+                "arch": "M",
+                "transform": True,
+                "loss": "mse",
+                "batch_norm": bn,
+                "dropout": 0.0,
+                "seed": 0,
+                "status": "ok",
+                "test_acc": acc,
+            }
+            for bn, acc in ((False, 0.8), (True, 0.3))
+        ]
+    )
 
 
 def test_a_paper_template_maps_axis_values_to_the_papers_keys():
-    layout = {"kind": "grid", "title": "T9", "col": "batch_norm", "metrics": ["acc"],
-              "paper": "table9_batchnorm_M_on_CRI.{batch_norm}.{set}.w_CT",
-              "paper_names": {"batch_norm": {False: "without_bn", True: "with_bn"}}}
+    layout = {
+        "kind": "grid",
+        "title": "T9",
+        "col": "batch_norm",
+        "metrics": ["acc"],
+        "paper": "table9_batchnorm_M_on_CRI.{batch_norm}.{set}.w_CT",
+        "paper_names": {"batch_norm": {False: "without_bn", True: "with_bn"}},
+    }
     table, md = make_table(_bn_results(), CRI_PAPER, layout, "t9", missing_sets={"CRI_Set01": "CRI only"})
     ours = table[table["set"] == "Set01"].set_index("batch_norm")
     assert ours.loc[False, "paper"] == 0.9 and np.isnan(ours.loc[True, "paper"])  # no OSI value with BN
@@ -115,5 +167,9 @@ def test_a_paper_template_names_known_axes_and_tables():
     with pytest.raises(ConfigError, match=r"tables.t.*paper names unknown axis \['bn'\]"):
         make_table(_bn_results(), CRI_PAPER, {"kind": "grid", "title": "T", "paper": "x.{bn}.{set}"}, "t")
     with pytest.raises(KeyError, match=r"no key 'table9' in the paper's tables"):
-        make_table(_bn_results(), CRI_PAPER, {"kind": "grid", "title": "T", "col": "batch_norm",
-                                              "paper": "table9.{batch_norm}.{set}"}, "t")
+        make_table(
+            _bn_results(),
+            CRI_PAPER,
+            {"kind": "grid", "title": "T", "col": "batch_norm", "paper": "table9.{batch_norm}.{set}"},
+            "t",
+        )

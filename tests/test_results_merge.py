@@ -7,15 +7,36 @@ import pytest
 from overproj_pipeline.core.experiment import PARAM_FIELDS
 from overproj_pipeline.tools import results_merge as rm
 
-SPEC = {"set": "Set01", "mode": "both_dev", "arch": "XS", "transform": True, "loss": "mse", "batch_norm": False,
-        "dropout": 0.0, "seed": 0, "batch_size": 16, "lr": 5.81e-3, "scheduler": "one_cycle_momentum", "eps": 1e-10,
-        "weight_decay": 1e-5, "epochs": 5000}
+SPEC = {
+    "set": "Set01",
+    "mode": "both_dev",
+    "arch": "XS",
+    "transform": True,
+    "loss": "mse",
+    "batch_norm": False,
+    "dropout": 0.0,
+    "seed": 0,
+    "batch_size": 16,
+    "lr": 5.81e-3,
+    "scheduler": "one_cycle_momentum",
+    "eps": 1e-10,
+    "weight_decay": 1e-5,
+    "epochs": 5000,
+}
 SIZES = {"n_train": 298, "n_val": 747, "n_test": 747, "width": 1280.0, "height": 720.0, "has_camera": 1.0}
 
 
 def row(name, experiment="train", acc=0.9, sizes=True, **spec):
-    out = {"run_name": name, "experiment": experiment, **SPEC, **spec, "test_acc": acc, "status": "ok",
-           "run_key": f"key-{name}", "camera": sizes}
+    out = {
+        "run_name": name,
+        "experiment": experiment,
+        **SPEC,
+        **spec,
+        "test_acc": acc,
+        "status": "ok",
+        "run_key": f"key-{name}",
+        "camera": sizes,
+    }
     out.update(SIZES if sizes else dict.fromkeys(SIZES, np.nan))
     return out
 
@@ -38,19 +59,28 @@ def test_a_partial_export_never_drops_a_committed_row():
 
 def test_reused_rows_come_from_the_experiment_that_trained_the_spec():
     train = pd.DataFrame([row("XL-Set01-both_dev-s0", arch="XL"), row("XS-Set01-both_dev-s0")])
-    missing = pd.DataFrame([{**SPEC, "arch": "XL", "run_name": "XL-Set01-both_dev-s0"},
-                            {**SPEC, "arch": "XL", "lr": 1.0, "run_name": "other-lr"}])
+    missing = pd.DataFrame(
+        [
+            {**SPEC, "arch": "XL", "run_name": "XL-Set01-both_dev-s0"},
+            {**SPEC, "arch": "XL", "lr": 1.0, "run_name": "other-lr"},
+        ]
+    )
     rows, found = rm.reuse_rows("ablation_coord_transform", missing, {"train": train})
     assert found == ["XL-Set01-both_dev-s0"]  # the other spec differs in lr: not the same run
-    assert rows.iloc[0]["experiment"] == "ablation_coord_transform" and rows.iloc[0]["run_key"] == \
-        "key-XL-Set01-both_dev-s0"
+    assert (
+        rows.iloc[0]["experiment"] == "ablation_coord_transform"
+        and rows.iloc[0]["run_key"] == "key-XL-Set01-both_dev-s0"
+    )
     assert all(rows.iloc[0][f] == train.iloc[0][f] for f in PARAM_FIELDS)
 
 
 def test_metadata_is_filled_from_rows_of_the_same_data():
-    tables = {"train": pd.DataFrame([row("A")]),
-              "ablation_loss": pd.DataFrame([row("A", "ablation_loss", sizes=False),
-                                             row("B", "ablation_loss", sizes=False, loss="mhoe")])}
+    tables = {
+        "train": pd.DataFrame([row("A")]),
+        "ablation_loss": pd.DataFrame(
+            [row("A", "ablation_loss", sizes=False), row("B", "ablation_loss", sizes=False, loss="mhoe")]
+        ),
+    }
     filled = rm.fill_metadata(tables)
     loss = filled["ablation_loss"]
     assert list(loss["n_train"]) == [298, 298] and list(loss["width"]) == [1280.0, 1280.0]

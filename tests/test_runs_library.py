@@ -38,5 +38,11 @@ def test_grid_runs_in_python_with_the_null_tracker_and_without_kedro_or_mlflow()
     out = subprocess.run([sys.executable, "-c", GRID_RUN], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout.strip().splitlines()[-1])
-    assert report == {"names": ["XS-A-no_dev-s0", "XS-A-no_dev-s1"], "status": ["ok"], "mme": True, "mme_ref": True,
-                      "run_ids": True, "imported": []}
+    assert report == {
+        "names": ["XS-A-no_dev-s0", "XS-A-no_dev-s1"],
+        "status": ["ok"],
+        "mme": True,
+        "mme_ref": True,
+        "run_ids": True,
+        "imported": [],
+    }

@@ -6,8 +6,8 @@ import pandas as pd
 import pytest
 
 from overproj_pipeline.core import metrics
-from overproj_pipeline.reporting import seed_stats
 from overproj_pipeline.core.preprocess import diagonal
+from overproj_pipeline.reporting import seed_stats
 
 W, H = 1280, 720
 LIMIT = metrics.ACC_SHARE * diagonal(W, H)  # 7.34 px
@@ -18,10 +18,30 @@ def _runs(errors: dict[str, np.ndarray], axes: dict[str, dict]):
     preds, rows = [], []
     for name, err in errors.items():
         n = len(err)
-        preds.append(pd.DataFrame({"run_name": name, "sample": np.arange(n), "proj_x": 100.0, "proj_y": 50.0,
-                                   "pred_x": 100.0 + err, "pred_y": 50.0, "error_px": np.abs(err)}))
-        rows.append({"run_name": name, "mode": "both_dev", "status": "ok", "width": W, "height": H,
-                     "test_acc": float(np.mean(np.abs(err) <= LIMIT)), **axes[name]})
+        preds.append(
+            pd.DataFrame(
+                {
+                    "run_name": name,
+                    "sample": np.arange(n),
+                    "proj_x": 100.0,
+                    "proj_y": 50.0,
+                    "pred_x": 100.0 + err,
+                    "pred_y": 50.0,
+                    "error_px": np.abs(err),
+                }
+            )
+        )
+        rows.append(
+            {
+                "run_name": name,
+                "mode": "both_dev",
+                "status": "ok",
+                "width": W,
+                "height": H,
+                "test_acc": float(np.mean(np.abs(err) <= LIMIT)),
+                **axes[name],
+            }
+        )
     return pd.concat(preds, ignore_index=True), pd.DataFrame(rows)
 
 
@@ -62,10 +82,14 @@ def test_paired_difference_sign_interval_and_groups():
     errors, axes = {}, {}
     for s in ("Set01", "Set02"):
         for seed in (0, 1):
-            errors[f"{s}-ct-{seed}"], axes[f"{s}-ct-{seed}"] = good, {"set": s, "arch": "M", "seed": seed,
-                                                                        "transform": True}
-            errors[f"{s}-raw-{seed}"], axes[f"{s}-raw-{seed}"] = (bad if s == "Set01" else good), {
-                "set": s, "arch": "M", "seed": seed, "transform": False}
+            errors[f"{s}-ct-{seed}"], axes[f"{s}-ct-{seed}"] = (
+                good,
+                {"set": s, "arch": "M", "seed": seed, "transform": True},
+            )
+            errors[f"{s}-raw-{seed}"], axes[f"{s}-raw-{seed}"] = (
+                (bad if s == "Set01" else good),
+                {"set": s, "arch": "M", "seed": seed, "transform": False},
+            )
     preds, results = _runs(errors, axes)
     by_set = seed_stats.paired_difference(preds, results, group_by=["set"], draws=500).set_index("set")
     assert by_set.loc["Set01", "diff_mean"] == 1.0 and by_set.loc["Set01", "diff_lo"] == pytest.approx(1.0)
@@ -82,8 +106,7 @@ def test_paired_difference_without_pairs_names_the_axis():
 
 
 def test_ensemble_averages_predictions():
-    preds, _ = _runs({"a": np.array([4.0, -10.0, 8.0]), "b": np.array([-4.0, -2.0, 8.0])},
-                     {"a": {}, "b": {}})
+    preds, _ = _runs({"a": np.array([4.0, -10.0, 8.0]), "b": np.array([-4.0, -2.0, 8.0])}, {"a": {}, "b": {}})
     mean = seed_stats.ensemble_predictions(preds, ["a", "b"])
     np.testing.assert_allclose(mean["pred_x"], [100.0, 94.0, 108.0])
     np.testing.assert_allclose(mean["error_px"], [0.0, 6.0, 8.0])

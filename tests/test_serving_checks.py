@@ -59,12 +59,15 @@ def test_integer_and_float_pixels_give_the_same_projection(model):
     np.testing.assert_allclose(model.predict(mixed).to_numpy(), floats.to_numpy(), rtol=1e-6)
 
 
-@pytest.mark.parametrize("row, message", [
-    ([200, 50, 100, 150], "row 7: box must have x_r > x_l and y_b > y_t, got (200.0, 50.0, 100.0, 150.0)"),
-    ([100, 150, 200, 150], "row 7: box must have x_r > x_l and y_b > y_t"),
-    ([100, 50, 5000, 150], "row 7: box (100.0, 50.0, 5000.0, 150.0) lies outside the 1280x720 image"),
-    ([-40, 50, 100, 150], "row 7: box (-40.0, 50.0, 100.0, 150.0) lies outside the 1280x720 image"),
-])
+@pytest.mark.parametrize(
+    "row, message",
+    [
+        ([200, 50, 100, 150], "row 7: box must have x_r > x_l and y_b > y_t, got (200.0, 50.0, 100.0, 150.0)"),
+        ([100, 150, 200, 150], "row 7: box must have x_r > x_l and y_b > y_t"),
+        ([100, 50, 5000, 150], "row 7: box (100.0, 50.0, 5000.0, 150.0) lies outside the 1280x720 image"),
+        ([-40, 50, 100, 150], "row 7: box (-40.0, 50.0, 100.0, 150.0) lies outside the 1280x720 image"),
+    ],
+)
 @pytest.mark.slow
 def test_impossible_boxes_are_rejected_naming_row_and_rule(model, row, message):
     table = pd.concat([BOXES, pd.DataFrame([row], columns=BOX, index=[7])])
@@ -122,9 +125,13 @@ def test_a_model_logged_the_previous_way_still_loads(tmp_path, empty_mlflow_stor
     torch.save(OverProjNet(SETTINGS["hidden"]).state_dict(), weights)
     meta.write_text(json.dumps(SETTINGS))
     with mlflow.start_run() as run:
-        mlflow.pyfunc.log_model(name="model", python_model=str(tracking / "pyfunc_model.py"),
-                                artifacts={"weights": str(weights), "settings": str(meta)},
-                                signature=serving.SIGNATURE, code_paths=[str(tracking)])
+        mlflow.pyfunc.log_model(
+            name="model",
+            python_model=str(tracking / "pyfunc_model.py"),
+            artifacts={"weights": str(weights), "settings": str(meta)},
+            signature=serving.SIGNATURE,
+            code_paths=[str(tracking)],
+        )
     old = mlflow.pyfunc.load_model(f"runs:/{run.info.run_id}/model")
     assert np.isfinite(old.predict(BOXES.astype("int64")).to_numpy()).all()
     with pytest.raises(MlflowException, match="no boxes given"):
@@ -152,8 +159,12 @@ def test_a_model_logged_before_the_layers_loads_in_a_process_that_imported_the_p
     torch.save(OverProjNet(SETTINGS["hidden"]).state_dict(), weights)
     meta.write_text(json.dumps(SETTINGS))
     with mlflow.start_run() as run:
-        mlflow.pyfunc.log_model(name="model", python_model=str(code), signature=serving.SIGNATURE,
-                                artifacts={"weights": str(weights), "settings": str(meta)})
+        mlflow.pyfunc.log_model(
+            name="model",
+            python_model=str(code),
+            signature=serving.SIGNATURE,
+            artifacts={"weights": str(weights), "settings": str(meta)},
+        )
     old = mlflow.pyfunc.load_model(f"runs:/{run.info.run_id}/model")
     assert np.isfinite(old.predict(BOXES.astype("float64")).to_numpy()).all()
 
@@ -175,17 +186,38 @@ def test_the_served_model_answers_bad_requests_with_the_reason_and_no_server_pat
     port = free_port()
     url = f"http://127.0.0.1:{port}/invocations"
     split = lambda rows: json.dumps({"dataframe_split": {"columns": BOX, "data": rows}})  # noqa: E731
-    with server(["mlflow", "models", "serve", "-m", f"runs:/{logged['run_id']}/model", "--env-manager", "local",
-                 "-h", "127.0.0.1", "-p", str(port)], logged["folder"], f"http://127.0.0.1:{port}/ping",
-                logged["folder"] / "serve.log", MLFLOW_TRACKING_URI=logged["uri"]):
+    with server(
+        [
+            "mlflow",
+            "models",
+            "serve",
+            "-m",
+            f"runs:/{logged['run_id']}/model",
+            "--env-manager",
+            "local",
+            "-h",
+            "127.0.0.1",
+            "-p",
+            str(port),
+        ],
+        logged["folder"],
+        f"http://127.0.0.1:{port}/ping",
+        logged["folder"] / "serve.log",
+        MLFLOW_TRACKING_URI=logged["uri"],
+    ):
         good = _post(url, split([[100, 50, 200, 150], [600.5, 300, 700, 500]]))
-        answers = {reason: _post(url, body) for reason, body in [
-            ("no boxes given", split([])),
-            ("row 0: box must have x_r > x_l and y_b > y_t", split([[200, 50, 100, 150]])),
-            ("row 1: box (600.0, 300.0, 700.0, 900.0) lies outside the 1280x720 image",
-             split([[100, 50, 200, 150], [600, 300, 700, 900]])),
-            ("column x_l must hold int or float pixels", split([["a", 50, 100, 150]])),
-        ]}
+        answers = {
+            reason: _post(url, body)
+            for reason, body in [
+                ("no boxes given", split([])),
+                ("row 0: box must have x_r > x_l and y_b > y_t", split([[200, 50, 100, 150]])),
+                (
+                    "row 1: box (600.0, 300.0, 700.0, 900.0) lies outside the 1280x720 image",
+                    split([[100, 50, 200, 150], [600, 300, 700, 900]]),
+                ),
+                ("column x_l must hold int or float pixels", split([["a", 50, 100, 150]])),
+            ]
+        }
     assert good[0] == 200 and len(json.loads(good[1])["predictions"]) == 2
     server_paths = [str(ROOT), sys.prefix, str(logged["folder"]), tempfile.gettempdir() + "/"]
     for reason, (status, body) in answers.items():
@@ -194,3 +226,18 @@ def test_the_served_model_answers_bad_requests_with_the_reason_and_no_server_pat
         assert reason in answer["message"], (reason, body)
         assert "stack_trace" not in answer and "Traceback" not in body, body
         assert not [p for p in server_paths if p in body], body
+
+
+def test_a_failure_of_the_model_itself_names_no_server_path(monkeypatch, caplog):
+    """Not the input's fault: INTERNAL_ERROR naming the exception type only; the traceback goes to the server log."""
+    pyfunc = serving.OverProjPyfunc()
+    pyfunc.settings, pyfunc.model = SETTINGS, OverProjNet(SETTINGS["hidden"])
+
+    def broken(*args):
+        raise RuntimeError("cannot open /srv/secret/weights.pt")
+
+    monkeypatch.setattr(serving, "predict_pixels", broken)
+    with caplog.at_level("ERROR", logger="overproj_pipeline.tracking.serving"), pytest.raises(MlflowException) as info:
+        pyfunc.predict(None, BOXES)
+    assert info.value.error_code == "INTERNAL_ERROR" and "RuntimeError" in info.value.message
+    assert "/srv/secret" not in info.value.serialize_as_json() and "/srv/secret" in caplog.text

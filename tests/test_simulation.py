@@ -59,18 +59,19 @@ def test_visible_grid_counts(sets, name):
 
 def test_project_poses_matches_geometry(sets):
     s = sets["Set03"]
-    poses = pd.DataFrame({"x": [3.0, -1.0], "y": [-2.0, -4.0], "z": [30.0, 25.0], "rot_deg": [0.0, 8.0]},
-                         index=[10, 42])
+    poses = pd.DataFrame(
+        {"x": [3.0, -1.0], "y": [-2.0, -4.0], "z": [30.0, 25.0], "rot_deg": [0.0, 8.0]}, index=[10, 42]
+    )
     out = project_poses(s["camera"], s["object"], poses)
     assert list(out.index) == [10, 42]
     assert list(out.columns) == ["x_l", "y_t", "x_r", "y_b", "proj_x", "proj_y", "visible"]
     cam = Camera.from_config(s["camera"])
-    w, h, l = (s["object"][k] for k in ("width", "height", "length"))
+    w, h, length = (s["object"][k] for k in ("width", "height", "length"))
     for i, (x, y, z, rot) in enumerate(poses.to_numpy()):
         xi = np.radians(rot)
         corners = []
         for dy in (-h / 2, h / 2):
-            for dx in (-l / 2, l / 2):
+            for dx in (-length / 2, length / 2):
                 for dz in (-w / 2, w / 2):
                     ox = dx * np.cos(xi) + dz * np.sin(xi)
                     oz = -dx * np.sin(xi) + dz * np.cos(xi)
@@ -84,8 +85,9 @@ def test_project_poses_matches_geometry(sets):
 
 def test_project_poses_invisible_cases(sets):
     s = sets["Set01"]
-    poses = pd.DataFrame({"x": [-5.0, 200.0, -5.0], "y": [-1.25, -1.25, -1.25], "z": [-10.0, 30.0, 1.0],
-                          "rot_deg": [0.0, 0.0, 0.0]})
+    poses = pd.DataFrame(
+        {"x": [-5.0, 200.0, -5.0], "y": [-1.25, -1.25, -1.25], "z": [-10.0, 30.0, 1.0], "rot_deg": [0.0, 0.0, 0.0]}
+    )
     out = project_poses(s["camera"], s["object"], poses)
     assert not out["visible"].any()  # behind the camera, far outside the image, below the camera
 
@@ -93,11 +95,26 @@ def test_project_poses_invisible_cases(sets):
 def test_frames_columns_and_shared_poses(set01_frames):
     assert set(set01_frames) == set(MODES)
     ref = set01_frames["no_dev"]
-    assert list(ref.columns) == ["x", "y", "z", "rot_deg", "x_l", "y_t", "x_r", "y_b", "proj_x", "proj_y",
-                                 "width", "height", "split"]
+    assert list(ref.columns) == [
+        "x",
+        "y",
+        "z",
+        "rot_deg",
+        "x_l",
+        "y_t",
+        "x_r",
+        "y_b",
+        "proj_x",
+        "proj_y",
+        "width",
+        "height",
+        "split",
+    ]
     assert isinstance(ref.index, pd.RangeIndex)
     for frame in set01_frames.values():
-        pd.testing.assert_frame_equal(frame[["x", "y", "z", "rot_deg", "split"]], ref[["x", "y", "z", "rot_deg", "split"]])
+        pd.testing.assert_frame_equal(
+            frame[["x", "y", "z", "rot_deg", "split"]], ref[["x", "y", "z", "rot_deg", "split"]]
+        )
         assert (frame["width"] == 1280).all() and (frame["height"] == 720).all()
         assert frame["x_l"].ge(0).all() and frame["x_r"].lt(1280).all()
         assert frame["y_t"].ge(0).all() and frame["y_b"].lt(720).all()

@@ -45,12 +45,16 @@ def test_the_set_as_written_has_no_leak(tmp_path):
     assert set(read_coordinates(tmp_path / "Clean")["split"]) == set(SPLITS)
 
 
-@pytest.mark.parametrize("spelling", [
-    lambda p: "./" + p,
-    lambda p: p.replace("/", "//"),
-    lambda p: p.replace("/", "\\"),
-    lambda p: "frames/../" + p,
-], ids=["dot-slash", "double-slash", "backslash", "dot-dot"])
+@pytest.mark.parametrize(
+    "spelling",
+    [
+        lambda p: "./" + p,
+        lambda p: p.replace("/", "//"),
+        lambda p: p.replace("/", "\\"),
+        lambda p: "frames/../" + p,
+    ],
+    ids=["dot-slash", "double-slash", "backslash", "dot-dot"],
+)
 def test_the_same_image_spelt_otherwise_is_a_leak(tmp_path, spelling):
     frames = _write_set(tmp_path / "Leak")
     key, frame = _copy_into_test(frames, spelling)
@@ -75,8 +79,10 @@ def test_a_copied_box_and_projection_is_a_leak(tmp_path):
         read_coordinates(tmp_path / "Leak")
     text = str(info.value)
     assert text.startswith("2 labelled object(s) have the same box and projection in two splits")
-    assert (f"{tmp_path / 'Leak/coordinates_train.json'} frame {key!r} object 0; "
-            f"{tmp_path / 'Leak/coordinates_test.json'} frame 'copied_{key}' object 0") in text
+    assert (
+        f"{tmp_path / 'Leak/coordinates_train.json'} frame {key!r} object 0; "
+        f"{tmp_path / 'Leak/coordinates_test.json'} frame 'copied_{key}' object 0"
+    ) in text
     assert f"coordinates_val.json frame {val_key!r} object 0" in text and "train/test leak" in text
 
 
@@ -89,10 +95,14 @@ def test_a_box_repeated_within_one_split_is_no_leak(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("image, message", [
-    (lambda p: "./" + p, "are the same file"),
-    (lambda p: "frames/renamed.png", "have the same box and projection in two splits"),
-], ids=["path-spelling", "copied-record"])
+@pytest.mark.parametrize(
+    "image, message",
+    [
+        (lambda p: "./" + p, "are the same file"),
+        (lambda p: "frames/renamed.png", "have the same box and projection in two splits"),
+    ],
+    ids=["path-spelling", "copied-record"],
+)
 @pytest.mark.process
 def test_kedro_run_train_refuses_a_leaking_set(project, empty_mlflow_store, image, message):
     """The item as reported: a train frame copied into test under another key (``./frames/...``) trained and
@@ -101,10 +111,20 @@ def test_kedro_run_train_refuses_a_leaking_set(project, empty_mlflow_store, imag
     frames = _write_set(project / "data/01_raw/annotations/Leak")
     key, frame = _copy_into_test(frames, image)
     _save(project / "data/01_raw/annotations/Leak", frames)
-    done = subprocess.run(["kedro", "run", "--pipelines=train", "--params",
-                           "annotation_sets=[Leak],train.grid.set=[Leak],train.grid.arch=[XS],train.epochs=2,"
-                           "train.progress=false"],
-                          cwd=project, env=subprocess_env(COLUMNS="400"), capture_output=True, text=True, timeout=600)
+    done = subprocess.run(
+        [
+            "kedro",
+            "run",
+            "--pipelines=train",
+            "--params",
+            "annotation_sets=[Leak],train.grid.set=[Leak],train.grid.arch=[XS],train.epochs=2,train.progress=false",
+        ],
+        cwd=project,
+        env=subprocess_env(COLUMNS="400"),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     out = " ".join((done.stdout + done.stderr).split())
     assert done.returncode != 0, out[-3000:]
     assert message in out and "train/test leak" in out, out[-3000:]

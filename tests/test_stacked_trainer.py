@@ -42,8 +42,9 @@ def _reference(run, hidden, batch_size, scheduler, epochs, n_steps=None, batch_n
     Xv, Yv = torch.from_numpy(run.X_val), torch.from_numpy(run.Y_val)
     total = epochs * math.ceil(len(X) / batch_size)
     if scheduler in ("one_cycle", "one_cycle_momentum"):
-        sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=run.lr, total_steps=total,
-                                                    cycle_momentum=scheduler == "one_cycle_momentum")
+        sched = torch.optim.lr_scheduler.OneCycleLR(
+            opt, max_lr=run.lr, total_steps=total, cycle_momentum=scheduler == "one_cycle_momentum"
+        )
     elif scheduler == "time_based_decay":
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda t: (total - t) / total)
     else:
@@ -94,8 +95,9 @@ def _assert_same_weights(a, b, atol=1e-5):
 )
 def test_stack_equals_independent_training_after_50_steps(arch, scheduler, batch_norm, loss, optimizer):
     runs, hidden = _runs(), ARCHITECTURES[arch]
-    trainer = StackedTrainer(runs, hidden, 8, scheduler, loss=loss, epochs=20, batch_norm=batch_norm,
-                             optimizer=optimizer)
+    trainer = StackedTrainer(
+        runs, hidden, 8, scheduler, loss=loss, epochs=20, batch_norm=batch_norm, optimizer=optimizer
+    )
     trainer.train_steps(50)
     assert list(trainer.steps_done) == [50, 50, 50]
     for k, run in enumerate(runs):
@@ -196,8 +198,11 @@ def _torch_lrs(make_sched, lr, steps):
 
 @pytest.mark.parametrize("total", [100, 37])
 def test_one_cycle_matches_torch(total):
-    ref = _torch_lrs(lambda o: torch.optim.lr_scheduler.OneCycleLR(o, max_lr=3e-3, total_steps=total,
-                                                                    cycle_momentum=False), 3e-3, total)
+    ref = _torch_lrs(
+        lambda o: torch.optim.lr_scheduler.OneCycleLR(o, max_lr=3e-3, total_steps=total, cycle_momentum=False),
+        3e-3,
+        total,
+    )
     np.testing.assert_allclose(one_cycle_lr(3e-3, np.arange(total), total), ref, rtol=1e-12, atol=0)
 
 
@@ -212,7 +217,9 @@ def test_one_cycle_beta1_matches_torch_momentum_cycling(total):
         sched.step()
     got = one_cycle_beta1(np.arange(total), total)
     np.testing.assert_allclose(got, ref, rtol=1e-12, atol=0)
-    assert got[0] == pytest.approx(0.95) and got.min() == pytest.approx(0.85, abs=1e-3) and got[-1] == pytest.approx(0.95)
+    assert (
+        got[0] == pytest.approx(0.95) and got.min() == pytest.approx(0.85, abs=1e-3) and got[-1] == pytest.approx(0.95)
+    )
 
 
 def test_momentum_cycling_changes_training():

@@ -11,21 +11,21 @@ import sys
 import time
 from pathlib import Path
 
-import overproj_pipeline  # noqa: F401  (first: sets the CPU policy before torch loads)
-from overproj_pipeline.tuning import settings as sweep_settings
-from overproj_pipeline.tuning import storage as sweep_storage
-from overproj_pipeline.tuning import sweep
-from overproj_pipeline.tuning import summary as sweep_report
-from overproj_pipeline.core.config import ConfigError
-from overproj_pipeline.core.training import RunConfig, StackedTrainer
-
-import numpy as np
 import optuna
 import pandas as pd
 import pytest
 import torch
 import yaml
 
+import overproj_pipeline  # noqa: F401  (first: sets the CPU policy before torch loads)
+from overproj_pipeline.core.config import ConfigError
+from overproj_pipeline.core.training import RunConfig, StackedTrainer
+from overproj_pipeline.tuning import (
+    settings as sweep_settings,
+    storage as sweep_storage,
+    summary as sweep_report,
+    sweep,
+)
 from tests.helpers import ROOT
 from tests.helpers.sweep import DATA, SMALL, SPACE, toy_data
 
@@ -50,8 +50,10 @@ def _journal(path: Path):
 
 @pytest.mark.parametrize("optimizer", ["vector", "fused"])
 def test_a_pruned_run_is_frozen_and_the_others_stay_bit_identical(optimizer):
-    runs = [RunConfig(10 + k, lr, 1e-8, 1e-4, *toy_data(40, k), *toy_data(20, 9 + k))
-            for k, lr in enumerate((1e-3, 5e-3, 2e-3))]
+    runs = [
+        RunConfig(10 + k, lr, 1e-8, 1e-4, *toy_data(40, k), *toy_data(20, 9 + k))
+        for k, lr in enumerate((1e-3, 5e-3, 2e-3))
+    ]
 
     def fit(on_epoch=None):
         return StackedTrainer(runs, "S", 8, "one_cycle", epochs=6, optimizer=optimizer).fit(on_epoch=on_epoch)
@@ -73,22 +75,37 @@ def test_a_pruned_run_is_frozen_and_the_others_stay_bit_identical(optimizer):
 # --- configuration ----------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("change, message", [
-    ({"n_trials": None}, "sweep.n_trials is missing"),
-    ({"studies": ["M", "XXL"]}, "sweep.studies.1 must be an architecture"),
-    ({"studies": ["M/mae"]}, "sweep.studies.0 must be an architecture"),
-    ({"studies": ["M", "M"]}, "sweep.studies lists a study twice"),
-    ({"epochs": 0}, "sweep.epochs must be greater than or equal to 1"),
-    ({"trials": 5}, "sweep.trials is not a known parameter"),
-    ({"search_space": {**SPACE, "lr": {"low": 1e-3, "high": 5.0, "log": True}}},
-     "sweep.search_space.lr.high must be less than or equal to 1"),
-    ({"search_space": {**SPACE, "eps": {"low": 1e-8, "high": 1e-12}}}, "sweep.search_space.eps low (1e-08) must be"),
-    ({"search_space": {**SPACE, "weight_decay": {"low": 0.0, "high": 1e-4, "log": True}}},
-     "sweep.search_space.weight_decay a log-uniform range needs low > 0"),
-    ({"search_space": {**SPACE, "scheduler": {"choices": ["one_cycle", "cosine"]}}},
-     "sweep.search_space.scheduler.choices.1 must be"),
-    ({"search_space": {**SPACE, "batch_size": {"choices": [0]}}}, "sweep.search_space.batch_size.choices.0 must be"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"n_trials": None}, "sweep.n_trials is missing"),
+        ({"studies": ["M", "XXL"]}, "sweep.studies.1 must be an architecture"),
+        ({"studies": ["M/mae"]}, "sweep.studies.0 must be an architecture"),
+        ({"studies": ["M", "M"]}, "sweep.studies lists a study twice"),
+        ({"epochs": 0}, "sweep.epochs must be greater than or equal to 1"),
+        ({"trials": 5}, "sweep.trials is not a known parameter"),
+        (
+            {"search_space": {**SPACE, "lr": {"low": 1e-3, "high": 5.0, "log": True}}},
+            "sweep.search_space.lr.high must be less than or equal to 1",
+        ),
+        (
+            {"search_space": {**SPACE, "eps": {"low": 1e-8, "high": 1e-12}}},
+            "sweep.search_space.eps low (1e-08) must be",
+        ),
+        (
+            {"search_space": {**SPACE, "weight_decay": {"low": 0.0, "high": 1e-4, "log": True}}},
+            "sweep.search_space.weight_decay a log-uniform range needs low > 0",
+        ),
+        (
+            {"search_space": {**SPACE, "scheduler": {"choices": ["one_cycle", "cosine"]}}},
+            "sweep.search_space.scheduler.choices.1 must be",
+        ),
+        (
+            {"search_space": {**SPACE, "batch_size": {"choices": [0]}}},
+            "sweep.search_space.batch_size.choices.0 must be",
+        ),
+    ],
+)
 def test_bad_config_names_its_sweep_key(change, message):
     with pytest.raises(ConfigError) as info:
         sweep_settings.validate_sweep({k: v for k, v in {**copy.deepcopy(SMALL), **change}.items() if v is not None})
@@ -99,8 +116,14 @@ def test_project_config_is_table3s_search_space_log_uniform_where_it_spans_decad
     base = yaml.safe_load((ROOT / "conf/base/parameters_sweep.yml").read_text())["sweep"]
     quick = yaml.safe_load((ROOT / "conf/quick/parameters_sweep.yml").read_text())["sweep"]
     cfg, paper = sweep_settings.validate_sweep(base), PAPER["table3_hyperparameters"]["search_space"]
-    merged = sweep_settings.validate_sweep({**base, **quick, "pruning": {**base["pruning"], **quick["pruning"]},
-                                   "sampler": {**base["sampler"], **quick["sampler"]}})
+    merged = sweep_settings.validate_sweep(
+        {
+            **base,
+            **quick,
+            "pruning": {**base["pruning"], **quick["pruning"]},
+            "sampler": {**base["sampler"], **quick["sampler"]},
+        }
+    )
     assert merged.n_trials < cfg.n_trials and merged.storage != cfg.storage
     assert cfg.studies == ["XS", "S", "M", "L", "XL", "M/mhoe", "linear"] and cfg.set == "Set01"
     space = cfg.search_space
@@ -168,7 +191,11 @@ def test_a_dead_workers_running_trial_is_failed_and_its_parameters_retried(tmp_p
     storage, cfg = _journal(tmp_path / "s.journal"), _cfg(n_trials=4, parallel_trials=2)
     study = sweep_storage.open_study(storage, cfg, "XS", "digest")
     orphan = study.ask(sweep_settings.distributions(cfg.search_space))
-    for attr, value in {"worker_host": os.uname().nodename, "worker_pid": _dead_pid(), "heartbeat": time.time()}.items():
+    for attr, value in {
+        "worker_host": os.uname().nodename,
+        "worker_pid": _dead_pid(),
+        "heartbeat": time.time(),
+    }.items():
         orphan.set_user_attr(attr, value)
     alive = study.ask(sweep_settings.distributions(cfg.search_space))  # another host, fresh heartbeat: left alone
     alive.set_user_attr("worker_host", "elsewhere")
@@ -190,7 +217,9 @@ def test_heartbeats_decide_for_trials_of_other_hosts():
 
     assert sweep_storage._is_stale(trial(worker_host="elsewhere", heartbeat=now - 400), 300, now)
     assert not sweep_storage._is_stale(trial(worker_host="elsewhere", heartbeat=now - 200), 300, now)
-    assert not sweep_storage._is_stale(trial(worker_host=os.uname().nodename, worker_pid=os.getpid(), heartbeat=0), 300, now)
+    assert not sweep_storage._is_stale(
+        trial(worker_host=os.uname().nodename, worker_pid=os.getpid(), heartbeat=0), 300, now
+    )
 
 
 # --- results ----------------------------------------------------------------------------------------------------
@@ -217,8 +246,10 @@ def test_best_hyperparameters_table3_and_plots():
 def test_presets_come_from_the_paper_or_the_latest_sweep():
     paper = {"M": {"lr": 1e-3}}
     assert sweep.presets("paper", paper, {"v/best": lambda: {}}) == (paper, "paper")
-    versions = {"2026-01-02T00.00.00.000Z/best_hyperparameters": lambda: {"hyperparameters": {"M": {"lr": 2e-3}}},
-                "2026-01-01T00.00.00.000Z/best_hyperparameters": lambda: {"hyperparameters": {"M": {"lr": 9e-3}}}}
+    versions = {
+        "2026-01-02T00.00.00.000Z/best_hyperparameters": lambda: {"hyperparameters": {"M": {"lr": 2e-3}}},
+        "2026-01-01T00.00.00.000Z/best_hyperparameters": lambda: {"hyperparameters": {"M": {"lr": 9e-3}}},
+    }
     assert sweep.presets("sweep", paper, versions) == ({"M": {"lr": 2e-3}}, "sweep 2026-01-02T00.00.00.000Z")
     with pytest.raises(ConfigError, match="no sweep has finished: run `kedro run --pipelines=sweep`"):
         sweep.presets("sweep", paper, {})
@@ -310,12 +341,30 @@ def postgres_url():
         shutil.chown(pwfile, "postgres")
     port, db = _free_port(), root / "db"
     try:
-        subprocess.run([*as_user, bindir / "initdb", "-D", db, "-U", "postgres", "--auth=scram-sha-256",
-                        f"--pwfile={pwfile}"], check=True, capture_output=True, timeout=120)
+        subprocess.run(
+            [*as_user, bindir / "initdb", "-D", db, "-U", "postgres", "--auth=scram-sha-256", f"--pwfile={pwfile}"],
+            check=True,
+            capture_output=True,
+            timeout=120,
+        )
         pwfile.unlink()
-        subprocess.run([*as_user, bindir / "pg_ctl", "-D", db, "-l", root / "log", "-w", "-o",
-                        f"-p {port} -k {root} -c listen_addresses=127.0.0.1", "start"],
-                       check=True, capture_output=True, timeout=120)
+        subprocess.run(
+            [
+                *as_user,
+                bindir / "pg_ctl",
+                "-D",
+                db,
+                "-l",
+                root / "log",
+                "-w",
+                "-o",
+                f"-p {port} -k {root} -c listen_addresses=127.0.0.1",
+                "start",
+            ],
+            check=True,
+            capture_output=True,
+            timeout=120,
+        )
     except (subprocess.CalledProcessError, subprocess.TimeoutExpired, OSError) as err:
         shutil.rmtree(root, ignore_errors=True)
         pytest.skip(f"PostgreSQL test skipped: the server could not be started ({err})")
@@ -326,6 +375,8 @@ def postgres_url():
         shutil.rmtree(root, ignore_errors=True)
 
 
+@pytest.mark.slow
+@pytest.mark.process
 def test_the_postgresql_server_wants_the_password(postgres_url):
     """scram-sha-256 on 127.0.0.1: psql without a password, and an empty or wrong one, are refused; the URL's connects,
     and every rule of pg_hba.conf (TCP and socket) asks for the password."""
@@ -339,14 +390,20 @@ def test_the_postgresql_server_wants_the_password(postgres_url):
     psql = shutil.which("psql") or next(iter(sorted(glob.glob("/usr/lib/postgresql/*/bin/psql"))[-1:]), None)
     if psql:
         env = {k: v for k, v in os.environ.items() if not k.startswith("PG")}
-        done = subprocess.run([psql, "-w", "-h", "127.0.0.1", "-p", str(url.port), "-U", "postgres", "-c", "SELECT 1"],
-                              env=env, capture_output=True, text=True, timeout=60)
+        done = subprocess.run(
+            [psql, "-w", "-h", "127.0.0.1", "-p", str(url.port), "-U", "postgres", "-c", "SELECT 1"],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert done.returncode != 0 and "password" in done.stderr, (done.returncode, done.stdout, done.stderr)
     for password in ("", "wrong"):
         with pytest.raises(pg8000.exceptions.DatabaseError, match="password authentication failed"):
             pg8000.connect(user="postgres", host="127.0.0.1", port=url.port, database="postgres", password=password)
-    connection = pg8000.connect(user="postgres", host="127.0.0.1", port=url.port, database="postgres",
-                                password=url.password)
+    connection = pg8000.connect(
+        user="postgres", host="127.0.0.1", port=url.port, database="postgres", password=url.password
+    )
     try:
         assert [list(row) for row in connection.run("SHOW password_encryption")] == [["scram-sha-256"]]
         assert {row[0] for row in connection.run("SELECT auth_method FROM pg_hba_file_rules")} == {"scram-sha-256"}
@@ -370,8 +427,9 @@ sweep.run_study(sweep_storage.open_storage(sys.argv[1]), cfg, "XS", DATA, "diges
 @pytest.mark.process
 def test_two_workers_share_a_postgresql_study(postgres_url):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    workers = [subprocess.Popen([sys.executable, "-c", PG_WORKER, postgres_url, str(w), str(ROOT)],
-                                env=env) for w in (0, 1)]
+    workers = [
+        subprocess.Popen([sys.executable, "-c", PG_WORKER, postgres_url, str(w), str(ROOT)], env=env) for w in (0, 1)
+    ]
     try:
         codes = [w.wait(timeout=900) for w in workers]
     finally:  # before the server stops
@@ -379,7 +437,7 @@ def test_two_workers_share_a_postgresql_study(postgres_url):
             w.kill()
     assert codes == [0, 0]
     trials = _trials(sweep_storage.open_storage(postgres_url))
-    counted = [t for t in trials if not any(a in t.user_attrs for a in sweep.UNCOUNTED)]
+    counted = [t for t in trials if not any(a in t.user_attrs for a in sweep_storage.UNCOUNTED)]
     assert len(counted) == 8 and all(t.state.name in ("COMPLETE", "PRUNED") for t in counted)
     assert {t.user_attrs["worker"] for t in counted} == {0, 1}
     assert len({json.dumps(t.params, sort_keys=True) for t in counted}) == 8

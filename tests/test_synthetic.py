@@ -6,12 +6,11 @@ import numpy as np
 import pytest
 
 from overproj_pipeline.core import runs
-from overproj_pipeline.fitting.baselines import oracle_predictions
 from overproj_pipeline.core.config import ConfigError, validate
-from overproj_pipeline.core.experiment import validate_experiment
+from overproj_pipeline.core.experiment import Augment, validate_experiment
 from overproj_pipeline.core.simulation import simulate_set
-from overproj_pipeline.core.experiment import Augment
 from overproj_pipeline.fitting import synthetic
+from overproj_pipeline.fitting.baselines import oracle_predictions
 from overproj_pipeline.fitting.synthetic import box_sigma, synthetic_pairs
 from tests.helpers.small_set import SMALL_SET
 
@@ -73,19 +72,20 @@ def test_augmented_inputs_add_rows_and_change_the_run_key(frames):
     data = {"table": table, "camera": None, "digest": "d0", "source": "mem"}
     plain = runs.model_input(data, True, "train", "Set01/both_dev")
     aug = synthetic.augmented(data, Augment(samples=150), "Set01/both_dev")
-    assert (aug["table"]["split"].iloc[len(table):] == "train").all()
+    assert (aug["table"]["split"].iloc[len(table) :] == "train").all()
     more = runs.model_input(aug, True, "train", "Set01/both_dev")
     assert len(more["X_train"]) == len(plain["X_train"]) + 150
     np.testing.assert_array_equal(more["X_test"], plain["X_test"])  # val and test stay the labelled poses
-    assert runs.meta(more)["digest"] != "d0" and aug["digest"] != synthetic.augmented(
-        data, Augment(samples=151), "Set01/both_dev")["digest"]
+    assert (
+        runs.meta(more)["digest"] != "d0"
+        and aug["digest"] != synthetic.augmented(data, Augment(samples=151), "Set01/both_dev")["digest"]
+    )
 
 
 def test_augment_settings_are_checked():
     with pytest.raises(ConfigError, match=r"augment\.samples"):
         validate(Augment, {"samples": 0}, "augment")
     with pytest.raises(ConfigError, match=r"e\.augment\.sampels"):
-        validate_experiment("e", {"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"]},
-                                  "augment": {"sampels": 10}})
+        validate_experiment("e", {"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"]}, "augment": {"sampels": 10}})
     with pytest.raises(ValueError, match="augment.method"):
         synthetic_pairs(None, W, H, Augment(method="flip"))

@@ -6,24 +6,27 @@ import json
 import logging
 import re
 
-import overproj_pipeline  # noqa: F401  (first: it sets the CPU policy before torch loads)
-from overproj_pipeline.throughput import measure
-from overproj_pipeline.reporting import table12
-from overproj_pipeline.tools import throughput as throughput_cli
-from overproj_pipeline.throughput import timing
-from overproj_pipeline.throughput import settings as tp_settings
-
 import numpy as np
 import pandas as pd
 import pytest
 import torch
 
+import overproj_pipeline  # noqa: F401  (first: it sets the CPU policy before torch loads)
 from overproj_pipeline.core.config import ConfigError
+from overproj_pipeline.reporting import table12
+from overproj_pipeline.throughput import measure, settings as tp_settings, timing
+from overproj_pipeline.tools import throughput as throughput_cli
 from tests.helpers.throughput import checkpoint, model_inputs
 
-PAPER = {table12.PAPER: {"archs": ["XS", "S", "M", "L", "XL"],
-                            **{str(b): {"APT_batch": [0.05] * 5, "APT_sample": [0.05 / b] * 5,
-                                        "throughput": [b * 20.0, 1, 1, 1, 1]} for b in (1, 16, 256, 4096, 65536)}}}
+PAPER = {
+    table12.PAPER: {
+        "archs": ["XS", "S", "M", "L", "XL"],
+        **{
+            str(b): {"APT_batch": [0.05] * 5, "APT_sample": [0.05 / b] * 5, "throughput": [b * 20.0, 1, 1, 1, 1]}
+            for b in (1, 16, 256, 4096, 65536)
+        },
+    }
+}
 
 
 def subjects(*archs: str) -> list[dict]:
@@ -31,8 +34,14 @@ def subjects(*archs: str) -> list[dict]:
     return timing.select(ckpts, model_inputs(), {"arch": list(archs), "seed": [0]})
 
 
-TINY = {"backends": ["torch_eager", "torch_compile", "onnxruntime", "onnxruntime_chunked"], "batch_sizes": [1, 16],
-        "threads": [1], "warmup": 1, "iterations": 5, "serve": {"enabled": False}}
+TINY = {
+    "backends": ["torch_eager", "torch_compile", "onnxruntime", "onnxruntime_chunked"],
+    "batch_sizes": [1, 16],
+    "threads": [1],
+    "warmup": 1,
+    "iterations": 5,
+    "serve": {"enabled": False},
+}
 
 
 @pytest.fixture(scope="module")
@@ -70,11 +79,20 @@ def test_table12_markdown_puts_the_paper_beside_ours(tiny_table, tmp_path):
 
 
 def test_winners_and_ratio_to_eager():
-    rows = [{"arch": "XS", "batch": 4, "backend": b, "device": "cpu", "threads": 1, "samples_per_ms": v}
-            for b, v in (("torch_eager", 10.0), ("onnxruntime", 30.0), ("torch_compile", 20.0))]
+    rows = [
+        {"arch": "XS", "batch": 4, "backend": b, "device": "cpu", "threads": 1, "samples_per_ms": v}
+        for b, v in (("torch_eager", 10.0), ("onnxruntime", 30.0), ("torch_compile", 20.0))
+    ]
     table = table12.winners(pd.DataFrame(rows))
-    assert table.to_dict("records") == [{"arch": "XS", "batch": 4, "fastest": "onnxruntime (1t)",
-                                         "samples per ms": "30", "× eager (same threads)": "3.00"}]
+    assert table.to_dict("records") == [
+        {
+            "arch": "XS",
+            "batch": 4,
+            "fastest": "onnxruntime (1t)",
+            "samples per ms": "30",
+            "× eager (same threads)": "3.00",
+        }
+    ]
 
 
 def test_cell_is_in_the_papers_units():
@@ -116,31 +134,47 @@ def test_cuda_backends_are_skipped_with_a_log_line(caplog):
 
 
 def test_select_takes_one_ok_run_per_architecture():
-    ckpts = {c["run_name"]: c for c in (checkpoint("XS"), checkpoint("S"), checkpoint("S", seed=1),
-                                        checkpoint("M", status="failed"), checkpoint("L", set_name="Set02"))}
-    picked = timing.select(ckpts, {**model_inputs(), **model_inputs(set_name="Set02")},
-                               {"set": "Set01", "arch": ["S", "XS", "M"], "seed": [0]})
-    assert [(s["arch"], s["run_name"]) for s in picked] == [("S", "S-Set01-both_dev-s0"),
-                                                            ("XS", "XS-Set01-both_dev-s0")]
+    ckpts = {
+        c["run_name"]: c
+        for c in (
+            checkpoint("XS"),
+            checkpoint("S"),
+            checkpoint("S", seed=1),
+            checkpoint("M", status="failed"),
+            checkpoint("L", set_name="Set02"),
+        )
+    }
+    picked = timing.select(
+        ckpts, {**model_inputs(), **model_inputs(set_name="Set02")}, {"set": "Set01", "arch": ["S", "XS"], "seed": [0]}
+    )
+    assert [(s["arch"], s["run_name"]) for s in picked] == [
+        ("S", "S-Set01-both_dev-s0"),
+        ("XS", "XS-Set01-both_dev-s0"),
+    ]
+    with pytest.raises(ValueError, match=r"asks for M, .*M/Set01 \(run M-Set01-both_dev-s0: status failed\)"):
+        timing.select(ckpts, model_inputs(), {"set": "Set01", "arch": ["S", "XS", "M"], "seed": [0]})
     with pytest.raises(ValueError, match=r"throughput.where selects several runs of architecture S"):
         timing.select(ckpts, model_inputs(), {"arch": ["S"]})
     with pytest.raises(ValueError, match=r"throughput.where .* selects none .*`kedro run --pipelines=train`"):
         timing.select(ckpts, model_inputs(), {"arch": ["XL"]})
 
 
-@pytest.mark.parametrize("params, message", [
-    ({"batch_sizes": [16, 0]}, "throughput.batch_sizes.1 must be greater than or equal to 1"),
-    ({"backends": ["tensorrt"]}, "throughput.backends.0 must be 'torch_eager'"),
-    ({"threads": []}, "throughput.threads must not be empty"),
-    ({"iterations": 0}, "throughput.iterations must be greater than or equal to 1"),
-    ({"warmup": True}, "throughput.warmup must be a valid integer"),
-    ({"compile": {"options": {"freezeing": True}}}, "throughput.compile.options names unknown Inductor setting"),
-    ({"onnx": {"optimization": "max"}}, "throughput.onnx.optimization must be 'disable'"),
-    ({"serve": {"requests": 0}}, "throughput.serve.requests must be greater than or equal to 1"),
-    ({"where": {"arch": ["XXL"]}}, "throughput.where.arch.0"),
-    ({"repeats": 3}, "throughput.repeats is not a known parameter"),
-    ({"threads": [1, 2, 1]}, "throughput.threads repeats a value"),
-])
+@pytest.mark.parametrize(
+    "params, message",
+    [
+        ({"batch_sizes": [16, 0]}, "throughput.batch_sizes.1 must be greater than or equal to 1"),
+        ({"backends": ["tensorrt"]}, "throughput.backends.0 must be 'torch_eager'"),
+        ({"threads": []}, "throughput.threads must not be empty"),
+        ({"iterations": 0}, "throughput.iterations must be greater than or equal to 1"),
+        ({"warmup": True}, "throughput.warmup must be a valid integer"),
+        ({"compile": {"options": {"freezeing": True}}}, "throughput.compile.options names unknown Inductor setting"),
+        ({"onnx": {"optimization": "max"}}, "throughput.onnx.optimization must be 'disable'"),
+        ({"serve": {"requests": 0}}, "throughput.serve.requests must be greater than or equal to 1"),
+        ({"where": {"arch": ["XXL"]}}, "throughput.where.arch.0"),
+        ({"repeats": 3}, "throughput.repeats is not a known parameter"),
+        ({"threads": [1, 2, 1]}, "throughput.threads repeats a value"),
+    ],
+)
 def test_bad_parameters_name_their_key(params, message):
     with pytest.raises(ConfigError, match=message.replace("(", r"\(")):
         tp_settings.config(params)
@@ -160,8 +194,22 @@ def test_command_line_times_the_stored_checkpoints(tmp_path, capsys):
     ckpt = checkpoint("XS")
     torch.save(ckpt, tmp_path / f"06_models/train/{ckpt['run_name']}.pt")
     np.savez(tmp_path / "05_model_input/train/Set01/both_dev/ct.npz", **model_inputs()["Set01/both_dev/ct"])
-    throughput_cli.main(["--data", str(tmp_path), "--backends", "torch_eager", "--batch", "4096", "--threads", "1",
-                     "--warmup", "1", "--iterations", "3"])
+    throughput_cli.main(
+        [
+            "--data",
+            str(tmp_path),
+            "--backends",
+            "torch_eager",
+            "--batch",
+            "4096",
+            "--threads",
+            "1",
+            "--warmup",
+            "1",
+            "--iterations",
+            "3",
+        ]
+    )
     out = capsys.readouterr().out
     assert "torch_eager (1t)" in out and re.search(r"\| XS +\| 4096 +\| 81,920 +\| [\d.,]+ \[", out)
     assert float(out.strip().splitlines()[-1].removeprefix("samples_per_ms=")) > 0

@@ -6,10 +6,10 @@ import mlflow
 import pandas as pd
 import pytest
 
+from overproj_pipeline.core.experiment import run_specs
 from overproj_pipeline.core.processes import process_start
 from overproj_pipeline.core.tracker import NullTracker
 from overproj_pipeline.tracking import mlflow_tracker as tracking
-from overproj_pipeline.core.experiment import run_specs
 
 PRESETS = {"M": {"batch_size": 8, "lr": 1e-3, "scheduler": "one_cycle", "eps": 1.3e-10, "weight_decay": 3.26e-7}}
 
@@ -28,7 +28,9 @@ def store(tmp_path, empty_mlflow_store):
 
 
 def _specs():
-    return run_specs("exp", {"epochs": 3, "grid": {"set": ["Set01"], "arch": ["M"], "seed": [0, 1]}}, PRESETS, ["Set01"])
+    return run_specs(
+        "exp", {"epochs": 3, "grid": {"set": ["Set01"], "arch": ["M"], "seed": [0, 1]}}, PRESETS, ["Set01"]
+    )
 
 
 def test_child_runs_nest_and_fail_cleanly(store):
@@ -130,8 +132,13 @@ def test_a_finished_run_is_found_by_its_key_and_reuse_records_are_not(store):
         mlt.finish(first, "ok", None)
         mlt.finish(failed, "failed", "loss became nan")
         spec = _specs().to_dict("records")[0]
-        inputs = {"name": "Set01/both_dev", "digest": "d" * 32, "source": "poses.parquet",
-                  "features": [[0.0] * 4], "targets": [[0.0] * 2]}
+        inputs = {
+            "name": "Set01/both_dev",
+            "digest": "d" * 32,
+            "source": "poses.parquet",
+            "features": [[0.0] * 4],
+            "targets": [[0.0] * 2],
+        }
         record = mlt.record_reuse(spec, {"run_key": "k1"}, inputs, {"best_epoch": 3}, first)
     assert mlt.find_finished("k1") == first and mlt.find_finished("k2") is None
     run = store.get_run(record)

@@ -16,13 +16,24 @@ import pytest
 from overproj_pipeline.core.coords_json import to_coordinates
 from overproj_pipeline.core.simulation import simulate_set
 from tests.helpers.pipelines import make_catalog, pipelines
-from tests.helpers.small_set import SMALL_SET
 from tests.helpers.servers import free_port as _free_port, server as _server
+from tests.helpers.small_set import SMALL_SET
 
-PARAMS = {"annotation_sets": ["A"], "reuse": False,
-          "train": {"epochs": 3, "grid": {"set": ["A"], "arch": ["XS"], "seed": [0, 1]}}}
-PROCESS_TAGS = {"host", "pid", "pid_start", "mlflow.parentRunId", "mlflow.user", "mlflow.source.name",
-                "mlflow.source.type", "mlflow.source.git.commit"}
+PARAMS = {
+    "annotation_sets": ["A"],
+    "reuse": False,
+    "train": {"epochs": 3, "grid": {"set": ["A"], "arch": ["XS"], "seed": [0, 1]}},
+}
+PROCESS_TAGS = {
+    "host",
+    "pid",
+    "pid_start",
+    "mlflow.parentRunId",
+    "mlflow.user",
+    "mlflow.source.name",
+    "mlflow.source.type",
+    "mlflow.source.git.commit",
+}
 
 
 def _annotation_set(project: Path) -> None:
@@ -61,11 +72,14 @@ def _record(uri: str, parent_id: str) -> dict:
     runs = {}
     for run in children:
         metrics = {k: v for k, v in run.data.metrics.items() if k != "train_seconds"}
-        runs[run.info.run_name] = {"status": run.info.status, "params": run.data.params, "metrics": metrics,
-                                   "tags": {k: v for k, v in run.data.tags.items() if k not in PROCESS_TAGS},
-                                   "artifacts": _artifacts(client, run.info.run_id),
-                                   "history": [m.value for m in client.get_metric_history(run.info.run_id,
-                                                                                           "history_val_acc")]}
+        runs[run.info.run_name] = {
+            "status": run.info.status,
+            "params": run.data.params,
+            "metrics": metrics,
+            "tags": {k: v for k, v in run.data.tags.items() if k not in PROCESS_TAGS},
+            "artifacts": _artifacts(client, run.info.run_id),
+            "history": [m.value for m in client.get_metric_history(run.info.run_id, "history_val_acc")],
+        }
     table = mlflow.artifacts.load_text(f"{parent.info.artifact_uri}/tables/table4.md")
     return {"parent": _artifacts(client, parent_id), "runs": runs, "table4": table, "n": len(children)}
 
@@ -81,9 +95,22 @@ def test_runs_models_and_tables_land_on_a_tracking_server_as_in_the_local_store(
         shutil.rmtree(project / "data/06_models")  # nothing of the first run is read back
         port, server_dir = _free_port(), tmp_path / "server"
         server_dir.mkdir()
-        command = [sys.executable, "-m", "mlflow", "server", "--host", "127.0.0.1", "--port", str(port),
-                   "--workers", "1", "--backend-store-uri", f"sqlite:///{server_dir / 'server.db'}",
-                   "--artifacts-destination", str(server_dir / "artifacts")]
+        command = [
+            sys.executable,
+            "-m",
+            "mlflow",
+            "server",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--workers",
+            "1",
+            "--backend-store-uri",
+            f"sqlite:///{server_dir / 'server.db'}",
+            "--artifacts-destination",
+            str(server_dir / "artifacts"),
+        ]
         uri = f"http://127.0.0.1:{port}"
         with _server(command, server_dir, f"{uri}/health", server_dir / "server.log"):
             dask_params = {**PARAMS, "train": {**PARAMS["train"], "runner": "dask", "dask": {"workers": 2}}}
@@ -97,7 +124,9 @@ def test_runs_models_and_tables_land_on_a_tracking_server_as_in_the_local_store(
     assert remote["n"] == local["n"] == 2
     assert remote == local
     assert {r["status"] for r in remote["runs"].values()} == {"FINISHED"}
-    assert "tables/table4.md" in remote["parent"] and "checkpoint/checkpoint.pt" in remote["runs"]["XS-A-both_dev-s0"][
-        "artifacts"]
+    assert (
+        "tables/table4.md" in remote["parent"]
+        and "checkpoint/checkpoint.pt" in remote["runs"]["XS-A-both_dev-s0"]["artifacts"]
+    )
     stored = {p.relative_to(server_dir / "artifacts").parts[-1] for p in (server_dir / "artifacts").rglob("*")}
     assert {"table4.md", "checkpoint.pt", "MLmodel"} <= stored  # in the server's artefact folder, not here

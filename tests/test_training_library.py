@@ -63,6 +63,8 @@ def test_library_trains_and_evaluates_without_kedro_or_mlflow():
 @pytest.mark.process
 def test_the_import_check_sees_kedro():
     """Control: the same sys.modules check reports Kedro where a module does import it."""
-    code = ("import json, sys\nimport overproj_pipeline.framework.datasets\n"
-            "print(json.dumps({'imported': sorted(m for m in ('kedro', 'mlflow') if m in sys.modules)}))")
+    code = (
+        "import json, sys\nimport overproj_pipeline.framework.datasets\n"
+        "print(json.dumps({'imported': sorted(m for m in ('kedro', 'mlflow') if m in sys.modules)}))"
+    )
     assert "kedro" in _run(code)["imported"]

@@ -81,10 +81,16 @@ def test_workers_end_soon_after_their_parent_is_sigkilled(tmp_path):
     marks.mkdir()
     tmp.mkdir()
     with open(log, "w") as out:
-        parent = subprocess.Popen([sys.executable, "-c", PARENT, str(marks)], env=subprocess_env(TMPDIR=str(tmp)),
-                                  stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        parent = subprocess.Popen(
+            [sys.executable, "-c", PARENT, str(marks)],
+            env=subprocess_env(TMPDIR=str(tmp)),
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+        )
     started: dict[int, str] = {}  # worker pid -> its start id: cleaned up below even if the test fails
     try:
+
         def both_training():
             for pid in _children(parent.pid):
                 started.setdefault(pid, process_start(pid))
@@ -97,8 +103,11 @@ def test_workers_end_soon_after_their_parent_is_sigkilled(tmp_path):
         parent.send_signal(signal.SIGKILL)
         killed = time.monotonic()
         parent.wait()
-        _wait(lambda: not any(process_alive(pid, start) for pid, start in started.items()),
-              "the workers to end after their parent's kill -9", 10)
+        _wait(
+            lambda: not any(process_alive(pid, start) for pid, start in started.items()),
+            "the workers to end after their parent's kill -9",
+            10,
+        )
         seconds = time.monotonic() - killed
         print(f"both workers ended {seconds:.2f} s after the parent's kill -9")
         assert seconds < 5
@@ -126,8 +135,13 @@ def test_the_next_run_removes_the_worker_folders_of_dead_processes_only(tmp_path
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
 
     X, Y, Xv, Yv = synthetic_set(20, 10)
-    job = ([RunConfig(seed=0, lr=1e-3, eps=1e-8, weight_decay=0.0, X_train=X, Y_train=Y, X_val=Xv, Y_val=Yv)],
-           "XS", 8, "one_cycle", {"epochs": 1})
+    job = (
+        [RunConfig(seed=0, lr=1e-3, eps=1e-8, weight_decay=0.0, X_train=X, Y_train=Y, X_val=Xv, Y_val=Yv)],
+        "XS",
+        8,
+        "one_cycle",
+        {"epochs": 1},
+    )
     ((result,),) = workers.run_workers([job])
 
     assert result.best_epoch == 1

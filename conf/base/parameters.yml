@@ -37,7 +37,7 @@ dask:
   scheduler_address: null   # e.g. tcp://10.0.0.5:8786, or tls://10.0.0.5:8786 with tls below
   workers: null             # LocalCluster workers (null: one per core)
   retries: 2
-  # TLS to a scheduler on other machines (its address then tls://...): PEM files of the cluster's certificate
-  # authority and of this client's certificate and key, e.g. {ca_file: ca.pem, cert: client.pem, key: client-key.pem}.
-  # A scheduler runs the code its clients send: see docs/distributed.md (Security) before starting one.
-  tls: null
+  # tls (not set: none): TLS to a scheduler on other machines, whose address is then tls://...; the PEM files of
+  # the cluster's certificate authority and of this client's certificate and key, e.g.
+  #   tls: {ca_file: conf/local/tls/ca.pem, cert: conf/local/tls/dask.pem, key: conf/local/tls/dask-key.pem}
+  # A scheduler runs the code its clients send: see docs/distributed.md (Several machines) before starting one.

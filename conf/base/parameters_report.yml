@@ -1,5 +1,6 @@
-# The report (`kedro run --pipelines=report`): the experiments it rebuilds from MLflow, in this order. Each is read
-# with its own parameter block (grid, tables, figures), so `--env quick` reports the quick runs.
+# The report (`kedro run --pipelines=report`): the experiments it rebuilds from MLflow, in this order. It finds the
+# runs of whichever profile trained them (every title names the profile and epochs); `profile` picks whose, and the
+# grids are those of the report's own `--env`.
 report:
   # the registry's experiments with report=True (src/overproj_pipeline/pipelines/experiments.py), train first;
   # a list narrows it, e.g. --params "report.experiments=[train,ablation_loss]"
@@ -7,4 +8,7 @@ report:
   qualitative: true            # embed the newest `qualitative` run's frames (Figures 18 and 21)
   sweep_and_throughput: true   # the newest `sweep` run's Table 3 and plots, the newest `throughput` run's Table 12
   results_folder: null         # e.g. results/paper_fidelity: its committed <experiment>.csv files replace MLflow's runs
+  profile: auto                # whose runs: auto (this env's where it has runs of a grid, else the profile with the
+                               # most runs), or an env: base, quick, ci ...
+  epochs: null                 # only the runs of these epochs (null: any; auto prefers the grid's own)
   beyond: true                 # after Table 4: the newest `beyond` run's tables and plot (rows beyond the paper)

@@ -13,6 +13,7 @@ before the session starts. Every other option is Kedro's own.
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 from typing import Any
@@ -27,7 +28,7 @@ from overproj_pipeline.framework.config_loader import merge_disjoint, nest_dotte
 
 PARAMS_HELP = (
     "Runtime parameters as key=value items separated by commas, e.g. "
-    "--params \"train.epochs=10,train.grid.seed=[0,1,2]\"; commas inside [...] or {...} belong to the value. "
+    '--params "train.epochs=10,train.grid.seed=[0,1,2]"; commas inside [...] or {...} belong to the value. '
     "May be given more than once; a key must not be given twice. Overrides params of --config one key at a time."
 )
 
@@ -103,13 +104,16 @@ def _override(base: dict, new: dict) -> dict:
 
 
 def params_option() -> ParamsOption:
-    return ParamsOption(["--params"], type=click.UNPROCESSED, multiple=True, default=(), help=PARAMS_HELP,
-                        callback=split_params)
+    return ParamsOption(
+        ["--params"], type=click.UNPROCESSED, multiple=True, default=(), help=PARAMS_HELP, callback=split_params
+    )
 
 
 TRACEBACK_ENV = "OVERPROJ_TRACEBACK"
-TRACEBACK_HELP = (f"Show the full traceback of a project error (bad parameter, missing data, ...) instead of its "
-                  f"message alone; the same as {TRACEBACK_ENV}=1.")
+TRACEBACK_HELP = (
+    f"Show the full traceback of a project error (bad parameter, missing data, ...) instead of its "
+    f"message alone; the same as {TRACEBACK_ENV}=1."
+)
 MESSAGE_LINES = 4  # of the error message; one more line says how to see the traceback
 STORE_FULL = ("database or disk is full", "disk I/O error")  # SQLite's words for a store that cannot grow
 
@@ -153,8 +157,10 @@ def _store_full(words: str, err: BaseException) -> str:
     else:
         uri = sys.modules["mlflow"].get_tracking_uri() if "mlflow" in sys.modules else ""
         store = f"the MLflow store {uri.removeprefix('sqlite:///') or '(unknown)'}"
-    return (f"{store} could not be written (SQLite: {words}): its disk is full, or a file size limit (`ulimit -f`) "
-            "keeps the file from growing; free space or raise the limit, then run again")
+    return (
+        f"{store} could not be written (SQLite: {words}): its disk is full, or a file size limit (`ulimit -f`) "
+        "keeps the file from growing; free space or raise the limit, then run again"
+    )
 
 
 def _modules(err: BaseException) -> list[str]:
@@ -174,9 +180,10 @@ def short_message(message: str) -> str:
     """``Error: <message>`` in at most :data:`MESSAGE_LINES` lines, and how to see the traceback."""
     lines = message.strip().splitlines() or ["(no message)"]
     if len(lines) > MESSAGE_LINES:
-        lines = [*lines[:MESSAGE_LINES - 1], f"... and {len(lines) - MESSAGE_LINES + 1} more lines"]
-    return "\n".join([f"Error: {lines[0]}", *lines[1:],
-                      f"(a project error; --traceback or {TRACEBACK_ENV}=1 shows the traceback)"])
+        lines = [*lines[: MESSAGE_LINES - 1], f"... and {len(lines) - MESSAGE_LINES + 1} more lines"]
+    return "\n".join(
+        [f"Error: {lines[0]}", *lines[1:], f"(a project error; --traceback or {TRACEBACK_ENV}=1 shows the traceback)"]
+    )
 
 
 def check_pipelines(pipeline: str | None, pipelines: list[str] | None) -> None:
@@ -187,12 +194,27 @@ def check_pipelines(pipeline: str | None, pipelines: list[str] | None) -> None:
     known = registered_names()
     unknown = [name for name in ([pipeline] if pipeline else list(pipelines or [])) if name not in known]
     if unknown:
-        raise ConfigError(f"--pipelines: no pipeline named {', '.join(map(repr, unknown))}; registered: "
-                          f"{', '.join(known)}")
+        raise ConfigError(
+            f"--pipelines: no pipeline named {', '.join(map(repr, unknown))}; registered: {', '.join(known)}"
+        )
+
+
+class _NoTraceback(logging.Filter):
+    """Keeps a log record's message and drops its traceback (MLflow logs one for every SQL error it re-raises)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        record.exc_info, record.exc_text = None, None
+        return True
+
+
+QUIET_LOGGERS = ("mlflow.store.db.utils",)  # their errors are re-raised, and reported once, below
 
 
 def run_callback(traceback: bool = False, **kwargs: Any) -> Any:
     """Kedro's ``run``, with project errors as short messages (:func:`project_error`) and exit status 1."""
+    if not show_traceback(traceback):
+        for name in QUIET_LOGGERS:
+            logging.getLogger(name).addFilter(_NoTraceback())
     try:
         check_pipelines(kwargs.get("pipeline"), kwargs.get("pipelines"))
         return kedro_run.callback(**kwargs)
@@ -209,8 +231,14 @@ def _run_command() -> click.Command:
     :func:`run_callback`."""
     options = [params_option() if p.name == "params" else p for p in kedro_run.params]
     options.append(click.Option(["--traceback"], is_flag=True, default=False, help=TRACEBACK_HELP))
-    return click.Command(kedro_run.name, callback=run_callback, params=options, help=kedro_run.help,
-                         short_help=kedro_run.short_help, context_settings=kedro_run.context_settings)
+    return click.Command(
+        kedro_run.name,
+        callback=run_callback,
+        params=options,
+        help=kedro_run.help,
+        short_help=kedro_run.short_help,
+        context_settings=kedro_run.context_settings,
+    )
 
 
 @click.group(name="overproj_pipeline")

@@ -28,8 +28,9 @@ def register_pipelines() -> dict[str, Pipeline]:
     with warnings.catch_warnings():
         # a registry pipeline without a folder, and the generic pipeline's folder, are not folder pipelines
         for name in (*registry, GENERIC):
-            warnings.filterwarnings("ignore", message=rf".*'overproj_pipeline\.pipelines\.{name}' module",
-                                    category=UserWarning)
+            warnings.filterwarnings(
+                "ignore", message=rf".*'overproj_pipeline\.pipelines\.{name}' module", category=UserWarning
+            )
         found = find_pipelines(raise_errors=False)
     found.pop(GENERIC, None)
     for name, trained in registry.items():
@@ -46,6 +47,7 @@ def register_pipelines() -> dict[str, Pipeline]:
 def registered_names() -> list[str]:
     """The names ``kedro run --pipelines`` takes, without building a pipeline: those of the experiment registry,
     every other folder under ``pipelines/`` and ``__default__``."""
-    folders = [p.name for p in sorted(FOLDERS.iterdir())
-               if p.is_dir() and p.name != GENERIC and (p / "__init__.py").is_file()]
+    folders = [
+        p.name for p in sorted(FOLDERS.iterdir()) if p.is_dir() and p.name != GENERIC and (p / "__init__.py").is_file()
+    ]
     return [*dict.fromkeys([*experiments.pipelines(), *folders]), "__default__"]

@@ -29,8 +29,12 @@ GRID_RUNS = {
     "beyond_recipe": 5 * 5,
     "beyond_data_rich": 5 * 4,
 }
-QUICK_EPOCHS = {"ablation_deviations": 500, "ablation_coord_transform": 200, "beyond_recipe": 20,
-                "beyond_data_rich": 5}  # the others: the quick profile's 2000 (conf/quick/globals.yml)
+QUICK_EPOCHS = {
+    "ablation_deviations": 500,
+    "ablation_coord_transform": 200,
+    "beyond_recipe": 20,
+    "beyond_data_rich": 5,
+}  # the others: the quick profile's 2000 (conf/quick/globals.yml)
 PAPER = json.loads((ROOT / "data/01_raw/paper_tables.json").read_text())
 STAGES = ("build_run_specs", "preprocess", "train", "evaluate", "figures", "report")
 
@@ -63,8 +67,10 @@ def test_every_experiment_is_on_its_registered_pipeline():
         assert {f"{name}.{stage}" for name in names for stage in STAGES} <= nodes, pipeline
         if names == (pipeline,):  # a pipeline of its own: the generic pipeline's six nodes, nothing else
             assert nodes == {f"{pipeline}.{stage}" for stage in STAGES}
-    assert {n.name for n in found["beyond"].nodes if not n.name.startswith("beyond_")} == {"beyond.baselines",
-                                                                                           "beyond.summarise"}
+    assert {n.name for n in found["beyond"].nodes if not n.name.startswith("beyond_")} == {
+        "beyond.baselines",
+        "beyond.summarise",
+    }
 
 
 @pytest.mark.slow
@@ -88,8 +94,14 @@ def test_table7_reuses_the_runs_with_ct_that_train_made(simulated):
     small = {"grid.set": ["Set01", "Set02"], "grid.arch": ["XS"], "epochs": 2}
     run(simulated, "train", {f"train.{k}": v for k, v in small.items()})
     trained = pd.read_csv(simulated / "data/07_model_output/train/results.csv").set_index("run_key")
-    run(simulated, "ablation_coord_transform", {**{f"ablation_coord_transform.{k}": v for k, v in small.items()},
-                                                "ablation_coord_transform.grid.mode": ["both_dev"]})
+    run(
+        simulated,
+        "ablation_coord_transform",
+        {
+            **{f"ablation_coord_transform.{k}": v for k, v in small.items()},
+            "ablation_coord_transform.grid.mode": ["both_dev"],
+        },
+    )
     table7 = pd.read_csv(simulated / "data/07_model_output/ablation_coord_transform/results.csv")
     with_ct, without_ct = table7[table7["transform"]], table7[~table7["transform"]]
     assert len(with_ct) == len(without_ct) == 2

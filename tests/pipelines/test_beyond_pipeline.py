@@ -7,21 +7,40 @@ import cv2
 import pandas as pd
 import pytest
 
-from overproj_pipeline.tools import fidelity_results
-from overproj_pipeline.tools import readme_sections
+from overproj_pipeline.tools import fidelity_results, readme_sections
 from tests.helpers.pipelines import SIM, children, run
 
-SEEDS = {"epochs": 3, "progress": False, "grid": {"set": ["Set01", "Set02"], "arch": ["XS"],
-                                                  "transform": [True, False], "seed": [0, 1]}}
-RECIPE = {"epochs": 2, "progress": False, "augment": {"samples": 400},
-          "grid": {"set": ["Set01"], "arch": ["XS"], "seed": [0, 1]}}
-RICH = {"epochs": 1, "training_split": "train+unused", "progress": False,
-        "grid": {"set": ["Set01", "Set02"], "arch": ["XS"]}}
-BEYOND = {"bootstrap": {"draws": 200}, "data_rich_arch": "XS",
-          "baselines": {"modes": ["no_dev"]}}  # a camera fit takes seconds: one mode, and one set for the recipe
-PARAMS = {**SIM, "beyond_seeds": SEEDS, "beyond_recipe": RECIPE, "beyond_data_rich": RICH, "beyond": BEYOND,
-          "train": {"epochs": 2, "progress": False, "grid": {"set": ["Set01"], "arch": ["XS"]}},
-          "report": {"experiments": ["train"], "qualitative": False, "sweep_and_throughput": False}}
+SEEDS = {
+    "epochs": 3,
+    "progress": False,
+    "grid": {"set": ["Set01", "Set02"], "arch": ["XS"], "transform": [True, False], "seed": [0, 1]},
+}
+RECIPE = {
+    "epochs": 2,
+    "progress": False,
+    "augment": {"samples": 400},
+    "grid": {"set": ["Set01"], "arch": ["XS"], "seed": [0, 1]},
+}
+RICH = {
+    "epochs": 1,
+    "training_split": "train+unused",
+    "progress": False,
+    "grid": {"set": ["Set01", "Set02"], "arch": ["XS"]},
+}
+BEYOND = {
+    "bootstrap": {"draws": 200},
+    "data_rich_arch": "XS",
+    "baselines": {"modes": ["no_dev"]},
+}  # a camera fit takes seconds: one mode, and one set for the recipe
+PARAMS = {
+    **SIM,
+    "beyond_seeds": SEEDS,
+    "beyond_recipe": RECIPE,
+    "beyond_data_rich": RICH,
+    "beyond": BEYOND,
+    "train": {"epochs": 2, "progress": False, "grid": {"set": ["Set01"], "arch": ["XS"]}},
+    "report": {"experiments": ["train"], "qualitative": False, "sweep_and_throughput": False},
+}
 
 
 @pytest.mark.slow
@@ -33,7 +52,9 @@ def test_beyond_tables_runs_and_report(simulated):
     limit = tables["limit"].set_index("set")
     assert list(limit.index) == ["Set01", "Set02"] and limit["paper_best"].tolist() == [0.894, 0.993]
     assert limit[["ours_seed0", "ensemble", "data_rich"]].notna().all().all() and limit["recipe"].notna().tolist() == [
-        True, False]
+        True,
+        False,
+    ]
     assert limit[["fitted_camera", "oracle"]].isna().all().all()  # the limit table is on both_dev; baselines no_dev
     base = tables["baselines"].set_index(["set", "mode", "method"])
     assert base.loc[("Set01", "no_dev", "oracle"), "test_acc"] == 1.0  # no noise: the true camera solves it
@@ -46,8 +67,14 @@ def test_beyond_tables_runs_and_report(simulated):
     assert cv2.imread(str(out / "figures/limit.png")) is not None
     runs = children(simulated, parent)
     counts = runs["tags.experiment"].value_counts().to_dict()
-    assert counts == {"beyond_seeds": 8, "beyond_recipe": 2, "beyond_data_rich": 2, "beyond_baselines": 4,
-                      "beyond_ensemble": 2, "beyond_recipe_ensemble": 1}
+    assert counts == {
+        "beyond_seeds": 8,
+        "beyond_recipe": 2,
+        "beyond_data_rich": 2,
+        "beyond_baselines": 4,
+        "beyond_ensemble": 2,
+        "beyond_recipe_ensemble": 1,
+    }
     recipe = pd.read_csv(simulated / "data/07_model_output/beyond_recipe/results.csv")
     real = pd.read_csv(simulated / "data/07_model_output/beyond_seeds/results.csv").groupby("set")["n_train"].max()
     assert (recipe["n_train"] == recipe["set"].map(real) + 400).all()  # the labels plus 400 synthetic pairs
@@ -63,7 +90,13 @@ def test_beyond_tables_runs_and_report(simulated):
     assert "| Set01 | .894 (M)" in text and "oracle no_dev" in text and "{" not in text
     run(simulated, "report", PARAMS)
     md = (simulated / "data/08_reporting/report.md").read_text()
-    assert md.index("# `train`") < md.index("Table 4 beyond the paper") < md.index("The recipe") < md.index(
-        "# Conclusions")
-    assert "report/figures/beyond.limit.png" in md and (simulated / "data/08_reporting/report/figures/"
-                                                        "beyond.limit.png").exists()
+    assert (
+        md.index("# `train`")
+        < md.index("Table 4 beyond the paper")
+        < md.index("The recipe")
+        < md.index("# Conclusions")
+    )
+    assert (
+        "report/figures/beyond.limit.png" in md
+        and (simulated / "data/08_reporting/report/figures/beyond.limit.png").exists()
+    )

@@ -43,8 +43,15 @@ def test_two_runs_of_one_grid_at_once_train_each_run_once(simulated):
     try:
         for log in logs:
             with open(log, "w") as out:
-                procs.append(subprocess.Popen(["kedro", "run", "--pipelines=train", "--params", PARAMS], cwd=project,
-                                              env=subprocess_env(COLUMNS="400"), stdout=out, stderr=subprocess.STDOUT))
+                procs.append(
+                    subprocess.Popen(
+                        ["kedro", "run", "--pipelines=train", "--params", PARAMS],
+                        cwd=project,
+                        env=subprocess_env(COLUMNS="400"),
+                        stdout=out,
+                        stderr=subprocess.STDOUT,
+                    )
+                )
         end = time.monotonic() + 900
         while any(p.poll() is None for p in procs) and time.monotonic() < end:
             time.sleep(0.5)
@@ -61,8 +68,9 @@ def test_two_runs_of_one_grid_at_once_train_each_run_once(simulated):
     parents = [r for r in runs if "mlflow.parentRunId" not in r.data.tags]
     children = [r for r in runs if "mlflow.parentRunId" in r.data.tags]
     assert len(parents) == 2 and {r.info.status for r in parents} == {"FINISHED"}
-    assert len(children) == 8 and {r.info.status for r in children} == {"FINISHED"}, \
-        [(r.info.run_name, r.info.status) for r in children]
+    assert len(children) == 8 and {r.info.status for r in children} == {"FINISHED"}, [
+        (r.info.run_name, r.info.status) for r in children
+    ]
     keys = {r.data.tags["run_key"] for r in children}
     assert len(keys) == 4
     for key in keys:
@@ -129,8 +137,14 @@ def lib_store(tmp_path, _templates):
 def _library_run(store: str, mark: Path, epochs: int, archs: str) -> subprocess.Popen:
     env = subprocess_env(PYTHONPATH=str(ROOT))
     with open(mark.with_suffix(".log"), "w") as err:
-        return subprocess.Popen([sys.executable, "-c", LIBRARY_RUN, store, str(mark), str(epochs), archs],
-                                cwd=mark.parent, env=env, stdout=subprocess.PIPE, stderr=err, text=True)
+        return subprocess.Popen(
+            [sys.executable, "-c", LIBRARY_RUN, store, str(mark), str(epochs), archs],
+            cwd=mark.parent,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=err,
+            text=True,
+        )
 
 
 def _wait_for(condition, what: str, procs, timeout: float = 300):
@@ -193,11 +207,17 @@ def test_a_run_whose_trainer_is_killed_is_trained_by_the_waiting_process(tmp_pat
     first, second = tmp_path / "first", tmp_path / "second"
     procs = [_library_run(store, mark, 400, "XS") for mark in (first, second)]  # one stack
     try:
-        _wait_for(lambda: first.with_suffix(".ready").exists() and second.with_suffix(".ready").exists(),
-                  "both to be ready", procs)
+        _wait_for(
+            lambda: first.with_suffix(".ready").exists() and second.with_suffix(".ready").exists(),
+            "both to be ready",
+            procs,
+        )
         first.with_suffix(".go").touch()
-        _wait_for(lambda: any(r.info.status == "RUNNING" for rs in _trained_per_key(client).values() for r in rs),
-                  "the first process's runs to be open", procs)
+        _wait_for(
+            lambda: any(r.info.status == "RUNNING" for rs in _trained_per_key(client).values() for r in rs),
+            "the first process's runs to be open",
+            procs,
+        )
         second.with_suffix(".go").touch()
         log = second.with_suffix(".log")
         _wait_for(lambda: "is being trained by process" in log.read_text(), "the second to wait", procs)
@@ -209,14 +229,19 @@ def test_a_run_whose_trainer_is_killed_is_trained_by_the_waiting_process(tmp_pat
         _stop(procs)
     assert "is no longer being trained by another process" in log.read_text()
     checkpoints = json.loads(out.strip().splitlines()[-1])
-    finished = {r.info.run_id for rs in _trained_per_key(client).values() for r in rs
-                if r.info.status == "FINISHED" and "reused_from" not in r.data.tags}
+    finished = {
+        r.info.run_id
+        for rs in _trained_per_key(client).values()
+        for r in rs
+        if r.info.status == "FINISHED" and "reused_from" not in r.data.tags
+    }
     # the first process trained no run to its end: the second trained each itself
     assert all(reused_from is None and run_id in finished for run_id, reused_from in checkpoints.values())
     assert len(finished) == 2
 
 
 # --- the waiting logic, with a tracker that tells what other processes do ---------------------------------------
+
 
 class _Elsewhere(NullTracker):
     """A tracker whose every run key is first being trained elsewhere: for ``polls`` looks, then finished (with the
@@ -254,8 +279,12 @@ def _small_grid(epochs: int = 2):
 
     poses = simulate_set(SMALL_SET, seed=0, modes=["no_dev"])["no_dev"]
     hp = {"batch_size": 16, "lr": 5.81e-3, "scheduler": "one_cycle", "eps": 1.43e-10, "weight_decay": 1.52e-5}
-    specs = run_specs("lib", {"epochs": epochs, "grid": {"set": ["A"], "mode": ["no_dev"], "arch": ["XS"],
-                      "seed": [0, 1]}}, {"XS": hp}, ["A"])
+    specs = run_specs(
+        "lib",
+        {"epochs": epochs, "grid": {"set": ["A"], "mode": ["no_dev"], "arch": ["XS"], "seed": [0, 1]}},
+        {"XS": hp},
+        ["A"],
+    )
     data = {"table": poses, "camera": SMALL_SET["camera"], "digest": "d" * 16, "source": "A/no_dev"}
     return specs, runs.preprocess(specs, lambda s, m: data, "train")
 

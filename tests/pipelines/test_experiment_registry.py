@@ -41,6 +41,7 @@ def _runner(params: dict, name: str) -> str:
 
 # --- every list of experiments comes from the registry -------------------------------------------------------------
 
+
 def test_every_parameter_block_with_a_grid_is_a_registered_experiment():
     params = _params()
     blocks = {key for key, value in params.items() if isinstance(value, dict) and "grid" in value}
@@ -68,20 +69,27 @@ def test_the_report_the_fidelity_export_and_the_ci_profile_read_the_registry(mon
 def test_the_dask_env_covers_every_experiment():
     for env in ENVS:
         params = _params(env=env)
-        assert {name: _runner(params, name) for name in experiments.names()} == \
-               dict.fromkeys(experiments.names(), "dask" if env == "dask" else "local"), env
+        assert {name: _runner(params, name) for name in experiments.names()} == dict.fromkeys(
+            experiments.names(), "dask" if env == "dask" else "local"
+        ), env
     one = _params(**{"train.runner": "dask"})  # an experiment's own setting wins
     assert [n for n in experiments.names() if _runner(one, n) == "dask"] == ["train"]
     address = _params(env="dask", **{"beyond_recipe.dask.scheduler_address": "tcp://10.0.0.5:8786"})
-    assert effective_experiment(address["beyond_recipe"], address["runner"], address["dask"])["dask"] == \
-           {"scheduler_address": "tcp://10.0.0.5:8786", "workers": None, "retries": 2}
+    assert effective_experiment(address["beyond_recipe"], address["runner"], address["dask"])["dask"] == {
+        "scheduler_address": "tcp://10.0.0.5:8786",
+        "workers": None,
+        "retries": 2,
+    }
 
 
 # --- fixed facts, defined once ---------------------------------------------------------------------------------------
 
+
 def test_the_set_list_and_the_paper_epochs_are_written_once():
-    texts = {p.relative_to(ROOT / "conf").as_posix(): re.sub(r"#.*", "", p.read_text())  # comments may name them
-             for p in sorted((ROOT / "conf").glob("*/*.yml"))}
+    texts = {
+        p.relative_to(ROOT / "conf").as_posix(): re.sub(r"#.*", "", p.read_text())  # comments may name them
+        for p in sorted((ROOT / "conf").glob("*/*.yml"))
+    }
     osi_sets = "[Set01, Set02, Set03, Set04, Set05]"
     assert [f for f, t in texts.items() if osi_sets in t] == ["base/globals.yml"]
     assert [f for f, t in texts.items() if re.search(r"^\s*epochs: 5000\b", t, re.M)] == ["base/globals.yml"]
@@ -103,11 +111,13 @@ def test_an_env_overrides_the_shared_facts_not_copies_of_them(env):
             if name not in experiments.names():
                 continue
             grids = block.get("grid", {})
-            assert "epochs" not in block or block["epochs"] != facts.get("epochs"), \
+            assert "epochs" not in block or block["epochs"] != facts.get("epochs"), (
                 f"{path.name}: {name}.epochs repeats globals.yml"
+            )
             for grid in grids if isinstance(grids, list) else [grids]:
-                assert "set" not in grid or grid["set"] != facts.get("sets"), \
+                assert "set" not in grid or grid["set"] != facts.get("sets"), (
                     f"{path.name}: {name}.grid.set repeats globals.yml"
+                )
 
 
 def test_an_override_of_one_grid_leaves_the_shared_facts_and_the_other_grids():
@@ -122,6 +132,7 @@ def test_an_override_of_one_grid_leaves_the_shared_facts_and_the_other_grids():
 
 
 # --- docs/experiments.md: a new ablation is one YAML block plus one registry line ---------------------------------
+
 
 def _worked_example() -> tuple[str, str, str]:
     """docs/experiments.md's YAML block (its file name, its text) and its registry line."""
@@ -173,8 +184,12 @@ def test_the_worked_example_trains_and_writes_its_tables_and_figure(simulated, m
     parent = run(simulated, name, {f"{name}.epochs": 2, f"{name}.grid.set": ["Set01"], f"{name}.progress": False})
     results = pd.read_csv(simulated / f"data/07_model_output/{name}/results.csv")
     assert len(results) == 2 * 2 and set(results["status"]) == {"ok"} and set(results["epochs"]) == {2}
-    assert sorted(zip(results["transform"], results["dropout"])) == [(False, 0.0), (False, 0.1), (True, 0.0),
-                                                                      (True, 0.1)]
+    assert sorted(zip(results["transform"], results["dropout"])) == [
+        (False, 0.0),
+        (False, 0.1),
+        (True, 0.0),
+        (True, 0.1),
+    ]
     for table in ("xs_dropout_ct", "xs_dropout_no_ct"):
         cells = pd.read_csv(simulated / f"data/08_reporting/{name}/{table}.csv")
         assert set(cells["dropout"]) == {0.0, 0.1} and cells["paper"].isna().all()

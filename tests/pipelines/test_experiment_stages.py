@@ -15,14 +15,12 @@ import pytest
 from kedro.io import DatasetError
 
 from overproj_pipeline.core import runs
-from overproj_pipeline.framework.datasets import NpzDataset, TorchDataset
 from overproj_pipeline.core.runs import DataError
-from tests.helpers.pipelines import SIM, children, make_catalog, run
-from tests.helpers.pipelines import pipelines as registered
+from overproj_pipeline.framework.datasets import NpzDataset, TorchDataset
+from tests.helpers.pipelines import SIM, children, make_catalog, pipelines as registered, run
 
 GRID = {"set": ["Set01", "Set02"], "mode": ["both_dev"], "arch": ["XS", "M"], "seed": [0]}
-SCORES = ["test_acc", "test_ME", "test_MXE", "test_MME", "test_MME_ref", "best_epoch", "best_val_acc",
-          "best_val_loss"]
+SCORES = ["test_acc", "test_ME", "test_MXE", "test_MME", "test_MME_ref", "best_epoch", "best_val_acc", "best_val_loss"]
 
 
 def _params(**train):
@@ -61,8 +59,12 @@ def test_stages_write_inputs_checkpoints_predictions_and_results(simulated, coun
     assert inputs["X_train"].dtype == np.float32 and inputs["X_test"].shape == (meta["n"]["test"], 4)
 
     results = _results(project)
-    assert sorted(results.index) == ["M-Set01-both_dev-s0", "M-Set02-both_dev-s0", "XS-Set01-both_dev-s0",
-                                     "XS-Set02-both_dev-s0"]
+    assert sorted(results.index) == [
+        "M-Set01-both_dev-s0",
+        "M-Set02-both_dev-s0",
+        "XS-Set01-both_dev-s0",
+        "XS-Set02-both_dev-s0",
+    ]
     assert set(results["status"]) == {"ok"} and results["test_MME_ref"].notna().all()
     checkpoint = TorchDataset(str(project / "data/06_models/train/M-Set01-both_dev-s0.pt")).load()
     assert checkpoint["run_id"] == results.loc["M-Set01-both_dev-s0", "run_id"] == checkpoint["model_run_id"]
@@ -163,9 +165,13 @@ def test_a_run_key_changes_with_spec_and_data(simulated, counting):
 @pytest.mark.slow
 def test_a_camera_edited_without_resimulating_is_refused(simulated, counting):
     params = _params()
-    params["simulate"] = {**params["simulate"], "sets": {**params["simulate"]["sets"],
-                                                         "Set01": {"grid": {"z": {"count": 12}},
-                                                                   "camera": {"hfov_deg": 70.0, "k1": -0.04}}}}
+    params["simulate"] = {
+        **params["simulate"],
+        "sets": {
+            **params["simulate"]["sets"],
+            "Set01": {"grid": {"z": {"count": 12}}, "camera": {"hfov_deg": 70.0, "k1": -0.04}},
+        },
+    }
     with pytest.raises(DataError) as info:
         run(simulated, "train", params)
     message = str(info.value)
@@ -175,8 +181,11 @@ def test_a_camera_edited_without_resimulating_is_refused(simulated, counting):
 
 
 def test_missing_data_names_the_command(project):
-    with pytest.raises(DatasetError, match=r"OverheadSimIntenseye/Set01/both_dev/poses.parquet does not exist; "
-                                           r"run `kedro run --pipelines=simulate --params simulate.generate=\[Set01\]`"):
+    with pytest.raises(
+        DatasetError,
+        match=r"OverheadSimIntenseye/Set01/both_dev/poses.parquet does not exist; "
+        r"run `kedro run --pipelines=simulate --params simulate.generate=\[Set01\]`",
+    ):
         run(project, "train", _params())
 
 
@@ -214,17 +223,25 @@ def test_annotation_sets_train_and_have_an_mme_only_with_a_camera(simulated):
     assert results.loc["MyCam", "test_MME"] == pytest.approx(results.loc["Set01", "test_MME"], rel=1e-6, nan_ok=True)
 
 
-@pytest.mark.parametrize("train, message", [
-    ({"grid": {**GRID, "set": ["Set01", "Set09"]}}, "train.grid.set.1 names unknown set 'Set09'"),
-    ({"grid": {**GRID, "mode": ["wild_dev"]}}, "train.grid.mode.0 must be 'no_dev', 'bbox_dev', 'proj_dev' or 'both_dev'"),
-    ({"grid": {**GRID, "arch": ["M", "XXL"]}}, "train.grid.arch.1 must be 'linear', 'XS', 'S', 'M', 'L' or 'XL'"),
-    ({"grid": {**GRID, "loss": ["l1"]}}, "train.grid.loss.0 must be 'mse' or 'mhoe'"),
-    ({"overrides": {"scheduler": "cosine"}},
-     "train.overrides.scheduler must be 'one_cycle', 'one_cycle_momentum', 'time_based_decay' or 'reduce_on_plateau'"),
-    ({"overrides": {"lr": -1.0}}, "train.overrides.lr must be greater than 0, got -1.0"),
-    ({"overrides": {"batchsize": 8}}, "train.overrides.batchsize is not a known parameter"),
-    ({"epochs": 0}, "train.epochs must be greater than or equal to 1, got 0"),
-])
+@pytest.mark.parametrize(
+    "train, message",
+    [
+        ({"grid": {**GRID, "set": ["Set01", "Set09"]}}, "train.grid.set.1 names unknown set 'Set09'"),
+        (
+            {"grid": {**GRID, "mode": ["wild_dev"]}},
+            "train.grid.mode.0 must be 'no_dev', 'bbox_dev', 'proj_dev' or 'both_dev'",
+        ),
+        ({"grid": {**GRID, "arch": ["M", "XXL"]}}, "train.grid.arch.1 must be 'linear', 'XS', 'S', 'M', 'L' or 'XL'"),
+        ({"grid": {**GRID, "loss": ["l1"]}}, "train.grid.loss.0 must be 'mse' or 'mhoe'"),
+        (
+            {"overrides": {"scheduler": "cosine"}},
+            "train.overrides.scheduler must be 'one_cycle', 'one_cycle_momentum', 'time_based_decay' or 'reduce_on_plateau'",
+        ),
+        ({"overrides": {"lr": -1.0}}, "train.overrides.lr must be greater than 0, got -1.0"),
+        ({"overrides": {"batchsize": 8}}, "train.overrides.batchsize is not a known parameter"),
+        ({"epochs": 0}, "train.epochs must be greater than or equal to 1, got 0"),
+    ],
+)
 def test_invalid_grid_fails_before_training(project, train, message):
     from overproj_pipeline.core.config import ConfigError
 
@@ -251,8 +268,14 @@ def test_the_graph_is_static_and_has_no_dotted_names_outside_namespaces(project)
         pipelines = registered()
     assert not [w for w in caught if "dataset names contain '.'" in str(w.message)]
     train = pipelines["train"]
-    assert [n.name for n in train.nodes] == ["train.build_run_specs", "train.preprocess", "train.train",
-                                             "train.evaluate", "train.figures", "train.report"]
+    assert [n.name for n in train.nodes] == [
+        "train.build_run_specs",
+        "train.preprocess",
+        "train.train",
+        "train.evaluate",
+        "train.figures",
+        "train.report",
+    ]
     assert train.inputs() >= {"simulated_sets", "annotations", "paper_tables"}
     assert pipelines["simulate"].all_outputs() == {"simulated_sets"}
     # the catalog resolves every dataset of both pipelines (no per-set or per-table names)
@@ -267,8 +290,11 @@ def test_simulated_sets_load_as_a_lazy_mapping(simulated):
     parts = catalog.load("simulated_sets")
     assert sorted(parts)[:2] == ["Set01/bbox_dev", "Set01/both_dev"]
     assert len(parts["Set02/no_dev"]()["table"]) > 0
-    with pytest.raises(DatasetError, match=r"Set05/both_dev/poses.parquet does not exist; run `kedro run "
-                                           r"--pipelines=simulate --params simulate.generate=\[Set05\]`"):
+    with pytest.raises(
+        DatasetError,
+        match=r"Set05/both_dev/poses.parquet does not exist; run `kedro run "
+        r"--pipelines=simulate --params simulate.generate=\[Set05\]`",
+    ):
         parts["Set05/both_dev"]
 
 

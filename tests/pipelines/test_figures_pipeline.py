@@ -12,8 +12,13 @@ from overproj_pipeline.core.config import ConfigError
 from tests.helpers.pipelines import run
 
 NAME = "ablation_coord_transform"
-TINY = {f"{NAME}.epochs": 2, f"{NAME}.progress": False, f"{NAME}.grid.set": ["Set01"],
-        f"{NAME}.grid.arch": ["XS", "S"], f"{NAME}.grid.mode": ["both_dev", "no_dev"]}
+TINY = {
+    f"{NAME}.epochs": 2,
+    f"{NAME}.progress": False,
+    f"{NAME}.grid.set": ["Set01"],
+    f"{NAME}.grid.arch": ["XS", "S"],
+    f"{NAME}.grid.mode": ["both_dev", "no_dev"],
+}
 FIGURES = ["fig12_ct_overall", "fig13_ct_by_arch", "fig14_ct_by_set", "fig15_ct_by_mode"]
 
 
@@ -32,13 +37,20 @@ def test_the_four_ct_figures_are_written_as_png(simulated):
     assert sorted(a.path for a in logged) == sorted(f"figures/{f}.png" for f in FIGURES)
 
 
-@pytest.mark.parametrize("key, value, message", [
-    ("fig13_ct_by_arch.byy", "arch", r"ablation_coord_transform\.figures\.fig13_ct_by_arch\.byy is not a known"),
-    ("fig14_ct_by_set.by", "colour", r"ablation_coord_transform\.figures\.fig14_ct_by_set\.by must be 'set', "),
-    ("fig12_ct_overall.where", {"camera": 1}, r"ablation_coord_transform\.figures\.fig12_ct_overall\.where names "
-                                              r"unknown axis \['camera'\]"),
-    ("fig15_ct_by_mode.metric", "MME", r"ablation_coord_transform\.figures\.fig15_ct_by_mode\.metric must be"),
-])
+@pytest.mark.parametrize(
+    "key, value, message",
+    [
+        ("fig13_ct_by_arch.byy", "arch", r"ablation_coord_transform\.figures\.fig13_ct_by_arch\.byy is not a known"),
+        ("fig14_ct_by_set.by", "colour", r"ablation_coord_transform\.figures\.fig14_ct_by_set\.by must be 'set', "),
+        (
+            "fig12_ct_overall.where",
+            {"camera": 1},
+            r"ablation_coord_transform\.figures\.fig12_ct_overall\.where names "
+            r"unknown axis \['camera'\]",
+        ),
+        ("fig15_ct_by_mode.metric", "MME", r"ablation_coord_transform\.figures\.fig15_ct_by_mode\.metric must be"),
+    ],
+)
 def test_a_bad_figure_layout_names_its_key(project, key, value, message):
     with pytest.raises(ConfigError, match=message):
         run(project, NAME, {**TINY, f"{NAME}.figures.{key}": value})

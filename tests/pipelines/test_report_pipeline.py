@@ -10,10 +10,17 @@ import pytest
 from tests.helpers.pipelines import SIM, make_catalog, run
 
 TRAIN = {"epochs": 2, "progress": False, "grid": {"set": ["Set01", "Set02"], "arch": ["XS"]}}
-LOSS = {"epochs": 2, "progress": False, "grid": {"set": ["Set01"], "arch": ["M"], "transform": [True, False],
-                                                  "loss": ["mse", "mhoe"]}}
-PARAMS = {**SIM, "train": TRAIN, "ablation_loss": LOSS,
-          "report": {"experiments": ["train", "ablation_loss"], "qualitative": False}}
+LOSS = {
+    "epochs": 2,
+    "progress": False,
+    "grid": {"set": ["Set01"], "arch": ["M"], "transform": [True, False], "loss": ["mse", "mhoe"]},
+}
+PARAMS = {
+    **SIM,
+    "train": TRAIN,
+    "ablation_loss": LOSS,
+    "report": {"experiments": ["train", "ablation_loss"], "qualitative": False},
+}
 
 
 def _report_tables(project) -> dict[str, pd.DataFrame]:
@@ -34,8 +41,16 @@ def reported(project):
 def test_report_has_every_table_beside_the_paper(reported):
     md = (reported / "data/08_reporting/report.md").read_text()
     tables = _report_tables(reported)
-    assert {"table1", "table2", "table3", "train.table4", "train.table5", "ablation_loss.table8_ct",
-            "ablation_loss.table8_no_ct", "conclusions"} <= set(tables)
+    assert {
+        "table1",
+        "table2",
+        "table3",
+        "train.table4",
+        "train.table5",
+        "ablation_loss.table8_ct",
+        "ablation_loss.table8_no_ct",
+        "conclusions",
+    } <= set(tables)
     # the experiment's own table and the one rebuilt from MLflow agree on our cells
     own = pd.read_csv(reported / "data/08_reporting/train/table4.csv")
     rebuilt = tables["train.table4"]

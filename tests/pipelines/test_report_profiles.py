@@ -48,19 +48,25 @@ def test_a_base_report_finds_the_quick_runs_and_names_their_profile(simulated):
     assert "Profile of this report: base" in header and "- quick profile, 2 epochs: `train`" in header
     assert "- no runs: `ablation_loss`" in header
     # a grid without runs anywhere: the profile the user trains in first, then this report's own
-    assert "run `kedro run --pipelines=ablation_loss --env quick` (quick profile, as the runs above) or " \
-           "`kedro run --pipelines=ablation_loss` (base profile, 5000 epochs)." in _section(md, "ablation_loss")
+    assert (
+        "run `kedro run --pipelines=ablation_loss --env quick` (quick profile, as the runs above) or "
+        "`kedro run --pipelines=ablation_loss` (base profile, 5000 epochs)." in _section(md, "ablation_loss")
+    )
 
     # base runs too (3 epochs): auto now shows this report's own profile and lists the quick runs beside them
     run(simulated, "train", _train(3, ["Set01", "Set02"]))
     train = _section(_report(simulated), "train")
-    assert "2 of 2 runs of the grid found in MLflow (`tags.experiment = 'train'`): base profile, 3 epochs " \
-           "(this report's profile)" in train
+    assert (
+        "2 of 2 runs of the grid found in MLflow (`tags.experiment = 'train'`): base profile, 3 epochs "
+        "(this report's profile)" in train
+    )
     assert "Also in MLflow: quick profile, 2 epochs (1 of 2 runs)" in train
     # report.profile picks the quick runs whatever the report's env
     train = _section(_report(simulated, profile="quick"), "train")
-    assert "1 of 2 runs of the grid found in MLflow (`tags.experiment = 'train'`): quick profile, 2 epochs " \
-           "(`report.profile: quick`)" in train
+    assert (
+        "1 of 2 runs of the grid found in MLflow (`tags.experiment = 'train'`): quick profile, 2 epochs "
+        "(`report.profile: quick`)" in train
+    )
 
 
 def test_a_quick_report_shows_its_command_with_the_env(simulated):
@@ -69,5 +75,7 @@ def test_a_quick_report_shows_its_command_with_the_env(simulated):
     header = md.split("## Table 1", 1)[0]
     assert re.search(r"\(`kedro run --pipelines?=report[^`]* --env quick`", header), header
     assert "Profile of this report: quick" in header and "- quick profile, 2 epochs: `train`" in header
-    assert "2 of 2 runs of the grid found in MLflow (`tags.experiment = 'train'`): quick profile, 2 epochs " \
-           "(this report's profile)" in md
+    assert (
+        "2 of 2 runs of the grid found in MLflow (`tags.experiment = 'train'`): quick profile, 2 epochs "
+        "(this report's profile)" in md
+    )

@@ -53,15 +53,20 @@ def test_sweep_writes_studies_trial_runs_best_hyperparameters_and_table3(simulat
     assert len(list((project / "data/06_models/sweep/best_hyperparameters.json").iterdir())) == 2
 
     paper = _specs(project, {"train": {"grid": {"set": ["Set01"], "arch": ["XS", "linear"]}}})
-    swept = _specs(project, {"train": {"grid": {"set": ["Set01"], "arch": ["XS", "linear"]}},
-                             "hyperparameter_source": "sweep"})
+    swept = _specs(
+        project, {"train": {"grid": {"set": ["Set01"], "arch": ["XS", "linear"]}}, "hyperparameter_source": "sweep"}
+    )
     assert list(paper["lr"]) == [5.81e-3, 1.03e-4]  # paper (the default): unchanged
-    latest = json.loads(sorted((project / "data/06_models/sweep/best_hyperparameters.json").glob("*/*.json"))[-1]
-                        .read_text())["hyperparameters"]
+    latest = json.loads(
+        sorted((project / "data/06_models/sweep/best_hyperparameters.json").glob("*/*.json"))[-1].read_text()
+    )["hyperparameters"]
     for column in ("batch_size", "lr", "scheduler", "eps", "weight_decay"):
         assert list(swept[column]) == [latest["XS"][column], latest["linear"][column]], column
-    ablation = _specs(project, {"ablation_perceptron": {"grid": {"set": ["Set01"], "arch": ["linear"]}},
-                                "hyperparameter_source": "sweep"}, "ablation_perceptron")
+    ablation = _specs(
+        project,
+        {"ablation_perceptron": {"grid": {"set": ["Set01"], "arch": ["linear"]}}, "hyperparameter_source": "sweep"},
+        "ablation_perceptron",
+    )
     assert set(ablation["lr"]) == {latest["linear"]["lr"]} and len(ablation) == 2  # with and without CT
     with pytest.raises(ConfigError, match="has studies XS, linear"):
         _specs(project, {"train": {"grid": {"set": ["Set01"], "arch": ["L"]}}, "hyperparameter_source": "sweep"})

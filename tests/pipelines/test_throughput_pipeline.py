@@ -32,7 +32,8 @@ def test_table12_from_the_trained_checkpoints(stored):
     parent = run(stored, "throughput", {"throughput": TINY})
     table = pd.read_csv(stored / f"{TABLE}.csv")
     assert sorted(set(zip(table["arch"], table["backend"], table["batch"]))) == [
-        (a, b, n) for a in ("S", "XS") for b in ("onnxruntime", "torch_eager") for n in (1, 64)]
+        (a, b, n) for a in ("S", "XS") for b in ("onnxruntime", "torch_eager") for n in (1, 64)
+    ]
     assert (table["samples_per_ms"] > 0).all() and (table["threads"] == 1).all()
     markdown = (stored / f"{TABLE}.md").read_text()
     assert "onnxruntime (1t)" in markdown and "paper (GPU)" in markdown and table["cpu"].iloc[0] in markdown
@@ -57,8 +58,13 @@ def test_served_model_latency(simulated):
     """A tiny trained XS served by `mlflow models serve` (started and stopped by the pipeline)."""
     grid = {"set": ["Set01"], "mode": ["both_dev"], "arch": ["XS"], "seed": [0]}
     run(simulated, "train", {**SIM, "train": {"epochs": 2, "progress": False, "grid": grid}})
-    params = {**TINY, "backends": ["torch_eager"], "batch_sizes": [8], "where": {"arch": ["XS"]},
-              "serve": {"enabled": True, "requests": 5, "sizes": [1, 20]}}
+    params = {
+        **TINY,
+        "backends": ["torch_eager"],
+        "batch_sizes": [8],
+        "where": {"arch": ["XS"]},
+        "serve": {"enabled": True, "requests": 5, "sizes": [1, 20]},
+    }
     run(simulated, "throughput", {**SIM, "throughput": params})
     table = pd.read_csv(simulated / f"{TABLE}.csv")
     served = table[table["backend"] == "mlflow_serve"]

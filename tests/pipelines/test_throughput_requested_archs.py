@@ -14,8 +14,10 @@ from tests.helpers.servers import subprocess_env
 from tests.helpers.throughput import checkpoint, model_inputs
 
 TABLE = "data/08_reporting/throughput/table12"
-SMALL = ("throughput.backends=[torch_eager],throughput.batch_sizes=[1],throughput.threads=[1],throughput.warmup=1,"
-         "throughput.iterations=2,throughput.serve.enabled=false")
+SMALL = (
+    "throughput.backends=[torch_eager],throughput.batch_sizes=[1],throughput.threads=[1],throughput.warmup=1,"
+    "throughput.iterations=2,throughput.serve.enabled=false"
+)
 
 
 def test_a_requested_architecture_without_a_checkpoint_is_an_error():
@@ -44,8 +46,9 @@ def test_kedro_run_throughput_stops_on_an_untrained_architecture(project, empty_
     catalog.save("train.models", {checkpoint("XS")["run_name"]: checkpoint("XS")})
     catalog.save("train.model_inputs", model_inputs())
     command = ["kedro", "run", "--pipelines=throughput", "--params", f"throughput.where.arch=[XS,L],{SMALL}"]
-    done = subprocess.run(command, cwd=project, env=subprocess_env(COLUMNS="400"), capture_output=True, text=True,
-                          timeout=600)
+    done = subprocess.run(
+        command, cwd=project, env=subprocess_env(COLUMNS="400"), capture_output=True, text=True, timeout=600
+    )
     out = " ".join((done.stdout + done.stderr).split())
     assert done.returncode != 0, out[-3000:]
     assert "throughput.where.arch asks for L" in out and "L/Set01 (never trained)" in out, out[-3000:]

@@ -13,8 +13,13 @@ from tests.helpers.pipelines import run_pipeline
 
 pytestmark = pytest.mark.slow
 
-SIM = {"simulate": {"generate": ["Set01", "Set02"], "preview_frames": 0,
-                    "sets": {"Set01": {"grid": {"z": {"count": 12}}}, "Set02": {"grid": {"z": {"count": 12}}}}}}
+SIM = {
+    "simulate": {
+        "generate": ["Set01", "Set02"],
+        "preview_frames": 0,
+        "sets": {"Set01": {"grid": {"z": {"count": 12}}}, "Set02": {"grid": {"z": {"count": 12}}}},
+    }
+}
 GRID = {"set": ["Set01", "Set02"], "mode": ["both_dev"], "arch": ["XS", "M"], "seed": [0, 1]}
 
 

@@ -62,7 +62,8 @@ def collect(project: Path) -> dict[str, float]:
     beyond = {  # name -> (file, the row's key column, {metric: column})
         "beyond_baselines": ("data/07_model_output/beyond/baseline_results.csv", "run_name", scores),
         "beyond_recipe_ensemble": ("data/08_reporting/beyond/recipe.csv", "set", scores),
-        "beyond_ensemble": ("data/08_reporting/beyond/limit.csv", "set", {"test_acc": "ensemble"})}
+        "beyond_ensemble": ("data/08_reporting/beyond/limit.csv", "set", {"test_acc": "ensemble"}),
+    }
     for name, (path, key, columns) in beyond.items():
         if (project / path).exists():
             for row in pd.read_csv(project / path).to_dict("records"):
@@ -85,8 +86,13 @@ def _seeded(name: str, seed: int):
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--update", action="store_true", help=f"rewrite {BASELINE.relative_to(ROOT)}")
-    parser.add_argument("--measure", nargs="+", type=Path, metavar="OUT",
-                        help="how far the metrics of these --out files (other seeds, CPU kernels) are from the baseline")
+    parser.add_argument(
+        "--measure",
+        nargs="+",
+        type=Path,
+        metavar="OUT",
+        help="how far the metrics of these --out files (other seeds, CPU kernels) are from the baseline",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, help="write the metrics and fingerprint here")
     parser.add_argument("--pipelines", nargs="+", default=list(PIPELINES), help="a part of the profile, in order")

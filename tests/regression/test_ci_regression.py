@@ -12,8 +12,8 @@ import sys
 import pandas as pd
 import pytest
 
-from overproj_pipeline.tools import regression
 from overproj_pipeline.core.training import adamw
+from overproj_pipeline.tools import regression
 from tests.helpers import ROOT
 from tests.helpers.pipelines import params_of
 from tests.regression.ci_profile import BASELINE, ENV, collect, copy_project, run_profile
@@ -39,9 +39,11 @@ def test_ci_profile_matches_the_baseline(ci_run):
     machine = regression.fingerprint()
     mode, differences = regression.compare(baseline, ci_run[1], machine)
     why = "; ".join(regression.fingerprint_differences(baseline["fingerprint"], machine)) or "same fingerprint"
-    assert not differences, (f"{len(differences)} metrics differ from {BASELINE.name} ({mode} comparison: {why}):\n"
-                             f"{regression.table(differences)}\nA deliberate change? Regenerate with `{REGENERATE}` "
-                             "and review the diff.")
+    assert not differences, (
+        f"{len(differences)} metrics differ from {BASELINE.name} ({mode} comparison: {why}):\n"
+        f"{regression.table(differences)}\nA deliberate change? Regenerate with `{REGENERATE}` "
+        "and review the diff."
+    )
 
 
 @pytest.mark.slow
@@ -61,6 +63,7 @@ def test_the_report_has_every_table_with_numbers(ci_run):
 def _scaled_lr(original, factor):
     def prepare_epoch(self, lr, *args, **kwargs):
         return original(self, lr * factor, *args, **kwargs)
+
     return prepare_epoch
 
 
@@ -83,12 +86,20 @@ def test_other_cpu_kernels_are_not_a_regression(ci_run, tmp_path):
     comparison takes the baseline's tolerances, and the metrics stay inside them."""
     out = tmp_path / "metrics.json"
     env = {**os.environ, "MKL_CBWR": "COMPATIBLE", "PYTHONPATH": f"{ROOT / 'src'}{os.pathsep}{ROOT}"}
-    subprocess.run([sys.executable, "-m", "tests.regression.ci_profile", "--out", str(out), "--pipelines", *PART],
-                   cwd=ROOT, env=env, check=True, capture_output=True)
+    subprocess.run(
+        [sys.executable, "-m", "tests.regression.ci_profile", "--out", str(out), "--pipelines", *PART],
+        cwd=ROOT,
+        env=env,
+        check=True,
+        capture_output=True,
+    )
     other = json.loads(out.read_text())
     assert other["fingerprint"]["env"] == {"MKL_CBWR": "COMPATIBLE"}
-    reference = {**regression.read_baseline(BASELINE), "fingerprint": regression.fingerprint(),
-                 "metrics": _part(ci_run[1])}
+    reference = {
+        **regression.read_baseline(BASELINE),
+        "fingerprint": regression.fingerprint(),
+        "metrics": _part(ci_run[1]),
+    }
     assert any(other["metrics"][k] != v for k, v in reference["metrics"].items())  # the kernels did change numbers
     mode, differences = regression.compare(reference, other["metrics"], other["fingerprint"])
     assert mode == "tolerance" and differences == [], regression.table(differences)

@@ -12,8 +12,11 @@ RESULTS = ROOT / "results"
 
 
 def test_no_committed_result_file_holds_a_local_path():
-    found = {str(p.relative_to(ROOT)): results_merge.absolute_paths(p.read_text())
-             for p in sorted(RESULTS.rglob("*")) if p.suffix in (".csv", ".json", ".md")}
+    found = {
+        str(p.relative_to(ROOT)): results_merge.absolute_paths(p.read_text())
+        for p in sorted(RESULTS.rglob("*"))
+        if p.suffix in (".csv", ".json", ".md")
+    }
     assert {f: paths for f, paths in found.items() if paths} == {}
 
 

@@ -20,7 +20,8 @@ DOCUMENT = ROOT / readme_sections.DOCUMENT  # docs/results.md
 def test_generated_sections_equal_what_the_committed_results_produce():
     text = DOCUMENT.read_text()
     assert readme_sections.render_sections(text, ROOT) == text, (
-        f"{readme_sections.DOCUMENT} is stale: run `{readme_sections.COMMAND}`")
+        f"{readme_sections.DOCUMENT} is stale: run `{readme_sections.COMMAND}`"
+    )
     readme_sections.update_document(ROOT, check=True)  # what `... readme --check` runs: no SystemExit
 
 
@@ -35,8 +36,11 @@ def test_a_hand_edited_number_is_regenerated(tmp_path):
     for name in ("results", "data"):
         (tmp_path / name).symlink_to(ROOT / name)
     (tmp_path / readme_sections.DOCUMENT).write_text(edited)
-    with pytest.raises(SystemExit, match=r"docs/results.md differs from what results/ produces: run `python -m "
-                                         r"overproj_pipeline.tools.fidelity_results readme`"):
+    with pytest.raises(
+        SystemExit,
+        match=r"docs/results.md differs from what results/ produces: run `python -m "
+        r"overproj_pipeline.tools.fidelity_results readme`",
+    ):
         readme_sections.update_document(tmp_path, check=True)
     assert (tmp_path / readme_sections.DOCUMENT).read_text() == edited  # --check writes nothing
     assert "updated" in readme_sections.update_document(tmp_path)
@@ -81,8 +85,14 @@ def test_committed_results_cover_the_fidelity_grids_with_provenance():
 @pytest.mark.slow
 def test_the_report_reads_the_committed_results(project):
     folder = ROOT / fidelity_results.FOLDER
-    params = {"report": {"experiments": ["train"], "results_folder": str(folder), "qualitative": False,
-                         "sweep_and_throughput": False}}
+    params = {
+        "report": {
+            "experiments": ["train"],
+            "results_folder": str(folder),
+            "qualitative": False,
+            "sweep_and_throughput": False,
+        }
+    }
     run(project, "report", params)
     md = (project / "data/08_reporting/report.md").read_text()
     assert "25 of 25 runs of the grid found" in md and f"committed results in `{folder}/`" in md

@@ -61,13 +61,16 @@ def test_fingerprint_names_the_kernels_and_pinned_variables(monkeypatch):
 
 
 def test_report_problems_name_missing_tables_and_nan_cells():
-    good = pd.DataFrame({"set": ["Set01", "CRI_Set01"], "arch": ["M", "M"], "ours": [0.8, np.nan],
-                         "note": ["", "CRI only"]})
+    good = pd.DataFrame(
+        {"set": ["Set01", "CRI_Set01"], "arch": ["M", "M"], "ours": [0.8, np.nan], "note": ["", "CRI only"]}
+    )
     assert regression.report_problems({"train.table4": good}, ["train.table4"]) == []
     bad = good.assign(note=["", ""])
     problems = regression.report_problems({"train.table4": bad}, ["train.table4", "train.table5"])
-    assert problems == ["table train.table5 is missing from the report",
-                        "table train.table4: ours is empty or NaN in row 1 (set=CRI_Set01, arch=M)"]
+    assert problems == [
+        "table train.table5 is missing from the report",
+        "table train.table4: ours is empty or NaN in row 1 (set=CRI_Set01, arch=M)",
+    ]
     assert regression.report_problems({"t": good.iloc[0:0]}, []) == ["table t has no rows"]
 
 
@@ -85,7 +88,19 @@ def test_the_committed_baseline_has_a_tolerance_for_every_kind_of_metric():
     assert kinds <= set(tolerances) and all(v is None or v >= 0 for v in tolerances.values())
     assert tolerances["test_acc"] > 0 and tolerances["mean_test_acc"] < tolerances["test_acc"]
     experiments = {name.split("/")[0] for name in baseline["metrics"]}
-    assert experiments == {"train", "sweep", "ablation_deviations", "ablation_coord_transform", "ablation_loss",
-                           "ablation_regularization", "ablation_perceptron", "beyond_seeds", "beyond_recipe",
-                           "beyond_data_rich", "beyond_baselines", "beyond_ensemble", "beyond_recipe_ensemble"}
+    assert experiments == {
+        "train",
+        "sweep",
+        "ablation_deviations",
+        "ablation_coord_transform",
+        "ablation_loss",
+        "ablation_regularization",
+        "ablation_perceptron",
+        "beyond_seeds",
+        "beyond_recipe",
+        "beyond_data_rich",
+        "beyond_baselines",
+        "beyond_ensemble",
+        "beyond_recipe_ensemble",
+    }
     assert not any(np.isnan(v) for v in baseline["metrics"].values())

@@ -74,13 +74,17 @@ def distortion_problem(k1: float, k2: float) -> str | None:
     turns = _roots_in([5.0 * k2, 3.0 * k1, 1.0], 0.0, reach * reach, closed=False)
     if turns:
         r = math.sqrt(turns[0])
-        return (f"(k1={k1:g}, k2={k2:g}) makes the radial distortion r(1 + k1 r^2 + k2 r^4) stop increasing at "
-                f"undistorted radius {r:.3g}, before it reaches the image corner (radius sqrt(2) in units of the "
-                "half-width/half-height), so it cannot be inverted; use a milder distortion (e.g. |k1| <= 0.08)")
+        return (
+            f"(k1={k1:g}, k2={k2:g}) makes the radial distortion r(1 + k1 r^2 + k2 r^4) stop increasing at "
+            f"undistorted radius {r:.3g}, before it reaches the image corner (radius sqrt(2) in units of the "
+            "half-width/half-height), so it cannot be inverted; use a milder distortion (e.g. |k1| <= 0.08)"
+        )
     if len(crossings) > 1:
-        return (f"(k1={k1:g}, k2={k2:g}) makes the radial distortion r(1 + k1 r^2 + k2 r^4) fold back into the "
-                f"image at undistorted radius {crossings[1]:.3g} < 2, so image points have two undistorted "
-                "positions; use a milder distortion")
+        return (
+            f"(k1={k1:g}, k2={k2:g}) makes the radial distortion r(1 + k1 r^2 + k2 r^4) fold back into the "
+            f"image at undistorted radius {crossings[1]:.3g} < 2, so image points have two undistorted "
+            "positions; use a milder distortion"
+        )
     return None
 
 

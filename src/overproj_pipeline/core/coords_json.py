@@ -46,8 +46,14 @@ def check_boxes(boxes, width: int, height: int) -> list[tuple[int, str]]:
     problems = []
     for i in np.flatnonzero(~(ordered & inside)):
         box = tuple(float(v) for v in boxes[i])
-        problems.append((int(i), f"box must have x_r > x_l and y_b > y_t, got {box}" if not ordered[i]
-                         else f"box {box} lies outside the {width}x{height} image"))
+        problems.append(
+            (
+                int(i),
+                f"box must have x_r > x_l and y_b > y_t, got {box}"
+                if not ordered[i]
+                else f"box {box} lies outside the {width}x{height} image",
+            )
+        )
     return problems
 
 
@@ -65,8 +71,9 @@ def _load_frames(path: Path) -> dict:
     if not isinstance(frames, dict):
         raise AnnotationError(f"{path}: expected a JSON object keyed by frame name, got {type(frames).__name__}")
     if frames.duplicates:
-        raise AnnotationError(f"{path}: frame {frames.duplicates[0]!r} appears more than once "
-                              f"(duplicate frame keys: {frames.duplicates})")
+        raise AnnotationError(
+            f"{path}: frame {frames.duplicates[0]!r} appears more than once (duplicate frame keys: {frames.duplicates})"
+        )
     return frames
 
 
@@ -109,8 +116,10 @@ def read_coordinates(folder: str | Path) -> pd.DataFrame:
     tables = {s: _table(paths[s], frames[s], s) for s in SPLITS}
     for s, part in tables.items():
         if part.empty:
-            raise AnnotationError(f"{paths[s]}: set {folder.name!r} has no labelled object in its {s} split "
-                                  f"({len(frames[s])} frame(s)); every split needs at least one")
+            raise AnnotationError(
+                f"{paths[s]}: set {folder.name!r} has no labelled object in its {s} split "
+                f"({len(frames[s])} frame(s)); every split needs at least one"
+            )
     table = pd.concat(tables.values(), ignore_index=True)
     sizes = table[["width", "height"]].drop_duplicates()
     if len(sizes) > 1:
@@ -142,9 +151,11 @@ def _check_no_leak(paths: dict[str, Path], frames: dict[str, dict]) -> None:
                 elif frames[other][other_key]["image_path"] == image:
                     where = f"image_path {image!r} (frame {key!r}) appears in both {paths[other]} and {paths[split]}"
                 else:
-                    where = (f"image_path {frames[other][other_key]['image_path']!r} (frame {other_key!r}) in "
-                             f"{paths[other]} and image_path {image!r} (frame {key!r}) in {paths[split]} are the "
-                             f"same file {what[1]!r}")
+                    where = (
+                        f"image_path {frames[other][other_key]['image_path']!r} (frame {other_key!r}) in "
+                        f"{paths[other]} and image_path {image!r} (frame {key!r}) in {paths[split]} are the "
+                        f"same file {what[1]!r}"
+                    )
                 raise AnnotationError(f"{where}: a frame must belong to one split (train/test leak)")
 
 
@@ -164,8 +175,10 @@ def _check_no_copied_records(paths: dict[str, Path], table: pd.DataFrame) -> Non
         proj = tuple(float(v) for v in rows.iloc[0][PROJ])
         listed.append(f"box {box}, projection {proj}: {where}")
     more = f" (and {len(groups) - MAX_LISTED_COPIES} more)" if len(groups) > MAX_LISTED_COPIES else ""
-    raise AnnotationError(f"{len(groups)} labelled object(s) have the same box and projection in two splits, a "
-                          f"frame copied into another split (train/test leak): " + " | ".join(listed) + more)
+    raise AnnotationError(
+        f"{len(groups)} labelled object(s) have the same box and projection in two splits, a "
+        f"frame copied into another split (train/test leak): " + " | ".join(listed) + more
+    )
 
 
 def to_coordinates(table: pd.DataFrame, image_prefix: str = "frames") -> dict:
@@ -182,11 +195,13 @@ def to_coordinates(table: pd.DataFrame, image_prefix: str = "frames") -> dict:
         frames[name] = {
             "image_path": f"{image_prefix}/{name}.png",
             "image_dimensions": {"width": int(r.width), "height": int(r.height)},
-            "objects": [{
-                "id": 0,
-                "bbox_coords": {key: float(getattr(r, key)) for key in BOX},
-                "projection": dict(zip(("x", "y"), (float(getattr(r, c)) for c in PROJ))),
-            }],
+            "objects": [
+                {
+                    "id": 0,
+                    "bbox_coords": {key: float(getattr(r, key)) for key in BOX},
+                    "projection": dict(zip(("x", "y"), (float(getattr(r, c)) for c in PROJ))),
+                }
+            ],
             "any_labelled": True,
         }
     return frames

@@ -34,9 +34,13 @@ def set_wait_policy() -> None:
         return
     os.environ[WAIT_POLICY_VAR] = "PASSIVE"
     if "torch" in sys.modules:
-        warnings.warn(f"torch was imported before overproj_pipeline, so {WAIT_POLICY_VAR}=PASSIVE does not apply to "
-                      f"this process; import overproj_pipeline first or set {WAIT_POLICY_VAR}=PASSIVE in the "
-                      "environment (see overproj_pipeline.core.cpu)", RuntimeWarning, stacklevel=3)
+        warnings.warn(
+            f"torch was imported before overproj_pipeline, so {WAIT_POLICY_VAR}=PASSIVE does not apply to "
+            f"this process; import overproj_pipeline first or set {WAIT_POLICY_VAR}=PASSIVE in the "
+            "environment (see overproj_pipeline.core.cpu)",
+            RuntimeWarning,
+            stacklevel=3,
+        )
 
 
 def user_environment() -> dict[str, str]:
@@ -80,5 +84,7 @@ def training_workers(requested: int | None = None) -> int:
 
 def describe() -> str:
     """One line for logs and benchmarks: wait policy, threads, workers, cores."""
-    return (f"{WAIT_POLICY_VAR}={os.environ.get(WAIT_POLICY_VAR, '(unset)')}, training threads={training_threads()}, "
-            f"workers for large stacks={training_workers()}, cores available={available_cores()}")
+    return (
+        f"{WAIT_POLICY_VAR}={os.environ.get(WAIT_POLICY_VAR, '(unset)')}, training threads={training_threads()}, "
+        f"workers for large stacks={training_workers()}, cores available={available_cores()}"
+    )

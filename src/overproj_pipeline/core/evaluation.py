@@ -12,13 +12,22 @@ import torch
 from overproj_pipeline.core import metrics
 from overproj_pipeline.core.models import OverProjNet
 from overproj_pipeline.core.preprocess import BOX, decode_targets, encode_boxes
+from overproj_pipeline.core.runs import (
+    SCORES,
+    TRAIN_SCORES,
+    MissingCheckpoint,
+    _inputs,
+    _load,
+    meta,
+    run_key,
+    spec_part,
+)
 from overproj_pipeline.core.tracker import NullTracker, Tracker
-from overproj_pipeline.core.runs import SCORES, TRAIN_SCORES, MissingCheckpoint, _inputs, _load, meta, run_key, spec_part
 
 
-
-def predict(model: OverProjNet, boxes: np.ndarray, width: int, height: int,
-            transform: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def predict(
+    model: OverProjNet, boxes: np.ndarray, width: int, height: int, transform: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(normalised inputs `[n, 4]`, normalised outputs `[n, 2]`, projection pixels `[n, 2]`) for raw boxes."""
     inputs = encode_boxes(boxes, width, height, transform)
     model.eval()
@@ -51,9 +60,14 @@ def scores(model, inputs: Mapping[str, np.ndarray], m: dict, transform: bool) ->
     return result, pred
 
 
-def evaluate(specs: pd.DataFrame, model_inputs: Mapping[str, object], checkpoints: Mapping[str, object],
-             tracker: Tracker | None = None, training_split: str = "train",
-             produced_by: str = "the train step") -> tuple[pd.DataFrame, pd.DataFrame]:
+def evaluate(
+    specs: pd.DataFrame,
+    model_inputs: Mapping[str, object],
+    checkpoints: Mapping[str, object],
+    tracker: Tracker | None = None,
+    training_split: str = "train",
+    produced_by: str = "the train step",
+) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(per-sample test predictions with their boxes, one result row per run) from the stored checkpoints.
 
     Each run's test metrics go to the tracker's run stored in its checkpoint. A checkpoint that is missing, or whose
@@ -71,28 +85,59 @@ def evaluate(specs: pd.DataFrame, model_inputs: Mapping[str, object], checkpoint
         ckpt = _load(checkpoints[name])
         key = run_key(r, m["digest"], training_split)
         if ckpt["run_key"] != key:
-            raise MissingCheckpoint(f"the checkpoint of run {name} was trained for another spec, data or training "
-                                    f"code (run key {ckpt['run_key']}, now {key}); run {produced_by}")
+            raise MissingCheckpoint(
+                f"the checkpoint of run {name} was trained for another spec, data or training "
+                f"code (run key {ckpt['run_key']}, now {key}); run {produced_by}"
+            )
         test = {f"test_{k}": float("nan") for k in SCORES}
         if ckpt["status"] == "ok":
             model = model_from_weights(ckpt["settings"], ckpt["state_dict"])
             result, pred = scores(model, inputs[part], m, bool(r["transform"]))
             test = {f"test_{k}": v for k, v in result.items()}
             true, boxes = inputs[part]["proj_test"], inputs[part]["boxes_test"]
-            predictions.append(pd.DataFrame({
-                "run_name": name, "sample": inputs[part]["sample_test"],
-                **{c: boxes[:, i] for i, c in enumerate(BOX)}, "proj_x": true[:, 0], "proj_y": true[:, 1],
-                "pred_x": pred[:, 0], "pred_y": pred[:, 1], "error_px": metrics.pixel_errors(pred, true)}))
+            predictions.append(
+                pd.DataFrame(
+                    {
+                        "run_name": name,
+                        "sample": inputs[part]["sample_test"],
+                        **{c: boxes[:, i] for i, c in enumerate(BOX)},
+                        "proj_x": true[:, 0],
+                        "proj_y": true[:, 1],
+                        "pred_x": pred[:, 0],
+                        "pred_y": pred[:, 1],
+                        "error_px": metrics.pixel_errors(pred, true),
+                    }
+                )
+            )
         n = m["n"]
-        sizes = {"n_train": n["train"], "n_val": n["val"], "n_test": n["test"], "width": m["width"],
-                 "height": m["height"], "has_camera": float(bool(m.get("camera")))}
+        sizes = {
+            "n_train": n["train"],
+            "n_val": n["val"],
+            "n_test": n["test"],
+            "width": m["width"],
+            "height": m["height"],
+            "has_camera": float(bool(m.get("camera"))),
+        }
         tracker.log_metrics(ckpt["run_id"], {**test, **sizes})  # sizes too: tables rebuild from the tracker
-        rows.append({**r, **test, **{k: ckpt[k] for k in TRAIN_SCORES},
-                     "status": ckpt["status"], "reason": ckpt["reason"], "run_id": ckpt["run_id"],
-                     "n_train": n["train"], "n_val": n["val"], "n_test": n["test"], "width": int(m["width"]),
-                     "height": int(m["height"]), "run_key": ckpt["run_key"],
-                     "model_run_id": ckpt["model_run_id"], "reused_from": ckpt["reused_from"],
-                     "camera": bool(m.get("camera"))})
+        rows.append(
+            {
+                **r,
+                **test,
+                **{k: ckpt[k] for k in TRAIN_SCORES},
+                "status": ckpt["status"],
+                "reason": ckpt["reason"],
+                "run_id": ckpt["run_id"],
+                "n_train": n["train"],
+                "n_val": n["val"],
+                "n_test": n["test"],
+                "width": int(m["width"]),
+                "height": int(m["height"]),
+                "run_key": ckpt["run_key"],
+                "model_run_id": ckpt["model_run_id"],
+                "reused_from": ckpt["reused_from"],
+                "camera": bool(m.get("camera")),
+            }
+        )
     columns = ["run_name", "sample", *BOX, "proj_x", "proj_y", "pred_x", "pred_y", "error_px"]
     preds = pd.concat(predictions, ignore_index=True) if predictions else pd.DataFrame(columns=columns)
     return preds, pd.DataFrame(rows)

@@ -43,14 +43,22 @@ WeightDecay = Annotated[Float, Field(ge=0, le=1)]
 
 # The one definition of the hyperparameter fields: a preset needs all of them, an override may set any.
 HYPERPARAMETER_TYPES = {
-    "batch_size": BatchSize, "lr": LearningRate, "scheduler": Scheduler, "eps": Epsilon, "weight_decay": WeightDecay,
+    "batch_size": BatchSize,
+    "lr": LearningRate,
+    "scheduler": Scheduler,
+    "eps": Epsilon,
+    "weight_decay": WeightDecay,
 }
 Hyperparameters = create_model(
-    "Hyperparameters", __base__=Strict, __module__=__name__,
+    "Hyperparameters",
+    __base__=Strict,
+    __module__=__name__,
     **{name: (kind, ...) for name, kind in HYPERPARAMETER_TYPES.items()},
 )
 Overrides = create_model(
-    "Overrides", __base__=Strict, __module__=__name__,
+    "Overrides",
+    __base__=Strict,
+    __module__=__name__,
     **{name: (kind | None, None) for name, kind in HYPERPARAMETER_TYPES.items()},
 )
 
@@ -89,7 +97,9 @@ PARAM_FIELDS = AXIS_NAMES + list(HYPERPARAMETER_TYPES) + ["epochs"]
 TAG_FIELDS = ["experiment"] + AXIS_NAMES
 
 Axes = create_model(
-    "Axes", __base__=Strict, __module__=__name__,
+    "Axes",
+    __base__=Strict,
+    __module__=__name__,
     **{a.name: (Annotated[list[a.kind], Field(min_length=1)], ... if a.default is ... else [a.default]) for a in AXES},
 )
 
@@ -125,8 +135,14 @@ class TableLayout(Strict):
     def _known_axes(self):
         axes = list(Axes.model_fields)
         placeholders = re.findall(r"\{(\w*)\}", self.paper or "")
-        for field, names in (("row", [self.row]), ("col", [self.col]), ("where", list(self.where)),
-                             ("average", self.average), ("paper", placeholders), ("paper_names", self.paper_names)):
+        for field, names in (
+            ("row", [self.row]),
+            ("col", [self.col]),
+            ("where", list(self.where)),
+            ("average", self.average),
+            ("paper", placeholders),
+            ("paper_names", self.paper_names),
+        ):
             unknown = [n for n in names if n not in axes]
             if unknown:
                 raise ValueError(f"{field} names unknown axis {unknown}; axes: {', '.join(axes)}")
@@ -150,8 +166,11 @@ class FigureLayout(Strict):
     def _known_axes(self):
         unknown = [n for n in self.where if n not in AXIS_NAMES]
         if unknown:
-            raise PydanticCustomError("at_key", "names unknown axis {unknown}; axes: {axes}",
-                                      {"key": "where", "unknown": unknown, "axes": ", ".join(AXIS_NAMES)})
+            raise PydanticCustomError(
+                "at_key",
+                "names unknown axis {unknown}; axes: {axes}",
+                {"key": "where", "unknown": unknown, "axes": ", ".join(AXIS_NAMES)},
+            )
         return self
 
 
@@ -202,19 +221,22 @@ def _check_not_empty(name: str, grid) -> None:
     if grid is None:
         return  # reported as missing by the schema
     if grid == {} or grid == []:
-        raise ConfigError(f"{name}.grid is empty ({grid!r}): give it axes, e.g. {{set: [Set01], arch: [M]}}, "
-                          "or a list of such mappings")
-    for g, axes in (enumerate(grid) if isinstance(grid, list) else [(None, grid)]):
+        raise ConfigError(
+            f"{name}.grid is empty ({grid!r}): give it axes, e.g. {{set: [Set01], arch: [M]}}, "
+            "or a list of such mappings"
+        )
+    for g, axes in enumerate(grid) if isinstance(grid, list) else [(None, grid)]:
         where = f"{name}.grid" + ("" if g is None else f".{g}")
         if axes == {}:
             raise ConfigError(f"{where} is empty ({{}}): give it axes, e.g. {{set: [Set01], arch: [M]}}")
-        for axis, values in (axes.items() if isinstance(axes, dict) else []):
+        for axis, values in axes.items() if isinstance(axes, dict) else []:
             if values == []:
                 field = Axes.model_fields.get(axis)
                 has_default = field is not None and not field.is_required()
                 default = f", or remove it to use the default {field.default}" if has_default else ""
-                raise ConfigError(f"{where}.{axis} is an empty list, so the grid has no runs: list at least one "
-                                  f"value{default}")
+                raise ConfigError(
+                    f"{where}.{axis} is an empty list, so the grid has no runs: list at least one value{default}"
+                )
 
 
 def preset(presets: dict[str, Hyperparameters], arch: str, loss: str) -> Hyperparameters:
@@ -235,8 +257,10 @@ def run_specs(name: str, experiment: dict, presets: dict, known_sets: list[str])
         for arch in axes.arch:
             for loss in axes.loss:
                 if f"{arch}/{loss}" not in hps and arch not in hps:
-                    raise ConfigError(f"{where}.arch: no hyperparameters for {arch!r} "
-                                      f"(add hyperparameters.{arch} or hyperparameters.{arch}/{loss})")
+                    raise ConfigError(
+                        f"{where}.arch: no hyperparameters for {arch!r} "
+                        f"(add hyperparameters.{arch} or hyperparameters.{arch}/{loss})"
+                    )
         fields = axes.model_dump()
         for combo in itertools.product(*fields.values()):
             spec = dict(zip(fields, combo))
@@ -252,5 +276,5 @@ def stacks(specs: pd.DataFrame, max_stack: int) -> list[pd.DataFrame]:
     """Groups of runs that can train together (same architecture, batch size, scheduler, loss, BN, dropout)."""
     groups = []
     for _, group in specs.groupby(STACK_KEYS, sort=False):
-        groups += [group.iloc[i:i + max_stack] for i in range(0, len(group), max_stack)]
+        groups += [group.iloc[i : i + max_stack] for i in range(0, len(group), max_stack)]
     return groups

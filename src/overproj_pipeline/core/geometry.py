@@ -66,7 +66,7 @@ class Camera:
         object.__setattr__(self, "P_inv", np.linalg.inv(P))
 
     @classmethod
-    def from_config(cls, cfg: dict) -> "Camera":
+    def from_config(cls, cfg: dict) -> Camera:
         """Build from `{hfov_deg, width, height, k1, k2, position, roll_deg, pitch_deg, yaw_deg}`."""
         width, height = int(cfg["width"]), int(cfg["height"])
         return cls(

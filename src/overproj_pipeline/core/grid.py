@@ -11,19 +11,29 @@ from overproj_pipeline.core import evaluation, runs
 from overproj_pipeline.core.tracker import NullTracker, Tracker
 
 
-def run_grid(specs: pd.DataFrame, tables: dict[str, pd.DataFrame], cameras: dict[str, dict | None],
-             training_split: str = "train", max_stack: int = 64, progress: bool = False,
-             history_stride: int = 10, tracker: Tracker | None = None) -> pd.DataFrame:
+def run_grid(
+    specs: pd.DataFrame,
+    tables: dict[str, pd.DataFrame],
+    cameras: dict[str, dict | None],
+    training_split: str = "train",
+    max_stack: int = 64,
+    progress: bool = False,
+    history_stride: int = 10,
+    tracker: Tracker | None = None,
+) -> pd.DataFrame:
     """Train every spec row (``tables`` keyed ``<set>/<mode>``) and return one result row per run."""
     tracker = tracker or NullTracker()
 
     def load(set_name: str, mode: str) -> dict:
         table = tables[f"{set_name}/{mode}"]
         digest = pd.util.hash_pandas_object(table, index=False).sum()
-        return {"table": table, "camera": cameras.get(set_name), "digest": f"{int(digest) & (2**64 - 1):016x}",
-                "source": f"{set_name}/{mode}"}
+        return {
+            "table": table,
+            "camera": cameras.get(set_name),
+            "digest": f"{int(digest) & (2**64 - 1):016x}",
+            "source": f"{set_name}/{mode}",
+        }
 
     inputs = runs.preprocess(specs, load, training_split)
-    checkpoints = runs.train(specs, inputs, tracker, training_split, max_stack, progress, history_stride,
-                             reuse=False)
+    checkpoints = runs.train(specs, inputs, tracker, training_split, max_stack, progress, history_stride, reuse=False)
     return evaluation.evaluate(specs, inputs, checkpoints, tracker, training_split)[1]

@@ -18,8 +18,11 @@ def pixel_errors(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
 def pixel_metrics(pred: np.ndarray, true: np.ndarray, width: int, height: int) -> dict[str, float]:
     """``acc`` (share within 0.005 x diagonal), ``ME`` and ``MXE`` (mean / max error, pixels)."""
     err = pixel_errors(pred, true)
-    return {"acc": float(np.mean(err <= ACC_SHARE * diagonal(width, height))),
-            "ME": float(err.mean()), "MXE": float(err.max())}
+    return {
+        "acc": float(np.mean(err <= ACC_SHARE * diagonal(width, height))),
+        "ME": float(err.mean()),
+        "MXE": float(err.max()),
+    }
 
 
 def metric_error(pred: np.ndarray, true: np.ndarray, camera_cfg: dict) -> float:
@@ -55,7 +58,7 @@ def reference_ground_map(camera_cfg: dict, pixels: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = -camera.C[1] / ray[:, 1]
     ground = np.stack([camera.C[0] + scale * ray[:, 0], camera.C[2] + scale * ray[:, 2]], axis=1)
-    inside = ((pixels[:, 0] >= -2 * W) & (pixels[:, 0] < 3 * W) & (pixels[:, 1] >= -2 * H) & (pixels[:, 1] < 3 * H))
+    inside = (pixels[:, 0] >= -2 * W) & (pixels[:, 0] < 3 * W) & (pixels[:, 1] >= -2 * H) & (pixels[:, 1] < 3 * H)
     ok = inside & (ray[:, 1] > 0) & np.isfinite(scale)
     ground[~ok] = REF_NO_FLOOR
     return ground
@@ -73,8 +76,9 @@ def reference_lookup_pixels(targets: np.ndarray, model_inputs: np.ndarray, width
     return np.round((np.asarray(targets, dtype=np.float64) + q) * np.array([height, width], dtype=np.float64))
 
 
-def metric_error_ref(pred_targets: np.ndarray, true_targets: np.ndarray, model_inputs: np.ndarray,
-                     camera_cfg: dict) -> float:
+def metric_error_ref(
+    pred_targets: np.ndarray, true_targets: np.ndarray, model_inputs: np.ndarray, camera_cfg: dict
+) -> float:
     """``MME_ref``: the paper's metric error as the public reference trainer computes it (metres).
 
     Both the prediction and the truth are denormalised with :func:`reference_lookup_pixels` and looked up in

@@ -72,9 +72,11 @@ def exit_with_parent(parent: int, poll_s: float = 0.5, code: int = 1) -> None:
     """Make this process end within about ``poll_s`` of the death of its parent ``parent`` (the pid that started
     it), e.g. after a ``kill -9`` of the parent, instead of running on as an orphan.
 
-    On Linux the kernel kills it at once (``PR_SET_PDEATHSIG``); everywhere a daemon thread checks every ``poll_s``
-    whether ``parent`` is still its parent (an orphan is adopted by another process) and ends the process with
-    ``os._exit(code)``. If the parent is already gone when this is called, the process ends at once.
+    On Linux the kernel kills it at once (``PR_SET_PDEATHSIG``; it fires when the parent's thread that started this
+    process ends, so that thread must wait for it, as :func:`~overproj_pipeline.core.training.workers.run_workers`
+    does); everywhere a daemon thread checks every ``poll_s`` whether ``parent`` is still its parent (an orphan is
+    adopted by another process) and ends the process with ``os._exit(code)``. If the parent is already gone when this
+    is called, the process ends at once.
     """
     _kill_me_with_parent()
     if os.getppid() != parent:  # died before the death signal was set (or before this process got this far)

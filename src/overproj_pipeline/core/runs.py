@@ -33,6 +33,7 @@ from overproj_pipeline.core.models import ARCHITECTURES
 from overproj_pipeline.core.preprocess import BOX, PROJ, UNUSED, diagonal, image_size, model_arrays
 from overproj_pipeline.core.tracker import NullTracker, Tracker
 from overproj_pipeline.core.training.stacked import RunConfig, train_stack
+from overproj_pipeline.core.training.workers import remove_stale_worker_folders
 
 log = logging.getLogger(__name__)
 
@@ -70,8 +71,12 @@ def _native(value):
 def run_key(spec: Mapping, digest: str, training_split: str) -> str:
     """What decides a run's result: its axes, hyperparameters and epochs, its data's hash, the training split and
     :data:`TRAINING_VERSION`, hashed (32 hex characters)."""
-    payload = {"spec": {f: _native(spec[f]) for f in PARAM_FIELDS}, "data": digest,
-               "training_split": training_split, "training_version": TRAINING_VERSION}
+    payload = {
+        "spec": {f: _native(spec[f]) for f in PARAM_FIELDS},
+        "data": digest,
+        "training_split": training_split,
+        "training_version": TRAINING_VERSION,
+    }
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:32]
 
 
@@ -81,15 +86,21 @@ def run_key(spec: Mapping, digest: str, training_split: str) -> str:
 def split_tables(table: pd.DataFrame, training_split: str) -> dict[str, pd.DataFrame]:
     """The train / val / test rows of a set (``train+unused`` trains on every pose outside val and test)."""
     train = ("train", UNUSED) if training_split == "train+unused" else ("train",)
-    return {"train": table[table["split"].isin(train)], "val": table[table["split"] == "val"],
-            "test": table[table["split"] == "test"]}
+    return {
+        "train": table[table["split"].isin(train)],
+        "val": table[table["split"] == "val"],
+        "test": table[table["split"] == "test"],
+    }
 
 
 def camera_differences(data_camera: dict, config_camera: dict) -> list[str]:
     """``key: data value vs configured value`` for every camera value that differs."""
     keys = sorted(set(data_camera) | set(config_camera))
-    return [f"{k}: {data_camera.get(k)!r} in the data, {config_camera.get(k)!r} in the parameters"
-            for k in keys if data_camera.get(k) != config_camera.get(k)]
+    return [
+        f"{k}: {data_camera.get(k)!r} in the data, {config_camera.get(k)!r} in the parameters"
+        for k in keys
+        if data_camera.get(k) != config_camera.get(k)
+    ]
 
 
 def check_camera(set_name: str, data: dict, config_camera: dict | None) -> None:
@@ -98,9 +109,11 @@ def check_camera(set_name: str, data: dict, config_camera: dict | None) -> None:
         return
     diffs = camera_differences(data.get("camera") or {}, config_camera)
     if diffs:
-        raise DataError(f"{data.get('source', set_name)}: the camera of set {set_name} in its camera.json differs from "
-                        f"simulate.sets.{set_name}.camera ({'; '.join(diffs)}); the data was simulated with another "
-                        f"camera: rerun `kedro run --pipelines=simulate --params simulate.generate=[{set_name}]`")
+        raise DataError(
+            f"{data.get('source', set_name)}: the camera of set {set_name} in its camera.json differs from "
+            f"simulate.sets.{set_name}.camera ({'; '.join(diffs)}); the data was simulated with another "
+            f"camera: rerun `kedro run --pipelines=simulate --params simulate.generate=[{set_name}]`"
+        )
 
 
 def model_input(data: dict, transform: bool, training_split: str, name: str) -> dict[str, np.ndarray]:
@@ -113,18 +126,31 @@ def model_input(data: dict, transform: bool, training_split: str, name: str) -> 
     width, height = image_size(table, name)
     camera = data.get("camera")
     if camera and (int(camera["width"]), int(camera["height"])) != (width, height):
-        raise DataError(f"{data.get('source', name)}: the camera's image is {camera['width']}x{camera['height']} but "
-                        f"the boxes' images are {width}x{height}")
+        raise DataError(
+            f"{data.get('source', name)}: the camera's image is {camera['width']}x{camera['height']} but "
+            f"the boxes' images are {width}x{height}"
+        )
     arrays = {}
     for split, part in parts.items():
         arrays[f"X_{split}"], arrays[f"Y_{split}"] = model_arrays(part, transform)
     test = parts["test"]
-    arrays.update(boxes_test=test[BOX].to_numpy(dtype=np.float64), proj_test=test[PROJ].to_numpy(dtype=np.float64),
-                  sample_test=test.index.to_numpy(dtype=np.int64))
-    meta = {"name": name, "transform": bool(transform), "training_split": training_split, "width": width,
-            "height": height, "diagonal": diagonal(width, height), "camera": data.get("camera"),
-            "digest": data["digest"], "source": data["source"],
-            "n": {s: len(p) for s, p in parts.items()}}
+    arrays.update(
+        boxes_test=test[BOX].to_numpy(dtype=np.float64),
+        proj_test=test[PROJ].to_numpy(dtype=np.float64),
+        sample_test=test.index.to_numpy(dtype=np.int64),
+    )
+    meta = {
+        "name": name,
+        "transform": bool(transform),
+        "training_split": training_split,
+        "width": width,
+        "height": height,
+        "diagonal": diagonal(width, height),
+        "camera": data.get("camera"),
+        "digest": data["digest"],
+        "source": data["source"],
+        "n": {s: len(p) for s, p in parts.items()},
+    }
     arrays["meta"] = np.array(json.dumps(meta))
     return arrays
 
@@ -138,9 +164,13 @@ def needed_parts(specs: pd.DataFrame) -> list[tuple[str, str, bool]]:
     return list(dict.fromkeys(zip(specs["set"], specs["mode"], specs["transform"].astype(bool))))
 
 
-def preprocess(specs: pd.DataFrame, load_data: Callable[[str, str], dict], training_split: str,
-               cameras: Mapping[str, dict] | None = None,
-               augment: Callable[[dict, str], dict] | None = None) -> dict[str, dict[str, np.ndarray]]:
+def preprocess(
+    specs: pd.DataFrame,
+    load_data: Callable[[str, str], dict],
+    training_split: str,
+    cameras: Mapping[str, dict] | None = None,
+    augment: Callable[[dict, str], dict] | None = None,
+) -> dict[str, dict[str, np.ndarray]]:
     """The model inputs of every (set, mode, transform) of the grid, keyed by :func:`part_key`.
 
     ``load_data(set, mode)`` returns ``{"table", "camera", "digest", "source"}``; ``cameras`` holds the configured
@@ -173,14 +203,24 @@ def _inputs(model_inputs: Mapping[str, object], part: str) -> dict[str, np.ndarr
 
 
 def _settings(spec, m: dict) -> dict:
-    return {"hidden": list(ARCHITECTURES[spec["arch"]]), "batch_norm": bool(spec["batch_norm"]),
-            "dropout": float(spec["dropout"]), "transform": bool(spec["transform"]),
-            "width": int(m["width"]), "height": int(m["height"])}
+    return {
+        "hidden": list(ARCHITECTURES[spec["arch"]]),
+        "batch_norm": bool(spec["batch_norm"]),
+        "dropout": float(spec["dropout"]),
+        "transform": bool(spec["transform"]),
+        "width": int(m["width"]),
+        "height": int(m["height"]),
+    }
 
 
 def _input_record(spec: dict, inputs: Mapping[str, np.ndarray], m: dict) -> dict:
-    return {"name": f"{spec['set']}/{spec['mode']}", "digest": m["digest"], "source": m["source"],
-            "features": inputs["X_train"], "targets": inputs["Y_train"]}
+    return {
+        "name": f"{spec['set']}/{spec['mode']}",
+        "digest": m["digest"],
+        "source": m["source"],
+        "features": inputs["X_train"],
+        "targets": inputs["Y_train"],
+    }
 
 
 def _tags(key: str, m: dict) -> dict:
@@ -197,9 +237,17 @@ def checkpoint_from_bytes(content: bytes) -> dict:
     return torch.load(io.BytesIO(content), weights_only=True)
 
 
-def train(specs: pd.DataFrame, model_inputs: Mapping[str, object], tracker: Tracker | None = None,
-          training_split: str = "train", max_stack: int = 64, progress: bool = False, history_stride: int = 10,
-          reuse: bool = True, stack_runner=None) -> dict[str, dict]:
+def train(
+    specs: pd.DataFrame,
+    model_inputs: Mapping[str, object],
+    tracker: Tracker | None = None,
+    training_split: str = "train",
+    max_stack: int = 64,
+    progress: bool = False,
+    history_stride: int = 10,
+    reuse: bool = True,
+    stack_runner=None,
+) -> dict[str, dict]:
     """One checkpoint per spec row, keyed by run name: trained here (or by ``stack_runner``, see
     :func:`_train_stacks`), or reused from the tracker's finished run.
 
@@ -214,25 +262,44 @@ def train(specs: pd.DataFrame, model_inputs: Mapping[str, object], tracker: Trac
     that another process opened before this one is dropped and waited for, so that each key is trained once.
     """
     tracker = tracker or NullTracker()
+    remove_stale_worker_folders()  # what the workers of a killed run left (also when this run starts none)
     records = specs.to_dict("records")
     inputs = {part: _inputs(model_inputs, part) for part in dict.fromkeys(spec_part(r) for r in records)}
     metas = {part: meta(a) for part, a in inputs.items()}
     for part, m in metas.items():
         if m["training_split"] != training_split:
-            raise DataError(f"model inputs {part} were prepared for training_split {m['training_split']!r}, not "
-                            f"{training_split!r}: rerun the preprocess step")
+            raise DataError(
+                f"model inputs {part} were prepared for training_split {m['training_split']!r}, not "
+                f"{training_split!r}: rerun the preprocess step"
+            )
     keys = {r["run_name"]: run_key(r, metas[spec_part(r)]["digest"], training_split) for r in records}
     out: dict[str, dict] = {}
     pending, first = records, True
     while pending:
         todo, elsewhere = _sort_out(pending, keys, tracker, inputs, metas, out) if reuse else (pending, {})
         if reuse and first:
-            log.info("%d of %d runs reused (finished before with the same run key), %d being trained by another "
-                     "process, %d to train", len(out), len(records), len(elsewhere), len(todo))
+            log.info(
+                "%d of %d runs reused (finished before with the same run key), %d being trained by another "
+                "process, %d to train",
+                len(out),
+                len(records),
+                len(elsewhere),
+                len(todo),
+            )
         first = False
         if todo:
-            trained, given_up = _train_stacks(pd.DataFrame(todo), inputs, metas, keys, tracker, max_stack, progress,
-                                              history_stride, stack_runner, claim=reuse)
+            trained, given_up = _train_stacks(
+                pd.DataFrame(todo),
+                inputs,
+                metas,
+                keys,
+                tracker,
+                max_stack,
+                progress,
+                history_stride,
+                stack_runner,
+                claim=reuse,
+            )
             out.update(trained)
             elsewhere.update(given_up)
         reused, pending = _await_others(elsewhere, keys, tracker, inputs, metas)
@@ -249,15 +316,17 @@ def _reused(r: dict, key: str, tracker, inputs, metas) -> dict | None:
         return None
     ckpt = checkpoint_from_bytes(content)
     scores = {k: ckpt[k] for k in TRAIN_SCORES}
-    ckpt["run_id"] = tracker.record_reuse(r, _tags(key, metas[part]), _input_record(r, inputs[part], metas[part]),
-                                          scores, old)
+    ckpt["run_id"] = tracker.record_reuse(
+        r, _tags(key, metas[part]), _input_record(r, inputs[part], metas[part]), scores, old
+    )
     ckpt["reused_from"] = old
     log.info("%s: reused run %s (run key %s), not trained again", r["run_name"], old, key)
     return ckpt
 
 
-def _sort_out(rows: list[dict], keys, tracker, inputs, metas,
-              reused: dict[str, dict]) -> tuple[list[dict], dict[str, tuple[dict, str | None]]]:
+def _sort_out(
+    rows: list[dict], keys, tracker, inputs, metas, reused: dict[str, dict]
+) -> tuple[list[dict], dict[str, tuple[dict, str | None]]]:
     """(the rows to train here, ``{run name: (spec row, run id)}`` of those another live process is training); the
     checkpoints of those the tracker finished before go to ``reused``, recorded as reused."""
     todo, elsewhere = [], {}
@@ -275,16 +344,22 @@ def _sort_out(rows: list[dict], keys, tracker, inputs, metas,
     return todo, elsewhere
 
 
-def _await_others(elsewhere: dict[str, tuple[dict, str | None]], keys, tracker, inputs,
-                  metas) -> tuple[dict[str, dict], list[dict]]:
+def _await_others(
+    elsewhere: dict[str, tuple[dict, str | None]], keys, tracker, inputs, metas
+) -> tuple[dict[str, dict], list[dict]]:
     """Wait for the runs that other processes train (``{run name: (spec row, their run id)}``): (the checkpoints
     of those that finished, reused; the spec rows to train here after all). Returns as soon as one is to be trained
     here (its process died, or its run ended unfinished), so that it is not left waiting behind the others."""
     waiting, reused, again = dict(elsewhere), {}, []
     for name, (_, other) in waiting.items():
         if other:
-            log.info("%s: run key %s is being trained by %s (MLflow run %s): waiting for it, to reuse it", name,
-                     keys[name], tracker.owner(other), other)
+            log.info(
+                "%s: run key %s is being trained by %s (MLflow run %s): waiting for it, to reuse it",
+                name,
+                keys[name],
+                tracker.owner(other),
+                other,
+            )
     next_note = time.monotonic() + 60
     while waiting:
         check = time.monotonic()
@@ -296,19 +371,32 @@ def _await_others(elsewhere: dict[str, tuple[dict, str | None]], keys, tracker, 
                 continue
             now = tracker.find_running(keys[name])
             if now is None:
-                log.warning("%s: run key %s is no longer being trained by another process (run %s ended unfinished "
-                            "or its process is gone): training it here", name, keys[name], other)
+                log.warning(
+                    "%s: run key %s is no longer being trained by another process (run %s ended unfinished "
+                    "or its process is gone): training it here",
+                    name,
+                    keys[name],
+                    other,
+                )
                 again.append(r)
                 del waiting[name]
             elif now != other:
-                log.info("%s: run key %s is now being trained by %s (MLflow run %s): waiting for it", name,
-                         keys[name], tracker.owner(now), now)
+                log.info(
+                    "%s: run key %s is now being trained by %s (MLflow run %s): waiting for it",
+                    name,
+                    keys[name],
+                    tracker.owner(now),
+                    now,
+                )
                 waiting[name] = (r, now)
         if again or not waiting:
             break
         if time.monotonic() > next_note:
-            log.info("still waiting for %d runs that other processes train (%s)", len(waiting),
-                     ", ".join(list(waiting)[:5]) + (", ..." if len(waiting) > 5 else ""))
+            log.info(
+                "still waiting for %d runs that other processes train (%s)",
+                len(waiting),
+                ", ".join(list(waiting)[:5]) + (", ..." if len(waiting) > 5 else ""),
+            )
             next_note = time.monotonic() + 60
         time.sleep(max(WAIT_POLL_S, 2 * (time.monotonic() - check)))  # a long grid's checks take a while
     return reused, again
@@ -320,11 +408,26 @@ def _stack_job(stack: pd.DataFrame, inputs) -> tuple[list[dict], list[str], tupl
     first = stack.iloc[0]
     rows = stack.to_dict("records")
     parts = [spec_part(r) for r in rows]
-    configs = [RunConfig(seed=int(r["seed"]), lr=r["lr"], eps=r["eps"], weight_decay=r["weight_decay"],
-                         X_train=inputs[p]["X_train"], Y_train=inputs[p]["Y_train"],
-                         X_val=inputs[p]["X_val"], Y_val=inputs[p]["Y_val"]) for r, p in zip(rows, parts)]
-    options = {"loss": first.loss, "epochs": int(first.epochs), "batch_norm": bool(first.batch_norm),
-               "dropout": float(first.dropout), "acc_threshold": metrics.ACC_SHARE}
+    configs = [
+        RunConfig(
+            seed=int(r["seed"]),
+            lr=r["lr"],
+            eps=r["eps"],
+            weight_decay=r["weight_decay"],
+            X_train=inputs[p]["X_train"],
+            Y_train=inputs[p]["Y_train"],
+            X_val=inputs[p]["X_val"],
+            Y_val=inputs[p]["Y_val"],
+        )
+        for r, p in zip(rows, parts)
+    ]
+    options = {
+        "loss": first.loss,
+        "epochs": int(first.epochs),
+        "batch_norm": bool(first.batch_norm),
+        "dropout": float(first.dropout),
+        "acc_threshold": metrics.ACC_SHARE,
+    }
     return rows, parts, (configs, ARCHITECTURES[first.arch], int(first.batch_size), first.scheduler, options)
 
 
@@ -335,12 +438,22 @@ def _stack_desc(stack: pd.DataFrame) -> str:
 
 def _open_stack(tracker, stack: pd.DataFrame, rows, parts, inputs, metas, keys) -> list:
     """The tracker's (RUNNING) runs of one stack, in row order."""
-    return tracker.open_runs(stack, [_tags(keys[r["run_name"]], metas[p]) for r, p in zip(rows, parts)],
-                             [_input_record(r, inputs[p], metas[p]) for r, p in zip(rows, parts)])
+    return tracker.open_runs(
+        stack,
+        [_tags(keys[r["run_name"]], metas[p]) for r, p in zip(rows, parts)],
+        [_input_record(r, inputs[p], metas[p]) for r, p in zip(rows, parts)],
+    )
 
 
-def _claim_stack(tracker, stack: pd.DataFrame, inputs, metas, keys, out: dict[str, dict],
-                 elsewhere: dict[str, tuple[dict, str | None]]) -> tuple[pd.DataFrame, list]:
+def _claim_stack(
+    tracker,
+    stack: pd.DataFrame,
+    inputs,
+    metas,
+    keys,
+    out: dict[str, dict],
+    elsewhere: dict[str, tuple[dict, str | None]],
+) -> tuple[pd.DataFrame, list]:
     """The rows of ``stack`` to train here and their opened (RUNNING) runs. The rows whose key the tracker finished
     meanwhile are reused (into ``out``), those another process trains are left to it (into ``elsewhere``,
     ``{run name: (spec row, its run id)}``).
@@ -361,6 +474,13 @@ def _claim_stack(tracker, stack: pd.DataFrame, inputs, metas, keys, out: dict[st
         for i, (r, run_id) in enumerate(zip(rows, run_ids)):
             earlier = tracker.find_running(keys[r["run_name"]], before=run_id) if run_id else None
             if earlier:
+                log.info(
+                    "%s: run %s was opened just after run %s of %s for the same run key: left to it",
+                    r["run_name"],
+                    run_id,
+                    earlier,
+                    tracker.owner(earlier),
+                )
                 tracker.drop_run(run_id)
                 elsewhere[r["run_name"]] = (r, earlier)
             else:
@@ -368,8 +488,18 @@ def _claim_stack(tracker, stack: pd.DataFrame, inputs, metas, keys, out: dict[st
     return stack.iloc[kept], [run_ids[i] for i in kept]
 
 
-def _train_stacks(todo: pd.DataFrame, inputs, metas, keys, tracker, max_stack, progress, history_stride,
-                  stack_runner=None, claim: bool = False) -> tuple[dict[str, dict], dict[str, tuple[dict, str | None]]]:
+def _train_stacks(
+    todo: pd.DataFrame,
+    inputs,
+    metas,
+    keys,
+    tracker,
+    max_stack,
+    progress,
+    history_stride,
+    stack_runner=None,
+    claim: bool = False,
+) -> tuple[dict[str, dict], dict[str, tuple[dict, str | None]]]:
     """Train the stacks of ``todo`` here, one after another, or with ``stack_runner`` (e.g.
     :class:`overproj_pipeline.framework.distributed.DaskStackRunner`: ``train_stacks(groups, inputs, metas, keys,
     tracker, history_stride)``): (one checkpoint per trained run name, ``{run name: (spec row, run id)}`` of the
@@ -391,28 +521,58 @@ def _train_stacks(todo: pd.DataFrame, inputs, metas, keys, tracker, max_stack, p
         log.info("stack %d/%d (%s): training %d runs x %d epochs", number, len(groups), desc, len(stack), epochs)
         start = time.perf_counter()
         with tracker.closing_on_error(run_ids):
-            trained = train_stack(configs, hidden, batch_size, scheduler, **options, desc=desc,
-                                  progress=progress and sys.stderr.isatty())  # a bar redrawn into a log file is noise
+            trained = train_stack(
+                configs, hidden, batch_size, scheduler, **options, desc=desc, progress=progress and sys.stderr.isatty()
+            )  # a bar redrawn into a log file is noise
             seconds = time.perf_counter() - start
-            log.info("stack %d/%d (%s): trained %d runs x %d epochs in %.1f s", number, len(groups), desc,
-                     len(stack), epochs, seconds)
+            log.info(
+                "stack %d/%d (%s): trained %d runs x %d epochs in %.1f s",
+                number,
+                len(groups),
+                desc,
+                len(stack),
+                epochs,
+                seconds,
+            )
             for r, part, result, run_id in zip(rows, parts, trained, run_ids):
-                out[r["run_name"]] = _finish(r, part, result, run_id, keys[r["run_name"]], metas[part], inputs[part],
-                                             tracker, history_stride, seconds / len(stack))
+                out[r["run_name"]] = _finish(
+                    r,
+                    part,
+                    result,
+                    run_id,
+                    keys[r["run_name"]],
+                    metas[part],
+                    inputs[part],
+                    tracker,
+                    history_stride,
+                    seconds / len(stack),
+                )
     return out, elsewhere
 
 
 def _finish(spec, part, result, run_id, key, m, inputs, tracker, history_stride, seconds) -> dict:
     """The checkpoint of one trained run; its history, training scores and model go to the tracker."""
     settings = _settings(spec, m)
-    ckpt = {"run_name": spec["run_name"], "run_key": key, "run_id": run_id, "model_run_id": run_id,
-            "reused_from": None, "spec": {k: _native(v) for k, v in spec.items()}, "part": part,
-            "data_digest": m["digest"], "training_version": TRAINING_VERSION, "status": result.status,
-            "reason": result.reason, "best_epoch": int(result.best_epoch),
-            "best_val_acc": float(result.best_val_acc), "best_val_loss": float(result.best_val_loss),
-            "train_seconds": float(seconds), "settings": settings,
-            "state_dict": {k: v.detach().clone() for k, v in result.model.state_dict().items()},
-            "history": {c: result.history[c].tolist() for c in result.history.columns}}
+    ckpt = {
+        "run_name": spec["run_name"],
+        "run_key": key,
+        "run_id": run_id,
+        "model_run_id": run_id,
+        "reused_from": None,
+        "spec": {k: _native(v) for k, v in spec.items()},
+        "part": part,
+        "data_digest": m["digest"],
+        "training_version": TRAINING_VERSION,
+        "status": result.status,
+        "reason": result.reason,
+        "best_epoch": int(result.best_epoch),
+        "best_val_acc": float(result.best_val_acc),
+        "best_val_loss": float(result.best_val_loss),
+        "train_seconds": float(seconds),
+        "settings": settings,
+        "state_dict": {k: v.detach().clone() for k, v in result.model.state_dict().items()},
+        "history": {c: result.history[c].tolist() for c in result.history.columns},
+    }
     tracker.log_history(run_id, result.history, history_stride)
     tracker.log_metrics(run_id, {k: ckpt[k] for k in TRAIN_SCORES})
     if result.status == "ok":
@@ -422,5 +582,3 @@ def _finish(spec, part, result, run_id, key, m, inputs, tracker, history_stride,
         log.warning("%s failed: %s", spec["run_name"], result.reason)
     tracker.finish(run_id, result.status, result.reason)
     return ckpt
-
-

@@ -152,7 +152,7 @@ def _split_labels(n_kept: int, shares: dict, rng: np.random.Generator) -> np.nda
     order = rng.permutation(n_kept)
     start = 0
     for name in DEAL_ORDER:
-        labels[order[start:start + sizes[name]]] = name
+        labels[order[start : start + sizes[name]]] = name
         start += sizes[name]
     return labels
 

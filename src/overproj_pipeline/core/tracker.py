@@ -31,8 +31,7 @@ class Tracker(Protocol):
 
     def log_metrics(self, run_id: str | None, metrics: dict[str, float]) -> None: ...
 
-    def log_model(self, run_id: str | None, model, settings: dict, example: pd.DataFrame,
-                  checkpoint: bytes) -> None:
+    def log_model(self, run_id: str | None, model, settings: dict, example: pd.DataFrame, checkpoint: bytes) -> None:
         """Log the served model and the checkpoint (``checkpoint``: its ``torch.save`` bytes)."""
 
     def finish(self, run_id: str | None, status: str, reason: str | None) -> None:
@@ -50,8 +49,8 @@ class Tracker(Protocol):
         """The process that opened ``run_id``, in words (for a log line)."""
 
     def claiming(self):
-        """A context in which no other process of this tracker's store checks for running runs and opens its own
-        (a lock): a check made inside it and the runs opened inside it are seen together by the others."""
+        """A context in which no other process on this host that uses this tracker checks for running runs and opens
+        its own (a lock): a check made inside it and the runs opened inside it are seen together by the others."""
 
     def drop_run(self, run_id: str) -> None:
         """Remove a run this process opened and will not train (another process trains its run key)."""
@@ -59,8 +58,9 @@ class Tracker(Protocol):
     def load_checkpoint(self, run_id: str) -> bytes | None:
         """The checkpoint bytes logged by :meth:`log_model` on ``run_id``, ``None`` if it has none."""
 
-    def record_reuse(self, spec: dict, tags: dict, inputs: dict, metrics: dict[str, float],
-                     reused_from: str) -> str | None:
+    def record_reuse(
+        self, spec: dict, tags: dict, inputs: dict, metrics: dict[str, float], reused_from: str
+    ) -> str | None:
         """Record in the current parent that a run was reused from ``reused_from``; returns the record's id."""
 
 
@@ -107,5 +107,3 @@ class NullTracker:
 
     def record_reuse(self, spec, tags, inputs, metrics, reused_from):
         return None
-
-

@@ -17,10 +17,11 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from .camera_fit import fit_camera
 from overproj_pipeline.core.metrics import pixel_metrics
-from .pose_solver import CAMERA_KEYS, OBJECT_KEYS, check_config, check_table, invert_boxes
 from overproj_pipeline.core.preprocess import BOX, PROJ, diagonal
+
+from .camera_fit import fit_camera
+from .pose_solver import CAMERA_KEYS, OBJECT_KEYS, check_config, check_table, invert_boxes
 
 METHODS = ("oracle", "fitted_camera")
 PREDICTION_COLUMNS = ["sample", *BOX, *PROJ, "pred_x", "pred_y", "error_px"]
@@ -55,8 +56,11 @@ def yaw_ambiguity(solution: dict, true: np.ndarray, width: int, height: int) -> 
     tied = (solution["start_cost"] <= solution["cost"] + TIE_PX2) & (spread > thr)
     errors = np.linalg.norm(solution["start_pred"] - np.asarray(true, float), axis=2)
     best = np.linalg.norm(solution["pred"] - np.asarray(true, float), axis=1)
-    return {"tied": float(tied.any(axis=0).mean()), "acc": float(np.mean(best <= thr)),
-            "hindsight_acc": float(np.mean(errors.min(axis=0) <= thr))}
+    return {
+        "tied": float(tied.any(axis=0).mean()),
+        "acc": float(np.mean(best <= thr)),
+        "hindsight_acc": float(np.mean(errors.min(axis=0) <= thr)),
+    }
 
 
 def _test_rows(table: pd.DataFrame) -> pd.DataFrame:
@@ -113,5 +117,6 @@ def baseline_scores(predictions: pd.DataFrame, width: int, height: int) -> dict:
     check_table(predictions, "predictions", PROJ + ["pred_x", "pred_y"])
     if predictions.empty:
         raise ValueError("predictions: no rows to score")
-    return pixel_metrics(predictions[["pred_x", "pred_y"]].to_numpy(np.float64),
-                         predictions[PROJ].to_numpy(np.float64), width, height)
+    return pixel_metrics(
+        predictions[["pred_x", "pred_y"]].to_numpy(np.float64), predictions[PROJ].to_numpy(np.float64), width, height
+    )

@@ -14,8 +14,9 @@ import numpy as np
 import pandas as pd
 
 from overproj_pipeline.core.geometry import Camera, pixel_to_ground
-from .pose_solver import POSE_STEP, YAW_LIMIT, batched_lm, check_table, render, render_smooth
 from overproj_pipeline.core.preprocess import BOX, PROJ
+
+from .pose_solver import POSE_STEP, YAW_LIMIT, batched_lm, check_table, render, render_smooth
 
 GAUGE_HEIGHT = 10.0  # metres: the camera height that sets the fit's unit of length
 START_HFOV_DEG = (50.0, 80.0, 110.0)  # generic starting cameras, roll 0, k1 0
@@ -36,15 +37,23 @@ GLOBAL_STEP = 1e-6  # forward-difference step of the globals
 
 def camera_dict(g: np.ndarray, width: int, height: int) -> dict:
     """The camera entry (as in camera.json) of global parameters `g`, in the fit's gauge."""
-    return {"hfov_deg": float(np.degrees(2 * np.arctan(np.exp(g[0])))), "width": int(width), "height": int(height),
-            "k1": float(g[3]), "k2": 0.0, "position": [0.0, -GAUGE_HEIGHT, 0.0], "roll_deg": float(g[1]),
-            "pitch_deg": float(g[2]), "yaw_deg": 0.0}
+    return {
+        "hfov_deg": float(np.degrees(2 * np.arctan(np.exp(g[0])))),
+        "width": int(width),
+        "height": int(height),
+        "k1": float(g[3]),
+        "k2": 0.0,
+        "position": [0.0, -GAUGE_HEIGHT, 0.0],
+        "roll_deg": float(g[1]),
+        "pitch_deg": float(g[2]),
+        "yaw_deg": 0.0,
+    }
 
 
 def object_dict(g: np.ndarray) -> dict:
     """The object entry `{width, height, length}` of global parameters `g` (gauge metres)."""
-    w, h, l = np.exp(g[4:7])
-    return {"width": float(w), "height": float(h), "length": float(l)}
+    w, h, length = np.exp(g[4:7])
+    return {"width": float(w), "height": float(h), "length": float(length)}
 
 
 def _start_pitch(hfov_deg: float, width: int, height: int, proj: np.ndarray) -> float:
@@ -56,8 +65,9 @@ def _start_pitch(hfov_deg: float, width: int, height: int, proj: np.ndarray) -> 
 
 def _start_globals(hfov_deg: float, boxes: np.ndarray, proj: np.ndarray, width: int, height: int):
     """Starting globals and poses: each centre above its projection's floor point, sized from the boxes."""
-    g = np.array([np.log(np.tan(np.radians(hfov_deg) / 2)), 0.0, _start_pitch(hfov_deg, width, height, proj),
-                  0.0, 0.0, 0.0, 0.0])
+    g = np.array(
+        [np.log(np.tan(np.radians(hfov_deg) / 2)), 0.0, _start_pitch(hfov_deg, width, height, proj), 0.0, 0.0, 0.0, 0.0]
+    )
     cam_cfg = camera_dict(g, width, height)
     cam = Camera.from_config(cam_cfg)
     ground = pixel_to_ground(cam, proj)
@@ -90,10 +100,11 @@ def _joint_lm(residual, g, poses, lower, upper, max_iter: int = MAX_ITER, tol: f
     r = residual(g, poses)
     cost, lam, it = float(np.sum(r * r)), 1e-3, 0
     eye_g, eye_p = np.eye(n_global), np.eye(k)
-    for it in range(1, max_iter + 1):
+    for it in range(1, max_iter + 1):  # noqa: B007 (returned: the iterations taken)
         Jg = np.stack([(residual(g + GLOBAL_STEP * e, poses) - r) / GLOBAL_STEP for e in eye_g], axis=-1)
-        Jp = np.stack([(residual(g, poses + POSE_STEP[j] * e) - r) / POSE_STEP[j]
-                       for j, e in enumerate(eye_p)], axis=-1)
+        Jp = np.stack(
+            [(residual(g, poses + POSE_STEP[j] * e) - r) / POSE_STEP[j] for j, e in enumerate(eye_p)], axis=-1
+        )
         A_gg, A_gp = np.einsum("nmi,nmj->ij", Jg, Jg), np.einsum("nmi,nmj->nij", Jg, Jp)
         A_pp = np.einsum("nmi,nmj->nij", Jp, Jp)
         b_g, b_p = np.einsum("nmi,nm->i", Jg, r), np.einsum("nmi,nm->ni", Jp, r)
@@ -123,6 +134,7 @@ def _render_residual(boxes, proj, width, height, shared_yaw: bool, tau: float = 
 
     `tau` > 0 renders smooth box edges (:func:`pose_solver.render_smooth`), 0 the simulator's exact ones.
     """
+
     def residual(g, poses):
         if shared_yaw:
             poses = np.concatenate([poses, np.full((len(poses), 1), g[N_GLOBAL])], axis=1)
@@ -130,6 +142,7 @@ def _render_residual(boxes, proj, width, height, shared_yaw: bool, tau: float = 
         box, target = render_smooth(cam, obj, poses, tau) if tau > 0 else render(cam, obj, poses)
         r = np.concatenate([box - boxes, target - proj], axis=1)
         return np.nan_to_num(r, nan=1e4, posinf=1e4, neginf=-1e4)
+
     return residual
 
 
@@ -160,8 +173,9 @@ def _restart_poses(g, poses, boxes, proj, width, height, rng: np.random.Generato
     obs = np.tile(observed, (starts, 1))
     lower = np.tile([-np.inf, -np.inf, -np.inf, YAW_LIMIT[0]], (len(p0), 1))
     upper = np.tile([np.inf, 0.0, np.inf, YAW_LIMIT[1]], (len(p0), 1))
-    fitted, cost = batched_lm(lambda p, rows: np.concatenate(render(cam_cfg, obj, p), axis=1) - obs[rows],
-                              p0, lower, upper)
+    fitted, cost = batched_lm(
+        lambda p, rows: np.concatenate(render(cam_cfg, obj, p), axis=1) - obs[rows], p0, lower, upper
+    )
     cost, fitted = cost.reshape(starts, n), fitted.reshape(starts, n, 4)
     best = np.argmin(cost, axis=0)
     moved = int(np.sum(cost[best, np.arange(n)] < cost[0] - 1e-6))
@@ -208,9 +222,17 @@ def fit_camera(train: pd.DataFrame, width: int, height: int, seed: int = 0) -> d
     g, poses, r, iterations = _joint_fit(g, poses, boxes, proj, width, height, shared_yaw=False)
     lo, hi = np.quantile(poses[:, 3], (0.25, 0.75))
     widen = YAW_IQR_WIDEN * (hi - lo)
-    return {"camera": camera_dict(g, width, height), "object": object_dict(g),
-            "yaw_range": [float(max(lo - widen, YAW_LIMIT[0])), float(min(hi + widen, YAW_LIMIT[1]))],
-            "residual": {"rms_box_px": float(np.sqrt(np.mean(r[:, :4] ** 2))),
-                         "rms_proj_px": float(np.sqrt(np.mean(r[:, 4:] ** 2))),
-                         "max_px": float(np.abs(r).max()), "cost": float(np.sum(r ** 2)), "iterations": iterations,
-                         "restart_moved": moved, "start_hfov_deg": start_hfov}}
+    return {
+        "camera": camera_dict(g, width, height),
+        "object": object_dict(g),
+        "yaw_range": [float(max(lo - widen, YAW_LIMIT[0])), float(min(hi + widen, YAW_LIMIT[1]))],
+        "residual": {
+            "rms_box_px": float(np.sqrt(np.mean(r[:, :4] ** 2))),
+            "rms_proj_px": float(np.sqrt(np.mean(r[:, 4:] ** 2))),
+            "max_px": float(np.abs(r).max()),
+            "cost": float(np.sum(r**2)),
+            "iterations": iterations,
+            "restart_moved": moved,
+            "start_hfov_deg": start_hfov,
+        },
+    }

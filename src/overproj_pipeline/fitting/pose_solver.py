@@ -13,8 +13,10 @@ import pandas as pd
 
 from overproj_pipeline.core.geometry import Camera, distort, project, undistort
 from overproj_pipeline.core.preprocess import BOX, PROJ
-from overproj_pipeline.core.simulation import _project_arrays  # the simulator's own box model, without its DataFrame wrapping
-from overproj_pipeline.core.simulation import corner_offsets
+from overproj_pipeline.core.simulation import (
+    _project_arrays,  # the simulator's own box model, without its DataFrame wrapping
+    corner_offsets,
+)
 
 CAMERA_KEYS = ("hfov_deg", "width", "height", "k1", "k2", "position", "roll_deg", "pitch_deg", "yaw_deg")
 OBJECT_KEYS = ("width", "height", "length")
@@ -55,14 +57,17 @@ def check_table(table: pd.DataFrame, name: str, columns=BOX + PROJ) -> None:
     bad = ~np.isfinite(values)
     if bad.any():
         row, col = np.argwhere(bad)[0]
-        raise ValueError(f"{name}: {int(bad.sum())} non-finite value(s), first in row {table.index[row]!r} "
-                         f"column {numeric[col]!r}")
+        raise ValueError(
+            f"{name}: {int(bad.sum())} non-finite value(s), first in row {table.index[row]!r} column {numeric[col]!r}"
+        )
     if set(BOX) <= set(numeric):
         box = table[BOX].to_numpy(dtype=np.float64)
         inverted = (box[:, 2] <= box[:, 0]) | (box[:, 3] <= box[:, 1])
         if inverted.any():
-            raise ValueError(f"{name}: {int(inverted.sum())} inverted box(es) (need x_r > x_l and y_b > y_t), "
-                             f"first in row {table.index[np.flatnonzero(inverted)[0]]!r}")
+            raise ValueError(
+                f"{name}: {int(inverted.sum())} inverted box(es) (need x_r > x_l and y_b > y_t), "
+                f"first in row {table.index[np.flatnonzero(inverted)[0]]!r}"
+            )
 
 
 def render(camera: dict, obj: dict, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -94,8 +99,15 @@ def render_smooth(camera: dict, obj: dict, poses: np.ndarray, tau: float) -> tup
     points[:, 8] = np.stack([x, np.zeros_like(x), z], axis=1)
     pixels = distort(cam, project(cam, points))[0]
     px, py = pixels[..., 0], pixels[..., 1]
-    box = np.stack([-_soft_max(-px[:, :8], tau), -_soft_max(-py[:, :4], tau), _soft_max(px[:, :8], tau),
-                    _soft_max(py[:, 4:8], tau)], axis=1)
+    box = np.stack(
+        [
+            -_soft_max(-px[:, :8], tau),
+            -_soft_max(-py[:, :4], tau),
+            _soft_max(px[:, :8], tau),
+            _soft_max(py[:, 4:8], tau),
+        ],
+        axis=1,
+    )
     return box, pixels[:, 8]
 
 
@@ -104,8 +116,9 @@ def _cost(residual: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(cost), cost, np.inf)
 
 
-def batched_lm(residual, p0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-               max_iter: int = 100, tol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
+def batched_lm(
+    residual, p0: np.ndarray, lower: np.ndarray, upper: np.ndarray, max_iter: int = 100, tol: float = 1e-12
+) -> tuple[np.ndarray, np.ndarray]:
     """Minimise `|residual(p, rows)|^2` independently for every row of `p0 [n, 4]` within the bounds.
 
     `residual(p [k, 4], rows [k])` gives the residuals `[k, m]` of those rows. Jacobians are forward
@@ -188,5 +201,10 @@ def invert_boxes(boxes: np.ndarray, camera: dict, obj: dict, yaw_range=None, sta
     start_cost, start_pred, start_pose = cost.reshape(-1, n), pred.reshape(-1, n, 2), pose.reshape(-1, n, 4)
     best = np.argmin(start_cost, axis=0)
     cols = np.arange(n)
-    return {"pose": start_pose[best, cols], "cost": start_cost[best, cols], "pred": start_pred[best, cols],
-            "start_cost": start_cost, "start_pred": start_pred}
+    return {
+        "pose": start_pose[best, cols],
+        "cost": start_cost[best, cols],
+        "pred": start_pred[best, cols],
+        "start_cost": start_cost,
+        "start_pred": start_pred,
+    }

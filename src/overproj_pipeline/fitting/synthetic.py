@@ -10,9 +10,10 @@ mean, so it would only add variance. Val and test stay the real labelled poses.
 
 from __future__ import annotations
 
-import logging
-import json
 import hashlib
+import json
+import logging
+
 import numpy as np
 import pandas as pd
 
@@ -72,8 +73,14 @@ def synthetic_pairs(train: pd.DataFrame, width: int, height: int, cfg: Augment) 
         raise RuntimeError(f"augment: only {cfg.samples - need} of {cfg.samples} synthetic poses were visible")
     rows = pd.DataFrame(np.concatenate(out), columns=BOX + PROJ)
     rows["width"], rows["height"] = width, height
-    summary = {"camera": camera, "object": obj, "yaw_range": yaw_range, "box_sigma_px": sigma,
-               "residual": fit["residual"], "samples": int(len(rows))}
+    summary = {
+        "camera": camera,
+        "object": obj,
+        "yaw_range": yaw_range,
+        "box_sigma_px": sigma,
+        "residual": fit["residual"],
+        "samples": int(len(rows)),
+    }
     return rows, summary
 
 
@@ -83,8 +90,13 @@ def augmented(data: dict, augment, name: str) -> dict:
     table = data["table"]
     width, height = image_size(table, name)
     rows, summary = synthetic_pairs(table[table["split"] == "train"], width, height, augment)
-    log.info("%s: %d synthetic training pairs from a camera fitted to %d labels (box noise %.2f px)", name,
-             len(rows), int((table["split"] == "train").sum()), summary["box_sigma_px"])
+    log.info(
+        "%s: %d synthetic training pairs from a camera fitted to %d labels (box noise %.2f px)",
+        name,
+        len(rows),
+        int((table["split"] == "train").sum()),
+        summary["box_sigma_px"],
+    )
     rows["split"] = "train"
     rows_hash = hashlib.sha256(np.ascontiguousarray(rows[BOX + PROJ].to_numpy(np.float64)).tobytes()).hexdigest()
     digest = hashlib.sha256(json.dumps([data["digest"], augment.model_dump(), rows_hash]).encode()).hexdigest()

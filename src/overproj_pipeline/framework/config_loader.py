@@ -74,8 +74,10 @@ def check_known_keys(files: list, runtime: dict[str, Any]) -> None:
         given = ", ".join(path for k, v in unknown.items() for path in _leaves(v, k))
         close = [m for k in unknown for m in get_close_matches(k, known, 1)]
         hint = f"did you mean {', '.join(close)}? " if close else ""
-        raise ConfigError(f"{RUNTIME} {given}: {', '.join(unknown)} is not a known top-level parameter ({hint}check "
-                          f"the spelling); known: {', '.join(known)}")
+        what = "is not a known top-level parameter" if len(unknown) == 1 else "are not known top-level parameters"
+        raise ConfigError(
+            f"{RUNTIME} {given}: {', '.join(unknown)} {what} ({hint}check the spelling); known: {', '.join(known)}"
+        )
 
 
 def _leaves(value: Any, path: str) -> list[str]:
@@ -94,8 +96,10 @@ def nest_dotted(params: dict[str, Any], prefix: str = "") -> dict[str, Any]:
             path = f"{path}{part}."
             target = target.setdefault(part, {})
             if not isinstance(target, dict):
-                raise ConfigError(f"{RUNTIME} {prefix}{key} sets a key below {path[:-1]}, which is also given "
-                                  f"the value {target!r}; give one of them")
+                raise ConfigError(
+                    f"{RUNTIME} {prefix}{key} sets a key below {path[:-1]}, which is also given "
+                    f"the value {target!r}; give one of them"
+                )
         value = nest_dotted(value, f"{path}{leaf}.") if isinstance(value, dict) and value else value
         if leaf in target:
             if isinstance(target[leaf], dict) and isinstance(value, dict):
@@ -139,16 +143,20 @@ def check_override(conf: dict, override: dict, source: str, path: str = "") -> N
 
 def _empty_mapping(source: str, where: str) -> str:
     given = f"{RUNTIME} {where}={{}}" if source == RUNTIME else f"{source}: {where}: {{}}"
-    return (f"{given} would change nothing (an empty mapping merged into conf keeps every key of {where}); "
-            f"set the keys to change instead, e.g. {_example(source, where)}, or remove it")
+    return (
+        f"{given} would change nothing (an empty mapping merged into conf keeps every key of {where}); "
+        f"set the keys to change instead, e.g. {_example(source, where)}, or remove it"
+    )
 
 
 def _clash(source: str, where: str, new, old) -> str:
     kinds = {dict: "a mapping", list: "a list"}
     given = f"{RUNTIME} {where}={new!r}" if source == RUNTIME else f"{source}: {where}: {new!r}"
-    return (f"{given} cannot replace {where}, which the parameter files define as {kinds[type(old)]}: overrides "
-            f"are merged into conf, and {kinds[type(new)]} does not merge with {kinds[type(old)]}. "
-            f"Set single keys instead, e.g. {_example(source, where)}, or change {where} in the parameter files")
+    return (
+        f"{given} cannot replace {where}, which the parameter files define as {kinds[type(old)]}: overrides "
+        f"are merged into conf, and {kinds[type(new)]} does not merge with {kinds[type(old)]}. "
+        f"Set single keys instead, e.g. {_example(source, where)}, or change {where} in the parameter files"
+    )
 
 
 def _example(source: str, where: str) -> str:

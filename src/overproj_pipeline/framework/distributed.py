@@ -65,8 +65,9 @@ class DaskTls(Strict):
     key: PemFile  # its private key
 
 
-def tls_files(tls: dict[str, Any] | None, scheduler_address: str | None,
-              prefix: str = "dask.tls") -> tuple[str, str, str] | None:
+def tls_files(
+    tls: dict[str, Any] | None, scheduler_address: str | None, prefix: str = "dask.tls"
+) -> tuple[str, str, str] | None:
     """``(ca_file, cert, key)`` of the ``dask.tls`` settings, or ``None`` without them; a :class:`ConfigError` names
     the key of a missing, unknown or unreadable file, and a ``dask.tls`` without a ``tls://`` scheduler address."""
     if tls is None:
@@ -74,13 +75,17 @@ def tls_files(tls: dict[str, Any] | None, scheduler_address: str | None,
             import dask
 
             if not dask.config.get("distributed.comm.tls.ca-file", None):
-                raise ConfigError(f"dask.scheduler_address {scheduler_address} is a TLS address: set {prefix} "
-                                  "({ca_file: ..., cert: ..., key: ...}, PEM files) to connect to it")
+                raise ConfigError(
+                    f"dask.scheduler_address {scheduler_address} is a TLS address: set {prefix} "
+                    "({ca_file: ..., cert: ..., key: ...}, PEM files) to connect to it"
+                )
         return None
     settings = validate(DaskTls, dict(tls), prefix)
     if not str(scheduler_address or "").startswith("tls://"):
-        raise ConfigError(f"{prefix} is set, so dask.scheduler_address must be the scheduler's tls:// address (e.g. "
-                          f"tls://10.0.0.5:8786), got {scheduler_address!r} (a LocalCluster, no address, needs no TLS)")
+        raise ConfigError(
+            f"{prefix} is set, so dask.scheduler_address must be the scheduler's tls:// address (e.g. "
+            f"tls://10.0.0.5:8786), got {scheduler_address!r} (a LocalCluster, no address, needs no TLS)"
+        )
     files = []
     for key in DaskTls.model_fields:
         path = os.path.expanduser(getattr(settings, key))
@@ -108,7 +113,7 @@ class DaskStackRunner:
         without ``tls`` (Dask's own configuration applies)."""
         if self.tls is None:
             return None
-        from distributed.security import Security
+        from dask.distributed import Security
 
         ca_file, cert, key = self.tls
         return Security(tls_ca_file=ca_file, tls_client_cert=cert, tls_client_key=key, require_encryption=True)
@@ -121,25 +126,33 @@ class DaskStackRunner:
             try:
                 client = Client(self.scheduler_address, timeout=CONNECT_TIMEOUT_S, security=self.security())
             except (OSError, TimeoutError) as err:
-                raise ConnectionError(f"dask.scheduler_address {self.scheduler_address}: no Dask scheduler answered "
-                                      f"within {CONNECT_TIMEOUT_S} s ({err}); start one with `dask scheduler` and "
-                                      "workers with `dask worker <address>`") from None
+                raise ConnectionError(
+                    f"dask.scheduler_address {self.scheduler_address}: no Dask scheduler answered "
+                    f"within {CONNECT_TIMEOUT_S} s ({err}); start one with `dask scheduler` and "
+                    "workers with `dask worker <address>`"
+                ) from None
             with client:
                 try:
                     client.wait_for_workers(1, timeout=WORKERS_TIMEOUT_S)
                 except TimeoutError:
-                    raise ConnectionError(f"dask.scheduler_address {self.scheduler_address}: no worker joined within "
-                                          f"{WORKERS_TIMEOUT_S} s; start some with `dask worker "
-                                          f"{self.scheduler_address}`") from None
+                    raise ConnectionError(
+                        f"dask.scheduler_address {self.scheduler_address}: no worker joined within "
+                        f"{WORKERS_TIMEOUT_S} s; start some with `dask worker "
+                        f"{self.scheduler_address}`"
+                    ) from None
                 yield client
             return
         import dask
 
         n = cpu.training_workers(self.workers)
         # one task at a time per worker: a queued task waits at the scheduler for the first free worker
-        with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}), \
-                LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                             silence_logs=logging.WARNING) as cluster, Client(cluster) as client:
+        with (
+            dask.config.set({"distributed.scheduler.worker-saturation": 1.0}),
+            LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.WARNING
+            ) as cluster,
+            Client(cluster) as client,
+        ):
             yield client
 
     def train_stacks(self, groups, inputs, metas, keys, tracker, history_stride) -> dict[str, dict]:
@@ -160,23 +173,44 @@ class DaskStackRunner:
                     job = ([configs[i] for i in members], hidden, batch_size, scheduler, options)
                     key = f"stack-{number}-{desc.replace(' ', '_')}-part{p}-{token}"
                     tasks.append((key, job, [(rows[i], parts[i], ids[i]) for i in members]))
-            log.info("%d stacks as %d tasks on %d Dask worker threads (%s)", len(groups), len(tasks), threads,
-                     self.scheduler_address or "LocalCluster")
+            log.info(
+                "%d stacks as %d tasks on %d Dask worker threads (%s)",
+                len(groups),
+                len(tasks),
+                threads,
+                self.scheduler_address or "LocalCluster",
+            )
             tasks.sort(key=lambda task: -_cost(task[1]))  # longest first: idle workers take tasks as they come
             out: dict[str, dict] = {}
             with tracker.closing_on_error(run_ids):
-                futures = {client.submit(train_task, job, key=key, pure=False, retries=self.retries,
-                                         priority=_cost(job)): (key, members) for key, job, members in tasks}
+                futures = {
+                    client.submit(train_task, job, key=key, pure=False, retries=self.retries, priority=_cost(job)): (
+                        key,
+                        members,
+                    )
+                    for key, job, members in tasks
+                }
                 try:
                     for done, finished in enumerate(as_completed(futures), 1):
                         key, members = futures[finished]
                         trained, seconds = finished.result()
-                        log.info("task %d/%d %s: trained %d runs in %.1f s", done, len(tasks), key, len(members),
-                                 seconds)
+                        log.info(
+                            "task %d/%d %s: trained %d runs in %.1f s", done, len(tasks), key, len(members), seconds
+                        )
                         for (r, part, run_id), result in zip(members, trained):
                             name = r["run_name"]
-                            out[name] = runs._finish(r, part, result, run_id, keys[name], metas[part], inputs[part],
-                                                     tracker, history_stride, seconds / len(members))
+                            out[name] = runs._finish(
+                                r,
+                                part,
+                                result,
+                                run_id,
+                                keys[name],
+                                metas[part],
+                                inputs[part],
+                                tracker,
+                                history_stride,
+                                seconds / len(members),
+                            )
                 finally:
                     client.cancel(list(futures))
             return out

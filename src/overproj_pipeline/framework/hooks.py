@@ -3,7 +3,6 @@
 import atexit
 import logging
 import os
-import re
 import signal
 import threading
 from pathlib import Path
@@ -22,8 +21,9 @@ class StartChecksHook:
     """Checks made once the context exists and before kedro-mlflow sets up tracking (``tryfirst``), so that a
     wrong setting fails at once, with its name, and creates nothing:
 
-    - the run env (``--env NAME``, default ``local``) must be a folder of ``conf/``: Kedro would run without it,
-      and kedro-mlflow, finding no ``mlflow.yml``, would fall back to a ``mlruns/`` file store that MLflow refuses;
+    - the run env (``--env NAME``, default ``local``) must be a folder of ``conf/``: Kedro only warns that it finds
+      no configuration there, and kedro-mlflow, finding no ``mlflow.yml``, falls back to a ``mlruns/`` file store
+      that MLflow refuses;
     - an ``http(s)`` tracking URI must answer within :data:`PROBE_TIMEOUT_S` (MLflow retries a dead server for
       about four minutes before it fails); the error names the URI and the file that sets it.
     """
@@ -46,8 +46,10 @@ def check_env(conf: Path, env: str, base: str, default: bool) -> None:
     envs = sorted(p.name for p in conf.iterdir() if p.is_dir() and p.name != base and not p.name.startswith("."))
     known = f"the envs are the folders of {conf.name}/: {', '.join(envs) or '(none)'} (--env {base}: {base} alone)"
     if default:
-        raise ConfigError(f"{conf.name}/{env}, the default env, does not exist: create it (`mkdir {conf.name}/{env}`, "
-                          f"it holds local settings such as mlflow.yml) or pass --env; {known}")
+        raise ConfigError(
+            f"{conf.name}/{env}, the default env, does not exist: create it (`mkdir {conf.name}/{env}`, "
+            f"it holds local settings such as mlflow.yml) or pass --env; {known}"
+        )
     raise ConfigError(f"--env {env}: there is no folder {conf.name}/{env}; {known}")
 
 
@@ -67,24 +69,28 @@ def tracking_uri_source(conf: Path, envs: list[str]) -> tuple[str | None, Path |
 
 def check_tracking_server(conf: Path, envs: list[str], project: Path) -> None:
     """An ``http(s)`` tracking URI whose server does not answer is a ``ConnectionError`` naming the URI and where
-    it was set."""
-    import requests
+    it was set (any HTTP answer, an error status included, counts as an answer)."""
+    import urllib.error
+    import urllib.request
 
     uri, path = tracking_uri_source(conf, envs)
     if not uri or not uri.startswith(("http://", "https://")):
         return
     where = f"server.mlflow_tracking_uri in {os.path.relpath(path, project)}" if path else "MLFLOW_TRACKING_URI"
     try:
-        requests.get(f"{uri.rstrip('/')}/health", timeout=PROBE_TIMEOUT_S)
-    except requests.Timeout:
+        with urllib.request.urlopen(f"{uri.rstrip('/')}/health", timeout=PROBE_TIMEOUT_S):
+            return
+    except urllib.error.HTTPError:
+        return  # it answered
+    except TimeoutError:
         reason = f"no answer within {PROBE_TIMEOUT_S:g} s"
-    except requests.RequestException as err:
-        found = re.search(r"\[Errno -?\d+\] [^'\")]+", str(err))
-        reason = found.group(0) if found else type(err).__name__
-    else:
-        return
-    raise ConnectionError(f"the MLflow tracking server {uri} ({where}) does not answer: {reason}. Start it (see "
-                          f"docs/mlflow.md) or set {where} to a running server (or sqlite:///mlflow.db)")
+    except (urllib.error.URLError, OSError, ValueError) as err:
+        cause = getattr(err, "reason", err)
+        reason = f"no answer within {PROBE_TIMEOUT_S:g} s" if isinstance(cause, TimeoutError) else str(cause)
+    raise ConnectionError(
+        f"the MLflow tracking server {uri} ({where}) does not answer: {reason}. Start it (see "
+        f"docs/mlflow.md) or set {where} to a running server (or sqlite:///mlflow.db)"
+    )
 
 
 class InterruptedRunsHook:

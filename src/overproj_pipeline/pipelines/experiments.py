@@ -40,12 +40,12 @@ class Experiment:
 
 
 EXPERIMENTS: tuple[Experiment, ...] = (
-    Experiment("train", paper=True),                      # Tables 4 and 5
-    Experiment("ablation_deviations", paper=True),        # Table 6
-    Experiment("ablation_coord_transform", paper=True),   # Table 7, Figures 12-15
-    Experiment("ablation_loss", paper=True),              # Table 8
-    Experiment("ablation_regularization", paper=True),    # Tables 9 and 10
-    Experiment("ablation_perceptron", paper=True),        # Table 11
+    Experiment("train", paper=True),  # Tables 4 and 5
+    Experiment("ablation_deviations", paper=True),  # Table 6
+    Experiment("ablation_coord_transform", paper=True),  # Table 7, Figures 12-15
+    Experiment("ablation_loss", paper=True),  # Table 8
+    Experiment("ablation_regularization", paper=True),  # Tables 9 and 10
+    Experiment("ablation_perceptron", paper=True),  # Table 11
     # beyond the paper: the beyond pipeline's three experiments (its own section of the report, after Table 4)
     Experiment("beyond_seeds", pipeline="beyond", report=False),
     Experiment("beyond_recipe", pipeline="beyond", report=False),
@@ -82,6 +82,7 @@ SELECTIONS = {"all": names, "report": reported, "paper": paper}
 def resolve(selection: str = "all") -> list[str]:
     """The OmegaConf resolver ``${experiments:<selection>}`` (``all``, ``report`` or ``paper``): a list of names."""
     if selection not in SELECTIONS:
-        raise ValueError(f"${{experiments:{selection}}}: unknown selection {selection!r}; "
-                         f"one of {', '.join(SELECTIONS)}")
+        raise ValueError(
+            f"${{experiments:{selection}}}: unknown selection {selection!r}; one of {', '.join(SELECTIONS)}"
+        )
     return list(SELECTIONS[selection]())

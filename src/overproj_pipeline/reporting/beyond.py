@@ -81,9 +81,17 @@ def recipe_results(predictions: pd.DataFrame, results: pd.DataFrame, recipe: Rec
         members = part["run_name"].tolist()
         width, height = int(part["width"].iloc[0]), int(part["height"].iloc[0])
         scores = seed_stats.ensemble_scores(predictions, members, width, height)
-        rows.append({"set": set_name, "mode": part["mode"].iloc[0], "method": recipe.name,
-                     "members": len(members), "archs": ",".join(dict.fromkeys(part["arch"])),
-                     "seeds": part["seed"].nunique(), **{f"test_{k}": v for k, v in scores.items()}})
+        rows.append(
+            {
+                "set": set_name,
+                "mode": part["mode"].iloc[0],
+                "method": recipe.name,
+                "members": len(members),
+                "archs": ",".join(dict.fromkeys(part["arch"])),
+                "seeds": part["seed"].nunique(),
+                **{f"test_{k}": v for k, v in scores.items()},
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -104,9 +112,16 @@ def _best(results: pd.DataFrame, set_name: str, where: dict) -> tuple[float, str
     return float(mean.max()), str(mean.idxmax())
 
 
-def limit_table(paper_tables: dict, seeds: pd.DataFrame, seed_summary: pd.DataFrame, recipe: pd.DataFrame,
-                data_rich: pd.DataFrame, baselines: pd.DataFrame, cfg: Beyond,
-                ensemble: pd.DataFrame | None = None) -> pd.DataFrame:
+def limit_table(
+    paper_tables: dict,
+    seeds: pd.DataFrame,
+    seed_summary: pd.DataFrame,
+    recipe: pd.DataFrame,
+    data_rich: pd.DataFrame,
+    baselines: pd.DataFrame,
+    cfg: Beyond,
+    ensemble: pd.DataFrame | None = None,
+) -> pd.DataFrame:
     """Per set: test accuracy of the paper's best architecture, ours (seed 0, best architecture, the paper's
     rule), ours over seeds (the best cell's mean ± std), the seed ensemble, the recipe, the data-rich ceiling, the
     fitted camera and the oracle, all on ``cfg.mode``."""
@@ -115,13 +130,17 @@ def limit_table(paper_tables: dict, seeds: pd.DataFrame, seed_summary: pd.DataFr
     for set_name in sets:
         row: dict[str, Any] = {"set": set_name}
         row["paper_best"], row["paper_arch"] = paper_best(paper_tables, set_name)
-        row["ours_seed0"], row["ours_arch"] = _best(seeds, set_name, {"mode": cfg.mode, "seed": 0,
-                                                                       **cfg.recipe.where})
+        row["ours_seed0"], row["ours_arch"] = _best(seeds, set_name, {"mode": cfg.mode, "seed": 0, **cfg.recipe.where})
         cells = select(seed_summary, {"set": set_name})
         if not cells.empty:
             best = cells.loc[cells["acc_mean"].idxmax()]
-            row.update(ours_mean=best["acc_mean"], ours_std=best["acc_std"], ours_lo=best["acc_lo"],
-                       ours_hi=best["acc_hi"], ours_mean_arch=best["arch"])
+            row.update(
+                ours_mean=best["acc_mean"],
+                ours_std=best["acc_std"],
+                ours_lo=best["acc_lo"],
+                ours_hi=best["acc_hi"],
+                ours_mean_arch=best["arch"],
+            )
         for col, frame in (("ensemble", ensemble), ("recipe", recipe)):
             r = select(frame, {"set": set_name}) if frame is not None and len(frame) else []
             row[col] = float(r["test_acc"].iloc[0]) if len(r) else float("nan")
@@ -142,21 +161,33 @@ def _f(value, decimals: int = 3) -> str:
 
 
 def limit_markdown(table: pd.DataFrame, recipe_name: str, data_rich_arch: str, ensemble_name: str = "") -> str:
-    lines = ["| set | paper best | ours, seed 0 (best arch) | ours, seed mean ± std [95 % CI] | seed ensemble | "
-             f"recipe | data-rich {data_rich_arch} (best) | fitted camera | oracle | gap closed |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| set | paper best | ours, seed 0 (best arch) | ours, seed mean ± std [95 % CI] | seed ensemble | "
+        f"recipe | data-rich {data_rich_arch} (best) | fitted camera | oracle | gap closed |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in table.to_dict("records"):
-        seeds = (f"{_f(r.get('ours_mean'))} ± {_f(r.get('ours_std'))} [{_f(r.get('ours_lo'))}, "
-                 f"{_f(r.get('ours_hi'))}] ({r.get('ours_mean_arch', '')})") if "ours_mean" in r else "–"
-        lines.append(f"| {r['set']} | {_f(r['paper_best'])} ({r['paper_arch']}) | {_f(r['ours_seed0'])} "
-                     f"({r['ours_arch']}) | {seeds} | {_f(r.get('ensemble'))} | {_f(r['recipe'])} | "
-                     f"{_f(r['data_rich'])} ({_f(r['data_rich_best'])} {r['data_rich_arch']}) | "
-                     f"{_f(r['fitted_camera'])} | {_f(r['oracle'])} | {_f(r['gap_closed'], 2)} |")
-    return (f"### Table 4 beyond the paper: test accuracy per set\n\nSeed ensemble: {ensemble_name}. Recipe: "
-            f"{recipe_name}. Gap closed: (recipe − "
-            "paper best) / (oracle − paper best). The oracle is a reference, not a strict bound: it fits the pose to "
-            "the noisy box by least squares, and a model of E[target | box] can beat that on average.\n\n"
-            + "\n".join(lines))
+        seeds = (
+            (
+                f"{_f(r.get('ours_mean'))} ± {_f(r.get('ours_std'))} [{_f(r.get('ours_lo'))}, "
+                f"{_f(r.get('ours_hi'))}] ({r.get('ours_mean_arch', '')})"
+            )
+            if "ours_mean" in r
+            else "–"
+        )
+        lines.append(
+            f"| {r['set']} | {_f(r['paper_best'])} ({r['paper_arch']}) | {_f(r['ours_seed0'])} "
+            f"({r['ours_arch']}) | {seeds} | {_f(r.get('ensemble'))} | {_f(r['recipe'])} | "
+            f"{_f(r['data_rich'])} ({_f(r['data_rich_best'])} {r['data_rich_arch']}) | "
+            f"{_f(r['fitted_camera'])} | {_f(r['oracle'])} | {_f(r['gap_closed'], 2)} |"
+        )
+    return (
+        f"### Table 4 beyond the paper: test accuracy per set\n\nSeed ensemble: {ensemble_name}. Recipe: "
+        f"{recipe_name}. Gap closed: (recipe − "
+        "paper best) / (oracle − paper best). The oracle is a reference, not a strict bound: it fits the pose to "
+        "the noisy box by least squares, and a model of E[target | box] can beat that on average.\n\n"
+        + "\n".join(lines)
+    )
 
 
 def seeds_markdown(summary: pd.DataFrame, paper_tables: dict) -> str:
@@ -173,12 +204,16 @@ def seeds_markdown(summary: pd.DataFrame, paper_tables: dict) -> str:
                 continue
             c = cells.loc[arch]
             ref = paper.get(paper_key(set_name), {}).get(arch, {}).get("acc")
-            row.append(f"{_f(c['acc_mean'])} ± {_f(c['acc_std'])} [{_f(c['acc_lo'])}, {_f(c['acc_hi'])}]"
-                       + (f" ({_f(ref)})" if ref is not None else ""))
+            row.append(
+                f"{_f(c['acc_mean'])} ± {_f(c['acc_std'])} [{_f(c['acc_lo'])}, {_f(c['acc_hi'])}]"
+                + (f" ({_f(ref)})" if ref is not None else "")
+            )
         lines.append(f"| {set_name} | " + " | ".join(row) + " |")
     seeds = int(summary["seeds"].min()) if len(summary) else 0
-    return (f"### Table 4 over seeds: test accuracy, mean ± std over {seeds} seeds [bootstrap 95 % interval of the "
-            "mean] (paper)\n\nThe interval resamples the test samples and the seeds.\n\n" + "\n".join(lines))
+    return (
+        f"### Table 4 over seeds: test accuracy, mean ± std over {seeds} seeds [bootstrap 95 % interval of the "
+        "mean] (paper)\n\nThe interval resamples the test samples and the seeds.\n\n" + "\n".join(lines)
+    )
 
 
 def ct_frame(ct: dict[str, pd.DataFrame]) -> pd.DataFrame:
@@ -187,76 +222,111 @@ def ct_frame(ct: dict[str, pd.DataFrame]) -> pd.DataFrame:
     for by, frame in ct.items():
         group = frame[by].astype(str) if by in frame else "all"
         parts.append(frame.assign(by=by, group=group).drop(columns=[by], errors="ignore"))
-    return pd.concat(parts, ignore_index=True)[["by", "group", "pairs", "diff_mean", "diff_lo", "diff_hi",
-                                                 "share_better"]]
+    return pd.concat(parts, ignore_index=True)[
+        ["by", "group", "pairs", "diff_mean", "diff_lo", "diff_hi", "share_better"]
+    ]
 
 
 def ct_markdown(ct: dict[str, pd.DataFrame]) -> str:
     frame = ct_frame(ct)
-    lines = ["| pairs of | group | pairs | CT − no CT (accuracy) | 95 % interval | share where CT wins |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "| pairs of | group | pairs | CT − no CT (accuracy) | 95 % interval | share where CT wins |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in frame.to_dict("records"):
-        lines.append(f"| {r['by']} | {r['group']} | {r['pairs']} | {number(r['diff_mean'], 3, sign=True)} | "
-                     f"[{number(r['diff_lo'], 3, sign=True)}, {number(r['diff_hi'], 3, sign=True)}] | "
-                     f"{number(r['share_better'], 2)} |")
-    return ("### The coordinate transform, paired over sets, architectures and seeds\n\nEach pair: two runs that "
-            "differ only in CT. The interval resamples test samples (per set) and pairs (a readable form of the "
-            "paper's Figs. 12-15).\n\n" + "\n".join(lines))
+        lines.append(
+            f"| {r['by']} | {r['group']} | {r['pairs']} | {number(r['diff_mean'], 3, sign=True)} | "
+            f"[{number(r['diff_lo'], 3, sign=True)}, {number(r['diff_hi'], 3, sign=True)}] | "
+            f"{number(r['share_better'], 2)} |"
+        )
+    return (
+        "### The coordinate transform, paired over sets, architectures and seeds\n\nEach pair: two runs that "
+        "differ only in CT. The interval resamples test samples (per set) and pairs (a readable form of the "
+        "paper's Figs. 12-15).\n\n" + "\n".join(lines)
+    )
 
 
 def recipe_markdown(recipe: pd.DataFrame, seeds: pd.DataFrame, name: str) -> str:
     """The recipe per set: each seed's mean ± std [interval] and the ensemble of all of them."""
-    lines = ["| set | arch | runs | single run: mean ± std [95 % CI] | ensemble acc | ensemble ME (px) |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "| set | arch | runs | single run: mean ± std [95 % CI] | ensemble acc | ensemble ME (px) |",
+        "|---|---|---|---|---|---|",
+    ]
     by_set = seeds.groupby("set")
     for r in recipe.to_dict("records"):
         cells = by_set.get_group(r["set"]) if r["set"] in by_set.groups else seeds.iloc[0:0]
-        single = "; ".join(f"{c['arch']} {_f(c['acc_mean'])} ± {_f(c['acc_std'])} [{_f(c['acc_lo'])}, "
-                           f"{_f(c['acc_hi'])}]" for c in cells.to_dict("records")) or "–"
-        lines.append(f"| {r['set']} | {r['archs']} | {r['members']} | {single} | {_f(r['test_acc'])} | "
-                     f"{_f(r['test_ME'], 2)} |")
+        single = (
+            "; ".join(
+                f"{c['arch']} {_f(c['acc_mean'])} ± {_f(c['acc_std'])} [{_f(c['acc_lo'])}, {_f(c['acc_hi'])}]"
+                for c in cells.to_dict("records")
+            )
+            or "–"
+        )
+        lines.append(
+            f"| {r['set']} | {r['archs']} | {r['members']} | {single} | {_f(r['test_acc'])} | {_f(r['test_ME'], 2)} |"
+        )
     return f"### The recipe: {name}\n\n" + "\n".join(lines)
 
 
 def baselines_markdown(results: pd.DataFrame) -> str:
     lines = ["| set | mode | method | acc | ME (px) | MXE (px) |", "|---|---|---|---|---|---|"]
     for r in results.sort_values(["set", "mode", "method"]).to_dict("records"):
-        lines.append(f"| {r['set']} | {r['mode']} | {r['method']} | {_f(r['test_acc'])} | {_f(r['test_ME'], 2)} | "
-                     f"{_f(r['test_MXE'], 2)} |")
-    return ("### Classical baselines: geometry oracle and fitted camera\n\nOracle: the true camera and object size, "
-            "the pose fitted to the box by least squares. Fitted camera: camera (HFOV, pose, k1) and object size "
-            "fitted to the training pairs only, then the oracle's method.\n\n" + "\n".join(lines))
+        lines.append(
+            f"| {r['set']} | {r['mode']} | {r['method']} | {_f(r['test_acc'])} | {_f(r['test_ME'], 2)} | "
+            f"{_f(r['test_MXE'], 2)} |"
+        )
+    return (
+        "### Classical baselines: geometry oracle and fitted camera\n\nOracle: the true camera and object size, "
+        "the pose fitted to the box by least squares. Fitted camera: camera (HFOV, pose, k1) and object size "
+        "fitted to the training pairs only, then the oracle's method.\n\n" + "\n".join(lines)
+    )
 
 
 def data_rich_frame(data_rich: pd.DataFrame, seeds: pd.DataFrame) -> pd.DataFrame:
     """Per set and architecture: test accuracy trained on every visible pose vs on the paper's labels (seed 0)."""
     rich = data_rich.groupby(["set", "mode", "arch"], as_index=False).agg(
-        data_rich_acc=("test_acc", "mean"), data_rich_ME=("test_ME", "mean"), n_train=("n_train", "max"),
-        epochs=("epochs", "max"))
-    base = select(seeds, {"seed": 0, "transform": True}).groupby(["set", "mode", "arch"], as_index=False).agg(
-        paper_labels_acc=("test_acc", "mean"), paper_labels_n_train=("n_train", "max"))
+        data_rich_acc=("test_acc", "mean"),
+        data_rich_ME=("test_ME", "mean"),
+        n_train=("n_train", "max"),
+        epochs=("epochs", "max"),
+    )
+    base = (
+        select(seeds, {"seed": 0, "transform": True})
+        .groupby(["set", "mode", "arch"], as_index=False)
+        .agg(paper_labels_acc=("test_acc", "mean"), paper_labels_n_train=("n_train", "max"))
+    )
     return rich.merge(base, on=["set", "mode", "arch"], how="left")
 
 
 def data_rich_markdown(data_rich: pd.DataFrame, seeds: pd.DataFrame) -> str:
     frame = data_rich_frame(data_rich, seeds)
-    lines = ["| set | arch | trained on | epochs | test acc | with the paper's labels (n) |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "| set | arch | trained on | epochs | test acc | with the paper's labels (n) |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in frame.to_dict("records"):
-        lines.append(f"| {r['set']} | {r['arch']} | {int(r['n_train'])} | {int(r['epochs'])} | "
-                     f"{_f(r['data_rich_acc'])} | {_f(r['paper_labels_acc'])} "
-                     f"({_f(r['paper_labels_n_train'], 0)}) |")
-    return ("### Data-rich ceiling: trained on every visible pose outside val/test\n\n" + "\n".join(lines))
+        lines.append(
+            f"| {r['set']} | {r['arch']} | {int(r['n_train'])} | {int(r['epochs'])} | "
+            f"{_f(r['data_rich_acc'])} | {_f(r['paper_labels_acc'])} "
+            f"({_f(r['paper_labels_n_train'], 0)}) |"
+        )
+    return "### Data-rich ceiling: trained on every visible pose outside val/test\n\n" + "\n".join(lines)
 
 
-COLUMNS = [("paper_best", "paper best", "0.6"), ("ours_seed0", "ours (seed 0)", "tab:blue"),
-           ("ensemble", "seed ensemble", "tab:cyan"), ("recipe", "recipe", "tab:green"),
-           ("data_rich", "data-rich ceiling", "tab:red"),
-           ("fitted_camera", "fitted camera", "tab:purple"), ("oracle", "oracle", "0.15")]
+COLUMNS = [
+    ("paper_best", "paper best", "0.6"),
+    ("ours_seed0", "ours (seed 0)", "tab:blue"),
+    ("ensemble", "seed ensemble", "tab:cyan"),
+    ("recipe", "recipe", "tab:green"),
+    ("data_rich", "data-rich ceiling", "tab:red"),
+    ("fitted_camera", "fitted camera", "tab:purple"),
+    ("oracle", "oracle", "0.15"),
+]
 
 
-def limit_plot(table: pd.DataFrame, title: str = "How close is OverProjNet to the limit? (test accuracy)",
-               dpi: int = 110) -> np.ndarray:
+def limit_plot(
+    table: pd.DataFrame, title: str = "How close is OverProjNet to the limit? (test accuracy)", dpi: int = 110
+) -> np.ndarray:
     """A grouped bar chart (BGR uint8 image) of :func:`limit_table`'s columns per set."""
     fig = Figure(figsize=(9, 4.4), dpi=dpi)
     canvas = FigureCanvasAgg(fig)

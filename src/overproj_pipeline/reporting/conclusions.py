@@ -80,8 +80,9 @@ def dropout_hurts_more_as_p_grows(results: pd.DataFrame) -> Verdict:
 
 def linear_far_worse(results: pd.DataFrame, margin: float = FAR_WORSE) -> Verdict:
     rows = results[results["arch"].isin(["linear", "M"])]
-    return _per_set_ct(rows, "arch", lambda a: (a["M"] - a["linear"] >= margin,
-                                                f"linear {a['linear']:.3f}, M {a['M']:.3f}"))
+    return _per_set_ct(
+        rows, "arch", lambda a: (a["M"] - a["linear"] >= margin, f"linear {a['linear']:.3f}, M {a['M']:.3f}")
+    )
 
 
 def ct_gain_by_arch(results: pd.DataFrame) -> pd.Series:
@@ -102,8 +103,10 @@ def ct_helps_deeper_less(results: pd.DataFrame) -> Verdict:
         return Verdict(0, 0)
     depth = np.arange(len(gain))
     rho = pd.Series(depth).corr(pd.Series(gain.to_numpy()).rank(), method="spearman")
-    detail = (", ".join(f"{a} {number(g, 3, sign=True)}" for a, g in gain.items())
-              + f"; Spearman rho(depth, gain) = {number(rho, 2, sign=True)}")
+    detail = (
+        ", ".join(f"{a} {number(g, 3, sign=True)}" for a, g in gain.items())
+        + f"; Spearman rho(depth, gain) = {number(rho, 2, sign=True)}"
+    )
     return Verdict(int(rho < 0), 1, [detail])
 
 
@@ -112,8 +115,11 @@ CLAIMS = {  # table -> (claim, check, experiment whose results it reads)
     "table8": ("MSE beats MHOE", mse_beats_mhoe, "ablation_loss"),
     "table9": ("BatchNorm hurts", bn_hurts, "ablation_regularization"),
     "table10": ("Dropout hurts more as p grows", dropout_hurts_more_as_p_grows, "ablation_regularization"),
-    "table11": (f"The linear perceptron is far worse than M (≥ {FAR_WORSE:.2f} lower accuracy)", linear_far_worse,
-                "ablation_perceptron"),
+    "table11": (
+        f"The linear perceptron is far worse than M (≥ {FAR_WORSE:.2f} lower accuracy)",
+        linear_far_worse,
+        "ablation_perceptron",
+    ),
 }
 
 
@@ -135,22 +141,43 @@ def _row(paper_set: str, transform: bool, acc: float, **axes) -> dict:
 
 def paper_results(paper_tables: dict) -> dict[str, pd.DataFrame]:
     """The paper's accuracies of Tables 4 and 6-11 as results frames, keyed like :data:`CLAIMS`."""
-    t8 = [_row(s, _CT[ct], v["acc"], loss=name.lower())
-          for s, cells in paper_tables["table8_loss_M_on_CRI"].items() for key, v in cells.items()
-          for name, ct in [key.split("_", 1)]]
-    t9 = [_row(s, _CT[ct], v["acc"], batch_norm=bn == "with_bn")
-          for bn, sets in paper_tables["table9_batchnorm_M_on_CRI"].items() for s, cells in sets.items()
-          for ct, v in cells.items()]
-    t10 = [_row(s, _CT[ct], v["acc"], dropout=float(p))
-           for p, sets in paper_tables["table10_dropout_M_on_CRI"].items() for s, cells in sets.items()
-           for ct, v in cells.items()]
+    t8 = [
+        _row(s, _CT[ct], v["acc"], loss=name.lower())
+        for s, cells in paper_tables["table8_loss_M_on_CRI"].items()
+        for key, v in cells.items()
+        for name, ct in [key.split("_", 1)]
+    ]
+    t9 = [
+        _row(s, _CT[ct], v["acc"], batch_norm=bn == "with_bn")
+        for bn, sets in paper_tables["table9_batchnorm_M_on_CRI"].items()
+        for s, cells in sets.items()
+        for ct, v in cells.items()
+    ]
+    t10 = [
+        _row(s, _CT[ct], v["acc"], dropout=float(p))
+        for p, sets in paper_tables["table10_dropout_M_on_CRI"].items()
+        for s, cells in sets.items()
+        for ct, v in cells.items()
+    ]
     m_rows = [r for r in t8 if r["loss"] == "mse"]
-    t11 = [_row(s, _CT[ct], v["acc"], arch="linear")
-           for s, cells in paper_tables["table11_linear_perceptron_on_CRI"].items() for ct, v in cells.items()]
+    t11 = [
+        _row(s, _CT[ct], v["acc"], arch="linear")
+        for s, cells in paper_tables["table11_linear_perceptron_on_CRI"].items()
+        for ct, v in cells.items()
+    ]
     t7 = []
     for mode, (key, plain) in PAPER_CT_TABLES.items():
         for transform, table in ((True, paper_tables[key]), (False, paper_tables["table7_without_ct"][plain])):
-            t7 += [_row(s, transform, v["acc"], mode=mode, arch=arch)
-                   for s, archs in table.items() if s.startswith("OSI/") for arch, v in archs.items()]
-    return {"table7": pd.DataFrame(t7), "table8": pd.DataFrame(t8), "table9": pd.DataFrame(t9),
-            "table10": pd.DataFrame(t10), "table11": pd.DataFrame(t11 + m_rows)}
+            t7 += [
+                _row(s, transform, v["acc"], mode=mode, arch=arch)
+                for s, archs in table.items()
+                if s.startswith("OSI/")
+                for arch, v in archs.items()
+            ]
+    return {
+        "table7": pd.DataFrame(t7),
+        "table8": pd.DataFrame(t8),
+        "table9": pd.DataFrame(t9),
+        "table10": pd.DataFrame(t10),
+        "table11": pd.DataFrame(t11 + m_rows),
+    }

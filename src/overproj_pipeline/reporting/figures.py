@@ -17,11 +17,26 @@ log = logging.getLogger(__name__)
 
 PAIR_AXES = [a for a in AXIS_NAMES if a != "transform"]  # a pair shares these and the epochs
 ORDER = {"arch": ["linear", "XS", "S", "M", "L", "XL"], "mode": ["both_dev", "proj_dev", "bbox_dev", "no_dev"]}
-AXIS_LABELS = {"set": "set", "mode": "deviation mode", "arch": "architecture", "loss": "loss",
-               "batch_norm": "BatchNorm", "dropout": "dropout p", "seed": "seed"}
+AXIS_LABELS = {
+    "set": "set",
+    "mode": "deviation mode",
+    "arch": "architecture",
+    "loss": "loss",
+    "batch_norm": "BatchNorm",
+    "dropout": "dropout p",
+    "seed": "seed",
+}
 METRIC_LABELS = {"acc": "test accuracy", "ME": "test mean pixel error (px)", "MXE": "test max pixel error (px)"}
-_FLAGS = {True: True, "True": True, "true": True, 1: True, "1": True,
-          False: False, "False": False, "false": False, 0: False, "0": False}
+_FLAGS = {
+    True: True,
+    "True": True,
+    "true": True,
+    "1": True,  # 1 and 0 are the keys True and False
+    False: False,
+    "False": False,
+    "false": False,
+    "0": False,
+}
 
 
 def _transform_flags(values: pd.Series, name: str) -> pd.Series:
@@ -45,13 +60,16 @@ def ct_differences(results: pd.DataFrame, metric: str = "acc", name: str = "figu
     twice = ok[ok.duplicated([*keys, "_ct"], keep=False)]
     if not twice.empty:
         raise ValueError(f"{name}: runs {sorted(twice['_name'])} have the same axes and epochs; keep one of each")
-    pairs = ok[ok["_ct"]].merge(ok[~ok["_ct"]], on=keys, how="outer", suffixes=("_with", "_without"),
-                                indicator=True)
+    pairs = ok[ok["_ct"]].merge(ok[~ok["_ct"]], on=keys, how="outer", suffixes=("_with", "_without"), indicator=True)
     alone = pairs[pairs["_merge"] != "both"]
     if not alone.empty:
         lonely = sorted(alone["_name_with"].fillna(alone["_name_without"]))
-        log.warning("%s: %d runs have no partner with the other transform (same axes and epochs), left out: %s",
-                    name, len(lonely), ", ".join(lonely))
+        log.warning(
+            "%s: %d runs have no partner with the other transform (same axes and epochs), left out: %s",
+            name,
+            len(lonely),
+            ", ".join(lonely),
+        )
     pairs = pairs[pairs["_merge"] == "both"]
     if pairs.empty:
         raise ValueError(f"{name}: no ok run with CT has a partner without CT (same {', '.join(keys)})")
@@ -77,8 +95,9 @@ def bgr_image(fig: Figure, canvas: FigureCanvasAgg) -> np.ndarray:
     return np.ascontiguousarray(rgba[:, :, [2, 1, 0]])
 
 
-def ct_difference_plot(diffs: pd.DataFrame, by: str | None = None, title: str = "", metric: str = "acc",
-                       dpi: int = 110) -> np.ndarray:
+def ct_difference_plot(
+    diffs: pd.DataFrame, by: str | None = None, title: str = "", metric: str = "acc", dpi: int = 110
+) -> np.ndarray:
     """Box plot of ``diffs["diff"]`` (from :func:`ct_differences`), one box per value of ``by`` or one for all,
     with the points overlaid and a dashed zero line; a BGR uint8 image."""
     if by is not None and by not in diffs.columns:
@@ -89,8 +108,14 @@ def ct_difference_plot(diffs: pd.DataFrame, by: str | None = None, title: str = 
     canvas = FigureCanvasAgg(fig)
     ax = fig.add_subplot()
     ax.axhline(0.0, color="0.45", linestyle="--", linewidth=1, zorder=1)
-    ax.boxplot([values for _, values in groups], tick_labels=[f"{v}\n(n={len(d)})" for v, d in groups],
-               showfliers=False, widths=0.5, medianprops={"color": "tab:orange", "linewidth": 2}, zorder=2)
+    ax.boxplot(
+        [values for _, values in groups],
+        tick_labels=[f"{v}\n(n={len(d)})" for v, d in groups],
+        showfliers=False,
+        widths=0.5,
+        medianprops={"color": "tab:orange", "linewidth": 2},
+        zorder=2,
+    )
     ax.set_xlim(0.2, len(groups) + 0.8)
     jitter = np.random.default_rng(0)
     for i, (_, values) in enumerate(groups, 1):

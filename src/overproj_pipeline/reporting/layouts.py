@@ -41,8 +41,9 @@ def make_tables(name: str, results: pd.DataFrame, paper_tables: dict, experiment
     return tables
 
 
-def make_table(results: pd.DataFrame, paper_tables: dict, layout: dict, name: str = "",
-               missing_sets: dict[str, str] | None = None) -> tuple[pd.DataFrame, str]:
+def make_table(
+    results: pd.DataFrame, paper_tables: dict, layout: dict, name: str = "", missing_sets: dict[str, str] | None = None
+) -> tuple[pd.DataFrame, str]:
     """One report table (CSV frame and Markdown) from the selected results and the paper's values.
 
     ``missing_sets`` (``{set: why}``): the paper's rows for sets we have no runs of, shown beside ours (grid tables).

@@ -36,15 +36,22 @@ def _md(frame: pd.DataFrame) -> str:
 
 def _beside(ours, paper) -> str:
     """``ours`` alone when it equals the paper's value, else ``ours (paper)``."""
+
     def fmt(v):
         return f"{0.0 if v == 0 else v:g}" if isinstance(v, float) else str(v)  # never "-0"
+
     if paper is None or (isinstance(paper, float) and paper != paper):
         return fmt(ours)
     return fmt(ours) if np.isclose(float(ours), float(paper)) else f"{fmt(ours)} ({fmt(paper)})"
 
 
-def table1(summaries: dict[str, dict], paper_tables: dict, sets: list[str], source: str = "",
-           command: str = "kedro run --pipelines=simulate") -> tuple[pd.DataFrame, str]:
+def table1(
+    summaries: dict[str, dict],
+    paper_tables: dict,
+    sets: list[str],
+    source: str = "",
+    command: str = "kedro run --pipelines=simulate",
+) -> tuple[pd.DataFrame, str]:
     """Table 1: each simulated set's camera, object, grid and sigma, and its pose counts, beside the paper's
     (``source``: whose ``simulate`` runs, in the title; ``command``: the one that simulates a missing set)."""
     spec = paper_tables["table1_simulation_sets"]
@@ -57,36 +64,77 @@ def table1(summaries: dict[str, dict], paper_tables: dict, sets: list[str], sour
         paper = dict(zip(spec["columns"], spec[name])) if name in spec else {}
         cam, obj, grid, sigma = cfg["camera"], cfg["object"], cfg["grid"], cfg["sigma"]
         counts = poses.get("both_dev", next(iter(poses.values())))
-        row = {"set": name, "hfov_deg": cam["hfov_deg"], "k1": cam["k1"], "k2": cam["k2"],
-               "width": cam["width"], "height": cam["height"], "cam_x": cam["position"][0],
-               "cam_y": cam["position"][1], "cam_z": cam["position"][2], "roll_deg": cam["roll_deg"],
-               "pitch_deg": cam["pitch_deg"], "yaw_deg": cam["yaw_deg"], "obj_w": obj["width"], "obj_h": obj["height"],
-               "obj_l": obj["length"], "x_min": grid["x"]["min"], "x_max": grid["x"]["max"],
-               "y_min": -grid["height"]["max"], "y_max": -grid["height"]["min"], "z_min": grid["z"]["min"],
-               "z_max": grid["z"]["max"], "rot_min_deg": grid["rot_deg"]["min"], "rot_max_deg": grid["rot_deg"]["max"],
-               "bbox_sigma": sigma["bbox"], "proj_sigma": sigma["proj"], "visible": counts["visible"],
-               "n_train": counts.get("train", 0), "n_val": counts.get("val", 0), "n_test": counts.get("test", 0)}
+        row = {
+            "set": name,
+            "hfov_deg": cam["hfov_deg"],
+            "k1": cam["k1"],
+            "k2": cam["k2"],
+            "width": cam["width"],
+            "height": cam["height"],
+            "cam_x": cam["position"][0],
+            "cam_y": cam["position"][1],
+            "cam_z": cam["position"][2],
+            "roll_deg": cam["roll_deg"],
+            "pitch_deg": cam["pitch_deg"],
+            "yaw_deg": cam["yaw_deg"],
+            "obj_w": obj["width"],
+            "obj_h": obj["height"],
+            "obj_l": obj["length"],
+            "x_min": grid["x"]["min"],
+            "x_max": grid["x"]["max"],
+            "y_min": -grid["height"]["max"],
+            "y_max": -grid["height"]["min"],
+            "z_min": grid["z"]["min"],
+            "z_max": grid["z"]["max"],
+            "rot_min_deg": grid["rot_deg"]["min"],
+            "rot_max_deg": grid["rot_deg"]["max"],
+            "bbox_sigma": sigma["bbox"],
+            "proj_sigma": sigma["proj"],
+            "visible": counts["visible"],
+            "n_train": counts.get("train", 0),
+            "n_val": counts.get("val", 0),
+            "n_test": counts.get("test", 0),
+        }
         rows.append({**row, **{f"paper_{k}": paper.get(k, np.nan) for k in row if k in paper}})
         b = {k: _beside(row[k], paper.get(k)) for k in row if k != "set"}
-        lines.append(" | ".join([
-            f"| {name}", f"{b['hfov_deg']}°, k1 {b['k1']}, k2 {b['k2']}, {b['width']}×{b['height']}",
-            f"({b['cam_x']}, {b['cam_y']}, {b['cam_z']}), roll {b['roll_deg']}, pitch {b['pitch_deg']}, "
-            f"yaw {b['yaw_deg']}", f"{b['obj_w']} × {b['obj_h']} × {b['obj_l']}",
-            f"x [{b['x_min']}, {b['x_max']}], y [{b['y_min']}, {b['y_max']}], z [{b['z_min']}, {b['z_max']}], "
-            f"rot [{b['rot_min_deg']}, {b['rot_max_deg']}]°", f"{b['bbox_sigma']} / {b['proj_sigma']}",
-            f"{row['visible']}", b["n_train"], b["n_val"], f"{b['n_test']} |"]))
-    head = ("| set | camera (HFOV, distortion, image) | position (m), angles (°) | object w × h × l (m) | "
-            "grid (m) | σ bbox / proj (px) | visible poses | train | val | test |\n|" + "---|" * 10)
+        lines.append(
+            " | ".join(
+                [
+                    f"| {name}",
+                    f"{b['hfov_deg']}°, k1 {b['k1']}, k2 {b['k2']}, {b['width']}×{b['height']}",
+                    f"({b['cam_x']}, {b['cam_y']}, {b['cam_z']}), roll {b['roll_deg']}, pitch {b['pitch_deg']}, "
+                    f"yaw {b['yaw_deg']}",
+                    f"{b['obj_w']} × {b['obj_h']} × {b['obj_l']}",
+                    f"x [{b['x_min']}, {b['x_max']}], y [{b['y_min']}, {b['y_max']}], z [{b['z_min']}, {b['z_max']}], "
+                    f"rot [{b['rot_min_deg']}, {b['rot_max_deg']}]°",
+                    f"{b['bbox_sigma']} / {b['proj_sigma']}",
+                    f"{row['visible']}",
+                    b["n_train"],
+                    b["n_val"],
+                    f"{b['n_test']} |",
+                ]
+            )
+        )
+    head = (
+        "| set | camera (HFOV, distortion, image) | position (m), angles (°) | object w × h × l (m) | "
+        "grid (m) | σ bbox / proj (px) | visible poses | train | val | test |\n|" + "---|" * 10
+    )
     title = "## Table 1: simulated sets (OverheadSimIntenseye" + (f"; {source}" if source else "") + ")"
-    text = (f"{title}\n\nFrom the sets' `simulate` runs in MLflow. Cells: "
-            "ours, with the paper's value in brackets where it differs. y is up-negative as in the paper (our grid "
-            "gives heights). Counts are of the both_dev mode (every mode shares the poses).\n\n"
-            + head + "\n" + "\n".join(lines) + "\n")
+    text = (
+        f"{title}\n\nFrom the sets' `simulate` runs in MLflow. Cells: "
+        "ours, with the paper's value in brackets where it differs. y is up-negative as in the paper (our grid "
+        "gives heights). Counts are of the both_dev mode (every mode shares the poses).\n\n"
+        + head
+        + "\n"
+        + "\n".join(lines)
+        + "\n"
+    )
     return pd.DataFrame(rows), text
 
 
-def table2(results: dict[str, pd.DataFrame], annotation_sets: list[str], paper_tables: dict,
-           source: str = "") -> tuple[pd.DataFrame, str]:
+def table2(
+    results: dict[str, pd.DataFrame], annotation_sets: list[str], paper_tables: dict, source: str = ""
+) -> tuple[pd.DataFrame, str]:
     """Table 2: the annotation sets present (public JSON format) with their sizes, beside the paper's CRI sets."""
     found = [r for r in results.values() if not r.empty]
     runs = pd.concat(found, ignore_index=True) if found else pd.DataFrame()
@@ -101,9 +149,16 @@ def table2(results: dict[str, pd.DataFrame], annotation_sets: list[str], paper_t
             rows.append({"set": name, "status": why, **sizes, **{f"paper_{k}": v for k, v in ref.items()}})
             continue
         first = seen.iloc[0]
-        rows.append({"set": name, "status": "present", "width": first.get("width"), "height": first.get("height"),
-                     **{k: first[k] for k in ("n_train", "n_val", "n_test")},
-                     **{f"paper_{k}": v for k, v in ref.items()}})
+        rows.append(
+            {
+                "set": name,
+                "status": "present",
+                "width": first.get("width"),
+                "height": first.get("height"),
+                **{k: first[k] for k in ("n_train", "n_val", "n_test")},
+                **{f"paper_{k}": v for k, v in ref.items()},
+            }
+        )
     frame = pd.DataFrame(rows)
     shown = []
     for r in rows:
@@ -114,12 +169,18 @@ def table2(results: dict[str, pd.DataFrame], annotation_sets: list[str], paper_t
             ours = [f"{int(r['width'])}×{int(r['height'])}", *(str(int(r[k])) for k in ("n_train", "n_val", "n_test"))]
         counts = [str(ref[k]) for k in ("n_train", "n_val", "n_test")] if ref else []
         paper_cells = [f"{ref['width_px']}×{ref['height_px']}", *counts] if ref else ["—"] * 4
-        shown.append({"set": r["set"], **{c: f"{o} ({p})" for c, o, p in zip(("image", "train", "val", "test"), ours,
-                                                                               paper_cells)}})
+        shown.append(
+            {
+                "set": r["set"],
+                **{c: f"{o} ({p})" for c, o, p in zip(("image", "train", "val", "test"), ours, paper_cells)},
+            }
+        )
     title = "## Table 2: annotation sets (public JSON format" + (f"; {source}" if source else "") + ")"
-    text = (f"{title}\n\nThe sets listed in `annotation_sets`, sizes from "
-            "their runs in MLflow; cells: ours (paper). CraneIntenseye is not public: without its files its rows "
-            f"read \"{NOT_PUBLIC}\".\n\n" + _md(pd.DataFrame(shown)) + "\n")
+    text = (
+        f"{title}\n\nThe sets listed in `annotation_sets`, sizes from "
+        "their runs in MLflow; cells: ours (paper). CraneIntenseye is not public: without its files its rows "
+        f'read "{NOT_PUBLIC}".\n\n' + _md(pd.DataFrame(shown)) + "\n"
+    )
     return frame, text
 
 
@@ -129,16 +190,24 @@ def table3(hyperparameters: dict, paper_tables: dict, source: str = "") -> tuple
     rows = []
     for arch, hp in hyperparameters.items():
         ref = paper.get(arch, {})
-        rows.append({"preset": arch, "batch_size": _beside(hp["batch_size"], ref.get("batch_size")),
-                     "lr": _beside(hp["lr"], ref.get("lr")), "scheduler": hp["scheduler"] + (
-                         f" ({ref['scheduler']})" if ref and ref["scheduler"] != hp["scheduler"] else ""),
-                     "eps": _beside(hp["eps"], ref.get("adamw_eps")),
-                     "weight_decay": _beside(hp["weight_decay"], ref.get("weight_decay"))})
+        rows.append(
+            {
+                "preset": arch,
+                "batch_size": _beside(hp["batch_size"], ref.get("batch_size")),
+                "lr": _beside(hp["lr"], ref.get("lr")),
+                "scheduler": hp["scheduler"]
+                + (f" ({ref['scheduler']})" if ref and ref["scheduler"] != hp["scheduler"] else ""),
+                "eps": _beside(hp["eps"], ref.get("adamw_eps")),
+                "weight_decay": _beside(hp["weight_decay"], ref.get("weight_decay")),
+            }
+        )
     frame = pd.DataFrame(rows)
     title = "## Table 3: optimiser presets (AdamW" + (f"; {source}" if source else "") + ")"
-    text = (f"{title}\n\nOurs (paper, where it differs). `one_cycle_momentum` is the "
-            "paper's one-cycle with AdamW's β1 cycled as its reference trainer ran it; `linear` and `M/mhoe` come "
-            "from the paper's text.\n\n" + _md(frame) + "\n")
+    text = (
+        f"{title}\n\nOurs (paper, where it differs). `one_cycle_momentum` is the "
+        "paper's one-cycle with AdamW's β1 cycled as its reference trainer ran it; `linear` and `M/mhoe` come "
+        "from the paper's text.\n\n" + _md(frame) + "\n"
+    )
     return frame, text
 
 
@@ -160,14 +229,22 @@ def _found_line(name: str, choice: profiles.Choice, total: int, requested: str) 
         return line + f" for the {choice.label} ({choice.why})."
     line += f": {choice.label} ({choice.why})."
     if choice.profile != requested and not choice.committed:
-        line += (f" The grid is this report's ({requested} profile); `kedro run --pipelines=report"
-                 f"{profiles.env_option(choice.profile)}` reports the {choice.profile} profile's own grid.")
+        line += (
+            f" The grid is this report's ({requested} profile); `kedro run --pipelines=report"
+            f"{profiles.env_option(choice.profile)}` reports the {choice.profile} profile's own grid."
+        )
     return line
 
 
-def experiment_section(name: str, experiment: dict, choice: profiles.Choice, paper_tables: dict,
-                       annotation_sets: list[str], requested: str = profiles.BASE_PROFILE,
-                       used: str | None = None) -> tuple[dict, dict, str]:
+def experiment_section(
+    name: str,
+    experiment: dict,
+    choice: profiles.Choice,
+    paper_tables: dict,
+    annotation_sets: list[str],
+    requested: str = profiles.BASE_PROFILE,
+    used: str | None = None,
+) -> tuple[dict, dict, str]:
     """(tables, figures, Markdown) of one experiment from the runs of its grid ``choice`` shows (one profile's, read
     from MLflow); ``requested``: this report's profile; ``used``: the profile of the other experiments' runs where
     it is not this report's (the hint for a grid without runs names it too)."""
@@ -176,26 +253,38 @@ def experiment_section(name: str, experiment: dict, choice: profiles.Choice, pap
     total = len(results) + len(missing)
     parts = [f"# `{name}`", "", _found_line(name, choice, total, requested)]
     if choice.others:
-        parts.append("Also in MLflow: " + "; ".join(f"{other} ({n} of {total} runs)" for other, n in choice.others)
-                     + "; pick one with `--params report.profile=<profile>` (and `report.epochs=<n>`).")
+        parts.append(
+            "Also in MLflow: "
+            + "; ".join(f"{other} ({n} of {total} runs)" for other, n in choice.others)
+            + "; pick one with `--params report.profile=<profile>` (and `report.epochs=<n>`)."
+        )
     if not missing.empty:
         command = profiles.train_command(name, choice, requested, exp.epochs)
         same = choice.command.replace("--pipeline=", "--pipelines=") == command
-        came_from = (f"; the runs found came from `{choice.command}`"
-                     if choice.command and not same and not results.empty else "")
+        came_from = (
+            f"; the runs found came from `{choice.command}`"
+            if choice.command and not same and not results.empty
+            else ""
+        )
         hint = f"`{command}` ({choice.label}{came_from})"
         if results.empty and used and used != choice.profile:
-            hint = (f"`kedro run --pipelines={name}{profiles.env_option(used)}` ({used} profile, as the runs above) "
-                    f"or {hint}")
-        parts.append(f"Missing (not trained, or not evaluated yet): {', '.join(missing['run_name'][:20])}"
-                     + (" ..." if len(missing) > 20 else "") + f"; run {hint}.")
+            hint = (
+                f"`kedro run --pipelines={name}{profiles.env_option(used)}` ({used} profile, as the runs above) "
+                f"or {hint}"
+            )
+        parts.append(
+            f"Missing (not trained, or not evaluated yet): {', '.join(missing['run_name'][:20])}"
+            + (" ..." if len(missing) > 20 else "")
+            + f"; run {hint}."
+        )
     tables, images = {}, {}
     if results.empty:
         return tables, images, "\n".join(parts) + "\n"
     for table, layout in exp.tables.items():
         try:
-            frame, text = layouts.make_table(results, paper_tables, _titled(layout, choice), f"{name}.{table}",
-                                             _missing_sets(annotation_sets))
+            frame, text = layouts.make_table(
+                results, paper_tables, _titled(layout, choice), f"{name}.{table}", _missing_sets(annotation_sets)
+            )
         except report.NoMatchingRuns as err:
             parts += ["", f"{table}: {err}"]
             continue
@@ -212,8 +301,9 @@ def experiment_section(name: str, experiment: dict, choice: profiles.Choice, pap
     return tables, images, "\n".join(parts) + "\n"
 
 
-def conclusions_section(results: dict[str, pd.DataFrame], paper_tables: dict,
-                        labels: dict[str, str] | None = None) -> tuple[pd.DataFrame, str]:
+def conclusions_section(
+    results: dict[str, pd.DataFrame], paper_tables: dict, labels: dict[str, str] | None = None
+) -> tuple[pd.DataFrame, str]:
     """Each of the paper's conclusions (Tables 7-11): the paper's verdict (from its values) beside ours
     (``labels``: ``{experiment: profile and epochs of its runs}``, shown beside each of ours)."""
     paper = conclusions.paper_results(paper_tables)
@@ -225,19 +315,31 @@ def conclusions_section(results: dict[str, pd.DataFrame], paper_tables: dict,
         ours = check(ours_runs) if ours_runs is not None and not ours_runs.empty else conclusions.Verdict(0, 0)
         source = "OSI" if table == "table7" else "CRI"
         where = f"{experiment}: {labels[experiment]}" if experiment in labels else experiment
-        rows.append({"table": table, "claim": claim, "paper": f"{theirs.text()} ({source})",
-                     "ours": f"{ours.text()} ({where})", "ours_details": "; ".join(ours.details),
-                     "paper_details": "; ".join(theirs.details)})
+        rows.append(
+            {
+                "table": table,
+                "claim": claim,
+                "paper": f"{theirs.text()} ({source})",
+                "ours": f"{ours.text()} ({where})",
+                "ours_details": "; ".join(ours.details),
+                "paper_details": "; ".join(theirs.details),
+            }
+        )
     frame = pd.DataFrame(rows)
     shown = frame[["table", "claim", "paper", "ours"]]
     details = "\n".join(f"- **{r['table']}**, ours: {r['ours_details'] or 'no runs'}" for r in rows)
     checked = {experiment for _, _, experiment in conclusions.CLAIMS.values()}
     shown_labels = sorted({v for k, v in labels.items() if k in checked})
     title = "# Conclusions of the paper, checked" + (f" (ours: {'; '.join(shown_labels)})" if shown_labels else "")
-    text = (f"{title}\n\nEach claim is checked per (set, with/without CT) on mean test "
-            "accuracy; the paper's verdict applies the same rule to its own values (CraneIntenseye for Tables 8-11, "
-            "the OSI Tables 4, 6 and 7 for the transform). yes / partly / no (comparisons where it holds / all).\n\n"
-            + _md(shown) + "\n\n" + details + "\n")
+    text = (
+        f"{title}\n\nEach claim is checked per (set, with/without CT) on mean test "
+        "accuracy; the paper's verdict applies the same rule to its own values (CraneIntenseye for Tables 8-11, "
+        "the OSI Tables 4, 6 and 7 for the transform). yes / partly / no (comparisons where it holds / all).\n\n"
+        + _md(shown)
+        + "\n\n"
+        + details
+        + "\n"
+    )
     return frame, text
 
 
@@ -250,13 +352,16 @@ def _no_run(pipeline: str, requested: str, used: str | None = None) -> str:
     """No run yet: the command of this report's profile, and of ``used`` (the profile of the runs shown) first."""
     hint = f"`kedro run --pipelines={pipeline}{profiles.env_option(requested)}`"
     if used and used != requested:
-        hint = (f"`kedro run --pipelines={pipeline}{profiles.env_option(used)}` ({used} profile, as the runs above) "
-                f"or {hint} ({requested} profile)")
+        hint = (
+            f"`kedro run --pipelines={pipeline}{profiles.env_option(used)}` ({used} profile, as the runs above) "
+            f"or {hint} ({requested} profile)"
+        )
     return f"No `{pipeline}` run in MLflow yet: run {hint}."
 
 
-def sweep_and_throughput(experiment_id: str, paper_tables: dict, requested: str = profiles.BASE_PROFILE,
-                         used: str | None = None) -> tuple[dict, dict, str]:
+def sweep_and_throughput(
+    experiment_id: str, paper_tables: dict, requested: str = profiles.BASE_PROFILE, used: str | None = None
+) -> tuple[dict, dict, str]:
     """(tables, figures, Markdown) of the newest ``sweep`` (Table 3 from the search, its plots) and ``throughput``
     (Table 12) runs in MLflow, of any profile (each named); ``requested``: this report's profile."""
     from overproj_pipeline.reporting import table12
@@ -284,8 +389,9 @@ def sweep_and_throughput(experiment_id: str, paper_tables: dict, requested: str 
 BEYOND_TABLES = ("limit", "seeds", "recipe", "ct_paired", "data_rich", "baselines")
 
 
-def beyond_section(experiment_id: str, requested: str = profiles.BASE_PROFILE,
-                   used: str | None = None) -> tuple[dict, dict, str]:
+def beyond_section(
+    experiment_id: str, requested: str = profiles.BASE_PROFILE, used: str | None = None
+) -> tuple[dict, dict, str]:
     """(tables, figures, Markdown) of the newest ``beyond`` run in MLflow: Table 4 beyond the paper (limit table and
     plot), Table 4 over seeds, the paired CT difference, the data-rich ceiling and the classical baselines."""
     texts, run_id = mlflow_store.pipeline_texts(experiment_id, "beyond", "beyond")
@@ -324,17 +430,24 @@ def _header(command: str, requested: str, wanted: str, epochs, choices: dict[str
         by_label.setdefault(key, []).append(f"`{name}`")
     env = "no `--env`" if requested == profiles.BASE_PROFILE else f"`--env {requested}`"
     pick = f"`report.profile: {wanted}`" + (f", `report.epochs: {epochs}`" if epochs is not None else "")
-    lines = [f"# OverProjNet: our results beside the paper's\n\nRebuilt from the MLflow store alone (`{command}`, "
-             f"{now}). Cells read ours (± std over seeds) (paper, ours − paper); \"{NOT_PUBLIC}\" marks paper values "
-             "on CraneIntenseye, which is not public.\n",
-             f"Profile of this report: {requested} ({env}: the grids and presets below are its parameters). "
-             f"Runs shown, of any profile ({pick}):\n"]
+    lines = [
+        f"# OverProjNet: our results beside the paper's\n\nRebuilt from the MLflow store alone (`{command}`, "
+        f'{now}). Cells read ours (± std over seeds) (paper, ours − paper); "{NOT_PUBLIC}" marks paper values '
+        "on CraneIntenseye, which is not public.\n",
+        f"Profile of this report: {requested} ({env}: the grids and presets below are its parameters). "
+        f"Runs shown, of any profile ({pick}):\n",
+    ]
     lines += [f"- {key}: {', '.join(names)}" for key, names in by_label.items()]
     return "\n".join(lines) + "\n"
 
 
-def build_report(parameters: dict, paper_tables: dict, experiment_id: str, profile: str = profiles.BASE_PROFILE,
-                 command: str | None = None) -> dict:
+def build_report(
+    parameters: dict,
+    paper_tables: dict,
+    experiment_id: str,
+    profile: str = profiles.BASE_PROFILE,
+    command: str | None = None,
+) -> dict:
     """``{"markdown", "tables", "figures"}`` of the report, from the MLflow experiment ``experiment_id`` alone.
 
     ``profile``: this report's profile (the env of its ``kedro run``), ``command``: its ``kedro_command`` tag."""
@@ -354,13 +467,19 @@ def build_report(parameters: dict, paper_tables: dict, experiment_id: str, profi
             raise KeyError(f"report.experiments names {name!r}, which has no parameter block")
         specs = run_specs(name, parameters[name], parameters["hyperparameters"], known)
         if name in committed:
-            found = mlflow_store.profiles_for_specs(specs, committed[name].assign(evaluated=True), fields,
-                                                    cfg["results_folder"])
+            found = mlflow_store.profiles_for_specs(
+                specs, committed[name].assign(evaluated=True), fields, cfg["results_folder"]
+            )
         else:
             found = mlflow_store.profiles_for_specs(specs, mlflow_store.child_runs(experiment_id, name, True), fields)
         choices[name] = profiles.choose(found, specs, wanted, profile, epochs, committed=name in committed)
-        log.info("report: %s: %d of %d runs found in MLflow (%s)", name, len(choices[name].results), len(specs),
-                 choices[name].label)
+        log.info(
+            "report: %s: %d of %d runs found in MLflow (%s)",
+            name,
+            len(choices[name].results),
+            len(specs),
+            choices[name].label,
+        )
     results = {name: c.results for name, c in choices.items()}
     # the profile most of the runs shown are of, where this report's profile has none: hints for what is not run yet
     shown = Counter(c.profile for c in choices.values() if not c.results.empty and not c.committed)
@@ -368,22 +487,34 @@ def build_report(parameters: dict, paper_tables: dict, experiment_id: str, profi
     labels = {name: c.label for name, c in choices.items() if not c.results.empty}
     summaries = mlflow_store.set_summaries(experiment_id, sim_sets)
     sim_profiles = sorted({mlflow_store.run_profile(s.get("run_id")) for s in summaries.values()})
-    t1, t1_md = table1(summaries, paper_tables, sim_sets,
-                       f"`simulate` runs of the {', '.join(sim_profiles)} profile" if sim_profiles else "",
-                       f"kedro run --pipelines=simulate{profiles.env_option(profile)}")
-    t2, t2_md = table2(results, annotation_sets, paper_tables,
-                       f"sizes from the runs of: {'; '.join(sorted(set(labels.values())))}" if labels else "")
+    t1, t1_md = table1(
+        summaries,
+        paper_tables,
+        sim_sets,
+        f"`simulate` runs of the {', '.join(sim_profiles)} profile" if sim_profiles else "",
+        f"kedro run --pipelines=simulate{profiles.env_option(profile)}",
+    )
+    t2, t2_md = table2(
+        results,
+        annotation_sets,
+        paper_tables,
+        f"sizes from the runs of: {'; '.join(sorted(set(labels.values())))}" if labels else "",
+    )
     t3, t3_md = table3(parameters["hyperparameters"], paper_tables, f"this report's {profile} profile")
     tables = {"table1": t1, "table2": t2, "table3": t3}
     figures: dict[str, np.ndarray] = {}
     parts = [_header(report_command(command, profile), profile, wanted, epochs, choices), t1_md, t2_md, t3_md]
     if committed:
         names = ", ".join(n for n in cfg["experiments"] if n in committed)
-        parts.insert(1, f"The runs of {names} are read from the committed results in `{cfg['results_folder']}/` "
-                        "(`report.results_folder`), not from MLflow.\n")
+        parts.insert(
+            1,
+            f"The runs of {names} are read from the committed results in `{cfg['results_folder']}/` "
+            "(`report.results_folder`), not from MLflow.\n",
+        )
     for name in cfg["experiments"]:
-        t, f, text = experiment_section(name, parameters[name], choices[name], paper_tables, annotation_sets, profile,
-                                        used)
+        t, f, text = experiment_section(
+            name, parameters[name], choices[name], paper_tables, annotation_sets, profile, used
+        )
         tables.update(t)
         figures.update(f)
         parts.append(text)
@@ -409,7 +540,10 @@ def build_report(parameters: dict, paper_tables: dict, experiment_id: str, profi
             figures[f"qualitative.{key}"] = image
             lines += [f"![{key}](report/figures/qualitative.{key}.png)", ""]
         if images:
-            lines.insert(2, f"From {_from_run('qualitative', run_id)}: the box, the true projection (star) and each "
-                            "architecture's prediction (circle).\n")
+            lines.insert(
+                2,
+                f"From {_from_run('qualitative', run_id)}: the box, the true projection (star) and each "
+                "architecture's prediction (circle).\n",
+            )
         parts.append("\n".join(lines) + "\n")
     return {"markdown": "\n".join(parts), "tables": tables, "figures": figures}

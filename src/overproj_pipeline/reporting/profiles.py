@@ -83,8 +83,14 @@ class Choice:
         return label(self.profile, self.epochs, self.committed)
 
 
-def choose(found: list[dict], specs: pd.DataFrame, wanted: str | None, requested: str, epochs: int | None = None,
-           committed: bool = False) -> Choice:
+def choose(
+    found: list[dict],
+    specs: pd.DataFrame,
+    wanted: str | None,
+    requested: str,
+    epochs: int | None = None,
+    committed: bool = False,
+) -> Choice:
     """The profile's runs to show, from ``found`` (:func:`~overproj_pipeline.tracking.store.profiles_for_specs`,
     most specs first). ``wanted``: ``report.profile`` (``auto`` or an env); ``requested``: this report's profile;
     ``epochs``: ``report.epochs`` (``None``: any). Without any run of the wanted profile, no results and every spec
@@ -97,21 +103,33 @@ def choose(found: list[dict], specs: pd.DataFrame, wanted: str | None, requested
     elif wanted == AUTO:
         own = [f for f in found if f["profile"] == requested]
         pool = own or found
-        why = ("this report's profile" if own or not found else
-               f"`report.profile: auto`: this report's {requested} profile has no runs of the grid, this one the most")
+        why = (
+            "this report's profile"
+            if own or not found
+            else f"`report.profile: auto`: this report's {requested} profile has no runs of the grid, this one the most"
+        )
     else:
         pool, why = [f for f in found if f["profile"] == wanted], f"`report.profile: {wanted}`"
     if not pool:
         profile = requested if wanted == AUTO else wanted
         at = epochs if epochs is not None else spec_epochs if profile == requested else None
         missing = specs if at is None else specs.assign(epochs=at)
-        return Choice(profile, at, pd.DataFrame(), missing, why, committed=committed,
-                      others=[(label(f["profile"], f["epochs"], committed), len(f["results"])) for f in found])
-    best = max(pool, key=lambda f: (f["profile"] == requested and f["epochs"] == spec_epochs, len(f["results"]),
-                                    f["newest"]))
+        return Choice(
+            profile,
+            at,
+            pd.DataFrame(),
+            missing,
+            why,
+            committed=committed,
+            others=[(label(f["profile"], f["epochs"], committed), len(f["results"])) for f in found],
+        )
+    best = max(
+        pool, key=lambda f: (f["profile"] == requested and f["epochs"] == spec_epochs, len(f["results"]), f["newest"])
+    )
     others = [(label(f["profile"], f["epochs"], committed), len(f["results"])) for f in found if f is not best]
-    return Choice(best["profile"], best["epochs"], best["results"], best["missing"], why, best["command"],
-                  committed, others)
+    return Choice(
+        best["profile"], best["epochs"], best["results"], best["missing"], why, best["command"], committed, others
+    )
 
 
 def train_command(name: str, choice: Choice, requested: str, spec_epochs: int | None) -> str:

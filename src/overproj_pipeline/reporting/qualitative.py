@@ -21,22 +21,30 @@ from pydantic import BeforeValidator, Field, create_model
 from overproj_pipeline.core.config import Int, Strict
 from overproj_pipeline.core.experiment import AXES
 from overproj_pipeline.core.preprocess import BOX
-from overproj_pipeline.reporting.render import BOX as BOX_COLOUR
-from overproj_pipeline.reporting.render import FLOOR
-from overproj_pipeline.reporting.render import TARGET as TRUE_COLOUR
+from overproj_pipeline.reporting.render import BOX as BOX_COLOUR, FLOOR, TARGET as TRUE_COLOUR
 
 log = logging.getLogger(__name__)
 TRAIN = "`kedro run --pipelines=train`"
 FIGURE_WIDTH = 1600  # px: the composed figure is downscaled to this width
 # BGR; XS is cyan, the colour of the paper's predictions.
-ARCH_COLOURS = {"XS": (255, 255, 0), "S": (255, 0, 255), "M": (0, 255, 255), "L": (0, 160, 255),
-                "XL": (255, 110, 40), "linear": (200, 170, 255)}
+ARCH_COLOURS = {
+    "XS": (255, 255, 0),
+    "S": (255, 0, 255),
+    "M": (0, 255, 255),
+    "L": (0, 160, 255),
+    "XL": (255, 110, 40),
+    "linear": (200, 170, 255),
+}
 TEXT, BAND, GAP = (255, 255, 255), (30, 30, 30), (0, 0, 0)
 RUN_COLUMNS = ["run_name", "set", "arch", "test_acc", "test_ME"]  # what the figures need of each run
 
 _as_list = BeforeValidator(lambda v: v if v is None or isinstance(v, list) else [v])
-Where = create_model("Where", __base__=Strict, __module__=__name__,  # one value or a list per axis
-                     **{a.name: (Annotated[list[a.kind] | None, _as_list], None) for a in AXES})
+Where = create_model(
+    "Where",
+    __base__=Strict,
+    __module__=__name__,  # one value or a list per axis
+    **{a.name: (Annotated[list[a.kind] | None, _as_list], None) for a in AXES},
+)
 Frames = Annotated[Int, Field(ge=1, le=8)]
 Side = Annotated[Int, Field(gt=0)]
 
@@ -82,8 +90,14 @@ def _caption(width: int, title: str, entries: Sequence[tuple[str, tuple, bool]],
     return band
 
 
-def draw_frame(width: int, height: int, box: Sequence[float], truth: Sequence[float],
-               predictions: Sequence[tuple[str, Sequence[float], float]], title: str) -> np.ndarray:
+def draw_frame(
+    width: int,
+    height: int,
+    box: Sequence[float],
+    truth: Sequence[float],
+    predictions: Sequence[tuple[str, Sequence[float], float]],
+    title: str,
+) -> np.ndarray:
     """One BGR frame: ``height`` rows of image (box, true projection as a star, each ``(arch, (x, y), error_px)``
     prediction as a filled circle), then a caption band (title and legend)."""
     unit = max(width / 800, 0.6)
@@ -136,18 +150,23 @@ def select_runs(results: pd.DataFrame, where: Mapping[str, Any], experiment: str
         rows = rows[rows[axis].isin(wanted if isinstance(wanted, list) else [wanted])]
     if rows.empty:
         present = {a: sorted(map(str, results[a].unique())) for a in where if a in results.columns}
-        raise ValueError(f"qualitative.where {dict(where)} selects none of the {len(results)} runs of "
-                         f"{experiment}.results (their values: {present}); train them with {TRAIN}")
+        raise ValueError(
+            f"qualitative.where {dict(where)} selects none of the {len(results)} runs of "
+            f"{experiment}.results (their values: {present}); train them with {TRAIN}"
+        )
     axes = [a.name for a in AXES if a.name in rows.columns and a.name not in ("set", "arch")]
     twice = rows[rows.duplicated(["set", "arch"], keep=False)]
     if not twice.empty:
         varying = [a for a in axes if twice[a].nunique() > 1]
-        raise ValueError(f"qualitative.where selects several runs of one set and architecture "
-                         f"({', '.join(twice['run_name'])}): pin {', '.join(varying) or 'them'} in qualitative.where")
+        raise ValueError(
+            f"qualitative.where selects several runs of one set and architecture "
+            f"({', '.join(twice['run_name'])}): pin {', '.join(varying) or 'them'} in qualitative.where"
+        )
     failed = rows[rows["status"] != "ok"]
     if len(failed) == len(rows):
-        raise ValueError(f"every run qualitative.where selects failed ({', '.join(rows['run_name'])}); retrain "
-                         f"them with {TRAIN}")
+        raise ValueError(
+            f"every run qualitative.where selects failed ({', '.join(rows['run_name'])}); retrain them with {TRAIN}"
+        )
     for name, reason in zip(failed["run_name"], failed["reason"]):
         log.warning("%s failed in training (%s) and has no predictions: left out of the figures", name, reason)
     return rows[rows["status"] == "ok"]
@@ -158,8 +177,9 @@ def attach_runs(predictions: pd.DataFrame, runs: pd.DataFrame) -> pd.DataFrame:
     without predictions is an error."""
     missing = sorted(set(runs["run_name"]) - set(predictions["run_name"]))
     if missing:
-        raise ValueError(f"run(s) {', '.join(missing)} of the results have no predictions; evaluate them again "
-                         f"with {TRAIN}")
+        raise ValueError(
+            f"run(s) {', '.join(missing)} of the results have no predictions; evaluate them again with {TRAIN}"
+        )
     out = predictions.merge(runs[RUN_COLUMNS], on="run_name", validate="many_to_one")
     order = out["arch"].map({a: i for i, a in enumerate(ARCH_COLOURS)})
     return out.assign(_order=order).sort_values(["set", "_order"], kind="stable").drop(columns="_order")
@@ -214,13 +234,17 @@ def worst_samples(predictions: pd.DataFrame, k: int) -> dict[str, tuple[str, lis
 def check_size(set_name: str, part: pd.DataFrame, size: tuple[int, int] | None) -> tuple[int, int]:
     """The set's image size; boxes beyond it mean the size belongs to another set."""
     if size is None:
-        raise ValueError(f"set {set_name} is not in simulate.sets: give its image size as "
-                         f"qualitative.image_sizes.{set_name}: [width, height]")
+        raise ValueError(
+            f"set {set_name} is not in simulate.sets: give its image size as "
+            f"qualitative.image_sizes.{set_name}: [width, height]"
+        )
     width, height = size
     if part["x_r"].max() > width + 1 or part["y_b"].max() > height + 1:
-        raise ValueError(f"set {set_name}: its boxes reach ({part['x_r'].max():.0f}, {part['y_b'].max():.0f}), "
-                         f"outside its image size {width}x{height} (simulate.sets.{set_name}.camera or "
-                         f"qualitative.image_sizes.{set_name})")
+        raise ValueError(
+            f"set {set_name}: its boxes reach ({part['x_r'].max():.0f}, {part['y_b'].max():.0f}), "
+            f"outside its image size {width}x{height} (simulate.sets.{set_name}.camera or "
+            f"qualitative.image_sizes.{set_name})"
+        )
     return int(width), int(height)
 
 
@@ -231,8 +255,9 @@ def _frame(part: pd.DataFrame, sample: int, size: tuple[int, int], title: str) -
     return draw_frame(*size, first[BOX].to_numpy(float), (first["proj_x"], first["proj_y"]), preds, title)
 
 
-def figures(predictions: pd.DataFrame, config: Qualitative,
-            sizes: Mapping[str, tuple[int, int]]) -> dict[str, np.ndarray]:
+def figures(
+    predictions: pd.DataFrame, config: Qualitative, sizes: Mapping[str, tuple[int, int]]
+) -> dict[str, np.ndarray]:
     """``fig18_<set>`` (random test samples, every architecture) and ``fig21_<set>`` (the largest errors of the set's
     best architecture) for every set of ``predictions`` (:func:`select_predictions`); ``sizes``: ``{set: (width,
     height)}``."""
@@ -241,12 +266,10 @@ def figures(predictions: pd.DataFrame, config: Qualitative,
     out = {}
     for set_name, part in predictions.groupby("set", sort=True):
         size = check_size(set_name, part, sizes.get(set_name))
-        out[f"fig18_{set_name}"] = compose([_frame(part, s, size, f"{set_name}  sample {s}")
-                                            for s in chosen[set_name]])
+        out[f"fig18_{set_name}"] = compose([_frame(part, s, size, f"{set_name}  sample {s}") for s in chosen[set_name]])
         run_name, samples = worst[set_name]
         own = part[part["run_name"] == run_name]
         best = own.iloc[0]
         title = f"{set_name}  sample {{}}  worst {{}} of {best['arch']} (best, test acc {best['test_acc']:.3f})"
-        out[f"fig21_{set_name}"] = compose([_frame(own, s, size, title.format(s, i))
-                                            for i, s in enumerate(samples, 1)])
+        out[f"fig21_{set_name}"] = compose([_frame(own, s, size, title.format(s, i)) for i, s in enumerate(samples, 1)])
     return out

@@ -33,8 +33,10 @@ def _ground_grid(image: np.ndarray, camera: Camera, spacing: float = 5.0) -> Non
     cx, cz = camera.C[0], camera.C[2]
     t = np.linspace(-100.0, 100.0, 801)
     for k in np.arange(-100.0, 100.1, spacing):
-        for line in (np.stack([np.full_like(t, cx + k), 0 * t, cz + t], 1),
-                     np.stack([cx + t, 0 * t, np.full_like(t, cz + k)], 1)):
+        for line in (
+            np.stack([np.full_like(t, cx + k), 0 * t, cz + t], 1),
+            np.stack([cx + t, 0 * t, np.full_like(t, cz + k)], 1),
+        ):
             pts, valid = _pixels(camera, line)
             breaks = np.flatnonzero(np.diff(valid.astype(int))) + 1
             for run, ok in zip(np.split(pts, breaks), np.split(valid, breaks)):

@@ -31,8 +31,12 @@ def by_run(predictions: pd.DataFrame) -> dict[str, pd.DataFrame]:
     return dict(tuple(predictions.groupby("run_name", sort=False)))
 
 
-def correct_matrix(predictions: pd.DataFrame, results: pd.DataFrame, run_names: Sequence[str],
-                   grouped: dict[str, pd.DataFrame] | None = None) -> np.ndarray:
+def correct_matrix(
+    predictions: pd.DataFrame,
+    results: pd.DataFrame,
+    run_names: Sequence[str],
+    grouped: dict[str, pd.DataFrame] | None = None,
+) -> np.ndarray:
     """``[runs, samples]`` booleans: which test samples each run gets within the accuracy threshold.
 
     The runs must share one test set (the same sample ids in the same order), as runs of one set do. ``grouped``
@@ -48,8 +52,9 @@ def correct_matrix(predictions: pd.DataFrame, results: pd.DataFrame, run_names: 
         if samples is None:
             samples = part["sample"].to_numpy()
         elif not np.array_equal(samples, part["sample"].to_numpy()):
-            raise StatsError(f"run {name} was tested on other samples than {run_names[0]}; runs of one cell must "
-                             "share a test set")
+            raise StatsError(
+                f"run {name} was tested on other samples than {run_names[0]}; runs of one cell must share a test set"
+            )
         limit = ACC_SHARE * diagonal(int(rows.at[name, "width"]), int(rows.at[name, "height"]))
         out.append(part["error_px"].to_numpy() <= limit)
     return np.array(out)
@@ -71,8 +76,14 @@ def _cells(results: pd.DataFrame, by: Sequence[str]) -> list[tuple[tuple, list[s
     return out
 
 
-def seed_table(predictions: pd.DataFrame, results: pd.DataFrame, by: Sequence[str] = ("set", "arch"),
-               draws: int = 2000, seed: int = 0, level: float = 0.95) -> pd.DataFrame:
+def seed_table(
+    predictions: pd.DataFrame,
+    results: pd.DataFrame,
+    by: Sequence[str] = ("set", "arch"),
+    draws: int = 2000,
+    seed: int = 0,
+    level: float = 0.95,
+) -> pd.DataFrame:
     """Per cell of ``by``: seeds, mean ± std of test accuracy over the seeds (std with ddof 1), and the bootstrap
     interval of the mean (test samples and seeds resampled)."""
     rng = np.random.default_rng(seed)
@@ -81,17 +92,33 @@ def seed_table(predictions: pd.DataFrame, results: pd.DataFrame, by: Sequence[st
     for key, names in _cells(results, by):
         correct = correct_matrix(predictions, results, names, grouped).astype(float)
         accs = correct.mean(axis=1)
-        boot = np.einsum("bk,kn,bn->b", _weights(rng, len(names), draws), correct,
-                         _weights(rng, correct.shape[1], draws))
-        rows.append({**dict(zip(by, key)), "seeds": len(names), "acc_mean": accs.mean(),
-                     "acc_std": accs.std(ddof=1) if len(names) > 1 else float("nan"),
-                     "acc_lo": float(np.quantile(boot, lo_q)), "acc_hi": float(np.quantile(boot, hi_q))})
+        boot = np.einsum(
+            "bk,kn,bn->b", _weights(rng, len(names), draws), correct, _weights(rng, correct.shape[1], draws)
+        )
+        rows.append(
+            {
+                **dict(zip(by, key)),
+                "seeds": len(names),
+                "acc_mean": accs.mean(),
+                "acc_std": accs.std(ddof=1) if len(names) > 1 else float("nan"),
+                "acc_lo": float(np.quantile(boot, lo_q)),
+                "acc_hi": float(np.quantile(boot, hi_q)),
+            }
+        )
     return pd.DataFrame(rows)
 
 
-def paired_difference(predictions: pd.DataFrame, results: pd.DataFrame, axis: str = "transform",
-                      better=True, pair_by: Sequence[str] = ("set", "arch", "seed"), group_by: Sequence[str] = (),
-                      draws: int = 2000, seed: int = 0, level: float = 0.95) -> pd.DataFrame:
+def paired_difference(
+    predictions: pd.DataFrame,
+    results: pd.DataFrame,
+    axis: str = "transform",
+    better=True,
+    pair_by: Sequence[str] = ("set", "arch", "seed"),
+    group_by: Sequence[str] = (),
+    draws: int = 2000,
+    seed: int = 0,
+    level: float = 0.95,
+) -> pd.DataFrame:
     """Accuracy with ``axis == better`` minus without, over pairs that agree on ``pair_by``; per group of
     ``group_by`` (one row for all pairs when empty): pairs, mean difference, its bootstrap interval (test samples
     resampled per set, pairs resampled within the group) and the share of pairs where ``better`` wins."""
@@ -100,8 +127,7 @@ def paired_difference(predictions: pd.DataFrame, results: pd.DataFrame, axis: st
     common = on.index.intersection(off.index)
     if common.empty:
         raise StatsError(f"no pairs of runs differ only in {axis} (pairs agree on {', '.join(pair_by)})")
-    pairs = pd.DataFrame({"on": on.loc[common].values, "off": off.loc[common].values},
-                         index=common).reset_index()
+    pairs = pd.DataFrame({"on": on.loc[common].values, "off": off.loc[common].values}, index=common).reset_index()
     rng, grouped = np.random.default_rng(seed), by_run(predictions)
     lo_q, hi_q = (1 - level) / 2, 1 - (1 - level) / 2
     groups = pairs.groupby(list(group_by), sort=True) if group_by else [((), pairs)]
@@ -109,17 +135,26 @@ def paired_difference(predictions: pd.DataFrame, results: pd.DataFrame, axis: st
     for key, group in groups:
         key = key if isinstance(key, tuple) else (key,)
         diffs, boots = [], np.zeros(draws)
-        for set_name, part in group.groupby("set", sort=True):  # one test-sample draw per set
-            d = (correct_matrix(predictions, results, part["on"].tolist(), grouped).astype(float)
-                 - correct_matrix(predictions, results, part["off"].tolist(), grouped).astype(float))
+        for _, part in group.groupby("set", sort=True):  # one test-sample draw per set
+            d = correct_matrix(predictions, results, part["on"].tolist(), grouped).astype(float) - correct_matrix(
+                predictions, results, part["off"].tolist(), grouped
+            ).astype(float)
             diffs.append(d.mean(axis=1))
-            boots += np.einsum("bk,kn,bn->b", _weights(rng, len(part), draws) * len(part), d,
-                               _weights(rng, d.shape[1], draws))
+            boots += np.einsum(
+                "bk,kn,bn->b", _weights(rng, len(part), draws) * len(part), d, _weights(rng, d.shape[1], draws)
+            )
         diffs = np.concatenate(diffs)
         boots /= len(group)
-        rows.append({**dict(zip(group_by, key)), "pairs": len(diffs), "diff_mean": diffs.mean(),
-                     "diff_lo": float(np.quantile(boots, lo_q)), "diff_hi": float(np.quantile(boots, hi_q)),
-                     "share_better": float(np.mean(diffs > 0))})
+        rows.append(
+            {
+                **dict(zip(group_by, key)),
+                "pairs": len(diffs),
+                "diff_mean": diffs.mean(),
+                "diff_lo": float(np.quantile(boots, lo_q)),
+                "diff_hi": float(np.quantile(boots, hi_q)),
+                "share_better": float(np.mean(diffs > 0)),
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -130,8 +165,9 @@ def ensemble_predictions(predictions: pd.DataFrame, members: Sequence[str]) -> p
     if missing:
         raise StatsError(f"ensemble members without stored predictions: {', '.join(missing)}")
     keep = [c for c in ("x_l", "y_t", "x_r", "y_b", "proj_x", "proj_y") if c in part]
-    mean = part.groupby("sample", sort=True).agg({**{c: "first" for c in keep}, "pred_x": "mean",
-                                                  "pred_y": "mean", "run_name": "count"})
+    mean = part.groupby("sample", sort=True).agg(
+        {**{c: "first" for c in keep}, "pred_x": "mean", "pred_y": "mean", "run_name": "count"}
+    )
     if (mean["run_name"] != len(members)).any():
         raise StatsError("ensemble members were tested on different samples")
     mean = mean.drop(columns="run_name").reset_index()

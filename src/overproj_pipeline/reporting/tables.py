@@ -63,8 +63,9 @@ class PaperCells:
     entry in ``names[axis]`` (``{false: without_bn, true: with_bn}``), else as written.
     """
 
-    def __init__(self, paper_tables: dict, paper: str | None, row: str = "set", col: str = "arch",
-                 names: dict | None = None):
+    def __init__(
+        self, paper_tables: dict, paper: str | None, row: str = "set", col: str = "arch", names: dict | None = None
+    ):
         self.tables, self.names = paper_tables, names or {}
         self.template = None if not paper else paper if "{" in paper else f"{paper}.{{{row}}}.{{{col}}}"
         if self.template:
@@ -131,12 +132,17 @@ def select_runs(results: pd.DataFrame, where: dict | None, name: str) -> pd.Data
 
 def check_averaging(results: pd.DataFrame, keep: list[str], averaged: list[str], axes: list[str], name: str) -> None:
     """Refuse to average over an axis that varies in ``results`` unless the layout lists it as averaged."""
-    mixed = [a for a in axes if a not in keep and a not in averaged and a in results.columns
-             and results[a].nunique(dropna=False) > 1]
+    mixed = [
+        a
+        for a in axes
+        if a not in keep and a not in averaged and a in results.columns and results[a].nunique(dropna=False) > 1
+    ]
     if mixed:
         values = {a: sorted(map(str, results[a].unique())) for a in mixed}
-        raise ValueError(f"table {name} would average over {', '.join(mixed)} ({values}); filter them with `where`, "
-                         f"make one of them the row or column, or list them under `average`")
+        raise ValueError(
+            f"table {name} would average over {', '.join(mixed)} ({values}); filter them with `where`, "
+            f"make one of them the row or column, or list them under `average`"
+        )
 
 
 def aggregate(results: pd.DataFrame, by: list[str], metrics=METRICS) -> pd.DataFrame:
@@ -148,8 +154,14 @@ def aggregate(results: pd.DataFrame, by: list[str], metrics=METRICS) -> pd.DataF
     return agg.reset_index()
 
 
-def grid_table(results: pd.DataFrame, paper: dict | PaperCells, row: str = "set", col: str = "arch",
-               metrics=METRICS, missing_sets: dict[str, str] | None = None) -> pd.DataFrame:
+def grid_table(
+    results: pd.DataFrame,
+    paper: dict | PaperCells,
+    row: str = "set",
+    col: str = "arch",
+    metrics=METRICS,
+    missing_sets: dict[str, str] | None = None,
+) -> pd.DataFrame:
     """Long table: one line per (row, col, metric) with ours (mean, std, n), the paper's value and the difference.
 
     ``paper`` is a table ``{row key: {col: {metric: value}}}`` or :class:`PaperCells`. With ``missing_sets``
@@ -165,8 +177,19 @@ def grid_table(results: pd.DataFrame, paper: dict | PaperCells, row: str = "set"
         for m in metrics:
             ref = paper.value({row: r[row], col: r[col]}, m)
             ours = r[f"{m}_mean"]
-            lines.append({row: r[row], col: r[col], "metric": m, "ours": ours, "ours_std": r[f"{m}_std"],
-                          "n_runs": int(r[f"{m}_count"]), "paper": ref, "diff": ours - ref, "note": ""})
+            lines.append(
+                {
+                    row: r[row],
+                    col: r[col],
+                    "metric": m,
+                    "ours": ours,
+                    "ours_std": r[f"{m}_std"],
+                    "n_runs": int(r[f"{m}_count"]),
+                    "paper": ref,
+                    "diff": ours - ref,
+                    "note": "",
+                }
+            )
     if missing_sets and row == "set":
         ours_sets = set(agg[row])
         for c in dict.fromkeys(agg[col]):
@@ -176,8 +199,19 @@ def grid_table(results: pd.DataFrame, paper: dict | PaperCells, row: str = "set"
                 for m in metrics:
                     ref = paper.value({row: s, col: c}, m)
                     if ref == ref:
-                        lines.append({row: s, col: c, "metric": m, "ours": np.nan, "ours_std": np.nan, "n_runs": 0,
-                                      "paper": ref, "diff": np.nan, "note": missing_sets[s]})
+                        lines.append(
+                            {
+                                row: s,
+                                col: c,
+                                "metric": m,
+                                "ours": np.nan,
+                                "ours_std": np.nan,
+                                "n_runs": 0,
+                                "paper": ref,
+                                "diff": np.nan,
+                                "note": missing_sets[s],
+                            }
+                        )
     return pd.DataFrame(lines)
 
 
@@ -198,13 +232,24 @@ def best_arch_table(results: pd.DataFrame, paper: dict, metrics=("acc", "ME", "M
         i = archs.index(best["arch"]) if best["arch"] in archs else 0
         ref_me = ref["ME"][i] if archs else np.nan
         ref_mme = ref["MME"][i] if archs else np.nan
-        line = {"set": set_name, "arch": best["arch"], "acc": best["acc_mean"], "ME": best["ME_mean"],
-                "ME_std": best["ME_std"]}
+        line = {
+            "set": set_name,
+            "arch": best["arch"],
+            "acc": best["acc_mean"],
+            "ME": best["ME_mean"],
+            "ME_std": best["ME_std"],
+        }
         for m in ("MME", "MME_ref"):
             if m in metrics:
                 line.update({m: best[f"{m}_mean"], f"{m}_std": best[f"{m}_std"]})
-        line.update({"paper_arch": "/".join(archs) or np.nan, "paper_ME": ref_me, "paper_MME": ref_mme,
-                     "diff_ME": best["ME_mean"] - ref_me})
+        line.update(
+            {
+                "paper_arch": "/".join(archs) or np.nan,
+                "paper_ME": ref_me,
+                "paper_MME": ref_mme,
+                "diff_ME": best["ME_mean"] - ref_me,
+            }
+        )
         for m in ("MME", "MME_ref"):
             if m in metrics:
                 line[f"diff_{m}"] = best[f"{m}_mean"] - ref_mme
@@ -228,8 +273,9 @@ def grid_markdown(table: pd.DataFrame, title: str, row: str = "set", col: str = 
     for metric, group in table.groupby("metric", sort=False):
         decimals = DECIMALS.get(metric, 3)
         notes = group["note"] if "note" in group.columns else [""] * len(group)
-        group = group.assign(cell=[_cell(r.ours, r.ours_std, r.paper, decimals, n)
-                                   for r, n in zip(group.itertuples(), notes)])
+        group = group.assign(
+            cell=[_cell(r.ours, r.ours_std, r.paper, decimals, n) for r, n in zip(group.itertuples(), notes)]
+        )
         wide = group.pivot(index=row, columns=col, values="cell")
         wide = wide.reindex(index=list(dict.fromkeys(group[row])), columns=list(dict.fromkeys(group[col])))
         parts += ["", f"### {metric}", "", wide.fillna("").to_markdown(disable_numparse=True)]
@@ -242,20 +288,29 @@ def best_arch_markdown(table: pd.DataFrame, title: str) -> str:
     shown = [m for m in columns if m in table.columns]
     rows = []
     for r in table.to_dict("records"):
-        row = {"set": r["set"], "best arch (paper)": (f"{r['arch']} ({r['paper_arch']})"
-                                                      if r["paper_arch"] == r["paper_arch"] else r["arch"]),
-               "ME px": _cell(r["ME"], r["ME_std"], r["paper_ME"], 2)}
+        row = {
+            "set": r["set"],
+            "best arch (paper)": (
+                f"{r['arch']} ({r['paper_arch']})" if r["paper_arch"] == r["paper_arch"] else r["arch"]
+            ),
+            "ME px": _cell(r["ME"], r["ME_std"], r["paper_ME"], 2),
+        }
         for m in shown:
-            row[columns[m]] = (_cell(r[m], r[f"{m}_std"], r["paper_MME"], 2) if r.get("camera", True)
-                               else "n/a (no camera)")
+            row[columns[m]] = (
+                _cell(r[m], r[f"{m}_std"], r["paper_MME"], 2) if r.get("camera", True) else "n/a (no camera)"
+            )
         rows.append(row)
-    notes = ["MME back-projects undistorted pixels onto the floor (closed-form ray-plane intersection through the "
-             "set's camera): the project's metric error."]
+    notes = [
+        "MME back-projects undistorted pixels onto the floor (closed-form ray-plane intersection through the "
+        "set's camera): the project's metric error."
+    ]
     if "MME_ref" in shown:
-        notes.append("MME_ref is the reference trainer's map-based distance: predicted and true pixels are looked "
-                     "up as round((o + q) * (H, W)) in a per-pixel floor map of the camera without undistortion. It "
-                     "reproduces the paper's MME column and understates the error; both are compared with the "
-                     "paper's MME.")
+        notes.append(
+            "MME_ref is the reference trainer's map-based distance: predicted and true pixels are looked "
+            "up as round((o + q) * (H, W)) in a per-pixel floor map of the camera without undistortion. It "
+            "reproduces the paper's MME column and understates the error; both are compared with the "
+            "paper's MME."
+        )
     missing = [r["set"] for r in table.to_dict("records") if not r.get("camera", True)]
     if missing:
         notes.append(f"No metric error for {', '.join(missing)}: the set's data has no camera.json.")

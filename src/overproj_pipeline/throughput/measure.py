@@ -28,20 +28,29 @@ import numpy as np
 import pandas as pd
 import torch
 
+from overproj_pipeline.core import cpu
 from overproj_pipeline.throughput.served import serve_rows
 from overproj_pipeline.throughput.settings import CUDA_BACKENDS, OPT_LEVELS, Onnx, Throughput
 from overproj_pipeline.throughput.timing import _model, cell, select, time_calls  # noqa: F401
-from overproj_pipeline.core import cpu
 
 log = logging.getLogger(__name__)
+
+
 def onnx_bytes(model: torch.nn.Module, opset: int) -> bytes:
     """The model as ONNX (input ``boxes [n, 4]``, output ``out [n, 2]``, ``n`` dynamic)."""
     buffer = io.BytesIO()
     with warnings.catch_warnings():  # the TorchScript exporter is deprecated, and needs no onnxscript
         warnings.simplefilter("ignore")
-        torch.onnx.export(model, (torch.zeros(2, 4),), buffer, dynamo=False, opset_version=opset,
-                          input_names=["boxes"], output_names=["out"],
-                          dynamic_axes={"boxes": {0: "n"}, "out": {0: "n"}})
+        torch.onnx.export(
+            model,
+            (torch.zeros(2, 4),),
+            buffer,
+            dynamo=False,
+            opset_version=opset,
+            input_names=["boxes"],
+            output_names=["out"],
+            dynamic_axes={"boxes": {0: "n"}, "out": {0: "n"}},
+        )
     return buffer.getvalue()
 
 
@@ -63,8 +72,10 @@ def check_onnx(model: torch.nn.Module, session, inputs: np.ndarray, atol: float,
     got = session.run(["out"], {"boxes": np.ascontiguousarray(inputs, dtype=np.float32)})[0]
     diff = float(np.abs(got - expected).max())
     if not diff <= atol:
-        raise ValueError(f"{arch}: the ONNX Runtime output differs from PyTorch by up to {diff:.3g} on the "
-                         f"{len(inputs)} test boxes (throughput.onnx.atol = {atol:g})")
+        raise ValueError(
+            f"{arch}: the ONNX Runtime output differs from PyTorch by up to {diff:.3g} on the "
+            f"{len(inputs)} test boxes (throughput.onnx.atol = {atol:g})"
+        )
     return diff
 
 
@@ -91,8 +102,14 @@ class Backends:
     def _compile(self, name: str, model: torch.nn.Module):
         if name not in self._compiled:
             c, graphs = self.cfg.compile, len(self.cfg.batch_sizes) * len(self.cfg.threads)
-            self._compiled[name] = torch.compile(model, fullgraph=True, dynamic=c.dynamic, mode=c.mode,
-                                                 recompile_limit=graphs + 1, isolate_recompiles=True)
+            self._compiled[name] = torch.compile(
+                model,
+                fullgraph=True,
+                dynamic=c.dynamic,
+                mode=c.mode,
+                recompile_limit=graphs + 1,
+                isolate_recompiles=True,
+            )
         return self._compiled[name]
 
     def _first_call(self, backend: str, call: Callable, key: tuple) -> float:
@@ -111,8 +128,8 @@ class Backends:
         """Runs on slices of ``chunk`` rows, each bound to views of the preallocated input and output arrays."""
         session, out, bindings = self.session(threads), np.empty((len(x), 2), np.float32), []
         for start in range(0, len(x), chunk):
-            binding, part = session.io_binding(), out[start:start + chunk]
-            binding.bind_cpu_input("boxes", x[start:start + chunk])
+            binding, part = session.io_binding(), out[start : start + chunk]
+            binding.bind_cpu_input("boxes", x[start : start + chunk])
             binding.bind_output("out", "cpu", 0, np.float32, part.shape, part.ctypes.data)
             bindings.append(binding)
 
@@ -143,8 +160,11 @@ def measure(subjects: list[dict], cfg: Throughput) -> pd.DataFrame:
     backends = list(cfg.backends)
     if any(b in CUDA_BACKENDS for b in backends) and not torch.cuda.is_available():
         skipped = [b for b in backends if b in CUDA_BACKENDS]
-        log.info("throughput: %s skipped: torch.cuda.is_available() is False (torch %s)", ", ".join(skipped),
-                 torch.__version__)
+        log.info(
+            "throughput: %s skipped: torch.cuda.is_available() is False (torch %s)",
+            ", ".join(skipped),
+            torch.__version__,
+        )
         backends = [b for b in backends if b not in CUDA_BACKENDS]
     info = machine(gpu=any(b in CUDA_BACKENDS for b in backends), onnx=any(b.startswith("onnx") for b in backends))
     rows, before = [], torch.get_num_threads()
@@ -166,8 +186,9 @@ def measure(subjects: list[dict], cfg: Throughput) -> pd.DataFrame:
     return table
 
 
-def _cell_rows(runner: Backends, backends: list[str], x: np.ndarray, threads: int, cfg: Throughput,
-               first_threads: bool) -> list[dict]:
+def _cell_rows(
+    runner: Backends, backends: list[str], x: np.ndarray, threads: int, cfg: Throughput, first_threads: bool
+) -> list[dict]:
     """The backends take turns (``rounds`` times) on one cell; a GPU backend runs at the first thread count only."""
     todo = [b for b in backends if first_threads or b not in CUDA_BACKENDS]
     times: dict[str, list[np.ndarray]] = {b: [] for b in todo}
@@ -178,10 +199,21 @@ def _cell_rows(runner: Backends, backends: list[str], x: np.ndarray, threads: in
                 call, sync, compile_s[backend] = runner.prepare(backend, x, threads)
                 times[backend].append(time_calls(call, cfg.warmup, cfg.iterations, sync))
     batch = len(x)
-    return [{"arch": runner.arch, "backend": b, "device": "cuda" if b in CUDA_BACKENDS else "cpu",
-             "threads": threads, "batch": batch, "warmup": cfg.warmup, "iterations": cfg.iterations * cfg.rounds,
-             **cell(np.concatenate(times[b]), batch), "compile_s": compile_s[b],
-             "onnx_max_diff": runner.onnx_diff if b.startswith("onnxruntime") else float("nan")} for b in todo]
+    return [
+        {
+            "arch": runner.arch,
+            "backend": b,
+            "device": "cuda" if b in CUDA_BACKENDS else "cpu",
+            "threads": threads,
+            "batch": batch,
+            "warmup": cfg.warmup,
+            "iterations": cfg.iterations * cfg.rounds,
+            **cell(np.concatenate(times[b]), batch),
+            "compile_s": compile_s[b],
+            "onnx_max_diff": runner.onnx_diff if b.startswith("onnxruntime") else float("nan"),
+        }
+        for b in todo
+    ]
 
 
 def machine(gpu: bool = False, onnx: bool = True) -> dict[str, Any]:
@@ -192,8 +224,14 @@ def machine(gpu: bool = False, onnx: bool = True) -> dict[str, Any]:
         import onnxruntime
 
         ort_version = onnxruntime.__version__
-    return {"cpu": model, "cores": cpu.available_cores(), "torch": torch.__version__, "onnxruntime": ort_version,
-            "gpu": torch.cuda.get_device_name(0) if gpu else "", "load_avg": round(os.getloadavg()[0], 2)}
+    return {
+        "cpu": model,
+        "cores": cpu.available_cores(),
+        "torch": torch.__version__,
+        "onnxruntime": ort_version,
+        "gpu": torch.cuda.get_device_name(0) if gpu else "",
+        "load_avg": round(os.getloadavg()[0], 2),
+    }
 
 
 def _cpuinfo() -> list[str]:
@@ -201,5 +239,3 @@ def _cpuinfo() -> list[str]:
         return Path("/proc/cpuinfo").read_text().splitlines()
     except OSError:
         return []
-
-

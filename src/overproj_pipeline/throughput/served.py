@@ -18,13 +18,12 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from overproj_pipeline.core.evaluation import predict_pixels
+from overproj_pipeline.core.preprocess import BOX
 from overproj_pipeline.throughput.settings import SERVE, Throughput
 from overproj_pipeline.throughput.timing import _model, cell, time_calls
 
 log = logging.getLogger(__name__)
-from overproj_pipeline.core.preprocess import BOX
-from overproj_pipeline.core.evaluation import predict_pixels
-
 
 # --- the served MLflow model ------------------------------------------------------------------------------------
 
@@ -42,8 +41,23 @@ def mlflow_server(model_uri: str, threads: int, timeout: float, tracking_uri: st
     env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
     if tracking_uri:
         env["MLFLOW_TRACKING_URI"] = tracking_uri
-    command = [sys.executable, "-m", "mlflow", "models", "serve", "-m", model_uri, "--env-manager", "local",
-               "-h", "127.0.0.1", "-p", str(port), "-w", "1"]
+    command = [
+        sys.executable,
+        "-m",
+        "mlflow",
+        "models",
+        "serve",
+        "-m",
+        model_uri,
+        "--env-manager",
+        "local",
+        "-h",
+        "127.0.0.1",
+        "-p",
+        str(port),
+        "-w",
+        "1",
+    ]
     with tempfile.TemporaryFile("w+") as out:
         proc = subprocess.Popen(command, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
         try:
@@ -107,11 +121,17 @@ def serve_rows(subject: dict, cfg: Throughput) -> list[dict]:
     import mlflow
 
     if not subject.get("model_run_id"):
-        raise ValueError(f"{subject['run_name']}: its checkpoint names no MLflow model run; set "
-                         "throughput.serve.enabled=false or train it again")
+        raise ValueError(
+            f"{subject['run_name']}: its checkpoint names no MLflow model run; set "
+            "throughput.serve.enabled=false or train it again"
+        )
     s, rows = subject["settings"], []
-    with mlflow_server(f"runs:/{subject['model_run_id']}/model", cfg.serve.threads, cfg.serve.startup_timeout_s,
-                       mlflow.get_tracking_uri()) as port:
+    with mlflow_server(
+        f"runs:/{subject['model_run_id']}/model",
+        cfg.serve.threads,
+        cfg.serve.startup_timeout_s,
+        mlflow.get_tracking_uri(),
+    ) as port:
         for size in cfg.serve.sizes:
             boxes = np.resize(subject["boxes_test"], (size, 4))
             ms, predictions = request_latencies(port, boxes, cfg.warmup, cfg.serve.requests)
@@ -119,11 +139,23 @@ def serve_rows(subject: dict, cfg: Throughput) -> list[dict]:
             expected = predict_pixels(_model(subject), boxes, s["width"], s["height"], s["transform"])
             diff = float(np.abs(served - expected).max())
             if not diff <= 1e-3:
-                raise ValueError(f"{subject['arch']}: the served model's pixels differ from PyTorch's by up to "
-                                 f"{diff:.3g} px: not the same weights as {subject['run_name']}")
-            rows.append({"arch": subject["arch"], "backend": SERVE, "device": "cpu", "threads": cfg.serve.threads,
-                         "batch": size, "warmup": cfg.warmup, "iterations": cfg.serve.requests, **cell(ms, size),
-                         "compile_s": float("nan"), "onnx_max_diff": float("nan")})
-    log.info("throughput: %s served by mlflow models serve, %d requests per size", subject["arch"],
-             cfg.serve.requests)
+                raise ValueError(
+                    f"{subject['arch']}: the served model's pixels differ from PyTorch's by up to "
+                    f"{diff:.3g} px: not the same weights as {subject['run_name']}"
+                )
+            rows.append(
+                {
+                    "arch": subject["arch"],
+                    "backend": SERVE,
+                    "device": "cpu",
+                    "threads": cfg.serve.threads,
+                    "batch": size,
+                    "warmup": cfg.warmup,
+                    "iterations": cfg.serve.requests,
+                    **cell(ms, size),
+                    "compile_s": float("nan"),
+                    "onnx_max_diff": float("nan"),
+                }
+            )
+    log.info("throughput: %s served by mlflow models serve, %d requests per size", subject["arch"], cfg.serve.requests)
     return rows

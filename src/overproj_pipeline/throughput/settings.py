@@ -11,18 +11,25 @@ from pydantic_core import PydanticCustomError
 from overproj_pipeline.core.config import Int, Positive, Strict, validate
 from overproj_pipeline.core.experiment import AXES
 
-
 CPU_BACKENDS = ("torch_eager", "torch_compile", "onnxruntime", "onnxruntime_chunked")
 CUDA_BACKENDS = ("cuda_eager", "cuda_compile")
 SERVE = "mlflow_serve"
 Backend = Literal[CPU_BACKENDS + CUDA_BACKENDS]  # type: ignore[valid-type]
 Count = Annotated[Int, Field(ge=1)]
-OPT_LEVELS = {"disable": "ORT_DISABLE_ALL", "basic": "ORT_ENABLE_BASIC", "extended": "ORT_ENABLE_EXTENDED",
-              "all": "ORT_ENABLE_ALL"}
+OPT_LEVELS = {
+    "disable": "ORT_DISABLE_ALL",
+    "basic": "ORT_ENABLE_BASIC",
+    "extended": "ORT_ENABLE_EXTENDED",
+    "all": "ORT_ENABLE_ALL",
+}
 
 _as_list = BeforeValidator(lambda v: v if v is None or isinstance(v, list) else [v])
-Where = create_model("ThroughputWhere", __base__=Strict, __module__=__name__,  # one value or a list per axis
-                     **{a.name: (Annotated[list[a.kind] | None, _as_list], None) for a in AXES})
+Where = create_model(
+    "ThroughputWhere",
+    __base__=Strict,
+    __module__=__name__,  # one value or a list per axis
+    **{a.name: (Annotated[list[a.kind] | None, _as_list], None) for a in AXES},
+)
 
 
 class Compile(Strict):
@@ -39,8 +46,14 @@ class Compile(Strict):
 
         unknown = sorted(k for k in self.options if not hasattr(inductor, k))
         if unknown:
-            raise PydanticCustomError("at_key", "{problem}", {"key": "options", "problem": (
-                f"names unknown Inductor setting(s) {unknown} (see torch._inductor.config)")})
+            raise PydanticCustomError(
+                "at_key",
+                "{problem}",
+                {
+                    "key": "options",
+                    "problem": (f"names unknown Inductor setting(s) {unknown} (see torch._inductor.config)"),
+                },
+            )
         return self
 
 
@@ -63,8 +76,16 @@ class Serve(Strict):
 class Throughput(Strict):
     """The ``throughput`` parameter block."""
 
-    where: Where = Where(set="Set01", mode="both_dev", arch=["XS", "S", "M", "L", "XL"], transform=True, seed=0,
-                         loss="mse", batch_norm=False, dropout=0.0)
+    where: Where = Where(
+        set="Set01",
+        mode="both_dev",
+        arch=["XS", "S", "M", "L", "XL"],
+        transform=True,
+        seed=0,
+        loss="mse",
+        batch_norm=False,
+        dropout=0.0,
+    )
     backends: Annotated[list[Backend], Field(min_length=1)] = list(CPU_BACKENDS + CUDA_BACKENDS)
     batch_sizes: Annotated[list[Count], Field(min_length=1)] = [1, 16, 256, 4096, 65536]
     threads: Annotated[list[Count], Field(min_length=1)] = [1, 2]

@@ -23,8 +23,9 @@ def project_parameters(env: str | None = None) -> dict:
     from kedro.framework.project import configure_project, settings
 
     configure_project("overproj_pipeline")
-    loader = settings.CONFIG_LOADER_CLASS(conf_source=str(ROOT / settings.CONF_SOURCE), env=env,
-                                          **settings.CONFIG_LOADER_ARGS)
+    loader = settings.CONFIG_LOADER_CLASS(
+        conf_source=str(ROOT / settings.CONF_SOURCE), env=env, **settings.CONFIG_LOADER_ARGS
+    )
     return loader["parameters"]
 
 
@@ -44,8 +45,10 @@ def hyperparameters(params: dict, arch: str) -> dict:
     from overproj_pipeline.core.config import ConfigError, validate
     from overproj_pipeline.core.experiment import Hyperparameters, preset
 
-    presets = {key: validate(Hyperparameters, value, f"hyperparameters.{key}")
-               for key, value in (params.get("hyperparameters") or {}).items()}
+    presets = {
+        key: validate(Hyperparameters, value, f"hyperparameters.{key}")
+        for key, value in (params.get("hyperparameters") or {}).items()
+    }
     if arch not in presets and f"{arch}/mse" not in presets:
         raise ConfigError(f"hyperparameters has no preset for {arch!r}; known: {', '.join(presets)}")
     return preset(presets, arch, "mse").model_dump()
@@ -67,12 +70,13 @@ def bench_simulate(set_name: str, repeats: int, env: str | None = None) -> float
     return statistics.median(times)
 
 
-def bench_train(arch: str, runs: int, epochs: int, threads: int | None = None, report_every: int = 0,
-                env: str | None = None) -> float:
+def bench_train(
+    arch: str, runs: int, epochs: int, threads: int | None = None, report_every: int = 0, env: str | None = None
+) -> float:
     """ms per model-epoch for ``runs`` runs of Set01 both_dev trained as one stack (Table 3 hyperparameters)."""
     from overproj_pipeline.core import cpu
-    from overproj_pipeline.core.runs import split_tables
     from overproj_pipeline.core.preprocess import model_arrays
+    from overproj_pipeline.core.runs import split_tables
     from overproj_pipeline.core.simulation import simulate_set
     from overproj_pipeline.core.training.bench_utils import benchmark_training
 
@@ -81,8 +85,10 @@ def bench_train(arch: str, runs: int, epochs: int, threads: int | None = None, r
     poses = simulate_set(*simulated_set(params, "Set01"))["both_dev"]
     parts = split_tables(poses, "train")
     (X_train, Y_train), (X_val, Y_val) = model_arrays(parts["train"], True), model_arrays(parts["val"], True)
-    print(f"Set01 both_dev: {len(X_train)} train / {len(X_val)} val samples; {arch} {hp}; "
-          f"{runs} runs x {epochs} epochs; {cpu.describe()}; --threads {threads}")
+    print(
+        f"Set01 both_dev: {len(X_train)} train / {len(X_val)} val samples; {arch} {hp}; "
+        f"{runs} runs x {epochs} epochs; {cpu.describe()}; --threads {threads}"
+    )
     timing = benchmark_training(arch, runs, epochs, X_train, Y_train, X_val, Y_val, hp, num_threads=threads)
     if report_every:
         for i, ms in enumerate(timing.block_ms_per_model_epoch(report_every)):
@@ -115,15 +121,19 @@ def competitors(n: int):
     from overproj_pipeline.core import cpu
 
     env = cpu.user_environment()
-    procs = [subprocess.Popen([sys.executable, "-c", COMPETITOR], env=env, stdout=subprocess.PIPE, text=True)
-             for _ in range(n)]
+    procs = [
+        subprocess.Popen([sys.executable, "-c", COMPETITOR], env=env, stdout=subprocess.PIPE, text=True)
+        for _ in range(n)
+    ]
     try:
         for p in procs:  # wait until each is importing nothing and training
             line = p.stdout.readline()
             if not line.startswith("ready"):
                 raise RuntimeError(f"competitor process {p.pid} did not start (exit code {p.poll()})")
-            print(f"competitor pid {p.pid}: torch threads {line.split()[1]}, "
-                  f"{cpu.WAIT_POLICY_VAR}={env.get(cpu.WAIT_POLICY_VAR, '(unset)')}")
+            print(
+                f"competitor pid {p.pid}: torch threads {line.split()[1]}, "
+                f"{cpu.WAIT_POLICY_VAR}={env.get(cpu.WAIT_POLICY_VAR, '(unset)')}"
+            )
         yield procs
     finally:
         for p in procs:
@@ -148,11 +158,21 @@ def main(argv: list[str] | None = None) -> None:
     train.add_argument("--arch", default="M")
     train.add_argument("--runs", type=int, default=40)
     train.add_argument("--epochs", type=int, default=20)
-    train.add_argument("--busy", type=int, default=0, metavar="N",
-                       help="start N competing multi-threaded PyTorch processes during the measurement")
+    train.add_argument(
+        "--busy",
+        type=int,
+        default=0,
+        metavar="N",
+        help="start N competing multi-threaded PyTorch processes during the measurement",
+    )
     train.add_argument("--threads", type=int, default=None, help="training threads (default: the CPU policy)")
-    train.add_argument("--report-every", type=int, default=0, metavar="E",
-                       help="also print ms per model-epoch for every block of E epochs (drift check)")
+    train.add_argument(
+        "--report-every",
+        type=int,
+        default=0,
+        metavar="E",
+        help="also print ms per model-epoch for every block of E epochs (drift check)",
+    )
     args = parser.parse_args(argv)
     if args.what == "simulate":
         print(f"seconds={bench_simulate(args.set, args.repeats, args.env):.4f}")

@@ -8,8 +8,9 @@ import json
 import numpy as np
 
 
-def bench_sweep(arch: str, n_trials: int, epochs: int, parallel: list[int], pruning: bool, workers: int = 1,
-                env: str | None = None) -> list[dict]:
+def bench_sweep(
+    arch: str, n_trials: int, epochs: int, parallel: list[int], pruning: bool, workers: int = 1, env: str | None = None
+) -> list[dict]:
     """Trials per minute of one study on Set01 both_dev (generated in memory), for each ``parallel_trials`` in
     ``parallel`` at the same budget (``n_trials`` x ``epochs``); ``workers`` processes share a journal file."""
     import os
@@ -17,40 +18,58 @@ def bench_sweep(arch: str, n_trials: int, epochs: int, parallel: list[int], prun
     import sys
     import tempfile
 
-    from overproj_pipeline.tools import bench
     from overproj_pipeline.core import cpu
+    from overproj_pipeline.tools import bench
     from overproj_pipeline.tuning.settings import validate_sweep
 
     params = bench.project_parameters(env)
-    base = {**params["sweep"], "studies": [arch], "n_trials": n_trials, "epochs": epochs,
-            "pruning": {**params["sweep"]["pruning"], "enabled": pruning}}
-    print(f"{arch}, {n_trials} trials x {epochs} epochs, pruning {'on' if pruning else 'off'}, {workers} worker(s) "
-          f"of {validate_sweep(base).threads} thread(s); {cpu.describe()}", flush=True)
+    base = {
+        **params["sweep"],
+        "studies": [arch],
+        "n_trials": n_trials,
+        "epochs": epochs,
+        "pruning": {**params["sweep"]["pruning"], "enabled": pruning},
+    }
+    print(
+        f"{arch}, {n_trials} trials x {epochs} epochs, pruning {'on' if pruning else 'off'}, {workers} worker(s) "
+        f"of {validate_sweep(base).threads} thread(s); {cpu.describe()}",
+        flush=True,
+    )
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         data = os.path.join(tmp, "set01.npz")
         np.savez(data, **_bench_data(params))
         for p in parallel:
             cfg = {**base, "parallel_trials": p, "storage": os.path.join(tmp, f"p{p}.journal")}
-            procs = [subprocess.Popen([sys.executable, "-c", BENCH_WORKER, json.dumps({**cfg, "worker": w}), data],
-                                      stdout=subprocess.PIPE, text=True) for w in range(workers)]
+            procs = [
+                subprocess.Popen(
+                    [sys.executable, "-c", BENCH_WORKER, json.dumps({**cfg, "worker": w}), data],
+                    stdout=subprocess.PIPE,
+                    text=True,
+                )
+                for w in range(workers)
+            ]
             outputs = [proc.communicate()[0] for proc in procs]
             if any(proc.returncode != 0 for proc in procs):
                 raise RuntimeError("a benchmark worker failed; its traceback is above")
             spans = [json.loads(out.strip().splitlines()[-1]) for out in outputs]  # imports not counted
             seconds = max(end for _, end in spans) - min(start for start, _ in spans)
-            row = {"parallel_trials": p, "workers": workers, "seconds": seconds,
-                   "trials_per_minute": 60 * n_trials / seconds}
+            row = {
+                "parallel_trials": p,
+                "workers": workers,
+                "seconds": seconds,
+                "trials_per_minute": 60 * n_trials / seconds,
+            }
             print(", ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)
             rows.append(row)
     return rows
 
 
 def _bench_data(params: dict) -> dict:
-    from overproj_pipeline.tools import bench
     from overproj_pipeline.core.preprocess import model_arrays
     from overproj_pipeline.core.runs import split_tables
     from overproj_pipeline.core.simulation import simulate_set
+    from overproj_pipeline.tools import bench
 
     parts = split_tables(simulate_set(*bench.simulated_set(params, "Set01"))["both_dev"], "train")
     (X_train, Y_train), (X_val, Y_val) = model_arrays(parts["train"], True), model_arrays(parts["val"], True)

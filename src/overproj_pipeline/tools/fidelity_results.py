@@ -16,7 +16,7 @@ import os
 import sqlite3
 import subprocess
 import tempfile
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import pandas as pd
@@ -59,7 +59,7 @@ def _open_copy(db: Path, tmp: str) -> str:
 
 
 def _utc(ms: float) -> str:
-    return datetime.fromtimestamp(ms / 1000, timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    return datetime.fromtimestamp(ms / 1000, UTC).strftime("%Y-%m-%d %H:%M UTC")
 
 
 def _machine() -> dict:
@@ -71,9 +71,12 @@ def _machine() -> dict:
 def _write_provenance(folder: Path, db: Path, **fields) -> None:
     """``provenance.json`` of a table export: its checkout's commit, ``fields``, when and on what machine it was
     exported (the store is named by ``fields``' ids, never by its path)."""
-    provenance = {"source_commit": _source_commit(db), **fields,
-                  "exported": _utc(datetime.now(timezone.utc).timestamp() * 1000),
-                  "exported_on": regression.fingerprint()}
+    provenance = {
+        "source_commit": _source_commit(db),
+        **fields,
+        "exported": _utc(datetime.now(UTC).timestamp() * 1000),
+        "exported_on": regression.fingerprint(),
+    }
     _write_atomic(folder / PROVENANCE, json.dumps(provenance, indent=1) + "\n")
 
 
@@ -143,12 +146,22 @@ def export(parameters: dict, db: Path, folder: Path, experiments=EXPERIMENTS) ->
         _write_atomic(folder / f"{name}.csv", table.to_csv(index=False))
     path = folder / PROVENANCE
     previous = json.loads(path.read_text()) if path.is_file() else {}
-    source = {"store_id": results_merge.store_id(exported), "source_commit": _source_commit(db),
-              "runs_started": [_utc(min(times)), _utc(max(times))], "hosts": sorted(hosts), **_machine(),
-              "exported": _utc(datetime.now(timezone.utc).timestamp() * 1000),
-              "added": {n: r for n, r in added.items() if r}}
-    provenance = {"sources": [*_sources(previous), source], "source_commit": source["source_commit"],
-                  "missing": missing, "exported": source["exported"], "exported_on": regression.fingerprint()}
+    source = {
+        "store_id": results_merge.store_id(exported),
+        "source_commit": _source_commit(db),
+        "runs_started": [_utc(min(times)), _utc(max(times))],
+        "hosts": sorted(hosts),
+        **_machine(),
+        "exported": _utc(datetime.now(UTC).timestamp() * 1000),
+        "added": {n: r for n, r in added.items() if r},
+    }
+    provenance = {
+        "sources": [*_sources(previous), source],
+        "source_commit": source["source_commit"],
+        "missing": missing,
+        "exported": source["exported"],
+        "exported_on": regression.fingerprint(),
+    }
     _write_atomic(path, json.dumps(provenance, indent=1) + "\n")
     return tables
 
@@ -175,8 +188,15 @@ def export_tables(db: Path, folder: Path, pipeline: str = "beyond", artifact: st
     for name, image in images.items():
         cv2.imwrite(str(folder / f"{name}.png"), image)
         written.append(f"{name}.png")
-    _write_provenance(folder, db, pipeline=pipeline, run_id=run_id, run_started=_utc(run.info.start_time),
-                      host=run.data.tags.get("host", "unknown"), files=sorted(written))
+    _write_provenance(
+        folder,
+        db,
+        pipeline=pipeline,
+        run_id=run_id,
+        run_started=_utc(run.info.start_time),
+        host=run.data.tags.get("host", "unknown"),
+        files=sorted(written),
+    )
     return written
 
 
@@ -190,8 +210,9 @@ def _parameters(root: Path) -> dict:
 def main(argv=None) -> None:
     from overproj_pipeline.tools import readme_sections
 
-    parser = argparse.ArgumentParser(description="committed paper-fidelity results and the sections of "
-                                     "docs/results.md generated from them")
+    parser = argparse.ArgumentParser(
+        description="committed paper-fidelity results and the sections of docs/results.md generated from them"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     ex = sub.add_parser("export", help="export the runs of conf/base's grids from an MLflow SQLite store")
     ex.add_argument("--store", type=Path, required=True, help="the mlflow.db of the paper-fidelity checkout")

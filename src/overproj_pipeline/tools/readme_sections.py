@@ -63,17 +63,24 @@ def table4(tables: dict, paper: dict) -> str:
     acc = _cells(train, paper["table4_main_both_dev_with_ct"])
     me = _cells(train, paper["table4_main_both_dev_with_ct"], "ME")
     wide = acc.assign(cell=[f"{_acc(o)} ({_acc(p)})" for o, p in zip(acc["ours"], acc["paper"])])
-    wide = wide.pivot(index="set", columns="arch", values="cell").reindex(columns=[a for a in ARCHS
-                                                                                   if a in set(acc["arch"])])
+    wide = wide.pivot(index="set", columns="arch", values="cell").reindex(
+        columns=[a for a in ARCHS if a in set(acc["arch"])]
+    )
     best = report.best_arch_table(train, paper["table5_best_arch_metric_error_m"], ("acc", "ME", "MME", "MME_ref"))
     join = lambda col: " / ".join(f"{v:.2f}" for v in best[col])  # noqa: E731
-    return ("\n" + wide.reset_index().to_markdown(index=False, disable_numparse=True) + "\n\n" + _wrap(
+    return (
+        "\n"
+        + wide.reset_index().to_markdown(index=False, disable_numparse=True)
+        + "\n\n"
+        + _wrap(
             f"Mean accuracy {acc['ours'].mean():.3f} (paper {acc['paper'].mean():.3f}). "
             f"Mean |ours − paper| over the {len(acc)} cells is {np.mean(np.abs(acc['ours'] - acc['paper'])):.3f} "
             f"in accuracy and {np.mean(np.abs(me['ours'] - me['paper'])):.2f} px in mean pixel error. Table 5, best "
             f"architecture per set ({', '.join(best['arch'])}): MME_ref {join('MME_ref')} m against the paper's "
             f"{join('paper_MME')} m; the project's undistorted closed form (MME) gives {join('MME')} m at equal pixel "
-            f"error (see [Conventions]({_link('docs/pipelines.md')}#conventions))."))
+            f"error (see [Conventions]({_link('docs/pipelines.md')}#conventions))."
+        )
+    )
 
 
 def _m_cell(rows: pd.DataFrame, **where) -> str:
@@ -89,77 +96,154 @@ def tables8_11(tables: dict, paper: dict) -> str:
     loss, reg, lin = tables["ablation_loss"], tables["ablation_regularization"], tables["ablation_perceptron"]
     rows = []
     for s in dict.fromkeys(loss["set"]):
+
         def of(frame, s=s):
             return frame[frame["set"] == s]
 
         drop = of(reg)[(~of(reg)["batch_norm"]) & (of(reg)["dropout"] > 0)]
-        dropout = " / ".join(" ".join(_acc(drop[(drop["transform"] == t) & (drop["dropout"] == p)]["test_acc"]
-                                           .mean()) for p in sorted(drop["dropout"].unique())) for t in (True, False))
-        rows.append({"set": s, "MSE": _m_cell(of(loss), loss="mse"), "MHOE": _m_cell(of(loss), loss="mhoe"),
-                     "BN": _m_cell(of(reg), batch_norm=True),
-                     f"dropout {' / '.join(f'{p:.2f}'.lstrip('0') for p in sorted(drop['dropout'].unique()))}":
-                         dropout, "linear": _m_cell(of(lin), arch="linear")})
+        dropout = " / ".join(
+            " ".join(
+                _acc(drop[(drop["transform"] == t) & (drop["dropout"] == p)]["test_acc"].mean())
+                for p in sorted(drop["dropout"].unique())
+            )
+            for t in (True, False)
+        )
+        rows.append(
+            {
+                "set": s,
+                "MSE": _m_cell(of(loss), loss="mse"),
+                "MHOE": _m_cell(of(loss), loss="mhoe"),
+                "BN": _m_cell(of(reg), batch_norm=True),
+                f"dropout {' / '.join(f'{p:.2f}'.lstrip('0') for p in sorted(drop['dropout'].unique()))}": dropout,
+                "linear": _m_cell(of(lin), arch="linear"),
+            }
+        )
     acc = loss.groupby(["set", "transform", "loss"])["test_acc"].mean().unstack("loss")
     lost = [f"{s} {'with' if t else 'without'} CT" for (s, t), r in acc.iterrows() if not r["mse"] > r["mhoe"]]
-    return ("\n" + _md(pd.DataFrame(rows)) + "\n\n" + _wrap(
+    return (
+        "\n"
+        + _md(pd.DataFrame(rows))
+        + "\n\n"
+        + _wrap(
             f"MSE beats MHOE on {len(acc) - len(lost)} of {len(acc)} (set, CT) pairs"
-            + (f" (not on {', '.join(lost)})" if lost else "") + "."))
+            + (f" (not on {', '.join(lost)})" if lost else "")
+            + "."
+        )
+    )
 
 
 def tables6_7(tables: dict, paper: dict) -> str:
-    """How close Tables 6 and 7 come to the paper's, and the CT gain per architecture."""
+    """How close Tables 6 and 7 come to the paper's, per table (cells within ``WITHIN``, mean and largest |delta|,
+    the architectures covered, XL included where its runs are committed), and the CT gain per architecture."""
     dev, ct = tables["ablation_deviations"], tables["ablation_coord_transform"]
-    diffs = []
-    for mode, key in (("proj_dev", "table6a_no_bbox_dev_with_ct"), ("bbox_dev", "table6b_no_proj_dev_with_ct"),
-                      ("no_dev", "table6c_no_dev_with_ct")):
-        diffs.append(_cells(dev[dev["mode"] == mode], paper[key]))
-    for mode, key in (("both_dev", "both_dev"), ("proj_dev", "proj_dev_only (OSIG=0)"),
-                      ("bbox_dev", "bbox_dev_only (PSIG=0)"), ("no_dev", "no_dev")):
-        diffs.append(_cells(ct[(ct["mode"] == mode) & ~ct["transform"]], paper["table7_without_ct"][key]))
-    cells = pd.concat(diffs)
-    gap = (cells["ours"] - cells["paper"]).abs()
+    parts = []
+    for label, mode, key in (
+        ("6a (proj_dev)", "proj_dev", "table6a_no_bbox_dev_with_ct"),
+        ("6b (bbox_dev)", "bbox_dev", "table6b_no_proj_dev_with_ct"),
+        ("6c (no_dev)", "no_dev", "table6c_no_dev_with_ct"),
+    ):
+        parts.append((label, _cells(dev[dev["mode"] == mode], paper[key])))
+    for mode, key in (
+        ("both_dev", "both_dev"),
+        ("proj_dev", "proj_dev_only (OSIG=0)"),
+        ("bbox_dev", "bbox_dev_only (PSIG=0)"),
+        ("no_dev", "no_dev"),
+    ):
+        parts.append(
+            (f"7 ({mode}, no CT)", _cells(ct[(ct["mode"] == mode) & ~ct["transform"]], paper["table7_without_ct"][key]))
+        )
+    rows = []
+    for label, cells in parts + [("all", pd.concat([c for _, c in parts]))]:
+        cells = cells.dropna(subset=["ours", "paper"])
+        gap = (cells["ours"] - cells["paper"]).abs()
+        xl = int((cells["arch"] == "XL").sum())
+        rows.append(
+            {
+                "table": label,
+                "architectures": ", ".join(a for a in ARCHS if a in set(cells["arch"])),
+                "cells (XL)": f"{len(cells)} ({xl})",
+                f"within {WITHIN}": int((gap <= WITHIN).sum()),
+                "mean abs. gap": f"{gap.mean():.3f}",
+                "largest gap": f"{gap.max():.3f}",
+            }
+        )
     pairs = ct.pivot_table(index=["set", "mode", "arch"], columns="transform", values="test_acc").dropna()
     gain = (pairs[True] - pairs[False]).groupby(level="arch").mean()
     archs = [a for a in ARCHS if a in gain.index]
-    return _wrap(f"Tables 6 and 7 at fidelity cover {', '.join(archs)} ({len(cells)} cells): "
-                 f"{int((gap <= WITHIN).sum())} are within {WITHIN} of the paper's (largest gap {gap.max():.3f}). "
-                 "The CT gain per architecture (Table 7 against Tables 4 and 6, mean over sets and modes) is "
-                 + ", ".join(f"{a} {_gain(gain[a])}" for a in archs) + ".")
+    return (
+        pd.DataFrame(rows).to_markdown(index=False)
+        + "\n\n"
+        + _wrap(
+            "The CT gain per architecture (Table 7 against Tables 4 and 6, mean over the sets and modes with both runs) "
+            "is " + ", ".join(f"{a} {_gain(gain[a])}" for a in archs) + "."
+        )
+    )
 
 
 def beyond_limit(tables: dict, paper: dict) -> str:
     """The limit table of the ``beyond`` run (test accuracy per set, both_dev), the baselines on both_dev and
     no_dev, the paired CT difference and the recipe against the paper's best."""
     limit = tables["limit"]
-    rows = [{"set": r["set"], "paper best": f"{_acc(r['paper_best'])} ({r['paper_arch']})",
-             "ours, seed 0": f"{_acc(r['ours_seed0'])} ({r['ours_arch']})",
-             "ours, seed mean ± std": f"{_acc(r['ours_mean'])} ± {r['ours_std']:.3f} ({r['ours_mean_arch']})",
-             "seed ensemble": _acc(r["ensemble"]), "recipe": _acc(r["recipe"]),
-             "data-rich M": _acc(r["data_rich"]), "fitted camera": _acc(r["fitted_camera"]),
-             "oracle": _acc(r["oracle"])} for r in limit.to_dict("records")]
+    rows = [
+        {
+            "set": r["set"],
+            "paper best": f"{_acc(r['paper_best'])} ({r['paper_arch']})",
+            "ours, seed 0": f"{_acc(r['ours_seed0'])} ({r['ours_arch']})",
+            "ours, seed mean ± std": f"{_acc(r['ours_mean'])} ± {r['ours_std']:.3f} ({r['ours_mean_arch']})",
+            "seed ensemble": _acc(r["ensemble"]),
+            "recipe": _acc(r["recipe"]),
+            "data-rich M": _acc(r["data_rich"]),
+            "fitted camera": _acc(r["fitted_camera"]),
+            "oracle": _acc(r["oracle"]),
+        }
+        for r in limit.to_dict("records")
+    ]
     base = tables["baselines"].pivot_table(index="set", columns=["method", "mode"], values="test_acc")
     modes = [m for m in ("both_dev", "no_dev", "bbox_dev", "proj_dev") if m in set(tables["baselines"]["mode"])]
-    brow = [{"set": s, **{f"{m} {mode}": _acc(base.loc[s, (m, mode)]) for m in ("oracle", "fitted_camera")
-                          for mode in modes}} for s in base.index]
+    brow = [
+        {
+            "set": s,
+            **{f"{m} {mode}": _acc(base.loc[s, (m, mode)]) for m in ("oracle", "fitted_camera") for mode in modes},
+        }
+        for s in base.index
+    ]
     beats = limit[limit["recipe"] > limit["paper_best"]]["set"].tolist()
     short = limit[limit["recipe"] <= limit["paper_best"]]
     ct = tables["ct_paired"]
     overall = ct[ct["by"] == "all"].iloc[0]
     gaps = (limit["oracle"] - limit["paper_best"]).dropna()
     worst = limit.loc[gaps.idxmax()] if len(gaps) else None
-    text = (f"The recipe is above the paper's best architecture on {len(beats)} of {len(limit)} sets "
-            f"({', '.join(beats)})" + ("" if short.empty else "; not on " + ", ".join(
-                f"{r['set']} ({_acc(r['recipe'])} vs {_acc(r['paper_best'])})" for r in short.to_dict("records")))
-            + ("." if worst is None else f". Where the paper is furthest from the oracle ({worst['set']}: "
-               f"{_acc(worst['paper_best'])} vs {_acc(worst['oracle'])}) it reaches {_acc(worst['recipe'])}, "
-               f"closing {worst['gap_closed']:.0%} of the gap.")
-            + f" CT minus no CT, paired over {int(overall['pairs'])} (set, architecture, seed) pairs: "
-            f"{_gain(overall['diff_mean'])} [{_gain(overall['diff_lo'])}, {_gain(overall['diff_hi'])}], CT better "
-            f"in {overall['share_better']:.0%} of the pairs.")
+    text = (
+        f"The recipe is above the paper's best architecture on {len(beats)} of {len(limit)} sets "
+        f"({', '.join(beats)})"
+        + (
+            ""
+            if short.empty
+            else "; not on "
+            + ", ".join(
+                f"{r['set']} ({_acc(r['recipe'])} vs {_acc(r['paper_best'])})" for r in short.to_dict("records")
+            )
+        )
+        + (
+            "."
+            if worst is None
+            else f". Where the paper is furthest from the oracle ({worst['set']}: "
+            f"{_acc(worst['paper_best'])} vs {_acc(worst['oracle'])}) it reaches {_acc(worst['recipe'])}, "
+            f"closing {worst['gap_closed']:.0%} of the gap."
+        )
+        + f" CT minus no CT, paired over {int(overall['pairs'])} (set, architecture, seed) pairs: "
+        f"{_gain(overall['diff_mean'])} [{_gain(overall['diff_lo'])}, {_gain(overall['diff_hi'])}], CT better "
+        f"in {overall['share_better']:.0%} of the pairs."
+    )
     plot = _link((committed.BEYOND / "limit.png").as_posix())
-    return ("\n" + _md(pd.DataFrame(rows)) + "\n\n![accuracy per set: paper, ours, the recipe, the data-rich "
-            f"ceiling and the oracle]({plot})\n\n" + _wrap(text) + "\nThe classical baselines (test accuracy):\n\n"
-            + _md(pd.DataFrame(brow)) + "\n")
+    return (
+        "\n" + _md(pd.DataFrame(rows)) + "\n\n![accuracy per set: paper, ours, the recipe, the data-rich "
+        f"ceiling and the oracle]({plot})\n\n"
+        + _wrap(text)
+        + "\nThe classical baselines (test accuracy):\n\n"
+        + _md(pd.DataFrame(brow))
+        + "\n"
+    )
 
 
 SECTIONS = {  # name -> (results folder, renderer)
@@ -178,8 +262,10 @@ def render(name: str, root: Path) -> str:
     folder, renderer = SECTIONS[name]
     tables = committed.load(root / folder)
     if not tables:
-        raise FileNotFoundError(f"{root / folder}: no result files (export them with "
-                                "`python -m overproj_pipeline.tools.fidelity_results export --store <mlflow.db>`)")
+        raise FileNotFoundError(
+            f"{root / folder}: no result files (export them with "
+            "`python -m overproj_pipeline.tools.fidelity_results export --store <mlflow.db>`)"
+        )
     return renderer(tables, json.loads((root / PAPER_TABLES).read_text()))
 
 
@@ -189,8 +275,10 @@ def render_sections(text: str, root: Path) -> str:
     names = [m.group(2) for m in MARKER.finditer(text)]
     missing = sorted(set(SECTIONS) - set(names))
     if missing:
-        raise ValueError(f"{DOCUMENT}: no marker pair for section(s) {', '.join(missing)} "
-                         "(<!-- results:<name> --> ... <!-- /results:<name> -->)")
+        raise ValueError(
+            f"{DOCUMENT}: no marker pair for section(s) {', '.join(missing)} "
+            "(<!-- results:<name> --> ... <!-- /results:<name> -->)"
+        )
     return MARKER.sub(lambda m: m.group(1) + render(m.group(2), root) + m.group(4), text)
 
 

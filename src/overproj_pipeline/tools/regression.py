@@ -21,15 +21,55 @@ import numpy as np
 import pandas as pd
 
 # what selects or alters the kernels, hence the numbers
-NUMERIC_ENV = ("ATEN_CPU_CAPABILITY", "MKL_CBWR", "MKL_ENABLE_INSTRUCTIONS", "MKL_NUM_THREADS", "OMP_NUM_THREADS",
-               "OPENBLAS_CORETYPE", "OPENBLAS_NUM_THREADS", "DNNL_MAX_CPU_ISA", "OVERPROJ_NUM_THREADS")
-CPU_FLAGS = ("sse4_2", "avx", "avx2", "fma", "f16c", "avx512f", "avx512dq", "avx512bw", "avx512vl", "avx512_vnni",
-             "avx512_bf16", "avx512_fp16", "amx_tile", "amx_bf16", "amx_int8")
+NUMERIC_ENV = (
+    "ATEN_CPU_CAPABILITY",
+    "MKL_CBWR",
+    "MKL_ENABLE_INSTRUCTIONS",
+    "MKL_NUM_THREADS",
+    "OMP_NUM_THREADS",
+    "OPENBLAS_CORETYPE",
+    "OPENBLAS_NUM_THREADS",
+    "DNNL_MAX_CPU_ISA",
+    "OVERPROJ_NUM_THREADS",
+)
+CPU_FLAGS = (
+    "sse4_2",
+    "avx",
+    "avx2",
+    "fma",
+    "f16c",
+    "avx512f",
+    "avx512dq",
+    "avx512bw",
+    "avx512vl",
+    "avx512_vnni",
+    "avx512_bf16",
+    "avx512_fp16",
+    "amx_tile",
+    "amx_bf16",
+    "amx_int8",
+)
 RUN_METRICS = ("test_acc", "test_ME", "test_MXE", "test_MME", "best_epoch", "best_val_acc")
 MEAN_METRICS = ("test_acc", "test_ME", "best_val_acc")
-NUMBER_COLUMNS = ("ours", "acc", "ME", "visible", "n_train", "n_val", "n_test",  # report table columns
-                  "ours_seed0", "ensemble", "recipe", "data_rich", "fitted_camera", "oracle", "acc_mean", "diff_mean",
-                  "test_acc", "data_rich_acc")  # and those of beyond's tables
+NUMBER_COLUMNS = (
+    "ours",
+    "acc",
+    "ME",
+    "visible",
+    "n_train",
+    "n_val",
+    "n_test",  # report table columns
+    "ours_seed0",
+    "ensemble",
+    "recipe",
+    "data_rich",
+    "fitted_camera",
+    "oracle",
+    "acc_mean",
+    "diff_mean",
+    "test_acc",
+    "data_rich_acc",
+)  # and those of beyond's tables
 TEXT_TABLES = ("conclusions", "table3")  # verdicts and presets: text cells
 
 
@@ -59,12 +99,19 @@ def fingerprint() -> dict:
 
     model, flags = _cpu_info()
     blas = np.show_config(mode="dicts")["Build Dependencies"]["blas"]
-    return {"cpu_model": model, "machine": platform.machine(), "cpu_flags": flags,
-            "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(), "torch": torch.__version__,
-            **_torch_libraries(torch.__config__.show()), "numpy": np.__version__,
-            "numpy_blas": f"{blas.get('name')} {blas.get('version')}", "python": platform.python_version(),
-            "training_threads": cpu.training_threads(),
-            "env": {k: os.environ[k] for k in NUMERIC_ENV if k in os.environ}}
+    return {
+        "cpu_model": model,
+        "machine": platform.machine(),
+        "cpu_flags": flags,
+        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "torch": torch.__version__,
+        **_torch_libraries(torch.__config__.show()),
+        "numpy": np.__version__,
+        "numpy_blas": f"{blas.get('name')} {blas.get('version')}",
+        "python": platform.python_version(),
+        "training_threads": cpu.training_threads(),
+        "env": {k: os.environ[k] for k in NUMERIC_ENV if k in os.environ},
+    }
 
 
 def fingerprint_differences(baseline: dict, now: dict) -> list[str]:
@@ -105,8 +152,15 @@ def deviations(baseline: dict[str, float], now: dict[str, float]) -> dict[str, d
     out: dict[str, dict] = {}
     for name in sorted(set(baseline) & set(now)):
         out.setdefault(kind(name), []).append(abs(now[name] - baseline[name]))
-    return {k: {"n": len(v), "moved": int(np.count_nonzero(v)), "max": float(max(v)),
-                "rms": float(np.sqrt(np.mean(np.square(v))))} for k, v in out.items()}
+    return {
+        k: {
+            "n": len(v),
+            "moved": int(np.count_nonzero(v)),
+            "max": float(max(v)),
+            "rms": float(np.sqrt(np.mean(np.square(v)))),
+        }
+        for k, v in out.items()
+    }
 
 
 @dataclass
@@ -119,6 +173,7 @@ class Difference:
     def row(self) -> list[str]:
         def fmt(v):
             return "missing" if v is None else f"{v:.6g}"
+
         return [self.metric, fmt(self.baseline), fmt(self.now), f"{self.tolerance:g}"]
 
 
@@ -151,8 +206,12 @@ def table(differences: list[Difference]) -> str:
 def write_baseline(path: Path, metrics: dict[str, float]) -> None:
     """Write ``metrics`` with this machine's fingerprint to ``path``, keeping its tolerances and their note."""
     old = json.loads(path.read_text()) if path.exists() else {}
-    record = {"fingerprint": fingerprint(), "tolerances": old.get("tolerances", {}),
-              "tolerances_measured": old.get("tolerances_measured", ""), "metrics": dict(sorted(metrics.items()))}
+    record = {
+        "fingerprint": fingerprint(),
+        "tolerances": old.get("tolerances", {}),
+        "tolerances_measured": old.get("tolerances_measured", ""),
+        "metrics": dict(sorted(metrics.items())),
+    }
     path.write_text(json.dumps(record, indent=1) + "\n")
 
 
@@ -161,8 +220,10 @@ def read_baseline(path: Path) -> dict:
     record = json.loads(path.read_text())
     for key in ("fingerprint", "tolerances", "metrics"):
         if key not in record:
-            raise ValueError(f"{path}: no {key!r} (expected fingerprint, tolerances and metrics; regenerate it with "
-                             "`python -m tests.regression.ci_profile --update`)")
+            raise ValueError(
+                f"{path}: no {key!r} (expected fingerprint, tolerances and metrics; regenerate it with "
+                "`python -m tests.regression.ci_profile --update`)"
+            )
     return record
 
 
@@ -184,8 +245,9 @@ def expected_report_tables(parameters: dict) -> list[str]:
                 continue
             names.append(f"{experiment}.{table}")
     if parameters["report"].get("beyond", True) and "beyond_seeds" in parameters:  # the newest beyond run's tables
-        transforms = {bool(t) for g in validate_experiment("beyond_seeds", parameters["beyond_seeds"]).grid
-                      for t in g.transform}
+        transforms = {
+            bool(t) for g in validate_experiment("beyond_seeds", parameters["beyond_seeds"]).grid for t in g.transform
+        }
         names += [f"beyond.{t}" for t in ("limit", "seeds", "recipe", "data_rich", "baselines")]
         names += ["beyond.ct_paired"] if len(transforms) == 2 else []
     return names

@@ -38,8 +38,12 @@ def merge(committed: pd.DataFrame | None, exported: pd.DataFrame, order: list[st
     added = exported[~exported["run_name"].isin(known)]
     merged = pd.concat([committed, added], ignore_index=True) if len(added) else committed.copy()
     rank = {name: i for i, name in enumerate(order)}
-    merged = merged.assign(_rank=merged["run_name"].map(lambda n: rank.get(n, len(rank)))).sort_values(
-        "_rank", kind="stable").drop(columns="_rank").reset_index(drop=True)
+    merged = (
+        merged.assign(_rank=merged["run_name"].map(lambda n: rank.get(n, len(rank))))
+        .sort_values("_rank", kind="stable")
+        .drop(columns="_rank")
+        .reset_index(drop=True)
+    )
     return merged, list(added["run_name"])
 
 
@@ -70,8 +74,10 @@ def fill_metadata(tables: dict[str, pd.DataFrame]) -> dict[str, pd.DataFrame]:
                 continue
             key = tuple(row[k] for k in DATA_KEY)
             if key in known and known[key] != values:
-                raise ValueError(f"{name}: run {row['run_name']} has {values} for {'/'.join(map(str, key))}, another "
-                                 f"row of the same data has {known[key]}")
+                raise ValueError(
+                    f"{name}: run {row['run_name']} has {values} for {'/'.join(map(str, key))}, another "
+                    f"row of the same data has {known[key]}"
+                )
             known.setdefault(key, values)
     out = {}
     for name, table in tables.items():
@@ -81,8 +87,10 @@ def fill_metadata(tables: dict[str, pd.DataFrame]) -> dict[str, pd.DataFrame]:
             if all(row.get(f) == row.get(f) for f in DATA_FIELDS):
                 continue
             if key not in known:
-                raise ValueError(f"{name}: run {row['run_name']} lacks {', '.join(DATA_FIELDS)} and no committed run "
-                                 f"of {'/'.join(map(str, key))} has them")
+                raise ValueError(
+                    f"{name}: run {row['run_name']} lacks {', '.join(DATA_FIELDS)} and no committed run "
+                    f"of {'/'.join(map(str, key))} has them"
+                )
             for f, v in known[key].items():
                 table.at[i, f] = v
         if "camera" in table.columns:
@@ -95,12 +103,14 @@ def fill_metadata(tables: dict[str, pd.DataFrame]) -> dict[str, pd.DataFrame]:
 
 def store_id(results: dict[str, pd.DataFrame]) -> str:
     """What identifies the exported runs without a path: a hash of their run keys, statuses and test accuracies."""
-    rows = sorted((str(r["run_key"]), str(r["status"]), float(r["test_acc"]) if r["test_acc"] == r["test_acc"]
-                   else None) for t in results.values() for r in t.to_dict("records"))
+    rows = sorted(
+        (str(r["run_key"]), str(r["status"]), float(r["test_acc"]) if r["test_acc"] == r["test_acc"] else None)
+        for t in results.values()
+        for r in t.to_dict("records")
+    )
     return hashlib.sha256(json.dumps(rows).encode()).hexdigest()[:16]
 
 
 def absolute_paths(text: str) -> list[str]:
     """The local absolute paths in ``text`` (a committed file must hold none)."""
     return sorted(set(re.findall(r"(?<![\w.:/])/(?:work|home|root|tmp|Users|mnt|var|opt)/[^\s\"',;)]*", text)))
-

@@ -29,8 +29,9 @@ def _lazy_files(folder: Path, suffix: str, read: Callable[[Path], Any]) -> dict[
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m overproj_pipeline.tools.throughput",
-                                     description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m overproj_pipeline.tools.throughput", description=__doc__.split("\n")[0]
+    )
     parser.add_argument("--arch", nargs="+", default=["XS"])
     parser.add_argument("--batch", nargs="+", type=int, default=[65536])
     parser.add_argument("--backends", nargs="+", default=list(CPU_BACKENDS + CUDA_BACKENDS))
@@ -44,20 +45,34 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--serve", action="store_true", help="also time the served MLflow model (sqlite:///mlflow.db)")
     args = parser.parse_args(argv)
     where = Throughput().where.model_dump(exclude_none=True) | {"arch": args.arch, "set": [args.set]}
-    cfg = config({"where": where, "backends": args.backends, "batch_sizes": args.batch, "threads": args.threads,
-                  "warmup": args.warmup, "iterations": args.iterations, "rounds": args.rounds,
-                  "serve": {"enabled": args.serve}})
-    checkpoints = _lazy_files(args.data / "06_models" / args.experiment, ".pt",
-                              lambda p: torch.load(p, weights_only=True))
-    inputs = _lazy_files(args.data / "05_model_input" / args.experiment, ".npz",
-                         lambda p: dict(np.load(p, allow_pickle=False)))
+    cfg = config(
+        {
+            "where": where,
+            "backends": args.backends,
+            "batch_sizes": args.batch,
+            "threads": args.threads,
+            "warmup": args.warmup,
+            "iterations": args.iterations,
+            "rounds": args.rounds,
+            "serve": {"enabled": args.serve},
+        }
+    )
+    checkpoints = _lazy_files(
+        args.data / "06_models" / args.experiment, ".pt", lambda p: torch.load(p, weights_only=True)
+    )
+    inputs = _lazy_files(
+        args.data / "05_model_input" / args.experiment, ".npz", lambda p: dict(np.load(p, allow_pickle=False))
+    )
     if args.serve:
         import mlflow
 
         mlflow.set_tracking_uri(os.environ.get("MLFLOW_TRACKING_URI", "sqlite:///mlflow.db"))
     table = measure(select(checkpoints, inputs, cfg.where.model_dump(exclude_none=True), args.experiment), cfg)
-    paper = json.loads((args.data / "01_raw" / "paper_tables.json").read_text()) \
-        if (args.data / "01_raw" / "paper_tables.json").is_file() else {}
+    paper = (
+        json.loads((args.data / "01_raw" / "paper_tables.json").read_text())
+        if (args.data / "01_raw" / "paper_tables.json").is_file()
+        else {}
+    )
     print(table12_markdown(table, paper))
     cpu_rows = table[(table["device"] == "cpu") & (table["backend"] != SERVE)]
     best = cpu_rows[cpu_rows["batch"] == cpu_rows["batch"].max()]["samples_per_ms"].max()

@@ -12,7 +12,6 @@ liveness of a process is known on its own host only, so runs of other hosts are 
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import os
 import signal
@@ -74,8 +73,9 @@ def open_runs(specs: pd.DataFrame, extra_tags: dict | list[dict] | None = None) 
     records = specs.to_dict("records")
     per_run = extra_tags if isinstance(extra_tags, list) else [extra_tags or {}] * len(records)
     for spec, extra in zip(records, per_run):
-        run_id = _create_child(client, experiment_id, parent, spec["run_name"],
-                               {**{f: str(spec[f]) for f in TAG_FIELDS}, **extra})
+        run_id = _create_child(
+            client, experiment_id, parent, spec["run_name"], {**{f: str(spec[f]) for f in TAG_FIELDS}, **extra}
+        )
         client.log_batch(run_id, params=[Param(f, str(spec[f])) for f in PARAM_FIELDS])
         ids.append(run_id)
     return ids
@@ -87,14 +87,18 @@ def end_orphaned_runs(experiment_id: str) -> list[str]:
     Runs of live processes, of other hosts, or without process tags are left alone. Returns the run ids.
     """
     client, host, ended = MlflowClient(), socket.gethostname(), []
-    runs = client.search_runs([experiment_id], f"attributes.status = 'RUNNING' and tags.host = '{host}'",
-                              max_results=50000)
+    runs = client.search_runs(
+        [experiment_id], f"attributes.status = 'RUNNING' and tags.host = '{host}'", max_results=50000
+    )
     for run in runs:
         tags = run.data.tags
         if not tags.get("pid", "").isdigit() or process_alive(int(tags["pid"]), tags.get("pid_start", "")):
             continue
-        client.set_tag(run.info.run_id, "failure", f"killed: process {tags['pid']} on {host} ended without "
-                                                   f"closing this run (found by process {os.getpid()})")
+        client.set_tag(
+            run.info.run_id,
+            "failure",
+            f"killed: process {tags['pid']} on {host} ended without closing this run (found by process {os.getpid()})",
+        )
         client.set_terminated(run.info.run_id, "KILLED")
         ended.append(run.info.run_id)
     return ended
@@ -106,8 +110,11 @@ def end_interrupted(parent_id: str, reason: str) -> None:
 
     client = MlflowClient()
     parent = client.get_run(parent_id)
-    children = client.search_runs([parent.info.experiment_id], f"tags.mlflow.parentRunId = '{parent_id}' and "
-                                                               "attributes.status = 'RUNNING'", max_results=50000)
+    children = client.search_runs(
+        [parent.info.experiment_id],
+        f"tags.mlflow.parentRunId = '{parent_id}' and attributes.status = 'RUNNING'",
+        max_results=50000,
+    )
     for run in [*children, parent]:
         if client.get_run(run.info.run_id).info.status == "RUNNING":
             client.set_tag(run.info.run_id, "failure", reason)
@@ -133,29 +140,17 @@ def _experiment_id() -> str:
     return experiment or _default_experiment()
 
 
-def _store_id() -> str:
-    """The tracking store and experiment, as one id: the same for every process of this host that uses them."""
-    import mlflow
-
-    uri = mlflow.get_tracking_uri()
-    if uri.startswith("sqlite:///"):
-        uri = "sqlite:///" + str(Path(uri[len("sqlite:///"):]).resolve())
-    elif "://" not in uri:  # a plain path: a file store
-        uri = str(Path(uri).resolve())
-    return hashlib.sha256(f"{uri}\n{_experiment_id()}".encode()).hexdigest()[:16]
-
-
 @contextmanager
 def claim_lock(timeout_s: float = CLAIM_LOCK_TIMEOUT_S):
-    """An exclusive lock of this host's processes on the current store and experiment (``flock`` of a file in the
-    temporary folder; the kernel releases it when its holder dies). Without ``fcntl`` (Windows), or after
-    ``timeout_s`` waiting, the block runs without it."""
+    """An exclusive lock of this user's processes on this host: ``flock`` of ``overproj-claims-<uid>.lock`` in the
+    temporary folder (one file, whatever the store; the kernel releases the lock when its holder dies). Without
+    ``fcntl`` (Windows), or after ``timeout_s`` waiting, the block runs without it."""
     try:
         import fcntl
     except ImportError:
         yield
         return
-    path = Path(tempfile.gettempdir()) / f"overproj-claims-{_store_id()}.lock"
+    path = Path(tempfile.gettempdir()) / f"overproj-claims-{os.getuid()}.lock"
     try:
         handle = open(path, "a+b")
     except OSError as err:
@@ -163,16 +158,14 @@ def claim_lock(timeout_s: float = CLAIM_LOCK_TIMEOUT_S):
         yield
         return
     with handle:
-        end = time.monotonic() + timeout_s
-        while True:
+        end, locked = time.monotonic() + timeout_s, False
+        while not locked:
             try:
                 fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
                 locked = True
-                break
             except BlockingIOError:
                 if time.monotonic() > end:
                     log.warning("%s stayed locked for %.0f s: going on without it", path, timeout_s)
-                    locked = False
                     break
                 time.sleep(0.05)
         try:
@@ -219,11 +212,14 @@ def log_history(run_id: str, history: pd.DataFrame, stride: int) -> None:
     """Per-epoch validation accuracy / loss and training loss, every ``stride`` epochs (and the last)."""
     keep = history[(history["epoch"] % stride == 0) | (history["epoch"] == history["epoch"].max())]
     now = int(time.time() * 1000)
-    metrics = [Metric(f"history_{key}", float(row[key]), now, int(row["epoch"]))
-               for _, row in keep.iterrows() for key in ("val_acc", "val_loss", "train_loss", "lr")]
+    metrics = [
+        Metric(f"history_{key}", float(row[key]), now, int(row["epoch"]))
+        for _, row in keep.iterrows()
+        for key in ("val_acc", "val_loss", "train_loss", "lr")
+    ]
     client = MlflowClient()
     for i in range(0, len(metrics), 1000):
-        client.log_batch(run_id, metrics=metrics[i:i + 1000])
+        client.log_batch(run_id, metrics=metrics[i : i + 1000])
 
 
 def _dataset_inputs(item: dict) -> list:
@@ -235,11 +231,31 @@ def _dataset_inputs(item: dict) -> list:
 
     # the class itself: a plain path string matches two registered local sources (and MLflow warns)
     local = next(s for s in get_registered_sources() if s.__name__ == "LocalArtifactDatasetSource")
-    dataset = mlflow.data.from_numpy(np.asarray(item["features"]), targets=np.asarray(item["targets"]),
-                                     source=local(str(Path(item["source"]).resolve())), name=item["name"],
-                                     digest=item["digest"])
-    return [DatasetInput(dataset=dataset._to_mlflow_entity(),
-                         tags=[InputTag(key="mlflow.data.context", value="training")])]
+    dataset = mlflow.data.from_numpy(
+        np.asarray(item["features"]),
+        targets=np.asarray(item["targets"]),
+        source=local(str(Path(item["source"]).resolve())),
+        name=item["name"],
+        digest=item["digest"],
+    )
+    return [
+        DatasetInput(dataset=dataset._to_mlflow_entity(), tags=[InputTag(key="mlflow.data.context", value="training")])
+    ]
+
+
+def _log_inputs(client, run_id: str, item: dict) -> None:
+    """Log the dataset input ``item`` on ``run_id``. MLflow adds a dataset to the experiment the first time one is
+    logged, a check then an insert: a process doing the same at that instant makes the insert fail (a UNIQUE
+    constraint of the SQL store), and a second try finds the dataset there."""
+    from mlflow.exceptions import MlflowException
+
+    datasets = _dataset_inputs(item)
+    try:
+        client.log_inputs(run_id, datasets=datasets)
+    except MlflowException as err:
+        if "UNIQUE constraint failed: datasets" not in str(err) and "duplicate key" not in str(err):
+            raise
+        client.log_inputs(run_id, datasets=datasets)
 
 
 class MlflowTracker:
@@ -251,7 +267,7 @@ class MlflowTracker:
     def open_runs(self, specs, tags=None, inputs=None):
         ids = open_runs(specs, list(tags) if tags is not None else None)
         for rid, item in zip(ids, inputs or []):
-            self.client.log_inputs(rid, datasets=_dataset_inputs(item))
+            _log_inputs(self.client, rid, item)
         return ids
 
     def closing_on_error(self, run_ids):
@@ -287,14 +303,18 @@ class MlflowTracker:
 
     def find_finished(self, run_key):
         runs = self.client.search_runs(
-            [_experiment_id()], f"tags.run_key = '{run_key}' and attributes.status = 'FINISHED'",
-            order_by=["attributes.start_time DESC"], max_results=100)
+            [_experiment_id()],
+            f"tags.run_key = '{run_key}' and attributes.status = 'FINISHED'",
+            order_by=["attributes.start_time DESC"],
+            max_results=100,
+        )
         trained = [r for r in runs if "reused_from" not in r.data.tags]
         return trained[0].info.run_id if trained else None
 
     def find_running(self, run_key, before=None):
         runs = self.client.search_runs(
-            [_experiment_id()], f"tags.run_key = '{run_key}' and attributes.status = 'RUNNING'", max_results=1000)
+            [_experiment_id()], f"tags.run_key = '{run_key}' and attributes.status = 'RUNNING'", max_results=1000
+        )
         if before is not None:
             mine = self.client.get_run(before).info
             limit = (mine.start_time, mine.run_id)
@@ -326,8 +346,9 @@ class MlflowTracker:
 
         try:
             with tempfile.TemporaryDirectory() as tmp:
-                path = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=CHECKPOINT_ARTIFACT,
-                                                           dst_path=tmp)
+                path = mlflow.artifacts.download_artifacts(
+                    run_id=run_id, artifact_path=CHECKPOINT_ARTIFACT, dst_path=tmp
+                )
                 return Path(path).read_bytes()
         except Exception:  # no such artifact (an older run), or a store that lost it: train again
             return None
@@ -335,7 +356,7 @@ class MlflowTracker:
     def record_reuse(self, spec, tags, inputs, metrics, reused_from):
         frame = pd.DataFrame([spec])
         (rid,) = open_runs(frame, [{**tags, "reused_from": reused_from}])
-        self.client.log_inputs(rid, datasets=_dataset_inputs(inputs))
+        _log_inputs(self.client, rid, inputs)
         self.log_metrics(rid, metrics)
         self.client.set_terminated(rid, "FINISHED")
         return rid
@@ -349,10 +370,12 @@ def log_result_runs(records: list[dict]) -> list[str]:
     client, parent = MlflowClient(), mlflow.active_run()
     experiment_id, now, ids = _experiment_id(), int(time.time() * 1000), []
     for rec in records:
-        run_id = _create_child(client, experiment_id, parent, rec["name"],
-                               {k: str(v) for k, v in rec["tags"].items()})
-        client.log_batch(run_id, params=[Param(k, str(v)) for k, v in rec.get("params", {}).items()],
-                         metrics=[Metric(k, float(v), now, 0) for k, v in rec["metrics"].items()])
+        run_id = _create_child(client, experiment_id, parent, rec["name"], {k: str(v) for k, v in rec["tags"].items()})
+        client.log_batch(
+            run_id,
+            params=[Param(k, str(v)) for k, v in rec.get("params", {}).items()],
+            metrics=[Metric(k, float(v), now, 0) for k, v in rec["metrics"].items()],
+        )
         client.set_terminated(run_id, "FINISHED")
         ids.append(run_id)
     return ids

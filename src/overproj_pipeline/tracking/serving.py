@@ -64,8 +64,9 @@ class OverProjPyfunc(mlflow.pyfunc.PythonModel):
             pixels = predict_pixels(self.model, boxes, s["width"], s["height"], s["transform"])
         except Exception as err:  # the server would answer with the traceback (server paths): log it here instead
             log.exception("OverProjNet prediction failed")
-            raise MlflowException(f"the model failed on valid boxes ({type(err).__name__}); see the server log",
-                                  error_code=INTERNAL_ERROR) from err
+            raise MlflowException(
+                f"the model failed on valid boxes ({type(err).__name__}); see the server log", error_code=INTERNAL_ERROR
+            ) from err
         return pd.DataFrame(pixels, columns=PROJ, index=model_input.index)
 
 
@@ -114,6 +115,10 @@ def log_model(model: OverProjNet, settings: dict, example: pd.DataFrame) -> None
             signature=SIGNATURE,
             input_example=example[BOX].astype("float64"),
             code_paths=[str(Path(__file__).parents[1])],  # the model carries this package's code (overproj_pipeline/)
-            pip_requirements=[f"torch=={torch.__version__.split('+')[0]}", f"mlflow=={mlflow.__version__}",
-                              f"pandas=={pd.__version__}", f"numpy=={np.__version__}"],
+            pip_requirements=[
+                f"torch=={torch.__version__.split('+')[0]}",
+                f"mlflow=={mlflow.__version__}",
+                f"pandas=={pd.__version__}",
+                f"numpy=={np.__version__}",
+            ],
         )

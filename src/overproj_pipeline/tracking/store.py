@@ -120,20 +120,31 @@ def child_runs(experiment_id: str, experiment: str, with_profile: bool = False) 
     client, rows, token = _client(), [], None
     query = f"tags.experiment = '{experiment}' and attributes.status != 'RUNNING'"
     while True:
-        page = client.search_runs([experiment_id], query, max_results=5000, page_token=token,
-                                  order_by=["attributes.start_time DESC"])
+        page = client.search_runs(
+            [experiment_id], query, max_results=5000, page_token=token, order_by=["attributes.start_time DESC"]
+        )
         for run in page:
             tags, params, values = run.data.tags, run.data.params, run.data.metrics
             if "run_key" not in tags or run.info.status not in ("FINISHED", "FAILED"):
                 continue
-            row = {"run_name": tags.get("mlflow.runName"), "experiment": experiment,
-                   **{f: _param(f, params.get(f)) for f in PARAM_FIELDS}}
+            row = {
+                "run_name": tags.get("mlflow.runName"),
+                "experiment": experiment,
+                **{f: _param(f, params.get(f)) for f in PARAM_FIELDS},
+            }
             row.update({f"test_{k}": values.get(f"test_{k}", np.nan) for k in SCORES})
             row.update({k: values.get(k, np.nan) for k in (*TRAIN_SCORES, *SIZES)})
-            row.update({"status": "ok" if run.info.status == "FINISHED" else "failed",
-                        "reason": tags.get("failure"), "run_id": run.info.run_id, "run_key": tags["run_key"],
-                        "reused_from": tags.get("reused_from"), "start_time": run.info.start_time,
-                        "evaluated": "test_acc" in values or run.info.status == "FAILED"})
+            row.update(
+                {
+                    "status": "ok" if run.info.status == "FINISHED" else "failed",
+                    "reason": tags.get("failure"),
+                    "run_id": run.info.run_id,
+                    "run_key": tags["run_key"],
+                    "reused_from": tags.get("reused_from"),
+                    "start_time": run.info.start_time,
+                    "evaluated": "test_acc" in values or run.info.status == "FAILED",
+                }
+            )
             if with_profile:
                 row["parent_run_id"] = tags.get("mlflow.parentRunId") or ""
             rows.append(row)
@@ -151,8 +162,9 @@ def _key(row, fields) -> tuple:
     return tuple(str(row[f]) for f in fields)
 
 
-def results_for_specs(specs: pd.DataFrame, runs: pd.DataFrame,
-                      fields: list[str] = PARAM_FIELDS) -> tuple[pd.DataFrame, pd.DataFrame]:
+def results_for_specs(
+    specs: pd.DataFrame, runs: pd.DataFrame, fields: list[str] = PARAM_FIELDS
+) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(results, missing specs): per spec row, the newest evaluated child run with its params (any data digest;
     ``fields``: the params that must match, all of them by default).
 
@@ -160,7 +172,7 @@ def results_for_specs(specs: pd.DataFrame, runs: pd.DataFrame,
     error.
     """
     latest: dict[tuple, dict] = {}
-    for r in (runs.to_dict("records") if not runs.empty else []):
+    for r in runs.to_dict("records") if not runs.empty else []:
         if r["evaluated"]:
             latest.setdefault(_key(r, fields), r)  # newest first
     rows, missing = [], []
@@ -177,8 +189,9 @@ def results_for_specs(specs: pd.DataFrame, runs: pd.DataFrame,
     return pd.DataFrame(rows), pd.DataFrame(missing, columns=specs.columns)
 
 
-def profiles_for_specs(specs: pd.DataFrame, runs: pd.DataFrame, fields: list[str] = PARAM_FIELDS,
-                       profile: str = BASE_PROFILE) -> list[dict]:
+def profiles_for_specs(
+    specs: pd.DataFrame, runs: pd.DataFrame, fields: list[str] = PARAM_FIELDS, profile: str = BASE_PROFILE
+) -> list[dict]:
     """The grid's runs found per (profile, epochs) of ``runs``: ``{"profile", "epochs", "results", "missing",
     "newest", "command"}`` for each that holds at least one spec, most specs first.
 
@@ -200,8 +213,16 @@ def profiles_for_specs(specs: pd.DataFrame, runs: pd.DataFrame, fields: list[str
             continue
         start = group["start_time"] if "start_time" in group.columns else pd.Series([0])
         command = group["parent_command"].iloc[0] if "parent_command" in group.columns else ""
-        found.append({"profile": name, "epochs": epochs, "results": results, "missing": missing,
-                      "newest": float(start.max()) if start.notna().any() else 0.0, "command": command or ""})
+        found.append(
+            {
+                "profile": name,
+                "epochs": epochs,
+                "results": results,
+                "missing": missing,
+                "newest": float(start.max()) if start.notna().any() else 0.0,
+                "command": command or "",
+            }
+        )
     return sorted(found, key=lambda f: (-len(f["results"]), -f["newest"]))
 
 
@@ -216,9 +237,12 @@ def _download(run_id: str, path: str, dst: str) -> Path | None:
 
 def _parent_runs(experiment_id: str, pipeline: str) -> list:
     """FINISHED parent runs of ``kedro run --pipelines=<pipeline>``, newest first."""
-    return _client().search_runs([experiment_id], f"tags.pipeline_names = \"['{pipeline}']\" and "
-                                                  "attributes.status = 'FINISHED'",
-                                 order_by=["attributes.start_time DESC"], max_results=200)
+    return _client().search_runs(
+        [experiment_id],
+        f"tags.pipeline_names = \"['{pipeline}']\" and attributes.status = 'FINISHED'",
+        order_by=["attributes.start_time DESC"],
+        max_results=200,
+    )
 
 
 def set_summaries(experiment_id: str, sets: list[str]) -> dict[str, dict]:

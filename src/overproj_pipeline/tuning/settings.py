@@ -11,7 +11,6 @@ from overproj_pipeline.core.config import ConfigError, Float, Int, Mode, Strict,
 from overproj_pipeline.core.experiment import HYPERPARAMETER_TYPES, Loss, Scheduler
 from overproj_pipeline.core.models import ARCHITECTURES
 
-
 DEFAULT_STORAGE = "data/06_models/sweep/optuna.journal"
 STACKED = ("batch_size", "scheduler")  # the trials' hyperparameters that runs of one stack share
 
@@ -44,8 +43,8 @@ class SearchSpace(Strict):
 
 class Pruning(Strict):
     enabled: bool = True
-    startup_trials: Annotated[Int, Field(ge=0)] = 5   # finished trials before any pruning
-    warmup_epochs: Annotated[Int, Field(ge=0)] = 10   # epochs of a trial before it may be pruned
+    startup_trials: Annotated[Int, Field(ge=0)] = 5  # finished trials before any pruning
+    warmup_epochs: Annotated[Int, Field(ge=0)] = 10  # epochs of a trial before it may be pruned
 
 
 class Sampler(Strict):
@@ -88,8 +87,10 @@ def validate_sweep(sweep: dict) -> Sweep:
     for i, key in enumerate(cfg.studies):
         arch, loss = study_arch_loss(key)
         if arch not in ARCHITECTURES or loss not in ("mse", "mhoe"):
-            raise ConfigError(f"sweep.studies.{i} must be an architecture ({', '.join(ARCHITECTURES)}) or "
-                              f"<architecture>/<loss> with loss mse or mhoe, got {key!r}")
+            raise ConfigError(
+                f"sweep.studies.{i} must be an architecture ({', '.join(ARCHITECTURES)}) or "
+                f"<architecture>/<loss> with loss mse or mhoe, got {key!r}"
+            )
     if len(set(cfg.studies)) != len(cfg.studies):
         raise ConfigError(f"sweep.studies lists a study twice: {cfg.studies}")
     kinds = {"batch_size": HYPERPARAMETER_TYPES["batch_size"], "scheduler": Scheduler}
@@ -113,6 +114,9 @@ def distributions(space: SearchSpace) -> dict:
     out = {}
     for name in SearchSpace.model_fields:
         dim = getattr(space, name)
-        out[name] = (CategoricalDistribution(dim.choices) if isinstance(dim, Choices)
-                     else FloatDistribution(dim.low, dim.high, log=dim.log))
+        out[name] = (
+            CategoricalDistribution(dim.choices)
+            if isinstance(dim, Choices)
+            else FloatDistribution(dim.low, dim.high, log=dim.log)
+        )
     return out

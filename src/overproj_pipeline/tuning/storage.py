@@ -53,24 +53,30 @@ def open_study(storage, cfg: Sweep, key: str, digest: str, sampler=None, pruner=
     import optuna
 
     name = study_name(cfg, key)
-    study = optuna.create_study(storage=storage, study_name=name, direction="maximize", load_if_exists=True,
-                                sampler=sampler, pruner=pruner)
+    study = optuna.create_study(
+        storage=storage, study_name=name, direction="maximize", load_if_exists=True, sampler=sampler, pruner=pruner
+    )
     wanted = objective_record(cfg, key, digest)
     found = study.user_attrs.get("objective")
     if found is None:
         study.set_user_attr("objective", wanted)
     elif found != wanted:
         differ = sorted(k for k in set(found) | set(wanted) if found.get(k) != wanted.get(k))
-        raise ConfigError(f"sweep.study_prefix: study {name!r} in the storage was made for other settings "
-                          f"({', '.join(differ)} differ); set another sweep.study_prefix or sweep.storage")
+        raise ConfigError(
+            f"sweep.study_prefix: study {name!r} in the storage was made for other settings "
+            f"({', '.join(differ)} differ); set another sweep.study_prefix or sweep.storage"
+        )
     return study
 
 
 def _owner() -> dict:
     from overproj_pipeline.core.processes import process_start
 
-    return {"worker_host": socket.gethostname(), "worker_pid": os.getpid(), "worker_pid_start":
-            process_start(os.getpid())}
+    return {
+        "worker_host": socket.gethostname(),
+        "worker_pid": os.getpid(),
+        "worker_pid_start": process_start(os.getpid()),
+    }
 
 
 def _is_stale(trial, grace_seconds: float, now: float) -> bool:
@@ -111,8 +117,11 @@ def fail_stale_trials(study, storage, cfg: Sweep) -> list[int]:
             if fail_and_retry(study, storage, trial, reason, cfg.max_retries):
                 failed.append(trial.number)
     if failed:
-        log.warning("study %s: trials %s were left RUNNING by a worker that is gone; failed, parameters queued again",
-                    study.study_name, failed)
+        log.warning(
+            "study %s: trials %s were left RUNNING by a worker that is gone; failed, parameters queued again",
+            study.study_name,
+            failed,
+        )
     return failed
 
 
@@ -139,9 +148,12 @@ def make_sampler(cfg: Sweep, name: str, n_trials: int):
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        return optuna.samplers.TPESampler(seed=sampler_seed(cfg.sampler.seed, name, cfg.worker, n_trials),
-                                          n_startup_trials=cfg.sampler.startup_trials,
-                                          multivariate=cfg.sampler.multivariate, constant_liar=True)
+        return optuna.samplers.TPESampler(
+            seed=sampler_seed(cfg.sampler.seed, name, cfg.worker, n_trials),
+            n_startup_trials=cfg.sampler.startup_trials,
+            multivariate=cfg.sampler.multivariate,
+            constant_liar=True,
+        )
 
 
 def make_pruner(cfg: Sweep):
@@ -149,5 +161,6 @@ def make_pruner(cfg: Sweep):
 
     if not cfg.pruning.enabled:
         return optuna.pruners.NopPruner()
-    return optuna.pruners.MedianPruner(n_startup_trials=cfg.pruning.startup_trials,
-                                       n_warmup_steps=cfg.pruning.warmup_epochs)
+    return optuna.pruners.MedianPruner(
+        n_startup_trials=cfg.pruning.startup_trials, n_warmup_steps=cfg.pruning.warmup_epochs
+    )

@@ -15,8 +15,13 @@ from overproj_pipeline.tuning.sweep import best_hyperparameters
 
 log = logging.getLogger(__name__)
 
-TABLE3_ROWS = {"batch_size": "Batch size", "lr": "Initial learning rate", "scheduler": "Scheduler",
-               "eps": "AdamW epsilon", "weight_decay": "AdamW weight decay"}
+TABLE3_ROWS = {
+    "batch_size": "Batch size",
+    "lr": "Initial learning rate",
+    "scheduler": "Scheduler",
+    "eps": "AdamW epsilon",
+    "weight_decay": "AdamW weight decay",
+}
 PAPER_NAMES = {"eps": "adamw_eps"}  # paper_tables.json's key where it differs from ours
 
 
@@ -32,12 +37,22 @@ def trials_frame(storage, cfg: Sweep) -> pd.DataFrame:
     for key in cfg.studies:
         for t in _load(storage, cfg, key).get_trials(deepcopy=False):
             attrs = t.user_attrs
-            rows.append({"study": key, "number": t.number, "state": t.state.name, "value": t.value,
-                         **{f"param_{k}": v for k, v in t.params.items()},
-                         "epochs_trained": max(t.intermediate_values, default=0),
-                         "best_epoch": attrs.get("best_epoch"), "worker": attrs.get("worker"),
-                         "worker_pid": attrs.get("worker_pid"), "retry_of": attrs.get("retry_of"),
-                         "stale": attrs.get("stale"), "duration_s": t.duration.total_seconds() if t.duration else None})
+            rows.append(
+                {
+                    "study": key,
+                    "number": t.number,
+                    "state": t.state.name,
+                    "value": t.value,
+                    **{f"param_{k}": v for k, v in t.params.items()},
+                    "epochs_trained": max(t.intermediate_values, default=0),
+                    "best_epoch": attrs.get("best_epoch"),
+                    "worker": attrs.get("worker"),
+                    "worker_pid": attrs.get("worker_pid"),
+                    "retry_of": attrs.get("retry_of"),
+                    "stale": attrs.get("stale"),
+                    "duration_s": t.duration.total_seconds() if t.duration else None,
+                }
+            )
     return pd.DataFrame(rows)
 
 
@@ -51,12 +66,20 @@ def studies_summary(storage, cfg: Sweep) -> pd.DataFrame:
         trials = study.get_trials(deepcopy=False)
         count = {s: sum(t.state == s for t in trials) for s in TrialState}
         best = best_hyperparameters(study)
-        rows.append({"study": key, "study_name": study.study_name, "trials": len(trials),
-                     "complete": count[TrialState.COMPLETE], "pruned": count[TrialState.PRUNED],
-                     "failed": count[TrialState.FAIL], "running": count[TrialState.RUNNING],
-                     "best_value": study.best_value if best else float("nan"),
-                     "best_trial": study.best_trial.number if best else None,
-                     **{f"best_{k}": (best or {}).get(k) for k in TABLE3_ROWS}})
+        rows.append(
+            {
+                "study": key,
+                "study_name": study.study_name,
+                "trials": len(trials),
+                "complete": count[TrialState.COMPLETE],
+                "pruned": count[TrialState.PRUNED],
+                "failed": count[TrialState.FAIL],
+                "running": count[TrialState.RUNNING],
+                "best_value": study.best_value if best else float("nan"),
+                "best_trial": study.best_trial.number if best else None,
+                **{f"best_{k}": (best or {}).get(k) for k in TABLE3_ROWS},
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -65,8 +88,9 @@ def best_record(summary: pd.DataFrame, cfg: Sweep) -> dict:
     study's counts and best value, and the sweep's settings."""
     presets, studies = {}, {}
     for row in summary.to_dict("records"):
-        studies[row["study"]] = {k: row[k] for k in ("study_name", "trials", "complete", "pruned", "failed",
-                                                     "best_trial")} | {"best_value": _finite(row["best_value"])}
+        studies[row["study"]] = {
+            k: row[k] for k in ("study_name", "trials", "complete", "pruned", "failed", "best_trial")
+        } | {"best_value": _finite(row["best_value"])}
         if row["best_trial"] is not None and row["best_trial"] == row["best_trial"]:
             presets[row["study"]] = {k: row[f"best_{k}"] for k in TABLE3_ROWS}
             presets[row["study"]]["batch_size"] = int(presets[row["study"]]["batch_size"])
@@ -94,8 +118,12 @@ def table3_markdown(best: dict, studies_summary: pd.DataFrame, paper_tables: dic
     presets = best.get("hyperparameters", {})
     summary = studies_summary.set_index("study")
     keys = list(summary.index)
-    lines = ["Table 3: hyperparameters from our sweep (paper's Table 3 in parentheses)", "",
-             "| | " + " | ".join(keys) + " |", "|---|" + "---|" * len(keys)]
+    lines = [
+        "Table 3: hyperparameters from our sweep (paper's Table 3 in parentheses)",
+        "",
+        "| | " + " | ".join(keys) + " |",
+        "|---|" + "---|" * len(keys),
+    ]
     for name, label in TABLE3_ROWS.items():
         cells = []
         for key in keys:
@@ -105,13 +133,19 @@ def table3_markdown(best: dict, studies_summary: pd.DataFrame, paper_tables: dic
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     counts = [f"{int(r.trials)} ({int(r.complete)} / {int(r.pruned)} / {int(r.failed)})" for r in summary.itertuples()]
     lines.append("| Trials (complete / pruned / failed) | " + " | ".join(counts) + " |")
-    lines.append("| Best validation accuracy | " + " | ".join(
-        "–" if not np.isfinite(r.best_value) else f"{r.best_value:.3f}" for r in summary.itertuples()) + " |")
+    lines.append(
+        "| Best validation accuracy | "
+        + " | ".join("–" if not np.isfinite(r.best_value) else f"{r.best_value:.3f}" for r in summary.itertuples())
+        + " |"
+    )
     sweep = best.get("sweep", {})
     space = paper.get("search_space", {})
-    lines += ["", f"Ours: {sweep.get('set')} {sweep.get('mode')}, {sweep.get('epochs')} epochs per trial, objective "
-              f"the best validation accuracy. Paper: up to {paper.get('max_epochs', '?')} epochs, swept on "
-              f"{paper.get('sweep_set', '?')}; search ranges " + "; ".join(f"{k} {v}" for k, v in space.items()) + "."]
+    lines += [
+        "",
+        f"Ours: {sweep.get('set')} {sweep.get('mode')}, {sweep.get('epochs')} epochs per trial, objective "
+        f"the best validation accuracy. Paper: up to {paper.get('max_epochs', '?')} epochs, swept on "
+        f"{paper.get('sweep_set', '?')}; search ranges " + "; ".join(f"{k} {v}" for k, v in space.items()) + ".",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -146,5 +180,3 @@ def study_plots(storage, cfg: Sweep) -> dict[str, np.ndarray]:
             except (RuntimeError, ValueError) as err:  # too few complete trials, or parameters that never varied
                 log.warning("study %s: no parameter-importance plot (%s)", key, err)
     return images
-
-

@@ -26,8 +26,18 @@ from overproj_pipeline.core.config import ConfigError, validate
 from overproj_pipeline.core.experiment import Hyperparameters
 from overproj_pipeline.core.models import ARCHITECTURES
 from overproj_pipeline.tuning.settings import STACKED, Sweep, distributions, study_arch_loss
-from overproj_pipeline.tuning.storage import (_owner, counted_trials, fail_and_retry, fail_stale_trials, make_pruner,
-                                              make_sampler, open_storage, open_study, study_name, used_budget)
+from overproj_pipeline.tuning.storage import (
+    _owner,
+    counted_trials,
+    fail_and_retry,
+    fail_stale_trials,
+    make_pruner,
+    make_sampler,
+    open_storage,
+    open_study,
+    study_name,
+    used_budget,
+)
 
 log = logging.getLogger(__name__)
 
@@ -102,25 +112,45 @@ class _Round:
         """An interrupted round: its unfinished trials fail and are queued again (the next run retries them)."""
         for k, trial in enumerate(self.trials):
             if not self.told[k]:
-                fail_and_retry(self.study, self.storage, self.storage.get_trial(trial._trial_id), reason,
-                               self.cfg.max_retries)
+                fail_and_retry(
+                    self.study, self.storage, self.storage.get_trial(trial._trial_id), reason, self.cfg.max_retries
+                )
                 self.tracker.close(self.run_ids[k], self.study.study_name, self.storage.get_trial(trial._trial_id))
 
 
-def _train_round(study, storage, key: str, trials: list, data: Mapping[str, np.ndarray], cfg: Sweep,
-                 tracker: TrialTracker) -> None:
+def _train_round(
+    study, storage, key: str, trials: list, data: Mapping[str, np.ndarray], cfg: Sweep, tracker: TrialTracker
+) -> None:
     """Train trials that share batch size and scheduler as one stack, pruning and telling as they go."""
     from overproj_pipeline.core.training.stacked import RunConfig, StackedTrainer
 
     arch, loss = study_arch_loss(key)
     first = trials[0].params
-    runs = [RunConfig(seed=cfg.seed, lr=t.params["lr"], eps=t.params["eps"], weight_decay=t.params["weight_decay"],
-                      X_train=data["X_train"], Y_train=data["Y_train"], X_val=data["X_val"], Y_val=data["Y_val"])
-            for t in trials]
+    runs = [
+        RunConfig(
+            seed=cfg.seed,
+            lr=t.params["lr"],
+            eps=t.params["eps"],
+            weight_decay=t.params["weight_decay"],
+            X_train=data["X_train"],
+            Y_train=data["Y_train"],
+            X_val=data["X_val"],
+            Y_val=data["Y_val"],
+        )
+        for t in trials
+    ]
     rnd = _Round(study, storage, trials, [tracker.open(study.study_name, key, t) for t in trials], cfg, tracker)
     try:
-        trainer = StackedTrainer(runs, ARCHITECTURES[arch], int(first["batch_size"]), first["scheduler"], loss=loss,
-                                 epochs=cfg.epochs, acc_threshold=metrics.ACC_SHARE, num_threads=cfg.threads)
+        trainer = StackedTrainer(
+            runs,
+            ARCHITECTURES[arch],
+            int(first["batch_size"]),
+            first["scheduler"],
+            loss=loss,
+            epochs=cfg.epochs,
+            acc_threshold=metrics.ACC_SHARE,
+            num_threads=cfg.threads,
+        )
         start = time.perf_counter()
         results = trainer.fit(on_epoch=rnd.on_epoch)
         rnd.finish(results, time.perf_counter() - start)
@@ -140,7 +170,7 @@ def ask_round(study, cfg: Sweep, space: dict) -> list:
         trial = study.ask(space)
         for attr, value in {**_owner(), "heartbeat": time.time(), "worker": cfg.worker}.items():
             trial.set_user_attr(attr, value)
-        if trial.number not in sorted(counted_trials(study))[:cfg.n_trials]:  # another worker took the last one
+        if trial.number not in sorted(counted_trials(study))[: cfg.n_trials]:  # another worker took the last one
             trial.set_user_attr("surplus", f"asked beyond the budget of {cfg.n_trials}")
             study.tell(trial, state=TrialState.FAIL)
             break
@@ -156,8 +186,9 @@ def stack_groups(trials: list) -> list[list]:
     return list(groups.values())
 
 
-def run_study(storage, cfg: Sweep, key: str, data: Mapping[str, np.ndarray], digest: str,
-              tracker: TrialTracker | None = None) -> dict:
+def run_study(
+    storage, cfg: Sweep, key: str, data: Mapping[str, np.ndarray], digest: str, tracker: TrialTracker | None = None
+) -> dict:
     """Run one study until it holds ``n_trials`` trials (with the other workers); returns this worker's counts."""
     import optuna
 
@@ -168,20 +199,33 @@ def run_study(storage, cfg: Sweep, key: str, data: Mapping[str, np.ndarray], dig
     start, asked, rounds = time.perf_counter(), 0, 0
     while True:
         n_now = len(study.get_trials(deepcopy=False))
-        study = optuna.load_study(study_name=name, storage=storage, sampler=make_sampler(cfg, name, n_now),
-                                  pruner=make_pruner(cfg))
+        study = optuna.load_study(
+            study_name=name, storage=storage, sampler=make_sampler(cfg, name, n_now), pruner=make_pruner(cfg)
+        )
         trials = ask_round(study, cfg, space)
         if not trials:
             break
         rounds += 1
         asked += len(trials)
         groups = stack_groups(trials)
-        log.info("study %s: round %d, %d trials in %d stacks (%d of %d trials in the study)", name, rounds,
-                 len(trials), len(groups), used_budget(study), cfg.n_trials)
+        log.info(
+            "study %s: round %d, %d trials in %d stacks (%d of %d trials in the study)",
+            name,
+            rounds,
+            len(trials),
+            len(groups),
+            used_budget(study),
+            cfg.n_trials,
+        )
         for group in groups:
             _train_round(study, storage, key, group, data, cfg, tracker)
-    return {"study": key, "study_name": name, "trials_run": asked, "rounds": rounds,
-            "seconds": time.perf_counter() - start}
+    return {
+        "study": key,
+        "study_name": name,
+        "trials_run": asked,
+        "rounds": rounds,
+        "seconds": time.perf_counter() - start,
+    }
 
 
 def run_studies(cfg: Sweep, model_inputs: Mapping[str, object], tracker: TrialTracker | None = None) -> list[dict]:
@@ -217,11 +261,11 @@ def presets(source: str, paper: dict, sweep_versions: Mapping[str, object]) -> t
     if source != "sweep":
         raise ConfigError(f"hyperparameter_source must be 'paper' or 'sweep', got {source!r}")
     if not sweep_versions:
-        raise ConfigError("hyperparameter_source is 'sweep' but no sweep has finished: run "
-                          "`kedro run --pipelines=sweep` first (or set hyperparameter_source: paper)")
+        raise ConfigError(
+            "hyperparameter_source is 'sweep' but no sweep has finished: run "
+            "`kedro run --pipelines=sweep` first (or set hyperparameter_source: paper)"
+        )
     version = max(sweep_versions)
     loaded = sweep_versions[version]
     best = loaded() if callable(loaded) else loaded
     return dict(best["hyperparameters"]), f"sweep {version.split('/')[0]}"
-
-

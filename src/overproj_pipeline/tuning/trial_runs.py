@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import time
 
-
 from overproj_pipeline.tuning.settings import study_arch_loss
 
 
@@ -24,9 +23,16 @@ class MlflowTrialTracker:
         from overproj_pipeline.tracking.mlflow_tracker import Param, _experiment_id
 
         arch, loss = study_arch_loss(key)
-        tags = {"mlflow.runName": f"{study_name}-trial{trial.number}", "study_name": study_name,
-                "trial_number": str(trial.number), "state": "RUNNING", "experiment": "sweep", "arch": arch,
-                "loss": loss, **process_tags()}
+        tags = {
+            "mlflow.runName": f"{study_name}-trial{trial.number}",
+            "study_name": study_name,
+            "trial_number": str(trial.number),
+            "state": "RUNNING",
+            "experiment": "sweep",
+            "arch": arch,
+            "loss": loss,
+            **process_tags(),
+        }
         parent = mlflow.active_run()
         if parent:
             tags["mlflow.parentRunId"] = parent.info.run_id
@@ -44,7 +50,7 @@ class MlflowTrialTracker:
         if isinstance(trial.user_attrs.get("best_epoch"), int):
             metrics.append(Metric("best_epoch", float(trial.user_attrs["best_epoch"]), now, 0))
         for i in range(0, len(metrics), 1000):
-            self.client.log_batch(run_id, metrics=metrics[i:i + 1000])
+            self.client.log_batch(run_id, metrics=metrics[i : i + 1000])
         self.client.set_tag(run_id, "state", trial.state.name)
         for attr in ("reason", "stale"):
             if trial.user_attrs.get(attr):

@@ -46,13 +46,16 @@ class VectorAdamW:
         n = t0[None, :] + np.arange(1, lr.shape[0] + 1)[:, None]
         b1 = BETA1 if beta1 is None else beta1  # torch corrects the bias with the current beta1: 1 - beta1 ** t
         bc1, bc2 = 1 - b1**n, 1 - BETA2**n
-        f = np.stack([
-            np.where(active, 1 - lr * self.wd, 1.0),
-            np.where(active, 1 - b1, 0.0),
-            np.where(active, BETA2, 1.0),
-            np.where(active, bc2**0.5, 1.0),
-            np.where(active, -lr / bc1, 0.0),
-        ], axis=1)
+        f = np.stack(
+            [
+                np.where(active, 1 - lr * self.wd, 1.0),
+                np.where(active, 1 - b1, 0.0),
+                np.where(active, BETA2, 1.0),
+                np.where(active, bc2**0.5, 1.0),
+                np.where(active, -lr / bc1, 0.0),
+            ],
+            axis=1,
+        )
         self.table = torch.from_numpy(f.astype(np.float32)).unsqueeze(-1)  # [S, 5, K, 1]
 
     def step(self, s: int) -> None:
@@ -80,8 +83,10 @@ class FusedAdamW:
     def __init__(self, flat, gflat, eps, weight_decay) -> None:
         self.rows = [flat[k] for k in range(len(flat))]
         self.grows = [gflat[k] for k in range(len(flat))]
-        groups = [{"params": [r], "lr": 0.0, "eps": float(e), "weight_decay": float(w)}
-                  for r, e, w in zip(self.rows, eps, weight_decay)]
+        groups = [
+            {"params": [r], "lr": 0.0, "eps": float(e), "weight_decay": float(w)}
+            for r, e, w in zip(self.rows, eps, weight_decay)
+        ]
         self.opt = torch.optim.AdamW(groups, betas=(BETA1, BETA2), fused=True)
 
     def prepare_epoch(self, lr: np.ndarray, t0: np.ndarray, active: np.ndarray, beta1=None) -> None:

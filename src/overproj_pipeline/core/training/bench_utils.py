@@ -40,23 +40,45 @@ class TrainingTiming:
 
     def block_ms_per_model_epoch(self, block: int) -> list[float]:
         """ms per model-epoch of consecutive blocks of ``block`` epochs (a drift check over long runs)."""
-        return [sum(self.epoch_s[i:i + block]) * 1e3 / (self.runs * len(self.epoch_s[i:i + block]))
-                for i in range(0, len(self.epoch_s), block)]
+        return [
+            sum(self.epoch_s[i : i + block]) * 1e3 / (self.runs * len(self.epoch_s[i : i + block]))
+            for i in range(0, len(self.epoch_s), block)
+        ]
 
 
-def benchmark_training(arch: str, runs: int, epochs: int, X_train, Y_train, X_val, Y_val, hp: dict,
-                       num_threads: int | None = None) -> TrainingTiming:
+def benchmark_training(
+    arch: str, runs: int, epochs: int, X_train, Y_train, X_val, Y_val, hp: dict, num_threads: int | None = None
+) -> TrainingTiming:
     """Train ``runs`` seeds of one configuration as one stack, timing the setup and each epoch.
 
     ``hp`` holds batch_size, lr, scheduler, eps, weight_decay and optionally loss, batch_norm, dropout.
     ``num_threads`` as in :class:`StackedTrainer` (None: the project's CPU policy).
     """
-    configs = [RunConfig(seed=s, lr=hp["lr"], eps=hp["eps"], weight_decay=hp["weight_decay"],
-                         X_train=X_train, Y_train=Y_train, X_val=X_val, Y_val=Y_val) for s in range(runs)]
+    configs = [
+        RunConfig(
+            seed=s,
+            lr=hp["lr"],
+            eps=hp["eps"],
+            weight_decay=hp["weight_decay"],
+            X_train=X_train,
+            Y_train=Y_train,
+            X_val=X_val,
+            Y_val=Y_val,
+        )
+        for s in range(runs)
+    ]
     start = time.perf_counter()
-    trainer = StackedTrainer(configs, ARCHITECTURES[arch], hp["batch_size"], hp["scheduler"],
-                             loss=hp.get("loss", "mse"), epochs=epochs, batch_norm=hp.get("batch_norm", False),
-                             dropout=hp.get("dropout", 0.0), num_threads=num_threads)
+    trainer = StackedTrainer(
+        configs,
+        ARCHITECTURES[arch],
+        hp["batch_size"],
+        hp["scheduler"],
+        loss=hp.get("loss", "mse"),
+        epochs=epochs,
+        batch_norm=hp.get("batch_norm", False),
+        dropout=hp.get("dropout", 0.0),
+        num_threads=num_threads,
+    )
     setup = time.perf_counter() - start
     times = []
     for _ in range(epochs):

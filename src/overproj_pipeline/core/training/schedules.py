@@ -31,8 +31,6 @@ def one_cycle_lr(
     )
     initial = max_lr / div_factor
     minimum = initial / final_div_factor
-    end1 = pct_start * total - 1  # last step of the warm-up phase, as torch computes it
-    end2 = total - 1
     first, pct = _one_cycle_phase(step, total, pct_start)
     start = np.where(first, initial, max_lr)
     end = np.where(first, max_lr, minimum)

@@ -346,8 +346,12 @@ class StackedTrainer:
             self.end_epoch(train_loss, val_loss, val_acc)
         return val_acc
 
-    def fit(self, progress: bool = False, desc: str = "",
-            on_epoch: Callable[[StackedTrainer, np.ndarray], None] | None = None) -> list[RunResult]:
+    def fit(
+        self,
+        progress: bool = False,
+        desc: str = "",
+        on_epoch: Callable[[StackedTrainer, np.ndarray], None] | None = None,
+    ) -> list[RunResult]:
         """Train up to ``epochs`` epochs with per-epoch validation; return one result per run.
 
         ``on_epoch(trainer, val_acc)`` is called after every epoch (it may :meth:`prune` runs).
@@ -359,8 +363,9 @@ class StackedTrainer:
                     on_epoch(self, val_acc)
                 bar.update(1)
                 if progress:
-                    bar.set_postfix(best_val_acc=f"{self.best_acc.max():.4f}",
-                                    failed=int((~self.alive).sum()), refresh=False)
+                    bar.set_postfix(
+                        best_val_acc=f"{self.best_acc.max():.4f}", failed=int((~self.alive).sum()), refresh=False
+                    )
         return self.results()
 
     def current_model(self, k: int) -> OverProjNet:
@@ -374,24 +379,36 @@ class StackedTrainer:
     def results(self) -> list[RunResult]:
         out = []
         for k in range(self.K):
-            model = self.net.load_into(self._new_model(0), k, self.best_flat, self.best_buf,
-                                       steps=int(self.best_steps[k])).eval()
+            model = self.net.load_into(
+                self._new_model(0), k, self.best_flat, self.best_buf, steps=int(self.best_steps[k])
+            ).eval()
             has_best = self.best_epoch[k] > 0
-            out.append(RunResult(
-                model=model,
-                best_epoch=int(self.best_epoch[k]),
-                best_val_acc=float(self.best_acc[k]) if has_best else math.nan,
-                best_val_loss=float(self.best_loss[k]) if has_best else math.nan,
-                history=self.history(k),
-                status="ok" if self.alive[k] else "pruned" if self.pruned[k] else "failed",
-                reason=self.reasons[k],
-                steps=int(self.steps_done[k]),
-            ))
+            out.append(
+                RunResult(
+                    model=model,
+                    best_epoch=int(self.best_epoch[k]),
+                    best_val_acc=float(self.best_acc[k]) if has_best else math.nan,
+                    best_val_loss=float(self.best_loss[k]) if has_best else math.nan,
+                    history=self.history(k),
+                    status="ok" if self.alive[k] else "pruned" if self.pruned[k] else "failed",
+                    reason=self.reasons[k],
+                    steps=int(self.steps_done[k]),
+                )
+            )
         return out
 
 
-def train_stack(runs: Sequence[RunConfig], hidden: Sequence[int] | str, batch_size: int, scheduler: str, *,
-                progress: bool = False, desc: str = "", workers: int | None = None, **options) -> list[RunResult]:
+def train_stack(
+    runs: Sequence[RunConfig],
+    hidden: Sequence[int] | str,
+    batch_size: int,
+    scheduler: str,
+    *,
+    progress: bool = False,
+    desc: str = "",
+    workers: int | None = None,
+    **options,
+) -> list[RunResult]:
     """Train a stack of runs and return one :class:`RunResult` per run, in order.
 
     ``options`` are those of :class:`StackedTrainer` (loss, epochs, batch_norm, dropout, acc_threshold, ...);
@@ -410,8 +427,11 @@ def train_stack(runs: Sequence[RunConfig], hidden: Sequence[int] | str, batch_si
 def sub_stacks(n_runs: int, hidden: Sequence[int] | str, workers: int, options: dict) -> list[list[int]]:
     """The run indices of each sub-stack: ``min(workers, n_runs)`` even parts for a large stack (at least
     ``PARALLEL_MIN_ELEMENTS`` parameters in all), else one part, the whole stack (``options`` as in train_stack)."""
-    template = OverProjNet(ARCHITECTURES[hidden] if isinstance(hidden, str) else hidden,
-                           batch_norm=options.get("batch_norm", False), dropout=options.get("dropout", 0.0))
+    template = OverProjNet(
+        ARCHITECTURES[hidden] if isinstance(hidden, str) else hidden,
+        batch_norm=options.get("batch_norm", False),
+        dropout=options.get("dropout", 0.0),
+    )
     size = n_runs * sum(p.numel() for p in template.parameters())
     parts = min(workers, n_runs) if size >= PARALLEL_MIN_ELEMENTS else 1
     return [c.tolist() for c in np.array_split(np.arange(n_runs), max(parts, 1))]

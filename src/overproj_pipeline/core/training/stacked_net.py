@@ -29,8 +29,14 @@ class StackedMLP:
         self.flat = torch.stack([torch.cat([p.detach().reshape(-1) for p in m.parameters()]) for m in models])
         self.gflat = torch.zeros_like(self.flat)
         bn_layers = [m for m in t.net if isinstance(m, torch.nn.BatchNorm1d)]
-        bufs = [[b for bn in (x for x in m.net if isinstance(x, torch.nn.BatchNorm1d))
-                 for b in (bn.running_mean, bn.running_var)] for m in models]
+        bufs = [
+            [
+                b
+                for bn in (x for x in m.net if isinstance(x, torch.nn.BatchNorm1d))
+                for b in (bn.running_mean, bn.running_var)
+            ]
+            for m in models
+        ]
         self.buf = torch.stack([torch.cat(b) for b in bufs]) if bn_layers else torch.zeros(self.K, 0)
 
         views = self._views(self.flat, t)

@@ -2,7 +2,8 @@
 per sub-stack job, the job and results passed as pickled files in a temporary folder (see :mod:`.worker`).
 
 The folder is named after the parent, ``overproj-workers-<pid>-<random>`` in the temporary folder, so that a later
-run can remove what a killed one left (:func:`remove_stale_worker_folders`, called by every :func:`run_workers`).
+run can remove what a killed one left (:func:`remove_stale_worker_folders`, called by every :func:`run_workers` and
+by :func:`overproj_pipeline.core.runs.train`).
 The workers end with their parent (:func:`overproj_pipeline.core.processes.exit_with_parent`): a ``kill -9`` of a
 ``kedro run`` does not leave them training.
 """
@@ -74,12 +75,17 @@ def run_workers(jobs: list[tuple]) -> list[list]:
         procs = []
         try:
             for folder in folders:  # each ends when this process dies (the parent pid: see worker.main)
-                procs.append(subprocess.Popen([sys.executable, "-m", WORKER_MODULE, str(folder), str(os.getpid())],
-                                              stdin=subprocess.DEVNULL))
+                procs.append(
+                    subprocess.Popen(
+                        [sys.executable, "-m", WORKER_MODULE, str(folder), str(os.getpid())], stdin=subprocess.DEVNULL
+                    )
+                )
             for proc in procs:
                 if proc.wait() != 0:
-                    raise RuntimeError(f"training worker (pid {proc.pid}) failed with exit code {proc.returncode}; "
-                                       "its traceback is in the log above")
+                    raise RuntimeError(
+                        f"training worker (pid {proc.pid}) failed with exit code {proc.returncode}; "
+                        "its traceback is in the log above"
+                    )
             missing = [str(f) for f in folders if not (f / RESULTS).is_file()]
             if missing:
                 raise RuntimeError(f"training workers exited without writing {RESULTS} in {', '.join(missing)}")

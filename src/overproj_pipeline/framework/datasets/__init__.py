@@ -14,14 +14,40 @@ is one folder, written whole and swapped in, with a ``manifest.json`` of its fil
 """
 
 from overproj_pipeline.framework.datasets.annotations import AnnotationSetsDataset, CoordinatesDataset
-from overproj_pipeline.framework.datasets.files import (CSVDataset, JSONDataset, NpzDataset, ParquetDataset,
-                                                        TextDataset, TorchDataset, remove_stale_partials)
+from overproj_pipeline.framework.datasets.files import (
+    CSVDataset,
+    JSONDataset,
+    NpzDataset,
+    ParquetDataset,
+    TextDataset,
+    TorchDataset,
+    remove_stale_partials,
+)
 from overproj_pipeline.framework.datasets.images import ImageFolderDataset
 from overproj_pipeline.framework.datasets.reports import PartitionsDataset, ReportDataset, ReportTablesDataset
-from overproj_pipeline.framework.datasets.simulated import (SimulatedCoordinatesDataset, SimulatedPosesDataset,
-                                                            SimulatedSetDataset, SimulatedSetsDataset)
+from overproj_pipeline.framework.datasets.simulated import (
+    SimulatedCoordinatesDataset,
+    SimulatedPosesDataset,
+    SimulatedSetDataset,
+    SimulatedSetsDataset,
+)
 
-__all__ = ["AnnotationSetsDataset", "CoordinatesDataset", "CSVDataset", "JSONDataset", "NpzDataset", "ParquetDataset",
-           "TextDataset", "TorchDataset", "remove_stale_partials", "ImageFolderDataset", "PartitionsDataset",
-           "ReportDataset", "ReportTablesDataset", "SimulatedCoordinatesDataset", "SimulatedPosesDataset",
-           "SimulatedSetDataset", "SimulatedSetsDataset"]
+__all__ = [
+    "AnnotationSetsDataset",
+    "CoordinatesDataset",
+    "CSVDataset",
+    "JSONDataset",
+    "NpzDataset",
+    "ParquetDataset",
+    "TextDataset",
+    "TorchDataset",
+    "remove_stale_partials",
+    "ImageFolderDataset",
+    "PartitionsDataset",
+    "ReportDataset",
+    "ReportTablesDataset",
+    "SimulatedCoordinatesDataset",
+    "SimulatedPosesDataset",
+    "SimulatedSetDataset",
+    "SimulatedSetsDataset",
+]

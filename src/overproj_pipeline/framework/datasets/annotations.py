@@ -15,8 +15,10 @@ from overproj_pipeline.framework.datasets.simulated import LazyParts, _digest
 
 
 def _missing_annotations(folder: Path) -> DatasetError:
-    return DatasetError(f"{folder} does not exist; put the set's coordinates_train.json, "
-                        f"coordinates_val.json and coordinates_test.json (public annotation format) there")
+    return DatasetError(
+        f"{folder} does not exist; put the set's coordinates_train.json, "
+        f"coordinates_val.json and coordinates_test.json (public annotation format) there"
+    )
 
 
 class CoordinatesDataset(AbstractDataset):
@@ -52,8 +54,13 @@ def _annotation_part(folder: Path) -> dict[str, Any]:
     record = json.loads(camera_file.read_text()) if camera_file.is_file() else None
     camera = record.get("camera", record) if isinstance(record, dict) else None
     extra = [camera_file.read_bytes()] if camera_file.is_file() else []
-    return {"table": table, "camera": camera, "record": record, "source": str(folder),
-            "digest": _digest(*[(folder / n).read_bytes() for n in names], *extra)}
+    return {
+        "table": table,
+        "camera": camera,
+        "record": record,
+        "source": str(folder),
+        "digest": _digest(*[(folder / n).read_bytes() for n in names], *extra),
+    }
 
 
 class AnnotationSetsDataset(CoordinatesDataset):

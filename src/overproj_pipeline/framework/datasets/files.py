@@ -258,9 +258,11 @@ class TorchDataset(_AtomicFileDataset):
         if command is None and path.parent.parent.name == "06_models":
             command = f"kedro run --pipelines={path.parent.name}"
         rerun = f"`{command}`" if command else "the pipeline that trained it"
-        return (f"A plain run of {rerun} (no --from-nodes, reuse on) fetches it again from MLflow, where the run "
-                f"that trained it keeps it as artifact {CHECKPOINT_ARTIFACT}; or fetch it yourself: `mlflow artifacts "
-                f"download -r <model_run_id> -a {CHECKPOINT_ARTIFACT}` (model_run_id: see results.csv) to {path}")
+        return (
+            f"A plain run of {rerun} (no --from-nodes, reuse on) fetches it again from MLflow, where the run "
+            f"that trained it keeps it as artifact {CHECKPOINT_ARTIFACT}; or fetch it yourself: `mlflow artifacts "
+            f"download -r <model_run_id> -a {CHECKPOINT_ARTIFACT}` (model_run_id: see results.csv) to {path}"
+        )
 
     def _write(self, data: Any, path: Path) -> None:
         import torch

@@ -8,8 +8,8 @@ from typing import Any
 import cv2
 import numpy as np
 from kedro.io import AbstractDataset, DatasetError
-from overproj_pipeline.framework.datasets.files import _missing, _write_folder
 
+from overproj_pipeline.framework.datasets.files import _missing, _write_folder
 
 
 def _write_images(folder: Path, images: dict[str, np.ndarray]) -> None:

@@ -7,9 +7,9 @@ from typing import Any
 
 import pandas as pd
 from kedro.io import AbstractDataset, DatasetError
+
 from overproj_pipeline.framework.datasets.files import CSVDataset, TextDataset, _missing, _write_folder
 from overproj_pipeline.framework.datasets.images import _read_images, _write_images
-
 
 
 class ReportTablesDataset(AbstractDataset):
@@ -82,8 +82,7 @@ class ReportDataset(AbstractDataset):
         if not self._md.is_file():
             raise _missing(self._md, self.metadata)
         tables = {p.stem: pd.read_csv(p) for p in sorted((self._folder / "tables").glob("*.csv"))}
-        return {"markdown": self._md.read_text(), "tables": tables,
-                "figures": _read_images(self._folder / "figures")}
+        return {"markdown": self._md.read_text(), "tables": tables, "figures": _read_images(self._folder / "figures")}
 
     def _exists(self) -> bool:
         return self._md.is_file()

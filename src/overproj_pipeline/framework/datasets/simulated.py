@@ -13,9 +13,9 @@ import cv2
 import numpy as np
 import pandas as pd
 from kedro.io import AbstractDataset, DatasetError
+
 from overproj_pipeline.framework.datasets.files import _TEMP_NAME, CAMERA, MANIFEST, _missing, _write_folder
 from overproj_pipeline.framework.datasets.images import _log_artifacts
-
 
 
 def _sha256(data: bytes) -> str:
@@ -24,10 +24,14 @@ def _sha256(data: bytes) -> str:
 
 def set_summary(data: dict[str, Any]) -> dict[str, Any]:
     """A simulated set's configuration and pose counts per mode and split (the report's Table 1)."""
-    counts = {mode: {str(k): int(v) for k, v in table["split"].value_counts().sort_index().items()}
-              for mode, table in data["poses"].items()}
-    return {"config": data["camera"],
-            "poses": {mode: {"visible": int(len(table)), **counts[mode]} for mode, table in data["poses"].items()}}
+    counts = {
+        mode: {str(k): int(v) for k, v in table["split"].value_counts().sort_index().items()}
+        for mode, table in data["poses"].items()
+    }
+    return {
+        "config": data["camera"],
+        "poses": {mode: {"visible": int(len(table)), **counts[mode]} for mode, table in data["poses"].items()},
+    }
 
 
 def _log_set_summary(name: str, data: dict[str, Any]) -> None:
@@ -57,10 +61,15 @@ class SimulatedSetDataset(AbstractDataset):
         return {
             "camera": json.loads(files[CAMERA]),
             "poses": {m: pd.read_parquet(io.BytesIO(files[f"{m}/poses.parquet"])) for m in manifest["modes"]},
-            "coordinates": {m: {s: json.loads(files[f"{m}/coordinates_{s}.json"]) for s in manifest["splits"]}
-                            for m in manifest["modes"]},
-            "previews": {Path(r).stem: cv2.imdecode(np.frombuffer(c, np.uint8), cv2.IMREAD_COLOR)
-                         for r, c in files.items() if r.startswith("previews/")},
+            "coordinates": {
+                m: {s: json.loads(files[f"{m}/coordinates_{s}.json"]) for s in manifest["splits"]}
+                for m in manifest["modes"]
+            },
+            "previews": {
+                Path(r).stem: cv2.imdecode(np.frombuffer(c, np.uint8), cv2.IMREAD_COLOR)
+                for r, c in files.items()
+                if r.startswith("previews/")
+            },
         }
 
     def save(self, data: dict[str, Any]) -> None:
@@ -86,9 +95,14 @@ class SimulatedSetDataset(AbstractDataset):
             (folder / rel).parent.mkdir(exist_ok=True)
             (folder / rel).write_bytes(content)
         splits = sorted({s for frames in data["coordinates"].values() for s in frames})
-        manifest = {"set": self._path.name, "seed": data["camera"].get("seed"), "config_sha256": _sha256(camera),
-                    "modes": list(data["poses"]), "splits": splits,
-                    "files": {rel: _sha256(content) for rel, content in sorted(files.items())}}
+        manifest = {
+            "set": self._path.name,
+            "seed": data["camera"].get("seed"),
+            "config_sha256": _sha256(camera),
+            "modes": list(data["poses"]),
+            "splits": splits,
+            "files": {rel: _sha256(content) for rel, content in sorted(files.items())},
+        }
         (folder / MANIFEST).write_text(json.dumps(manifest, indent=1))
 
     def _exists(self) -> bool:
@@ -113,8 +127,10 @@ def read_manifest(folder: Path, metadata: dict | None = None, wanted: str = "") 
     try:
         return json.loads(path.read_text())
     except FileNotFoundError:
-        raise DatasetError(f"{path} does not exist: the files in {folder} come from an older or interrupted "
-                           f"simulate run; {_rerun(metadata)}") from None
+        raise DatasetError(
+            f"{path} does not exist: the files in {folder} come from an older or interrupted "
+            f"simulate run; {_rerun(metadata)}"
+        ) from None
     except json.JSONDecodeError as err:
         raise DatasetError(f"{path} is not valid JSON ({err}); {_rerun(metadata)}") from None
 
@@ -126,8 +142,10 @@ def verified_bytes(folder: Path, rel: str, metadata: dict | None, manifest: dict
         raise _missing(path, metadata)
     content = path.read_bytes()
     if manifest.get("files", {}).get(rel) != _sha256(content):
-        raise DatasetError(f"{path} does not match {folder / MANIFEST}: the files of {folder} come from different "
-                           f"simulate runs; {_rerun(metadata)}")
+        raise DatasetError(
+            f"{path} does not match {folder / MANIFEST}: the files of {folder} come from different "
+            f"simulate runs; {_rerun(metadata)}"
+        )
     return content
 
 
@@ -155,8 +173,9 @@ class _SimulatedPart(AbstractDataset):
         return files
 
     def save(self, data) -> None:
-        raise DatasetError(f"{self._path / self._mode} is written whole by the simulate pipeline; "
-                           f"run `kedro run --pipelines=simulate`")
+        raise DatasetError(
+            f"{self._path / self._mode} is written whole by the simulate pipeline; run `kedro run --pipelines=simulate`"
+        )
 
     def _exists(self) -> bool:
         return (self._path / MANIFEST).is_file()
@@ -219,8 +238,13 @@ def _simulated_part(folder: Path, mode: str, metadata: dict | None) -> dict[str,
     if rel not in files:
         raise _missing(folder / rel, metadata)
     record = json.loads(files[CAMERA])
-    return {"table": pd.read_parquet(io.BytesIO(files[rel])), "camera": record.get("camera"), "record": record,
-            "digest": _digest(manifest["files"][rel], manifest["files"][CAMERA]), "source": str(folder / rel)}
+    return {
+        "table": pd.read_parquet(io.BytesIO(files[rel])),
+        "camera": record.get("camera"),
+        "record": record,
+        "digest": _digest(manifest["files"][rel], manifest["files"][CAMERA]),
+        "source": str(folder / rel),
+    }
 
 
 class SimulatedSetsDataset(AbstractDataset):

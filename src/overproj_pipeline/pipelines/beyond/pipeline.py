@@ -11,15 +11,36 @@ from overproj_pipeline.pipelines.beyond import nodes
 
 
 def create_pipeline(**kwargs) -> Pipeline:
-    return Pipeline([
-        node(nodes.run_baselines,
-             {"specs": "beyond_seeds.run_specs", "simulated_sets": "simulated_sets",
-              "beyond_params": "params:beyond", "annotation_sets": "params:annotation_sets"},
-             ["beyond.baseline_predictions", "beyond.baseline_results"], name="baselines", namespace="beyond"),
-        node(nodes.summarise,
-             {"seeds_predictions": "beyond_seeds.predictions", "seeds_results": "beyond_seeds.results",
-              "recipe_predictions": "beyond_recipe.predictions", "recipe_results": "beyond_recipe.results",
-              "data_rich_results": "beyond_data_rich.results", "baseline_results": "beyond.baseline_results",
-              "paper_tables": "paper_tables", "beyond_params": "params:beyond"},
-             ["beyond.tables", "beyond.figures"], name="summarise", namespace="beyond"),
-    ], tags="beyond")
+    return Pipeline(
+        [
+            node(
+                nodes.run_baselines,
+                {
+                    "specs": "beyond_seeds.run_specs",
+                    "simulated_sets": "simulated_sets",
+                    "beyond_params": "params:beyond",
+                    "annotation_sets": "params:annotation_sets",
+                },
+                ["beyond.baseline_predictions", "beyond.baseline_results"],
+                name="baselines",
+                namespace="beyond",
+            ),
+            node(
+                nodes.summarise,
+                {
+                    "seeds_predictions": "beyond_seeds.predictions",
+                    "seeds_results": "beyond_seeds.results",
+                    "recipe_predictions": "beyond_recipe.predictions",
+                    "recipe_results": "beyond_recipe.results",
+                    "data_rich_results": "beyond_data_rich.results",
+                    "baseline_results": "beyond.baseline_results",
+                    "paper_tables": "paper_tables",
+                    "beyond_params": "params:beyond",
+                },
+                ["beyond.tables", "beyond.figures"],
+                name="summarise",
+                namespace="beyond",
+            ),
+        ],
+        tags="beyond",
+    )

@@ -5,26 +5,30 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
-from functools import partial
 
-import numpy as np
 import pandas as pd
 
+from overproj_pipeline.core import evaluation, runs
+from overproj_pipeline.core.config import Camera, ConfigError, Simulate, known_sets, validate
+from overproj_pipeline.core.experiment import DaskSettings, run_specs, validate_experiment
 from overproj_pipeline.fitting import synthetic
 from overproj_pipeline.framework import distributed
 from overproj_pipeline.reporting.layouts import make_figures, make_tables  # noqa: F401  (the table and figure nodes)
-from overproj_pipeline.core import evaluation, runs
-from overproj_pipeline.tuning import sweep
-from overproj_pipeline.core.config import Camera, ConfigError, Simulate, known_sets, validate
-from overproj_pipeline.core.experiment import DaskSettings, run_specs, validate_experiment
 from overproj_pipeline.tracking.mlflow_tracker import MlflowTracker
+from overproj_pipeline.tuning import sweep
 
 log = logging.getLogger(__name__)
 
 
-def build_run_specs(name: str, experiment: dict, hyperparameters: dict, simulate: dict,
-                    annotation_sets: list[str] | None, hyperparameter_source: str = "paper",
-                    sweep_best: Mapping | None = None) -> pd.DataFrame:
+def build_run_specs(
+    name: str,
+    experiment: dict,
+    hyperparameters: dict,
+    simulate: dict,
+    annotation_sets: list[str] | None,
+    hyperparameter_source: str = "paper",
+    sweep_best: Mapping | None = None,
+) -> pd.DataFrame:
     """One row per run of the experiment grid (validated; errors name the YAML path), with the presets of
     ``hyperparameter_source``: ``paper`` (Table 3, ``hyperparameters``) or ``sweep`` (the latest sweep's best)."""
     presets, source = sweep.presets(hyperparameter_source, hyperparameters, sweep_best or {})
@@ -35,12 +39,21 @@ def build_run_specs(name: str, experiment: dict, hyperparameters: dict, simulate
     except ConfigError as err:
         if source == "paper":
             raise
-        raise ConfigError(f"{err}\nhyperparameter_source is 'sweep': {source} has studies {', '.join(presets)}; "
-                          "add the missing one to sweep.studies and run `kedro run --pipelines=sweep`") from None
+        raise ConfigError(
+            f"{err}\nhyperparameter_source is 'sweep': {source} has studies {', '.join(presets)}; "
+            "add the missing one to sweep.studies and run `kedro run --pipelines=sweep`"
+        ) from None
 
 
-def preprocess(name: str, specs: pd.DataFrame, experiment: dict, simulate: dict, annotation_sets: list[str] | None,
-               simulated_sets: Mapping, annotations: Mapping) -> dict[str, dict]:
+def preprocess(
+    name: str,
+    specs: pd.DataFrame,
+    experiment: dict,
+    simulate: dict,
+    annotation_sets: list[str] | None,
+    simulated_sets: Mapping,
+    annotations: Mapping,
+) -> dict[str, dict]:
     """The model inputs of every (set, mode, transform) of the grid, from the simulated or annotation sets.
 
     A simulated set's camera.json must hold the camera of ``simulate.sets.<set>.camera``.
@@ -58,7 +71,7 @@ def preprocess(name: str, specs: pd.DataFrame, experiment: dict, simulate: dict,
 
     cfg = validate(Simulate, simulate, "simulate")
     cameras = {s: c.camera.model_dump() for s, c in cfg.sets.items() if s not in annotated}
-    augment = partial(synthetic.augmented, augment=exp.augment) if exp.augment else None
+    augment = (lambda data, name: synthetic.augmented(data, exp.augment, name)) if exp.augment else None
     return runs.preprocess(specs, load, exp.training_split, cameras, augment)
 
 
@@ -78,21 +91,41 @@ def effective_experiment(experiment: dict, runner: str = "local", dask: Mapping 
     return block
 
 
-def train(name: str, specs: pd.DataFrame, model_inputs: Mapping, experiment: dict, reuse: bool = True,
-          runner: str = "local", dask: Mapping | None = None) -> dict:
+def train(
+    name: str,
+    specs: pd.DataFrame,
+    model_inputs: Mapping,
+    experiment: dict,
+    reuse: bool = True,
+    runner: str = "local",
+    dask: Mapping | None = None,
+) -> dict:
     """Train the runs that need training (stacked; here, or on Dask with ``runner: dask``: the experiment's own
     setting, else the project's ``runner``), reuse the others; one checkpoint per run name."""
     exp = validate_experiment(name, effective_experiment(experiment, runner, dask))
-    return runs.train(specs, model_inputs, MlflowTracker(), exp.training_split, exp.max_stack, exp.progress,
-                      exp.history_stride, reuse=bool(reuse) and exp.reuse,
-                      stack_runner=distributed.stack_runner(exp.runner, exp.dask))
+    return runs.train(
+        specs,
+        model_inputs,
+        MlflowTracker(),
+        exp.training_split,
+        exp.max_stack,
+        exp.progress,
+        exp.history_stride,
+        reuse=bool(reuse) and exp.reuse,
+        stack_runner=distributed.stack_runner(exp.runner, exp.dask),
+    )
 
 
-def evaluate(name: str, specs: pd.DataFrame, model_inputs: Mapping, checkpoints: Mapping,
-             experiment: dict) -> tuple[pd.DataFrame, pd.DataFrame]:
+def evaluate(
+    name: str, specs: pd.DataFrame, model_inputs: Mapping, checkpoints: Mapping, experiment: dict
+) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Per-sample test predictions and the results table; test metrics go to each run's MLflow child run."""
     exp = validate_experiment(name, experiment)
-    return evaluation.evaluate(specs, model_inputs, checkpoints, MlflowTracker(), exp.training_split,
-                         produced_by=f"`kedro run --pipelines={name}`")
-
-
+    return evaluation.evaluate(
+        specs,
+        model_inputs,
+        checkpoints,
+        MlflowTracker(),
+        exp.training_split,
+        produced_by=f"`kedro run --pipelines={name}`",
+    )

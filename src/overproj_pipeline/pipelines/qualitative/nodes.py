@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from overproj_pipeline.reporting import qualitative
 from overproj_pipeline.core.config import Simulate, validate
+from overproj_pipeline.reporting import qualitative
 
 
 def _config(qualitative_params: dict) -> qualitative.Qualitative:

@@ -6,5 +6,6 @@ from overproj_pipeline.pipelines.report import nodes
 
 
 def create_pipeline(**kwargs) -> Pipeline:
-    return Pipeline([node(nodes.build_report, ["parameters", "paper_tables"], "report", name="build_report")],
-                    tags="report")
+    return Pipeline(
+        [node(nodes.build_report, ["parameters", "paper_tables"], "report", name="build_report")], tags="report"
+    )

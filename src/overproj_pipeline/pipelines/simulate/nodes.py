@@ -9,11 +9,10 @@ import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
-from overproj_pipeline.core import coords_json
-from overproj_pipeline.reporting import render
-from overproj_pipeline.core import simulation
+from overproj_pipeline.core import coords_json, simulation
 from overproj_pipeline.core.config import Simulate, validate
 from overproj_pipeline.core.preprocess import SPLITS, UNUSED
+from overproj_pipeline.reporting import render
 
 log = logging.getLogger(__name__)
 
@@ -40,9 +39,12 @@ def simulate_sets(simulate: dict) -> dict[str, dict]:
         except ValueError as err:
             raise ValueError(f"simulate.sets.{name}: {err}") from None
         counts = frames[simulation.MODES[0]]["split"].value_counts()
-        log.info("%s: %d poses kept; split train %d, val %d, test %d, unused %d",
-                 name, len(frames[simulation.MODES[0]]),
-                 *(int(counts.get(s, 0)) for s in (*SPLITS, UNUSED)))
+        log.info(
+            "%s: %d poses kept; split train %d, val %d, test %d, unused %d",
+            name,
+            len(frames[simulation.MODES[0]]),
+            *(int(counts.get(s, 0)) for s in (*SPLITS, UNUSED)),
+        )
         sets[name] = {
             "camera": {"set": name, "seed": cfg.seed, "set_seed": seed, "modes": list(cfg.modes), **set_cfg},
             "poses": {mode: frames[mode] for mode in cfg.modes},

@@ -7,14 +7,35 @@ from overproj_pipeline.pipelines.sweep import nodes
 
 
 def create_pipeline(**kwargs) -> Pipeline:
-    return Pipeline([
-        node(nodes.preprocess,
-             {"sweep": "params:sweep", "simulate": "params:simulate", "annotation_sets": "params:annotation_sets",
-              "simulated_sets": "simulated_sets", "annotations": "annotations"},
-             "sweep.model_inputs", name="preprocess", namespace="sweep"),
-        node(nodes.optimize, {"sweep": "params:sweep", "model_inputs": "sweep.model_inputs"},
-             ["sweep.trials", "sweep.best_hyperparameters"], name="optimize", namespace="sweep"),
-        node(nodes.report,
-             {"sweep": "params:sweep", "best": "sweep.best_hyperparameters", "paper_tables": "paper_tables"},
-             ["sweep.tables", "sweep.figures"], name="report", namespace="sweep"),
-    ], tags="sweep")
+    return Pipeline(
+        [
+            node(
+                nodes.preprocess,
+                {
+                    "sweep": "params:sweep",
+                    "simulate": "params:simulate",
+                    "annotation_sets": "params:annotation_sets",
+                    "simulated_sets": "simulated_sets",
+                    "annotations": "annotations",
+                },
+                "sweep.model_inputs",
+                name="preprocess",
+                namespace="sweep",
+            ),
+            node(
+                nodes.optimize,
+                {"sweep": "params:sweep", "model_inputs": "sweep.model_inputs"},
+                ["sweep.trials", "sweep.best_hyperparameters"],
+                name="optimize",
+                namespace="sweep",
+            ),
+            node(
+                nodes.report,
+                {"sweep": "params:sweep", "best": "sweep.best_hyperparameters", "paper_tables": "paper_tables"},
+                ["sweep.tables", "sweep.figures"],
+                name="report",
+                namespace="sweep",
+            ),
+        ],
+        tags="sweep",
+    )

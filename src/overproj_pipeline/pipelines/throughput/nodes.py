@@ -16,8 +16,7 @@ def select_models(checkpoints: dict, model_inputs: dict, throughput_params: dict
     return select(checkpoints, model_inputs, cfg.where.model_dump(exclude_none=True))
 
 
-def measure(models: list[dict], throughput_params: dict,
-            paper_tables: dict) -> dict[str, tuple[pd.DataFrame, str]]:
+def measure(models: list[dict], throughput_params: dict, paper_tables: dict) -> dict[str, tuple[pd.DataFrame, str]]:
     """``{"table12": (table, markdown)}``: every backend timed, our cells beside the paper's."""
     table = timing_run.measure(models, config(throughput_params))
     return {"table12": (table, table12_markdown(table, paper_tables))}
