@@ -18,7 +18,7 @@ from kedro.io import DatasetError
 
 from overproj_pipeline import cli
 from overproj_pipeline.core.config import ConfigError
-from overproj_pipeline.core.runs import DataError
+from overproj_pipeline.core.inputs import DataError
 from overproj_pipeline.framework.datasets import TorchDataset
 from tests.helpers.servers import free_port, subprocess_env
 

@@ -15,6 +15,7 @@ import pytest
 from overproj_pipeline.core import evaluation, runs
 from overproj_pipeline.core.config import ConfigError
 from overproj_pipeline.core.experiment import run_specs, validate_experiment
+from overproj_pipeline.core.inputs import preprocess
 from overproj_pipeline.core.simulation import simulate_set
 from overproj_pipeline.framework import distributed
 from tests.helpers.servers import free_port, stop, subprocess_env
@@ -142,7 +143,7 @@ def test_a_tls_cluster_trains_a_grid_and_refuses_peers_without_a_certificate(cer
     ]
     table = simulate_set(SMALL_SET, seed=0, modes=["both_dev"])["both_dev"]
     specs = run_specs("tls", {"epochs": 20, "grid": {"set": ["A"], "arch": ["XS"], "seed": [0, 1]}}, PRESETS, ["A"])
-    inputs = runs.preprocess(
+    inputs = preprocess(
         specs, lambda s, m: {"table": table, "camera": SMALL_SET["camera"], "digest": s, "source": s}, "train"
     )
     local = evaluation.evaluate(specs, inputs, runs.train(specs, inputs, reuse=False))[1]

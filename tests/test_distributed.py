@@ -15,6 +15,7 @@ import pytest
 from overproj_pipeline.core import evaluation, runs
 from overproj_pipeline.core.config import ConfigError
 from overproj_pipeline.core.experiment import run_specs, validate_experiment
+from overproj_pipeline.core.inputs import preprocess
 from overproj_pipeline.core.simulation import simulate_set
 from overproj_pipeline.core.training.stacked import sub_stacks
 from overproj_pipeline.framework import distributed
@@ -46,7 +47,7 @@ def grid():
     def load(set_name, mode):
         return {"table": tables[set_name], "camera": SMALL_SET["camera"], "digest": set_name, "source": set_name}
 
-    inputs = runs.preprocess(specs, load, "train")
+    inputs = preprocess(specs, load, "train")
     local = evaluation.evaluate(specs, inputs, runs.train(specs, inputs, reuse=False))[1]
     return specs, inputs, local
 

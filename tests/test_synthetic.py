@@ -5,7 +5,7 @@ import copy
 import numpy as np
 import pytest
 
-from overproj_pipeline.core import runs
+from overproj_pipeline.core import inputs
 from overproj_pipeline.core.config import ConfigError, validate
 from overproj_pipeline.core.experiment import Augment, validate_experiment
 from overproj_pipeline.core.simulation import simulate_set
@@ -70,14 +70,14 @@ def test_box_noise_is_estimated_from_the_residuals(frames):
 def test_augmented_inputs_add_rows_and_change_the_run_key(frames):
     table = frames["both_dev"]
     data = {"table": table, "camera": None, "digest": "d0", "source": "mem"}
-    plain = runs.model_input(data, True, "train", "Set01/both_dev")
+    plain = inputs.model_input(data, True, "train", "Set01/both_dev")
     aug = synthetic.augmented(data, Augment(samples=150), "Set01/both_dev")
     assert (aug["table"]["split"].iloc[len(table) :] == "train").all()
-    more = runs.model_input(aug, True, "train", "Set01/both_dev")
+    more = inputs.model_input(aug, True, "train", "Set01/both_dev")
     assert len(more["X_train"]) == len(plain["X_train"]) + 150
     np.testing.assert_array_equal(more["X_test"], plain["X_test"])  # val and test stay the labelled poses
     assert (
-        runs.meta(more)["digest"] != "d0"
+        inputs.meta(more)["digest"] != "d0"
         and aug["digest"] != synthetic.augmented(data, Augment(samples=151), "Set01/both_dev")["digest"]
     )
 

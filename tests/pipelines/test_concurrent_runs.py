@@ -101,6 +101,7 @@ from overproj_pipeline.core import runs
 from overproj_pipeline.core.experiment import run_specs
 from overproj_pipeline.core.simulation import simulate_set
 from overproj_pipeline.tracking.mlflow_tracker import MlflowTracker
+from overproj_pipeline.core.inputs import preprocess
 from tests.helpers.small_set import SMALL_SET
 
 logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(process)d %(message)s")
@@ -111,7 +112,7 @@ hp = {"batch_size": 16, "lr": 5.81e-3, "scheduler": "one_cycle", "eps": 1.43e-10
 specs = run_specs("lib", {"epochs": epochs, "grid": {"set": ["A"], "mode": ["no_dev"], "arch": archs,
                   "seed": [0, 1]}}, {a: hp for a in archs}, ["A"])
 data = {"table": poses, "camera": SMALL_SET["camera"], "digest": "d" * 16, "source": "A/no_dev"}
-inputs = runs.preprocess(specs, lambda s, m: data, "train")
+inputs = preprocess(specs, lambda s, m: data, "train")
 mlflow.set_tracking_uri(store)
 mlflow.set_experiment("lib")
 with mlflow.start_run(run_name="lib"):
@@ -272,8 +273,8 @@ class _Elsewhere(NullTracker):
 
 
 def _small_grid(epochs: int = 2):
-    from overproj_pipeline.core import runs
     from overproj_pipeline.core.experiment import run_specs
+    from overproj_pipeline.core.inputs import preprocess
     from overproj_pipeline.core.simulation import simulate_set
     from tests.helpers.small_set import SMALL_SET
 
@@ -286,7 +287,7 @@ def _small_grid(epochs: int = 2):
         ["A"],
     )
     data = {"table": poses, "camera": SMALL_SET["camera"], "digest": "d" * 16, "source": "A/no_dev"}
-    return specs, runs.preprocess(specs, lambda s, m: data, "train")
+    return specs, preprocess(specs, lambda s, m: data, "train")
 
 
 def test_a_run_trained_elsewhere_is_waited_for_and_reused(monkeypatch, caplog):

@@ -15,7 +15,7 @@ import pytest
 from kedro.io import DatasetError
 
 from overproj_pipeline.core import runs
-from overproj_pipeline.core.runs import DataError
+from overproj_pipeline.core.inputs import DataError
 from overproj_pipeline.framework.datasets import NpzDataset, TorchDataset
 from tests.helpers.pipelines import SIM, children, make_catalog, pipelines as registered, run
 

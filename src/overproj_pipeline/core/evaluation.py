@@ -10,18 +10,10 @@ import pandas as pd
 import torch
 
 from overproj_pipeline.core import metrics
+from overproj_pipeline.core.inputs import meta, spec_part
 from overproj_pipeline.core.models import OverProjNet
 from overproj_pipeline.core.preprocess import BOX, decode_targets, encode_boxes
-from overproj_pipeline.core.runs import (
-    SCORES,
-    TRAIN_SCORES,
-    MissingCheckpoint,
-    _inputs,
-    _load,
-    meta,
-    run_key,
-    spec_part,
-)
+from overproj_pipeline.core.runs import SCORES, TRAIN_SCORES, MissingCheckpoint, _inputs, _load, run_key
 from overproj_pipeline.core.tracker import NullTracker, Tracker
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import pandas as pd
 
 from overproj_pipeline.core import evaluation, runs
+from overproj_pipeline.core.inputs import preprocess
 from overproj_pipeline.core.tracker import NullTracker, Tracker
 
 
@@ -34,6 +35,6 @@ def run_grid(
             "source": f"{set_name}/{mode}",
         }
 
-    inputs = runs.preprocess(specs, load, training_split)
+    inputs = preprocess(specs, load, training_split)
     checkpoints = runs.train(specs, inputs, tracker, training_split, max_stack, progress, history_stride, reuse=False)
     return evaluation.evaluate(specs, inputs, checkpoints, tracker, training_split)[1]

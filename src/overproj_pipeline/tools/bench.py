@@ -75,8 +75,8 @@ def bench_train(
 ) -> float:
     """ms per model-epoch for ``runs`` runs of Set01 both_dev trained as one stack (Table 3 hyperparameters)."""
     from overproj_pipeline.core import cpu
+    from overproj_pipeline.core.inputs import split_tables
     from overproj_pipeline.core.preprocess import model_arrays
-    from overproj_pipeline.core.runs import split_tables
     from overproj_pipeline.core.simulation import simulate_set
     from overproj_pipeline.core.training.bench_utils import benchmark_training
 

@@ -66,8 +66,8 @@ def bench_sweep(
 
 
 def _bench_data(params: dict) -> dict:
+    from overproj_pipeline.core.inputs import split_tables
     from overproj_pipeline.core.preprocess import model_arrays
-    from overproj_pipeline.core.runs import split_tables
     from overproj_pipeline.core.simulation import simulate_set
     from overproj_pipeline.tools import bench
 

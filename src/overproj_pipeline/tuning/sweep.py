@@ -230,7 +230,8 @@ def run_study(
 
 def run_studies(cfg: Sweep, model_inputs: Mapping[str, object], tracker: TrialTracker | None = None) -> list[dict]:
     """Every study of the sweep on the model inputs of ``cfg.set`` / ``cfg.mode`` (train and val only)."""
-    from overproj_pipeline.core.runs import _inputs, meta, part_key
+    from overproj_pipeline.core.inputs import meta, part_key
+    from overproj_pipeline.core.runs import _inputs
 
     part = _inputs(model_inputs, part_key(cfg.set, cfg.mode, cfg.transform))
     data = {k: part[k] for k in ("X_train", "Y_train", "X_val", "Y_val")}

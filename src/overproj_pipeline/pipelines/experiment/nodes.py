@@ -8,7 +8,7 @@ from collections.abc import Mapping
 
 import pandas as pd
 
-from overproj_pipeline.core import evaluation, runs
+from overproj_pipeline.core import evaluation, inputs, runs
 from overproj_pipeline.core.config import Camera, ConfigError, Simulate, known_sets, validate
 from overproj_pipeline.core.experiment import DaskSettings, run_specs, validate_experiment
 from overproj_pipeline.fitting import synthetic
@@ -72,7 +72,7 @@ def preprocess(
     cfg = validate(Simulate, simulate, "simulate")
     cameras = {s: c.camera.model_dump() for s, c in cfg.sets.items() if s not in annotated}
     augment = (lambda data, name: synthetic.augmented(data, exp.augment, name)) if exp.augment else None
-    return runs.preprocess(specs, load, exp.training_split, cameras, augment)
+    return inputs.preprocess(specs, load, exp.training_split, cameras, augment)
 
 
 RUNNERS = ("local", "dask")
