@@ -596,7 +596,7 @@ def test_dask_scheduler_and_workers_train_a_grid(trained, tmp_path):
 
 # --- docs/own_camera.md: annotation files -> sweep -> train -> serve ---------------------------------------------
 
-SMALL_SWEEP = "sweep.studies=[XS],sweep.n_trials=2,sweep.parallel_trials=2,sweep.epochs=2"
+SMALL_SWEEP = "sweep.studies=[XS],sweep.n_trials=2,sweep.parallel_trials=2,sweep.epochs=15"
 
 
 @pytest.mark.slow

@@ -15,7 +15,6 @@ import optuna
 import pandas as pd
 import pytest
 import torch
-import yaml
 
 import overproj_pipeline  # noqa: F401  (first: sets the CPU policy before torch loads)
 from overproj_pipeline.core.config import ConfigError
@@ -27,7 +26,7 @@ from overproj_pipeline.tuning import (
     sweep,
 )
 from tests.helpers import ROOT
-from tests.helpers.sweep import DATA, SMALL, SPACE, toy_data
+from tests.helpers.sweep import DATA, HYPERBAND, SMALL, SPACE, toy_data
 
 PAPER = json.loads((ROOT / "data/01_raw/paper_tables.json").read_text())
 optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -104,6 +103,31 @@ def test_a_pruned_run_is_frozen_and_the_others_stay_bit_identical(optimizer):
             {"search_space": {**SPACE, "batch_size": {"choices": [0]}}},
             "sweep.search_space.batch_size.choices.0 must be",
         ),
+        ({"pruning": {"pruner": "asha"}}, "sweep.pruning.pruner must be 'hyperband', 'successive_halving', 'median'"),
+        ({"pruning": {"report_every": 0}}, "sweep.pruning.report_every must be greater than or equal to 1"),
+        ({"pruning": {"report_every": -5}}, "sweep.pruning.report_every must be greater than or equal to 1"),
+        ({"pruning": {"report_every": 31}}, "sweep.pruning.report_every (31) must be at most sweep.epochs (30)"),
+        (
+            {"pruning": {"pruner": "hyperband", "report_every": 4, "min_epochs": 10}},
+            "sweep.pruning.min_epochs (10) must be a multiple of sweep.pruning.report_every (4)",
+        ),
+        (
+            {"pruning": {"pruner": "hyperband", "report_every": 5, "min_epochs": 30}},
+            "sweep.pruning.min_epochs (30) must be below sweep.epochs (30)",
+        ),
+        ({"pruning": {"min_epoch": 10}}, "sweep.pruning.min_epoch is not a known parameter"),
+        ({"n_trials": 4, "parallel_trials": 8}, "sweep.n_trials (4) is smaller than one round of study 'XS' "),
+        (
+            {"budgets": {"XS": {"n_trials": 2}}},
+            "sweep.budgets.XS.n_trials (2) is smaller than one round of study 'XS' (sweep.parallel_trials = 8)",
+        ),
+        (
+            {"budgets": {"XS": {"parallel_trials": 16}}},
+            "sweep.n_trials (8) is smaller than one round of study 'XS' (sweep.budgets.XS.parallel_trials = 16)",
+        ),
+        ({"budgets": {"XXL": {"n_trials": 16}}}, "sweep.budgets.XXL: not a study; a study is an architecture"),
+        ({"budgets": {"XS": {"trials": 16}}}, "sweep.budgets.XS.trials is not a known parameter"),
+        ({"confirm": {"top_k": 0}}, "sweep.confirm.top_k must be greater than or equal to 1"),
     ],
 )
 def test_bad_config_names_its_sweep_key(change, message):
@@ -113,17 +137,13 @@ def test_bad_config_names_its_sweep_key(change, message):
 
 
 def test_project_config_is_table3s_search_space_log_uniform_where_it_spans_decades():
-    base = yaml.safe_load((ROOT / "conf/base/parameters_sweep.yml").read_text())["sweep"]
-    quick = yaml.safe_load((ROOT / "conf/quick/parameters_sweep.yml").read_text())["sweep"]
-    cfg, paper = sweep_settings.validate_sweep(base), PAPER["table3_hyperparameters"]["search_space"]
-    merged = sweep_settings.validate_sweep(
-        {
-            **base,
-            **quick,
-            "pruning": {**base["pruning"], **quick["pruning"]},
-            "sampler": {**base["sampler"], **quick["sampler"]},
-        }
-    )
+    from overproj_pipeline.tools.bench import project_parameters
+
+    cfg = sweep_settings.validate_sweep(project_parameters(None)["sweep"])
+    merged = sweep_settings.validate_sweep(project_parameters("quick")["sweep"])
+    paper = PAPER["table3_hyperparameters"]["search_space"]
+    assert cfg.epochs == 5000 == project_parameters(None)["train"]["epochs"]  # trials on the real horizon
+    assert cfg.pruning.pruner == "hyperband" and cfg.pruning.report_every == 50
     assert merged.n_trials < cfg.n_trials and merged.storage != cfg.storage
     assert cfg.studies == ["XS", "S", "M", "L", "XL", "M/mhoe", "linear"] and cfg.set == "Set01"
     space = cfg.search_space
@@ -160,9 +180,68 @@ def test_rounds_train_stacks_of_one_key_and_a_seeded_study_is_reproducible(monke
         assert t.intermediate_values and t.value in set(t.intermediate_values.values())
         assert t.state.name != "COMPLETE" or t.value == max(t.intermediate_values.values())
     unpruned = optuna.storages.InMemoryStorage()
-    sweep.run_study(unpruned, _cfg(n_trials=16, pruning={"enabled": False}), "XS", DATA, "digest")
+    sweep.run_study(unpruned, _cfg(n_trials=16, pruning={"pruner": "none", "report_every": 1}), "XS", DATA, "digest")
     assert {t.state.name for t in _trials(unpruned)} == {"COMPLETE"}
     assert all(max(t.intermediate_values) == 30 for t in _trials(unpruned))
+
+
+@pytest.mark.slow
+def test_hyperband_prunes_at_its_rungs_and_trials_report_every_k_epochs():
+    storage = optuna.storages.InMemoryStorage()
+    cfg = _cfg(n_trials=12, epochs=60, parallel_trials=6, pruning=HYPERBAND)
+    sweep.run_study(storage, cfg, "XS", DATA, "digest")
+    trials = _trials(storage)
+    assert len(trials) == 12
+    for t in trials:  # every 5th epoch only: 12 values for a trial that ran its 60 epochs
+        assert all(step % 5 == 0 for step in t.intermediate_values), t.intermediate_values
+        values = [t.intermediate_values[e] for e in sorted(t.intermediate_values)]
+        assert values == sorted(values)  # the best validation accuracy so far: never falls
+    complete = [t for t in trials if t.state.name == "COMPLETE"]
+    pruned = [t for t in trials if t.state.name == "PRUNED"]
+    assert complete and pruned
+    assert all(len(t.intermediate_values) == 12 and t.value == t.intermediate_values[60] for t in complete)
+    assert {max(t.intermediate_values) for t in pruned} <= {10, 30}  # pruned at a rung, never in between
+
+
+def test_the_best_is_chosen_on_the_mean_over_the_confirmation_seeds():
+    study = optuna.create_study(direction="maximize")
+    dist = sweep_settings.distributions(_cfg().search_space)
+    for lr, value in ((1e-2, 0.90), (2e-2, 0.89), (3e-2, 0.70)):
+        params = {"batch_size": 8, "lr": lr, "scheduler": "one_cycle", "eps": 1e-9, "weight_decay": 1e-6}
+        study.add_trial(optuna.trial.create_trial(params=params, distributions=dist, value=value))
+    cfg = _cfg(confirm={"top_k": 2, "seeds": [1, 2]})
+    study.set_user_attr("confirm_0", {"seeds": [1, 2], "best_val_acc": [0.80, 0.82]})
+    study.set_user_attr("confirm_1", {"seeds": [1, 2], "best_val_acc": [0.88, 0.87]})
+    ranking = sweep.ranked(study, cfg)
+    assert [r["trial"].number for r in ranking] == [1, 0]  # top 2 by value, then by their mean over 3 seeds
+    assert ranking[0]["score"] == pytest.approx((0.89 + 0.88 + 0.87) / 3)
+    assert sweep.best_hyperparameters(study, cfg)["lr"] == 2e-2
+    assert sweep.best_hyperparameters(study, _cfg())["lr"] == 1e-2  # no confirmation: the best single trial
+    stale = _cfg(confirm={"top_k": 2, "seeds": [1, 3]})  # recorded with other seeds: not a confirmation
+    assert [r["values"] for r in sweep.ranked(study, stale)] == [[0.90], [0.89]]
+
+
+@pytest.mark.slow
+def test_confirmation_trains_the_top_trials_once_and_a_resume_trains_nothing(monkeypatch):
+    storage = optuna.storages.InMemoryStorage()
+    cfg = _cfg(n_trials=6, parallel_trials=6, confirm={"top_k": 2, "seeds": [3, 0, 4]})
+    sweep.run_study(storage, cfg, "XS", DATA, "digest")
+    study = optuna.load_study(study_name="XS", storage=storage)
+    top = sweep.top_trials(study, 2)
+    records = {k: v for k, v in study.user_attrs.items() if k.startswith("confirm_") and "claim" not in k}
+    assert set(records) == {f"confirm_{t.number}" for t in top}
+    assert all(r["seeds"] == [3, 4] and len(r["best_val_acc"]) == 2 for r in records.values())  # seed 0 is the trial's
+    rerun = StackedTrainer(
+        [RunConfig(3, top[0].params["lr"], top[0].params["eps"], top[0].params["weight_decay"], **DATA)],
+        "XS",
+        int(top[0].params["batch_size"]),
+        top[0].params["scheduler"],
+        epochs=cfg.epochs,
+        acc_threshold=sweep.metrics.ACC_SHARE,
+    ).fit()[0]
+    assert records[f"confirm_{top[0].number}"]["best_val_acc"][0] == rerun.best_val_acc
+    monkeypatch.setattr(sweep, "_confirm_trial", lambda *a: pytest.fail("a confirmed trial was trained again"))
+    sweep.run_study(storage, cfg, "XS", DATA, "digest")
 
 
 @pytest.mark.slow
@@ -177,8 +256,14 @@ def test_a_rerun_continues_the_study_without_replaying_parameters(tmp_path):
     fresh = optuna.storages.InMemoryStorage()
     sweep.run_study(fresh, _cfg(n_trials=6, parallel_trials=3), "XS", DATA, "digest")
     assert [t.params for t in _trials(fresh)] == before  # seeded: the same start, then no replay
-    with pytest.raises(ConfigError, match=r"sweep.study_prefix: study .XS. .*\(epochs differ\)"):
+    with pytest.raises(ConfigError, match=r"sweep.epochs: study .XS. in the storage was made with a horizon of 30 "):
         sweep.run_study(storage, _cfg(n_trials=13, epochs=5), "XS", DATA, "digest")
+    with pytest.raises(ConfigError, match=r"sweep.pruning: study .XS. .* a resumed study keeps its pruner"):
+        sweep.run_study(
+            storage, _cfg(n_trials=13, pruning={**SMALL["pruning"], "warmup_epochs": 9}), "XS", DATA, "digest"
+        )
+    with pytest.raises(ConfigError, match=r"sweep.study_prefix: study .XS. .*\(data differ\)"):
+        sweep.run_study(storage, _cfg(n_trials=13), "XS", DATA, "other data")
 
 
 def _dead_pid() -> int:
@@ -227,7 +312,7 @@ def test_heartbeats_decide_for_trials_of_other_hosts():
 
 @pytest.mark.slow
 def test_best_hyperparameters_table3_and_plots():
-    storage, cfg = optuna.storages.InMemoryStorage(), _cfg(n_trials=6, studies=["XS", "M/mhoe"])
+    storage, cfg = optuna.storages.InMemoryStorage(), _cfg(n_trials=6, parallel_trials=6, studies=["XS", "M/mhoe"])
     for key in cfg.studies:
         sweep.run_study(storage, cfg, key, DATA, "digest")
     summary = sweep_report.studies_summary(storage, cfg)
@@ -265,8 +350,10 @@ from overproj_pipeline.tuning import settings as sweep_settings
 from overproj_pipeline.tuning import storage as sweep_storage
 from overproj_pipeline.tuning import sweep
 sys.path.insert(0, sys.argv[3])
-from tests.helpers.sweep import DATA, SMALL
-cfg = sweep_settings.validate_sweep({**SMALL, "n_trials": 12, "epochs": int(sys.argv[2]), "parallel_trials": 4})
+from tests.helpers.sweep import DATA, HYPERBAND, SMALL
+cfg = sweep_settings.validate_sweep(
+    {**SMALL, "n_trials": 12, "epochs": int(sys.argv[2]), "parallel_trials": 4, "pruning": HYPERBAND}
+)
 sweep.run_study(sweep_storage.open_storage(sys.argv[1]), cfg, "XS", DATA, "digest")
 """
 
@@ -290,11 +377,18 @@ def test_sigkill_mid_study_then_a_rerun_finishes_it(tmp_path):
     finally:
         worker.send_signal(signal.SIGKILL)
         worker.wait()
-    killed = [t.number for t in _trials(_journal(path)) if t.state.name == "RUNNING"]
+    before = {t.number: t for t in _trials(_journal(path))}
+    killed = [n for n, t in before.items() if t.state.name == "RUNNING"]
     storage = _journal(path)
-    sweep.run_study(storage, _cfg(n_trials=12, epochs=150, parallel_trials=4), "XS", DATA, "digest")
+    sweep.run_study(storage, _cfg(n_trials=12, epochs=150, parallel_trials=4, pruning=HYPERBAND), "XS", DATA, "digest")
     trials = _trials(storage)
     assert killed and not [t for t in trials if t.state.name in ("RUNNING", "WAITING")]
+    for n, t in before.items():  # the pruner's state: what finished before the kill is kept as it was
+        if t.state.name in ("COMPLETE", "PRUNED"):
+            kept = trials[n]
+            assert (kept.state, kept.value, kept.system_attrs) == (t.state, t.value, t.system_attrs)
+    assert any(k.startswith("completed_rung_") for t in trials for k in t.system_attrs)
+    assert all(step % 5 == 0 for t in trials for step in t.intermediate_values)
     counted = [t for t in trials if "stale" not in t.user_attrs]
     assert len(counted) == 12 and all(t.state.name in ("COMPLETE", "PRUNED") for t in counted)
     assert len({json.dumps(t.params, sort_keys=True) for t in counted}) == 12

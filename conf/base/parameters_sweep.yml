@@ -7,9 +7,15 @@ sweep:
   training_split: train
   seed: 0                      # training seed of every trial (initialisation, shuffling)
   studies: [XS, S, M, L, XL, M/mhoe, linear]
-  n_trials: 60                 # budget per study (all workers together; retried stale trials not counted)
-  epochs: 500                  # per trial (the paper: up to 5000)
-  parallel_trials: 16          # trials asked at once; those with the same batch size and scheduler train as one stack
+  epochs: ${globals:epochs}    # every trial trains the final training's horizon (5000, as the paper's trials)
+  n_trials: 96                 # budget per study (all workers together; retried stale trials not counted)
+  parallel_trials: 24          # trials asked at once; those with the same batch size and scheduler train as one stack
+  budgets:                     # studies whose budget differs (docs/pipelines.md#sweep-budget: times on 2 cores)
+    L: {n_trials: 48, parallel_trials: 12}
+    XL: {n_trials: 16, parallel_trials: 8}
+  confirm:                     # the top_k trials trained again with these seeds; the best mean validation accuracy wins
+    top_k: 4
+    seeds: [1, 2]
   storage: null                # null: journal file data/06_models/sweep/optuna.journal; or an Optuna storage URL,
                                # e.g. sqlite:///data/06_models/sweep/optuna.db, postgresql+pg8000://user@host/db
   study_prefix: ""             # study names are <study_prefix><study>, e.g. "M/mhoe"
@@ -19,9 +25,12 @@ sweep:
   grace_seconds: 300           # a RUNNING trial of another host without a heartbeat for this long is failed
   max_retries: 2               # a failed stale trial's parameters are queued again at most this often
   pruning:
-    enabled: true              # median pruner on the per-epoch validation accuracy
-    startup_trials: 5          # finished trials before any pruning
-    warmup_epochs: 50          # epochs of a trial before it may be pruned
+    pruner: hyperband          # hyperband | successive_halving | median | none
+    report_every: 50           # epochs between reports of a trial's best validation accuracy so far
+    min_epochs: 250            # hyperband / successive_halving: first rung (rungs at 250, 750, 2250 epochs)
+    reduction_factor: 3
+    startup_trials: 5          # median: finished trials before any pruning
+    warmup_epochs: 500         # median: epochs of a trial before it may be pruned
   sampler:                     # TPE, reseeded every round from seed, worker and the study's trial count
     seed: 0
     startup_trials: 10

@@ -26,7 +26,9 @@ SMALL = {
     "n_trials": 8,
     "epochs": 30,
     "parallel_trials": 8,
-    "pruning": {"startup_trials": 2, "warmup_epochs": 3},
+    "pruning": {"pruner": "median", "report_every": 1, "startup_trials": 2, "warmup_epochs": 3},
     "sampler": {"startup_trials": 4},
     "search_space": SPACE,
 }
+# Hyperband on the tiny sweep: rungs at 10, 30 and 90 epochs, reports every 5 epochs.
+HYPERBAND = {"pruner": "hyperband", "report_every": 5, "min_epochs": 10, "reduction_factor": 3}

@@ -59,7 +59,8 @@ def test_the_report_the_fidelity_export_and_the_ci_profile_read_the_registry(mon
         assert _params(env=env)["report"]["experiments"] == list(experiments.reported()), env
     assert experiments.reported()[0] == "train"  # the report puts beyond's section after Table 4
     assert fidelity_results.EXPERIMENTS == experiments.paper()
-    assert ci_profile.PIPELINES == ("simulate", "sweep", *experiments.pipelines(), "report")
+    assert ci_profile.PIPELINES == ("simulate", "sweep", *experiments.pipelines(ci_only=True), "report")
+    assert "sweep_vs_paper" in experiments.pipelines() and "sweep_vs_paper" not in ci_profile.PIPELINES
     assert set(ci_profile.seed_params(3)) == {*experiments.names(), "sweep"}
     assert _params(**{"report.experiments": ["train"]})["report"]["experiments"] == ["train"]
     with pytest.raises(ValueError, match=r"unknown selection 'ablations'"):

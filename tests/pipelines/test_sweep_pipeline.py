@@ -13,7 +13,16 @@ from kedro.runner import SequentialRunner
 from overproj_pipeline.core.config import ConfigError
 from tests.helpers.pipelines import SIM, children, make_catalog, pipelines, run
 
-SWEEP = {"sweep": {"studies": ["XS", "linear"], "n_trials": 3, "epochs": 3, "parallel_trials": 3}}
+SWEEP = {
+    "sweep": {
+        "studies": ["XS", "linear"],
+        "n_trials": 3,
+        "epochs": 3,
+        "parallel_trials": 3,
+        "pruning": {"pruner": "median", "report_every": 1},
+        "confirm": {"top_k": 2, "seeds": [1]},
+    }
+}
 
 
 def _specs(project, params: dict, name: str = "train") -> pd.DataFrame:
@@ -33,8 +42,10 @@ def test_sweep_writes_studies_trial_runs_best_hyperparameters_and_table3(simulat
     (version,) = list((project / "data/06_models/sweep/best_hyperparameters.json").iterdir())
     best = json.loads((version / "best_hyperparameters.json").read_text())
     assert set(best["hyperparameters"]) == {"XS", "linear"} and best["sweep"]["epochs"] == 3
-    xs = trials[trials["study"] == "XS"].sort_values("value", ascending=False, kind="stable").iloc[0]
-    assert best["hyperparameters"]["XS"]["lr"] == xs["param_lr"]
+    xs = trials[trials["study"] == "XS"].sort_values("value", ascending=False, kind="stable")
+    chosen = best["studies"]["XS"]  # one of the top 2 by value, chosen on its mean over seeds 0 and 1
+    assert chosen["best_seeds"] == 2 and chosen["best_trial"] in list(xs["number"][:2])
+    assert best["hyperparameters"]["XS"]["lr"] == xs.set_index("number").loc[chosen["best_trial"], "param_lr"]
     assert "| | XS | linear |" in (project / "data/08_reporting/sweep/table3.md").read_text()
     figures = sorted(p.name for p in (project / "data/08_reporting/sweep/figures").iterdir())
     assert figures == ["XS_history.png", "XS_importance.png", "linear_history.png", "linear_importance.png"]

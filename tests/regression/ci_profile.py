@@ -24,7 +24,7 @@ from tests.helpers import ROOT
 BASELINE = ROOT / "tests/regression/baseline_metrics.json"
 ENV = "ci"
 # simulate and sweep first, every pipeline of the experiment registry (train, the ablations, beyond), the report last
-PIPELINES = ("simulate", "sweep", *experiments.pipelines(), "report")
+PIPELINES = ("simulate", "sweep", *experiments.pipelines(ci_only=True), "report")
 
 
 def copy_project(folder: Path) -> Path:

@@ -121,7 +121,7 @@ class TableLayout(Strict):
     default).
     """
 
-    kind: Literal["grid", "best_arch"]
+    kind: Literal["grid", "best_arch", "sweep_vs_paper"]
     title: str
     paper: str | None = None
     paper_names: dict[str, dict[Any, str]] = {}
@@ -199,6 +199,10 @@ class Experiment(Strict):
     dask: DaskSettings = DaskSettings()
     tables: dict[str, TableLayout] = {}
     figures: dict[str, FigureLayout] = {}
+    # Train the grid with each of these presets, side by side (paper: Table 3; sweep: the latest sweep's best); a
+    # sweep row's run name ends in -sweep and its `hyperparameters` column says which. None: the project's
+    # hyperparameter_source only.
+    presets: Annotated[list[Literal["paper", "sweep"]], Field(min_length=1)] | None = None
 
 
 def validate_experiment(name: str, experiment: dict) -> Experiment:

@@ -27,12 +27,14 @@ from dataclasses import dataclass
 class Experiment:
     """One experiment: its parameter block ``name``, the pipeline that trains it (default: a pipeline of its own,
     also called ``name``), whether the report shows its tables (``report``) and whether they are the paper's, with
-    committed paper-fidelity results in results/paper_fidelity/ (``paper``)."""
+    committed paper-fidelity results in results/paper_fidelity/ (``paper``), and whether the ci profile runs it
+    (``ci``)."""
 
     name: str
     pipeline: str | None = None
     report: bool = True
     paper: bool = False
+    ci: bool = True  # whether the ci profile (tests/regression) runs it
 
     @property
     def pipeline_name(self) -> str:
@@ -50,6 +52,8 @@ EXPERIMENTS: tuple[Experiment, ...] = (
     Experiment("beyond_seeds", pipeline="beyond", report=False),
     Experiment("beyond_recipe", pipeline="beyond", report=False),
     Experiment("beyond_data_rich", pipeline="beyond", report=False),
+    # the sweep's best against the paper's presets (shown in the report's sweep section; not in the ci profile)
+    Experiment("sweep_vs_paper", report=False, ci=False),
 )
 
 
@@ -58,10 +62,13 @@ def names() -> tuple[str, ...]:
     return tuple(e.name for e in EXPERIMENTS)
 
 
-def pipelines() -> dict[str, tuple[str, ...]]:
-    """``{pipeline: the experiments it trains, in order}``, pipelines in the order of their first experiment."""
+def pipelines(ci_only: bool = False) -> dict[str, tuple[str, ...]]:
+    """``{pipeline: the experiments it trains, in order}``, pipelines in the order of their first experiment
+    (``ci_only``: the pipelines of the experiments the ci profile runs)."""
     out: dict[str, tuple[str, ...]] = {}
     for e in EXPERIMENTS:
+        if ci_only and not e.ci:
+            continue
         out[e.pipeline_name] = (*out.get(e.pipeline_name, ()), e.name)
     return out
 

@@ -14,7 +14,7 @@ import pandas as pd
 
 from overproj_pipeline.core.config import validate
 from overproj_pipeline.core.experiment import Axes, FigureLayout, TableLayout, validate_experiment
-from overproj_pipeline.reporting import figures, profiles, tables as report
+from overproj_pipeline.reporting import figures, profiles, sweep_vs_paper, tables as report
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +50,9 @@ def make_table(
     """
     spec = validate(TableLayout, layout, f"tables.{name}" if name else "table")
     runs_ = report.select_runs(results, spec.where, name)
+    if spec.kind == "sweep_vs_paper":
+        table = sweep_vs_paper.paired_table(runs_)
+        return table, sweep_vs_paper.markdown(table, spec.title)
     keep = ["set", "arch"] if spec.kind == "best_arch" else [spec.row, spec.col]
     report.check_averaging(runs_, keep, spec.average, list(Axes.model_fields), name)
     if spec.kind == "best_arch":

@@ -45,7 +45,18 @@ def study_name(cfg: Sweep, key: str) -> str:
 def objective_record(cfg: Sweep, key: str, digest: str) -> dict:
     """What a study's values mean; a study resumed with another objective would mix incomparable trials."""
     keep = ("set", "mode", "transform", "training_split", "seed", "epochs", "search_space")
-    return json.loads(json.dumps({**cfg.model_dump(include=set(keep)), "study": key, "data": digest}))
+    record = {**cfg.model_dump(include=set(keep)), "study": key, "data": digest}
+    record["pruning"] = cfg.pruning.model_dump(include=set(PRUNER_STATE[cfg.pruning.pruner]))
+    return json.loads(json.dumps(record))
+
+
+# The pruning settings a study keeps for its life (a resumed study with others would compare trials unfairly).
+PRUNER_STATE = {
+    "hyperband": ("pruner", "report_every", "min_epochs", "reduction_factor"),
+    "successive_halving": ("pruner", "report_every", "min_epochs", "reduction_factor"),
+    "median": ("pruner", "report_every", "startup_trials", "warmup_epochs"),
+    "none": ("pruner", "report_every"),
+}
 
 
 def open_study(storage, cfg: Sweep, key: str, digest: str, sampler=None, pruner=None):
@@ -62,6 +73,18 @@ def open_study(storage, cfg: Sweep, key: str, digest: str, sampler=None, pruner=
         study.set_user_attr("objective", wanted)
     elif found != wanted:
         differ = sorted(k for k in set(found) | set(wanted) if found.get(k) != wanted.get(k))
+        if "epochs" in differ:
+            raise ConfigError(
+                f"sweep.epochs: study {name!r} in the storage was made with a horizon of {found.get('epochs')} "
+                f"epochs, this run asks {wanted['epochs']}; trials of different horizons cannot be compared (set "
+                "sweep.epochs back, or another sweep.study_prefix or sweep.storage)"
+            )
+        if "pruning" in differ:
+            raise ConfigError(
+                f"sweep.pruning: study {name!r} in the storage was made with pruning {found.get('pruning')}, "
+                f"this run asks {wanted['pruning']}; a resumed study keeps its pruner (set sweep.pruning back, "
+                "or another sweep.study_prefix or sweep.storage)"
+            )
         raise ConfigError(
             f"sweep.study_prefix: study {name!r} in the storage was made for other settings "
             f"({', '.join(differ)} differ); set another sweep.study_prefix or sweep.storage"
@@ -159,8 +182,13 @@ def make_sampler(cfg: Sweep, name: str, n_trials: int):
 def make_pruner(cfg: Sweep):
     import optuna
 
-    if not cfg.pruning.enabled:
-        return optuna.pruners.NopPruner()
-    return optuna.pruners.MedianPruner(
-        n_startup_trials=cfg.pruning.startup_trials, n_warmup_steps=cfg.pruning.warmup_epochs
-    )
+    pr = cfg.pruning
+    if pr.pruner == "hyperband":
+        return optuna.pruners.HyperbandPruner(
+            min_resource=pr.min_epochs, max_resource=cfg.epochs, reduction_factor=pr.reduction_factor
+        )
+    if pr.pruner == "successive_halving":
+        return optuna.pruners.SuccessiveHalvingPruner(min_resource=pr.min_epochs, reduction_factor=pr.reduction_factor)
+    if pr.pruner == "median":
+        return optuna.pruners.MedianPruner(n_startup_trials=pr.startup_trials, n_warmup_steps=pr.warmup_epochs)
+    return optuna.pruners.NopPruner()

@@ -9,9 +9,9 @@ import logging
 import numpy as np
 import pandas as pd
 
-from overproj_pipeline.tuning.settings import Sweep
+from overproj_pipeline.tuning.settings import Sweep, budget
 from overproj_pipeline.tuning.storage import study_name
-from overproj_pipeline.tuning.sweep import best_hyperparameters
+from overproj_pipeline.tuning.sweep import best_hyperparameters, ranked
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +65,8 @@ def studies_summary(storage, cfg: Sweep) -> pd.DataFrame:
         study = _load(storage, cfg, key)
         trials = study.get_trials(deepcopy=False)
         count = {s: sum(t.state == s for t in trials) for s in TrialState}
-        best = best_hyperparameters(study)
+        best, candidates = best_hyperparameters(study, cfg), ranked(study, cfg)
+        chosen = candidates[0] if candidates else None
         rows.append(
             {
                 "study": key,
@@ -75,8 +76,14 @@ def studies_summary(storage, cfg: Sweep) -> pd.DataFrame:
                 "pruned": count[TrialState.PRUNED],
                 "failed": count[TrialState.FAIL],
                 "running": count[TrialState.RUNNING],
-                "best_value": study.best_value if best else float("nan"),
-                "best_trial": study.best_trial.number if best else None,
+                "best_value": chosen["trial"].value if chosen else float("nan"),
+                "best_trial": chosen["trial"].number if chosen else None,
+                "best_mean_value": chosen["score"] if chosen else float("nan"),
+                "best_seeds": len(chosen["values"]) if chosen else 0,
+                "epochs": cfg.epochs,
+                "n_trials": budget(cfg, key)[0],
+                "parallel_trials": budget(cfg, key)[1],
+                "pruner": cfg.pruning.pruner,
                 **{f"best_{k}": (best or {}).get(k) for k in TABLE3_ROWS},
             }
         )
@@ -89,8 +96,8 @@ def best_record(summary: pd.DataFrame, cfg: Sweep) -> dict:
     presets, studies = {}, {}
     for row in summary.to_dict("records"):
         studies[row["study"]] = {
-            k: row[k] for k in ("study_name", "trials", "complete", "pruned", "failed", "best_trial")
-        } | {"best_value": _finite(row["best_value"])}
+            k: row[k] for k in ("study_name", "trials", "complete", "pruned", "failed", "best_trial", "best_seeds")
+        } | {"best_value": _finite(row["best_value"]), "best_mean_value": _finite(row["best_mean_value"])}
         if row["best_trial"] is not None and row["best_trial"] == row["best_trial"]:
             presets[row["study"]] = {k: row[f"best_{k}"] for k in TABLE3_ROWS}
             presets[row["study"]]["batch_size"] = int(presets[row["study"]]["batch_size"])
@@ -138,12 +145,21 @@ def table3_markdown(best: dict, studies_summary: pd.DataFrame, paper_tables: dic
         + " | ".join("–" if not np.isfinite(r.best_value) else f"{r.best_value:.3f}" for r in summary.itertuples())
         + " |"
     )
+    if "best_seeds" in summary and (summary["best_seeds"] > 1).any():
+        lines.append(
+            "| Its mean over seeds (the choice) | "
+            + " | ".join(
+                "–" if not np.isfinite(r.best_mean_value) else f"{r.best_mean_value:.3f} ({int(r.best_seeds)} seeds)"
+                for r in summary.itertuples()
+            )
+            + " |"
+        )
     sweep = best.get("sweep", {})
     space = paper.get("search_space", {})
     lines += [
         "",
         f"Ours: {sweep.get('set')} {sweep.get('mode')}, {sweep.get('epochs')} epochs per trial, objective "
-        f"the best validation accuracy. Paper: up to {paper.get('max_epochs', '?')} epochs, swept on "
+        f"the best validation accuracy, {(sweep.get('pruning') or {}).get('pruner', '?')} pruning. Paper: up to {paper.get('max_epochs', '?')} epochs, swept on "
         f"{paper.get('sweep_set', '?')}; search ranges " + "; ".join(f"{k} {v}" for k, v in space.items()) + ".",
     ]
     return "\n".join(lines) + "\n"

@@ -25,7 +25,7 @@ from overproj_pipeline.core import metrics
 from overproj_pipeline.core.config import ConfigError, validate
 from overproj_pipeline.core.experiment import Hyperparameters
 from overproj_pipeline.core.models import ARCHITECTURES
-from overproj_pipeline.tuning.settings import STACKED, Sweep, distributions, study_arch_loss
+from overproj_pipeline.tuning.settings import STACKED, Sweep, budget, distributions, study_arch_loss
 from overproj_pipeline.tuning.storage import (
     _owner,
     counted_trials,
@@ -76,15 +76,20 @@ class _Round:
         self.tracker.close(self.run_ids[k], self.study.study_name, frozen)
 
     def on_epoch(self, trainer, val_acc: np.ndarray) -> None:
+        """Every ``report_every`` epochs (and at the last): report each live trial's best validation accuracy so
+        far at this epoch and prune those the pruner stops; stamp heartbeats."""
         from optuna.trial import TrialState
 
         now = time.time()
         beat = now - self.last_beat >= self.cfg.heartbeat_seconds
+        report = trainer.epoch % self.cfg.pruning.report_every == 0 or trainer.epoch == trainer.epochs
         for k in np.flatnonzero(trainer.alive):
             trial = self.trials[k]
-            trial.report(float(val_acc[k]), trainer.epoch)
             if beat:
                 trial.set_user_attr("heartbeat", now)
+            if not report:
+                continue
+            trial.report(float(trainer.best_acc[k]), trainer.epoch)
             if trial.should_prune():
                 trainer.prune(k, f"pruned at epoch {trainer.epoch}")
                 trial.set_user_attr("best_epoch", int(trainer.best_epoch[k]))
@@ -159,19 +164,124 @@ def _train_round(
         raise
 
 
-def ask_round(study, cfg: Sweep, space: dict) -> list:
-    """Up to ``parallel_trials`` new trials (queued retries first), stamped with this worker and a heartbeat."""
+def top_trials(study, top_k: int) -> list:
+    """The ``top_k`` COMPLETE trials by value (ties: the earlier trial first)."""
+    from optuna.trial import TrialState
+
+    done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+    return sorted(done, key=lambda t: (-t.value, t.number))[:top_k]
+
+
+def confirm_seeds(cfg: Sweep) -> list[int]:
+    return [s for s in dict.fromkeys(cfg.confirm.seeds) if s != cfg.seed]
+
+
+def confirm_best(study, cfg: Sweep, key: str, data: Mapping[str, np.ndarray]) -> None:
+    """Train the study's ``confirm.top_k`` best trials again with each of ``confirm.seeds`` (train and validation
+    data only) and record each one's best validation accuracies as the study attribute ``confirm_<number>``.
+
+    Workers share the work: a worker claims a trial (``confirm_claim_<number>``: its host, pid, time) before
+    training it and skips those another live worker claimed, then waits until every top trial is confirmed,
+    taking over the claim of a worker that is gone. A trial already confirmed with these seeds is not trained
+    again, so a resumed study only trains what is missing."""
+    seeds = confirm_seeds(cfg)
+    if not seeds:
+        return
+    while True:
+        study = _reload(study)
+        todo = [t for t in top_trials(study, cfg.confirm.top_k) if _confirmed(study, t, seeds) is None]
+        if not todo:
+            return
+        free = [t for t in todo if not _claimed_by_other(study, t, cfg)]
+        if not free:
+            time.sleep(WAIT_POLL_S)
+            continue
+        trial = free[0]
+        study.set_user_attr(f"confirm_claim_{trial.number}", {**_owner(), "time": time.time()})
+        _confirm_trial(study, cfg, key, trial, seeds, data)
+
+
+WAIT_POLL_S = 5.0  # how often a worker looks whether the confirmations another worker claimed have finished
+
+
+def _reload(study):
+    import optuna
+
+    return optuna.load_study(study_name=study.study_name, storage=study._storage)
+
+
+def _claimed_by_other(study, trial, cfg: Sweep) -> bool:
+    from overproj_pipeline.core.processes import process_alive
+
+    claim = study.user_attrs.get(f"confirm_claim_{trial.number}")
+    if not claim:
+        return False
+    me = _owner()
+    if all(claim.get(k) == me[k] for k in me):
+        return False  # this process's own claim (an earlier attempt that raised)
+    if claim.get("worker_host") == me["worker_host"]:
+        return process_alive(claim["worker_pid"], claim.get("worker_pid_start", ""))
+    # another host's claim: honoured for grace_seconds, then trained here too (the same numbers, at worst twice)
+    return time.time() - float(claim.get("time", 0)) < cfg.grace_seconds
+
+
+def _confirm_trial(study, cfg: Sweep, key: str, trial, seeds: list[int], data: Mapping[str, np.ndarray]) -> None:
+    from overproj_pipeline.core.training.stacked import RunConfig, StackedTrainer
+
+    arch, loss = study_arch_loss(key)
+    arrays = {k: data[k] for k in ("X_train", "Y_train", "X_val", "Y_val")}
+    p = trial.params
+    runs = [RunConfig(seed=s, lr=p["lr"], eps=p["eps"], weight_decay=p["weight_decay"], **arrays) for s in seeds]
+    log.info("study %s: confirming trial %d with seeds %s", study.study_name, trial.number, seeds)
+    results = StackedTrainer(
+        runs,
+        ARCHITECTURES[arch],
+        int(p["batch_size"]),
+        p["scheduler"],
+        loss=loss,
+        epochs=cfg.epochs,
+        acc_threshold=metrics.ACC_SHARE,
+        num_threads=cfg.threads,
+    ).fit()
+    accs = [float(r.best_val_acc) if np.isfinite(r.best_val_acc) else None for r in results]
+    study.set_user_attr(f"confirm_{trial.number}", {"seeds": seeds, "best_val_acc": accs})
+
+
+def _confirmed(study, trial, seeds: list[int]) -> list[float] | None:
+    record = study.user_attrs.get(f"confirm_{trial.number}")
+    if not record or record.get("seeds") != seeds:
+        return None
+    return [a if a is not None else float("nan") for a in record["best_val_acc"]]
+
+
+def ranked(study, cfg: Sweep | None = None) -> list[dict]:
+    """The candidates for the study's best, best first: the ``confirm.top_k`` complete trials with the mean of
+    their best validation accuracies over the trial's seed and the confirmation seeds (a trial not confirmed
+    counts its own value only; no confirmation: every complete trial by its value)."""
+    seeds = confirm_seeds(cfg) if cfg is not None else []
+    top = top_trials(study, cfg.confirm.top_k) if seeds else top_trials(study, 1 << 30)
+    rows = []
+    for t in top:
+        extra = _confirmed(study, t, seeds) if seeds else None
+        values = [t.value, *(extra or [])]
+        rows.append({"trial": t, "score": float(np.mean(values)), "values": values})
+    return sorted(rows, key=lambda r: (-r["score"] if np.isfinite(r["score"]) else np.inf, r["trial"].number))
+
+
+def ask_round(study, cfg: Sweep, space: dict, key: str) -> list:
+    """Up to the study's ``parallel_trials`` new trials (queued retries first), stamped with this worker and a heartbeat."""
     from optuna.trial import TrialState
 
     trials = []
-    for _ in range(cfg.parallel_trials):
-        if used_budget(study) >= cfg.n_trials:
+    n_trials, parallel = budget(cfg, key)
+    for _ in range(parallel):
+        if used_budget(study) >= n_trials:
             break
         trial = study.ask(space)
         for attr, value in {**_owner(), "heartbeat": time.time(), "worker": cfg.worker}.items():
             trial.set_user_attr(attr, value)
-        if trial.number not in sorted(counted_trials(study))[: cfg.n_trials]:  # another worker took the last one
-            trial.set_user_attr("surplus", f"asked beyond the budget of {cfg.n_trials}")
+        if trial.number not in sorted(counted_trials(study))[:n_trials]:  # another worker took the last one
+            trial.set_user_attr("surplus", f"asked beyond the budget of {n_trials}")
             study.tell(trial, state=TrialState.FAIL)
             break
         trials.append(trial)
@@ -202,7 +312,7 @@ def run_study(
         study = optuna.load_study(
             study_name=name, storage=storage, sampler=make_sampler(cfg, name, n_now), pruner=make_pruner(cfg)
         )
-        trials = ask_round(study, cfg, space)
+        trials = ask_round(study, cfg, space, key)
         if not trials:
             break
         rounds += 1
@@ -215,10 +325,11 @@ def run_study(
             len(trials),
             len(groups),
             used_budget(study),
-            cfg.n_trials,
+            budget(cfg, key)[0],
         )
         for group in groups:
             _train_round(study, storage, key, group, data, cfg, tracker)
+    confirm_best(study, cfg, key, data)
     return {
         "study": key,
         "study_name": name,
@@ -243,13 +354,18 @@ def run_studies(cfg: Sweep, model_inputs: Mapping[str, object], tracker: TrialTr
 # --- hyperparameters: paper | sweep ------------------------------------------------------------------------------
 
 
-def best_hyperparameters(study) -> dict | None:
-    """The best COMPLETE trial's parameters as a preset (``None`` when the study has none)."""
-    from optuna.trial import TrialState
+def best_trial(study, cfg: Sweep | None = None):
+    """The study's chosen trial: the first of :func:`ranked` (``None`` when the study has no complete trial)."""
+    candidates = ranked(study, cfg)
+    return candidates[0]["trial"] if candidates else None
 
-    if not study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
+
+def best_hyperparameters(study, cfg: Sweep | None = None) -> dict | None:
+    """The chosen trial's parameters as a preset (``None`` when the study has no complete trial)."""
+    best = best_trial(study, cfg)
+    if best is None:
         return None
-    params = dict(study.best_trial.params)
+    params = dict(best.params)
     params["batch_size"] = int(params["batch_size"])
     return validate(Hyperparameters, params, f"study {study.study_name}").model_dump()
 

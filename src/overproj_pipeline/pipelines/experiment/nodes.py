@@ -30,7 +30,19 @@ def build_run_specs(
     sweep_best: Mapping | None = None,
 ) -> pd.DataFrame:
     """One row per run of the experiment grid (validated; errors name the YAML path), with the presets of
-    ``hyperparameter_source``: ``paper`` (Table 3, ``hyperparameters``) or ``sweep`` (the latest sweep's best)."""
+    ``hyperparameter_source``: ``paper`` (Table 3, ``hyperparameters``) or ``sweep`` (the latest sweep's best).
+    An experiment with ``presets: [paper, sweep]`` gets the grid once per source, side by side (column
+    ``hyperparameters``; a sweep run's name ends in ``-sweep``)."""
+    exp = validate_experiment(name, experiment)
+    if exp.presets:
+        parts, single = [], {**experiment, "presets": None}
+        for source in exp.presets:
+            specs = build_run_specs(name, single, hyperparameters, simulate, annotation_sets, source, sweep_best)
+            specs.insert(1, "hyperparameters", source)
+            if source != "paper":
+                specs["run_name"] = specs["run_name"] + f"-{source}"
+            parts.append(specs)
+        return pd.concat(parts, ignore_index=True)
     presets, source = sweep.presets(hyperparameter_source, hyperparameters, sweep_best or {})
     if source != "paper":
         log.info("%s: hyperparameters from %s (%s)", name, source, ", ".join(presets))
