@@ -176,19 +176,23 @@ def confirm_seeds(cfg: Sweep) -> list[int]:
     return [s for s in dict.fromkeys(cfg.confirm.seeds) if s != cfg.seed]
 
 
-def confirm_best(study, cfg: Sweep, key: str, data: Mapping[str, np.ndarray]) -> None:
+def confirm_best(study, storage, cfg: Sweep, key: str, data: Mapping[str, np.ndarray]) -> None:
     """Train the study's ``confirm.top_k`` best trials again with each of ``confirm.seeds`` (train and validation
     data only) and record each one's best validation accuracies as the study attribute ``confirm_<number>``.
 
     Workers share the work: a worker claims a trial (``confirm_claim_<number>``: its host, pid, time) before
     training it and skips those another live worker claimed, then waits until every top trial is confirmed,
-    taking over the claim of a worker that is gone. A trial already confirmed with these seeds is not trained
+    taking over the claim of a worker that is gone. It starts once no other worker trains a trial of the study,
+    so that every worker ranks the same finished trials. A trial already confirmed with these seeds is not trained
     again, so a resumed study only trains what is missing."""
     seeds = confirm_seeds(cfg)
     if not seeds:
         return
     while True:
         study = _reload(study)
+        if _others_running(study, storage, cfg):  # the top trials are known once every trial has finished
+            time.sleep(WAIT_POLL_S)
+            continue
         todo = [t for t in top_trials(study, cfg.confirm.top_k) if _confirmed(study, t, seeds) is None]
         if not todo:
             return
@@ -202,6 +206,16 @@ def confirm_best(study, cfg: Sweep, key: str, data: Mapping[str, np.ndarray]) ->
 
 
 WAIT_POLL_S = 5.0  # how often a worker looks whether the confirmations another worker claimed have finished
+
+
+def _others_running(study, storage, cfg: Sweep) -> bool:
+    """Whether another worker still trains a trial of the study (those of workers that are gone are failed)."""
+    from optuna.trial import TrialState
+
+    if not study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        return False
+    fail_stale_trials(study, storage, cfg)
+    return bool(_reload(study).get_trials(deepcopy=False, states=(TrialState.RUNNING,)))
 
 
 def _reload(study):
@@ -329,7 +343,7 @@ def run_study(
         )
         for group in groups:
             _train_round(study, storage, key, group, data, cfg, tracker)
-    confirm_best(study, cfg, key, data)
+    confirm_best(study, storage, cfg, key, data)
     return {
         "study": key,
         "study_name": name,
