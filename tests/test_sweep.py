@@ -536,3 +536,28 @@ def test_two_workers_share_a_postgresql_study(postgres_url):
     assert {t.user_attrs["worker"] for t in counted} == {0, 1}
     assert len({json.dumps(t.params, sort_keys=True) for t in counted}) == 8
     assert all(t.state.name == "FAIL" for t in trials if t not in counted)
+
+
+# --- the workers benchmark ----------------------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.process
+@pytest.mark.parametrize("storage", ["journal", "postgresql"])
+def test_the_workers_benchmark_in_a_small_form(storage, request, capsys):
+    from overproj_pipeline.tools import bench_sweep
+
+    url = request.getfixturevalue("postgres_url") if storage == "postgresql" else None
+    argv = ["bench", "--arch", "XS", "--trials", "4", "--epochs", "6", "--parallel", "2", "--workers", "1", "2"]
+    argv += ["--pruner", "none", "--report-every", "3"] + (["--storage", url] if url else [])
+    bench_sweep.main(argv)
+    out = capsys.readouterr().out.strip().splitlines()
+    rows = [dict(kv.split("=") for kv in line.split(", ")) for line in out if line.startswith("parallel_trials=")]
+    assert [r["workers"] for r in rows] == ["1", "2"] and rows[0]["trials_by_worker"] == "4"
+    shares = [int(n) for n in rows[1]["trials_by_worker"].split("/")]
+    assert sum(shares) == 4 and min(shares) > 0  # both workers started together and took trials
+    assert all(float(r["trials_per_minute"]) > 0 for r in rows)
+    ratio = float(rows[1]["trials_per_minute"]) / float(rows[0]["trials_per_minute"])
+    assert out[-1] == f"speedup={ratio:.3f}"
+    header = next(line for line in out if " trials x 6 epochs, none pruning" in line)
+    assert ("storage postgresql+pg8000" if url else "storage journal file") in header

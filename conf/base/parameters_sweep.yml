@@ -10,7 +10,7 @@ sweep:
   epochs: ${globals:epochs}    # every trial trains the final training's horizon (5000, as the paper's trials)
   n_trials: 96                 # budget per study (all workers together; retried stale trials not counted)
   parallel_trials: 24          # trials asked at once; those with the same batch size and scheduler train as one stack
-  budgets:                     # studies whose budget differs (docs/pipelines.md#sweep-budget: times on 2 cores)
+  budgets:                     # studies whose budget differs (docs/results.md#the-budget: times on 2 cores)
     L: {n_trials: 48, parallel_trials: 12}
     XL: {n_trials: 16, parallel_trials: 8}
   confirm:                     # the top_k trials trained again with these seeds; the best mean validation accuracy wins

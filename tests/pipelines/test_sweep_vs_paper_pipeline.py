@@ -11,6 +11,7 @@ import pytest
 
 from overproj_pipeline.core.config import ConfigError
 from overproj_pipeline.reporting import sweep_vs_paper
+from overproj_pipeline.tools import committed, sweep_results
 from tests.helpers.pipelines import SIM, children, run
 
 SWEEP = {
@@ -60,6 +61,28 @@ def test_sweep_vs_paper_trains_both_presets_reuses_the_papers_runs_and_pairs_the
     assert set01["diff_low"] < set01["diff"] < set01["diff_high"] or set01["diff_low"] == set01["diff_high"]
     text = (project / "data/08_reporting/sweep_vs_paper/sweep_vs_paper.md").read_text()
     assert re.search(r"\| XS +\| all sets +\|", text) and ("Every goal is met." in text or "Goals missed:" in text)
+
+    report = {"experiments": [], "qualitative": False, "beyond": False}
+    run(project, "report", {**SIM, "report": report})
+    md = (project / "data/08_reporting/report.md").read_text()
+    order = [md.index(s) for s in ("Table 3: hyperparameters from our sweep", "## sweep_vs_paper", "![XS_history]")]
+    assert order == sorted(order)  # Table 3, then sweep_vs_paper, then the plots
+
+    root = project / "export"
+    written = sweep_results.export(project / "mlflow.db", root / committed.SWEEP)
+    assert {"studies.csv", "trials.csv", "table3.md", "sweep_vs_paper.csv", "sweep_vs_paper_runs.csv"} <= set(written)
+    assert "figures/XS_history.png" in written and "provenance.json" in written
+    folder = root / committed.SWEEP
+    exported = pd.read_csv(folder / "sweep_vs_paper_runs.csv")
+    assert "run_id" not in exported and len(exported) == 8
+    again = sweep_vs_paper.paired_table(exported)
+    committed_table = pd.read_csv(folder / "sweep_vs_paper.csv")
+    assert again.to_csv(index=False) == committed_table.to_csv(index=False)  # the table follows from its runs
+    provenance = json.loads((folder / "provenance.json").read_text())
+    assert provenance["budget"]["XS"] == {"epochs": 3, "n_trials": 2, "parallel_trials": 2, "pruner": "none"}
+    assert str(project) not in (folder / "provenance.json").read_text()
+    studies = pd.read_csv(folder / "studies.csv")
+    assert studies.loc[0, "best_lr"] == best["lr"] and studies.loc[0, "trials"] == 2
 
 
 def test_the_paired_difference_and_its_interval():

@@ -370,6 +370,11 @@ def sweep_and_throughput(
     texts, run_id = mlflow_store.pipeline_texts(experiment_id, "sweep", "tables")
     if "table3" in texts:
         parts += [f"From {_from_run('sweep', run_id)}.", "", unsigned_zeros(texts["table3"])]
+        paired, paired_id = mlflow_store.pipeline_texts(experiment_id, "sweep_vs_paper", "tables")
+        if "sweep_vs_paper" in paired:
+            parts += [f"From {_from_run('sweep_vs_paper', paired_id)}.", "", paired["sweep_vs_paper"]]
+        else:
+            parts += [_no_run("sweep_vs_paper", requested, used), ""]
         plots, _ = mlflow_store.pipeline_images(experiment_id, "sweep", "sweep")
         for key, image in plots.items():
             figures[f"sweep.{key}"] = image

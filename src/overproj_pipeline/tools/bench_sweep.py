@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import uuid
+from pathlib import Path
 
 import numpy as np
 
@@ -69,9 +70,11 @@ def _measure(cfg: dict, workers: int, data: str, n_trials: int) -> dict:
     import subprocess
     import sys
 
+    barrier = Path(data).parent / f"barrier-{uuid.uuid4().hex[:8]}"
+    barrier.mkdir()
     procs = [
         subprocess.Popen(
-            [sys.executable, "-c", BENCH_WORKER, json.dumps({**cfg, "worker": w}), data],
+            [sys.executable, "-c", BENCH_WORKER, json.dumps({**cfg, "worker": w}), data, str(barrier), str(workers)],
             stdout=subprocess.PIPE,
             text=True,
         )
@@ -80,7 +83,7 @@ def _measure(cfg: dict, workers: int, data: str, n_trials: int) -> dict:
     outputs = [proc.communicate()[0] for proc in procs]
     if any(proc.returncode != 0 for proc in procs):
         raise RuntimeError("a benchmark worker failed; its traceback is above")
-    spans = [json.loads(out.strip().splitlines()[-1]) for out in outputs]  # imports not counted
+    spans = [json.loads(out.strip().splitlines()[-1]) for out in outputs]  # from the common start: no imports
     seconds = max(s["end"] for s in spans) - min(s["start"] for s in spans)
     return {
         "parallel_trials": cfg["parallel_trials"],
@@ -104,11 +107,16 @@ def _bench_data(params: dict) -> dict:
 
 BENCH_WORKER = """
 import json, sys, time, numpy as np
+from pathlib import Path
 from overproj_pipeline.tuning import settings as sweep_settings
 from overproj_pipeline.tuning import storage, sweep
 cfg = sweep_settings.validate_sweep(json.loads(sys.argv[1]))
 with np.load(sys.argv[2]) as data:
     arrays = {k: data[k] for k in data.files}
+barrier, workers = Path(sys.argv[3]), int(sys.argv[4])
+(barrier / str(cfg.worker)).touch()  # every worker imported and loaded: start together
+while len(list(barrier.iterdir())) < workers:
+    time.sleep(0.01)
 start = time.time()
 done = sweep.run_study(storage.open_storage(cfg.storage), cfg, cfg.studies[0], arrays, "bench")
 print(json.dumps({"start": start, "end": time.time(), "trials": done["trials_run"]}))

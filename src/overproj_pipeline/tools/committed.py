@@ -13,6 +13,8 @@ import pandas as pd
 
 PAPER_FIDELITY = Path("results/paper_fidelity")  # one <experiment>.csv per experiment of the paper, provenance.json
 BEYOND = Path("results/beyond")  # the tables and the limit plot of the newest `beyond` run
+REGRESSION = Path("results/regression")  # power.csv of the regression check (tools/power.py)
+SWEEP = Path("results/sweep")  # the newest `sweep` and `sweep_vs_paper` runs (tools/sweep_results.py)
 
 
 def load(folder: Path) -> dict[str, pd.DataFrame]:

@@ -246,11 +246,85 @@ def beyond_limit(tables: dict, paper: dict) -> str:
     )
 
 
+HP = {"batch_size": "batch", "lr": "lr", "scheduler": "scheduler", "eps": "eps", "weight_decay": "weight decay"}
+SCHEDULERS = {"one_cycle_momentum": "OCS", "one_cycle": "OCS (β fixed)", "time_based_decay": "TBDS"}
+SCHEDULERS["reduce_on_plateau"] = "RPS"
+
+
+def _hp(name: str, value) -> str:
+    if value is None or value != value:
+        return "–"
+    if name == "batch_size":
+        return str(int(value))
+    if name == "scheduler":
+        return SCHEDULERS.get(value, str(value))
+    return f"{float(value):.2e}"
+
+
+def sweep_table3(tables: dict, paper: dict) -> str:
+    """Our Table 3 (each study's chosen trial) beside the paper's, with each study's budget and trial counts."""
+    ref = paper.get("table3_hyperparameters", {})
+    names = {"eps": "adamw_eps"}
+    rows = []
+    for r in tables["studies"].to_dict("records"):
+        theirs = ref.get(r["study"], {}) if "/" not in r["study"] else {}
+        row = {"study": r["study"]}
+        for k, label in HP.items():
+            ours, other = _hp(k, r.get(f"best_{k}")), _hp(k, theirs.get(names.get(k, k)))
+            row[label] = f"{ours} ({other})" if theirs else ours
+        row["trials (complete / pruned / failed)"] = (
+            f"{int(r['trials'])} ({int(r['complete'])} / {int(r['pruned'])} / {int(r['failed'])})"
+        )
+        row["best val acc (mean over seeds)"] = (
+            f"{_acc(r['best_value'])} ({_acc(r['best_mean_value'])}, {int(r['best_seeds'])})"
+        )
+        rows.append(row)
+    first = tables["studies"].iloc[0]
+    text = (
+        f"Each study: {int(first['n_trials'])} trials ({int(first['parallel_trials'])} per round) of "
+        f"{int(first['epochs'])} epochs with {first['pruner']} pruning, where not said otherwise in "
+        f"{_link('results/sweep/studies.csv')}; the chosen trial is the best mean validation accuracy over the "
+        "seeds among the top trials. Cells: ours (paper's Table 3); OCS one-cycle, TBDS time-based decay, RPS "
+        "reduce on plateau."
+    )
+    return "\n" + _md(pd.DataFrame(rows)) + "\n\n" + _wrap(text)
+
+
+def sweep_vs_paper_section(tables: dict, paper: dict) -> str:
+    """The paired comparison of the sweep's best and the paper's presets (test accuracy over seeds)."""
+    from overproj_pipeline.reporting import sweep_vs_paper
+
+    text = sweep_vs_paper.markdown(tables["sweep_vs_paper"], "sweep_vs_paper")
+    return "\n" + text.split("\n", 2)[2]  # without its heading: the document has its own
+
+
+def regression_power(tables: dict, paper: dict) -> str:
+    """The power table of the regression check: each injected change and control, caught or not."""
+    table = tables["power"]
+    changes, controls = table[table["kind"] == "change"], table[table["kind"] == "control"]
+    caught = int((changes["caught_other_fingerprint"].astype(str) == "True").sum())
+    alarms = int((controls["caught_other_fingerprint"].astype(str) == "True").sum())
+    text = (
+        f"{caught} of {len(changes)} injected changes caught on another fingerprint (stand-in: MKL_CBWR=COMPATIBLE "
+        f"and ATEN_CPU_CAPABILITY=default), {alarms} false alarms in {len(controls)} controls. statistic: the "
+        "probe statistic nearest (or furthest past) its threshold, as its largest deviation over the seeds."
+    )
+    return "\n" + _wrap(text) + "\n" + _md(table.astype(str)) + "\n"
+
+
 SECTIONS = {  # name -> (results folder, renderer)
     "paper_fidelity_table4": (committed.PAPER_FIDELITY, table4),
     "paper_fidelity_tables8_11": (committed.PAPER_FIDELITY, tables8_11),
     "paper_fidelity_tables6_7": (committed.PAPER_FIDELITY, tables6_7),
     "beyond_limit": (committed.BEYOND, beyond_limit),
+    "sweep_table3": (committed.SWEEP, sweep_table3),
+    "sweep_vs_paper": (committed.SWEEP, sweep_vs_paper_section),
+    "regression_power": (committed.REGRESSION, regression_power),
+}
+# the documents with generated sections, and the sections each holds (every section is in one document)
+DOCUMENTS = {
+    DOCUMENT: [n for n in SECTIONS if n != "regression_power"],
+    Path("docs/regression.md"): ["regression_power"],
 }
 MARKER = re.compile(r"(<!-- results:(\w+) -->\n)(.*?)(<!-- /results:\2 -->)", re.S)
 
@@ -269,29 +343,34 @@ def render(name: str, root: Path) -> str:
     return renderer(tables, json.loads((root / PAPER_TABLES).read_text()))
 
 
-def render_sections(text: str, root: Path) -> str:
-    """``text`` (the document's Markdown) with every marked section replaced by what the committed files under
-    ``root`` produce; every section of :data:`SECTIONS` needs its marker pair."""
+def render_sections(text: str, root: Path, document: Path = DOCUMENT) -> str:
+    """``text`` (the Markdown of ``document``) with every marked section replaced by what the committed files under
+    ``root`` produce; every section :data:`DOCUMENTS` lists for the document needs its marker pair."""
     names = [m.group(2) for m in MARKER.finditer(text)]
-    missing = sorted(set(SECTIONS) - set(names))
+    missing = sorted(set(DOCUMENTS[document]) - set(names))
     if missing:
         raise ValueError(
-            f"{DOCUMENT}: no marker pair for section(s) {', '.join(missing)} "
+            f"{document}: no marker pair for section(s) {', '.join(missing)} "
             "(<!-- results:<name> --> ... <!-- /results:<name> -->)"
         )
     return MARKER.sub(lambda m: m.group(1) + render(m.group(2), root) + m.group(4), text)
 
 
 def update_document(root: Path, check: bool = False) -> str:
-    """Rewrite the generated sections of ``root /`` :data:`DOCUMENT` from the committed files; a line saying what
-    changed. With ``check`` nothing is written, and a stale document exits (SystemExit) naming the command."""
-    path = root / DOCUMENT
-    text = path.read_text()
-    new = render_sections(text, root)
-    if check:
+    """Rewrite the generated sections of every document of :data:`DOCUMENTS` under ``root`` from the committed
+    files; a line per document saying what changed. With ``check`` nothing is written, and a stale document exits
+    (SystemExit) naming the command."""
+    lines = []
+    for document in DOCUMENTS:
+        path = root / document
+        text = path.read_text()
+        new = render_sections(text, root, document)
+        if check:
+            if new != text:
+                raise SystemExit(f"{path} differs from what results/ produces: run `{COMMAND}`")
+            lines.append(f"{path}: generated sections up to date")
+            continue
         if new != text:
-            raise SystemExit(f"{path} differs from what results/ produces: run `{COMMAND}`")
-        return f"{path}: generated sections up to date"
-    if new != text:
-        path.write_text(new)
-    return f"{path}: generated sections {'updated' if new != text else 'already up to date'}"
+            path.write_text(new)
+        lines.append(f"{path}: generated sections {'updated' if new != text else 'already up to date'}")
+    return "\n".join(lines)

@@ -1,0 +1,453 @@
+"""Regression with power on any machine: cheap probes whose numbers move with real changes and barely with the CPU.
+
+The ``ci`` profile's metrics come from hundreds of epochs, after which other CPU kernels give other numbers, so on a
+machine whose fingerprint differs from the baseline's they can only be compared with wide tolerances. The probes
+here keep the signal and drop that noise:
+
+- **identical data everywhere**: a small committed set (``tests/regression/probe_data.csv``: 298 train, 300 val,
+  300 test poses of Set01 both_dev), so no CPU-dependent simulation feeds the training probes;
+- **short, paired training**: each preset (read from the project's parameters, so a changed preset is a changed
+  probe) trains :data:`EPOCHS` epochs with the seeds :data:`SEEDS`; the same seed on the same data diverges only at
+  rounding level across kernels in so few epochs, while a changed learning rate, batch size, scheduler, dropout or
+  target moves the whole trajectory. Statistics per seed: the validation loss after epochs 5, 10 and 20, the best
+  validation accuracy, the test mean pixel error and the mean signed test error in x and y (pixels);
+- **an invariant**: the checkpoint kept is the epoch of best validation accuracy (lowest validation loss among
+  ties), checked on :data:`CHECKPOINT_EPOCHS`-epoch runs (a count of violations, 0 on every machine);
+- **the simulator**: each set simulated on a coarse grid, the spread of its box and projection deviations (a
+  distribution over thousands of poses: a few poses that flip visibility on another CPU barely move it).
+
+:func:`compare` is exact when the baseline's fingerprint equals this machine's; otherwise each statistic's largest
+deviation over the seeds must stay below its threshold, :data:`SAFETY` times the largest deviation measured under
+the calibration kernels (:data:`CALIBRATION`), at least the floor of its kind. ``python -m
+overproj_pipeline.tools.power measure`` reruns the whole measurement: the baseline, the calibration, the injected
+changes (:data:`CHANGES`) and the controls (:data:`CONTROLS`), each in a process of its own, and writes
+``tests/regression/power_baseline.json`` and ``results/regression/power.csv``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from overproj_pipeline.tools import bench, regression
+
+ROOT = bench.ROOT
+PROBE_DATA = ROOT / "tests/regression/probe_data.csv"
+BASELINE = ROOT / "tests/regression/power_baseline.json"
+POWER_CSV = ROOT / "results/regression/power.csv"
+SEEDS = (0, 1, 2, 3)
+EPOCHS = 20
+LOSS_EPOCHS = (5, 10, 20)
+CHECKPOINT_EPOCHS = 150
+SIM_Z_COUNT = 6  # depths of the coarse simulation grid (the sets' own x, height and rotation ranges)
+SAFETY = 10.0
+# A statistic's kind: how its deviation is measured (relative to the baseline, or absolute) and its floor.
+FLOORS = {"relative": 1e-4, "absolute_px": 1e-3, "absolute_acc": 1e-9}
+KINDS = {"val_loss": "relative", "test_ME": "relative", "signed": "absolute_px", "best_val_acc": "absolute_acc"}
+KINDS |= {"bbox_sigma": "relative", "proj_sigma": "relative"}
+STAND_IN = {"MKL_CBWR": "COMPATIBLE", "ATEN_CPU_CAPABILITY": "default"}  # "another machine" for the changes
+CALIBRATION = {"mkl_compatible": {"MKL_CBWR": "COMPATIBLE"}, "aten_default": {"ATEN_CPU_CAPABILITY": "default"}}
+CONTROLS = {
+    "exact rerun": {},
+    "MKL_CBWR=COMPATIBLE and ATEN_CPU_CAPABILITY=default": STAND_IN,
+    "MKL_CBWR=SSE4_2": {"MKL_CBWR": "SSE4_2"},
+    "MKL_CBWR=AVX": {"MKL_CBWR": "AVX"},
+    "ATEN_CPU_CAPABILITY=avx2": {"ATEN_CPU_CAPABILITY": "avx2"},
+    "two torch threads": {"OVERPROJ_NUM_THREADS": "2"},
+    "MKL_CBWR=SSE4_2 and ATEN_CPU_CAPABILITY=default": {"MKL_CBWR": "SSE4_2", "ATEN_CPU_CAPABILITY": "default"},
+}
+
+
+# --- the probes ---------------------------------------------------------------------------------------------------
+
+
+def make_probe_data(params: dict) -> pd.DataFrame:
+    """The committed probe set: Set01 both_dev's train split and the first 300 poses of its val and test splits."""
+    from overproj_pipeline.core.inputs import split_tables
+    from overproj_pipeline.core.preprocess import BOX, PROJ
+    from overproj_pipeline.core.simulation import simulate_set
+
+    cfg, seed = bench.simulated_set(params, "Set01")
+    parts = split_tables(simulate_set(cfg, seed, modes=("both_dev",))["both_dev"], "train")
+    keep = ["split", *BOX, *PROJ, "width", "height"]
+    frames = [parts["train"], parts["val"].iloc[:300], parts["test"].iloc[:300]]
+    return pd.concat([f[keep] for f in frames], ignore_index=True)
+
+
+def _probe_specs(params: dict) -> list[dict]:
+    """The training probes: every preset of the project (with MSE, and M with MHOE), and M with the smallest
+    dropout of the regularisation ablation's grid."""
+    from overproj_pipeline.core.config import validate
+    from overproj_pipeline.core.experiment import Hyperparameters, validate_experiment
+
+    presets = {
+        k: validate(Hyperparameters, v, f"hyperparameters.{k}").model_dump()
+        for k, v in params["hyperparameters"].items()
+    }
+    specs = []
+    for key, hp in presets.items():
+        arch, _, loss = key.partition("/")
+        specs.append({"name": key, "arch": arch, "loss": loss or "mse", "hp": hp, "dropout": 0.0})
+    reg = validate_experiment("ablation_regularization", params["ablation_regularization"])
+    dropouts = sorted({d for g in reg.grid for d in g.dropout if d > 0})
+    if dropouts:
+        specs.append(
+            {
+                "name": f"M/dropout{dropouts[0]:g}",
+                "arch": "M",
+                "loss": "mse",
+                "hp": presets["M"],
+                "dropout": dropouts[0],
+            }
+        )
+    return specs
+
+
+def _arrays(data: pd.DataFrame) -> dict:
+    from overproj_pipeline.core.preprocess import BOX, PROJ, model_arrays
+
+    out = {}
+    for split in ("train", "val", "test"):
+        part = data[data["split"] == split]
+        out[f"X_{split}"], out[f"Y_{split}"] = model_arrays(part, True)
+        out[f"boxes_{split}"], out[f"proj_{split}"] = part[BOX].to_numpy(), part[PROJ].to_numpy()
+    out["width"], out["height"] = int(data["width"].iloc[0]), int(data["height"].iloc[0])
+    return out
+
+
+def _train(spec: dict, arrays: dict, epochs: int):
+    from overproj_pipeline.core import metrics
+    from overproj_pipeline.core.models import ARCHITECTURES
+    from overproj_pipeline.core.training.stacked import RunConfig, StackedTrainer
+
+    hp = spec["hp"]
+    data = {k: arrays[k] for k in ("X_train", "Y_train", "X_val", "Y_val")}
+    runs = [RunConfig(seed, hp["lr"], hp["eps"], hp["weight_decay"], **data) for seed in SEEDS]
+    trainer = StackedTrainer(
+        runs,
+        ARCHITECTURES[spec["arch"]],
+        hp["batch_size"],
+        hp["scheduler"],
+        loss=spec["loss"],
+        epochs=epochs,
+        dropout=spec["dropout"],
+        acc_threshold=metrics.ACC_SHARE,
+        num_threads=None,
+    )
+    return trainer.fit()
+
+
+def training_probes(params: dict, data: pd.DataFrame) -> dict[str, list[float]]:
+    """``{probe/statistic: one value per seed}`` of every training probe."""
+    from overproj_pipeline.core.evaluation import predict_pixels
+
+    arrays, stats = _arrays(data), {}
+    for spec in _probe_specs(params):
+        results = _train(spec, arrays, EPOCHS)
+        name = spec["name"]
+        for e in LOSS_EPOCHS:
+            stats[f"{name}/val_loss@{e}"] = [float(r.history.set_index("epoch").loc[e, "val_loss"]) for r in results]
+        stats[f"{name}/best_val_acc"] = [float(r.best_val_acc) for r in results]
+        errors = [
+            predict_pixels(r.model, arrays["boxes_test"], arrays["width"], arrays["height"], True) - arrays["proj_test"]
+            for r in results
+        ]
+        stats[f"{name}/test_ME"] = [float(np.hypot(*e.T).mean()) for e in errors]
+        stats[f"{name}/signed_x"] = [float(e[:, 0].mean()) for e in errors]
+        stats[f"{name}/signed_y"] = [float(e[:, 1].mean()) for e in errors]
+    return stats
+
+
+def checkpoint_violations(params: dict, data: pd.DataFrame) -> list[str]:
+    """Runs whose kept checkpoint is not the epoch of best validation accuracy (lowest loss among ties)."""
+    spec = next(s for s in _probe_specs(params) if s["name"] == "XS")
+    bad = []
+    for seed, r in zip(SEEDS, _train(spec, _arrays(data), CHECKPOINT_EPOCHS)):
+        h = r.history
+        ties = h[h["val_acc"] == h["val_acc"].max()]
+        expected = int(ties.loc[ties["val_loss"].idxmin(), "epoch"])
+        if r.best_epoch != expected:
+            bad.append(f"XS seed {seed}: kept epoch {r.best_epoch}, best validation accuracy at epoch {expected}")
+    return bad
+
+
+def simulator_probes(params: dict) -> dict[str, list[float]]:
+    """``{<set>/bbox_sigma, <set>/proj_sigma: [value]}``: the spread of each set's deviations on a coarse grid."""
+    from overproj_pipeline.core.preprocess import BOX, PROJ
+    from overproj_pipeline.core.simulation import simulate_set
+
+    stats = {}
+    for name in params["simulate"]["sets"]:
+        cfg, seed = bench.simulated_set(params, name)
+        cfg["grid"]["z"]["count"] = SIM_Z_COUNT
+        frames = simulate_set(cfg, seed, modes=("no_dev", "bbox_dev", "proj_dev"))
+        base = frames["no_dev"]
+        stats[f"{name}/bbox_sigma"] = [float((frames["bbox_dev"][BOX] - base[BOX]).to_numpy().std())]
+        stats[f"{name}/proj_sigma"] = [float((frames["proj_dev"][PROJ] - base[PROJ]).to_numpy().std())]
+    return stats
+
+
+def run_probes(params: dict | None = None, data: pd.DataFrame | None = None) -> dict:
+    """Every probe on this machine: ``{"stats": {name: [values]}, "violations": [...], "fingerprint": ...}``."""
+    params = params or bench.project_parameters(None)
+    data = read_probe_data() if data is None else data
+    start = time.perf_counter()
+    stats = {**training_probes(params, data), **simulator_probes(params)}
+    violations = checkpoint_violations(params, data)
+    return {
+        "stats": stats,
+        "violations": violations,
+        "fingerprint": regression.fingerprint(),
+        "seconds": time.perf_counter() - start,
+    }
+
+
+def read_probe_data(path: Path = PROBE_DATA) -> pd.DataFrame:
+    return pd.read_csv(path)
+
+
+# --- the comparison -----------------------------------------------------------------------------------------------
+
+
+def stat_kind(name: str) -> str:
+    stat = name.rsplit("/", 1)[1].split("@")[0]
+    return KINDS["signed"] if stat.startswith("signed") else KINDS[stat]
+
+
+def deviation(name: str, base: list[float], now: list[float]) -> float:
+    """The largest deviation over the seeds, relative to the baseline's value or absolute (by the statistic's kind)."""
+    b, n = np.asarray(base, float), np.asarray(now, float)
+    if b.shape != n.shape:
+        return float("inf")
+    d = np.abs(n - b)
+    if stat_kind(name) == "relative":
+        d = d / np.maximum(np.abs(b), 1e-12)
+    d = np.where(np.isnan(b) & np.isnan(n), 0.0, d)
+    return float(np.nan_to_num(d, nan=np.inf).max())
+
+
+def thresholds(baseline: dict, calibrations: list[dict]) -> dict[str, float]:
+    """Each statistic's threshold: :data:`SAFETY` x its largest deviation under the calibration runs, at least the
+    floor of its kind."""
+    out = {}
+    for name, base in baseline["stats"].items():
+        worst = max((deviation(name, base, c["stats"].get(name, [])) for c in calibrations), default=0.0)
+        out[name] = max(SAFETY * worst, FLOORS[stat_kind(name)])
+    return out
+
+
+def compare(baseline: dict, now: dict, exact: bool | None = None) -> dict:
+    """The verdict on ``now`` against ``baseline`` (with its ``thresholds``): exact when the fingerprints match
+    (or ``exact`` says so), else within the thresholds. ``failures`` names each check, statistic, threshold and the
+    seeds behind it; ``worst`` is the statistic nearest (or furthest past) its threshold."""
+    if exact is None:
+        exact = not regression.fingerprint_differences(baseline["fingerprint"], now["fingerprint"])
+    failures, worst = [], {"name": None, "statistic": 0.0, "threshold": 0.0, "ratio": -1.0}
+    for name, base in baseline["stats"].items():
+        value = deviation(name, base, now["stats"].get(name, []))
+        limit = 0.0 if exact else baseline["thresholds"][name]
+        ratio = value / limit if limit else (np.inf if value else 0.0)
+        if ratio > worst["ratio"]:
+            worst = {"name": name, "statistic": value, "threshold": limit, "ratio": ratio}
+        if value > limit:
+            seeds = "set" if "sigma" in name else f"seeds {list(SEEDS)}"
+            failures.append(
+                f"{name}: largest {'relative ' if stat_kind(name) == 'relative' else ''}deviation {value:.3g} over "
+                f"{seeds} > threshold {limit:.3g} ({'exact' if exact else 'other fingerprint'}; baseline {base}, "
+                f"now {now['stats'].get(name)})"
+            )
+    for v in now["violations"]:
+        failures.append(f"checkpoint rule: {v} (threshold: no violation)")
+    if now["violations"]:
+        worst = {
+            "name": "checkpoint rule",
+            "statistic": float(len(now["violations"])),
+            "threshold": 0.0,
+            "ratio": np.inf,
+        }
+    return {"exact": exact, "caught": bool(failures), "failures": failures, "worst": worst}
+
+
+# --- the measurement ----------------------------------------------------------------------------------------------
+
+
+def _patch_lr(factor: float, put=setattr) -> None:
+    from overproj_pipeline.core.training import stacked
+
+    init = stacked.StackedTrainer.__init__
+
+    def patched(self, runs, *args, **kwargs):
+        runs = [stacked.RunConfig(**{**r.__dict__, "lr": r.lr * factor}) for r in runs]
+        init(self, runs, *args, **kwargs)
+
+    put(stacked.StackedTrainer, "__init__", patched)
+
+
+def _patch_ct_shift(px: float, put=setattr) -> None:
+    from overproj_pipeline.core import preprocess
+
+    encode = preprocess.encode_targets
+
+    def shifted(boxes, proj, width, height, transform):
+        targets = encode(boxes, proj, width, height, transform)
+        if transform:
+            targets = (targets + np.float32(px / preprocess.diagonal(width, height))).astype(np.float32)
+        return targets
+
+    put(preprocess, "encode_targets", shifted)
+
+
+def _patch_checkpoint_by_loss(put=setattr) -> None:
+    from overproj_pipeline.core.training import stacked
+
+    def end_epoch(self, train_loss, val_loss, val_acc):
+        live = self.alive.copy()
+        self._history.append((self.epoch, live, train_loss, val_loss, val_acc, self.last_lr.copy()))
+        improved = np.flatnonzero(live & (val_loss < self.best_loss))
+        for k in improved:
+            self.best_flat[k].copy_(self.net.flat[k])
+            self.best_buf[k].copy_(self.net.buf[k])
+        self.best_acc[improved], self.best_loss[improved] = val_acc[improved], val_loss[improved]
+        self.best_epoch[improved] = self.epoch
+        self.best_steps[improved] = self.steps_done[improved]
+        if self.plateau is not None:
+            self.plateau.step(val_loss, active=live)
+
+    put(stacked.StackedTrainer, "end_epoch", end_epoch)
+
+
+def _set_param(params: dict, path: str, value) -> None:
+    node = params
+    *head, last = path.split(".")
+    for key in head:
+        node = node[int(key)] if isinstance(node, list) else node[key]
+    node[last] = value
+
+
+def _dropout_012(params: dict) -> None:
+    grids = params["ablation_regularization"]["grid"]
+    for grid in grids if isinstance(grids, list) else [grids]:
+        if "dropout" in grid:
+            grid["dropout"] = [0.12 if d == 0.1 else d for d in grid["dropout"]]
+
+
+# name -> (what it does to the code, what it does to the parameters); a code change takes a setattr-like ``put``
+CHANGES: dict[str, tuple[Callable[..., None] | None, Callable[[dict], None] | None]] = {
+    "learning rate x 1.1 (the trainer)": (lambda put=setattr: _patch_lr(1.1, put), None),
+    "M batch size 8 -> 16": (None, lambda p: _set_param(p, "hyperparameters.M.batch_size", 16)),
+    "XS scheduler one-cycle -> time-based decay": (
+        None,
+        lambda p: _set_param(p, "hyperparameters.XS.scheduler", "time_based_decay"),
+    ),
+    "CT target shifted by 1 px": (lambda put=setattr: _patch_ct_shift(1.0, put), None),
+    "dropout 0.10 -> 0.12 (the dropout runs)": (None, _dropout_012),
+    "best checkpoint by validation loss": (_patch_checkpoint_by_loss, None),
+    "Set03 annotation sigma x 1.2": (
+        None,
+        lambda p: _set_param(
+            p, "simulate.sets.Set03.sigma", {k: v * 1.2 for k, v in p["simulate"]["sets"]["Set03"]["sigma"].items()}
+        ),
+    ),
+}
+
+
+def probe_main(change: str | None, out: Path) -> None:
+    """One probe run in this process, with ``change`` applied (a key of :data:`CHANGES`); writes ``out``."""
+    params = bench.project_parameters(None)
+    if change:
+        code, config = CHANGES[change]
+        if code:
+            code()
+        if config:
+            config(params)
+    result = run_probes(params)
+    out.write_text(json.dumps(result))
+
+
+def _run(change: str | None, env: dict, tmp: Path, tag: str) -> dict:
+    out = tmp / f"{tag}.json"
+    command = [sys.executable, "-m", "overproj_pipeline.tools.power", "probe", "--out", str(out)]
+    if change:
+        command += ["--change", change]
+    clean = {k: v for k, v in os.environ.items() if k not in regression.NUMERIC_ENV}
+    done = subprocess.run(command, env={**clean, **env}, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"probe run {tag} failed:\n{done.stderr[-4000:]}")
+    return json.loads(out.read_text())
+
+
+def measure() -> pd.DataFrame:
+    """The whole measurement: baseline, calibration, every change (same machine and the stand-in) and control."""
+    rows = []
+    started = time.time()
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        baseline = _run(None, {}, tmp, "baseline")
+        calibration = {name: _run(None, env, tmp, f"cal-{name}") for name, env in CALIBRATION.items()}
+        baseline["thresholds"] = thresholds(baseline, list(calibration.values()))
+        baseline["calibration"] = {name: CALIBRATION[name] for name in calibration}
+        baseline["safety"] = SAFETY
+        baseline["floors"] = FLOORS
+        for i, name in enumerate(CHANGES):
+            same = compare(baseline, _run(name, {}, tmp, f"change{i}"), exact=True)
+            other = compare(baseline, _run(name, STAND_IN, tmp, f"change{i}-other"), exact=False)
+            rows.append(_row("change", name, same, other))
+        for i, (name, env) in enumerate(CONTROLS.items()):
+            result = _run(None, env, tmp, f"control{i}")
+            same = compare(baseline, result, exact=True) if not env else None
+            rows.append(_row("control", name, same, compare(baseline, result, exact=False)))
+    baseline["measured"] = {"minutes": round((time.time() - started) / 60, 1), "stand_in": STAND_IN}
+    BASELINE.write_text(json.dumps(baseline, indent=1) + "\n")
+    table = pd.DataFrame(rows)
+    POWER_CSV.parent.mkdir(parents=True, exist_ok=True)
+    table.to_csv(POWER_CSV, index=False)
+    return table
+
+
+def _row(kind: str, name: str, same: dict | None, other: dict) -> dict:
+    w = other["worst"]
+    return {
+        "kind": kind,
+        "name": name,
+        "caught_same_fingerprint": "n/a" if same is None else same["caught"],
+        "caught_other_fingerprint": other["caught"],
+        "statistic": f"{w['name']}: {w['statistic']:.4g}",
+        "threshold": f"{w['threshold']:.4g}",
+    }
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m overproj_pipeline.tools.power", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    sub.add_parser("measure", help="rerun the whole power measurement; writes the baseline and power.csv")
+    probe = sub.add_parser("probe", help="run the probes once here (optionally with one injected change)")
+    probe.add_argument("--out", type=Path, required=True)
+    probe.add_argument("--change", choices=list(CHANGES), default=None)
+    sub.add_parser("make-data", help=f"write {PROBE_DATA.relative_to(ROOT)} from the simulator")
+    sub.add_parser("check", help="compare this machine's probes with the committed baseline")
+    args = parser.parse_args(argv)
+    if args.command == "measure":
+        print(measure().to_markdown(index=False))
+    elif args.command == "probe":
+        probe_main(args.change, args.out)
+    elif args.command == "make-data":
+        make_probe_data(bench.project_parameters(None)).to_csv(PROBE_DATA, index=False, float_format="%.17g")
+        print(PROBE_DATA)
+    else:
+        verdict = compare(json.loads(BASELINE.read_text()), run_probes())
+        print("\n".join(verdict["failures"]) or f"no regression ({'exact' if verdict['exact'] else 'thresholds'})")
+        raise SystemExit(1 if verdict["caught"] else 0)
+
+
+if __name__ == "__main__":
+    main()
