@@ -8,6 +8,7 @@ report:
   qualitative: true            # embed the newest `qualitative` run's frames (Figures 18 and 21)
   sweep_and_throughput: true   # the newest `sweep` run's Table 3 and plots, the newest `throughput` run's Table 12
   results_folder: null         # e.g. results/paper_fidelity: its committed <experiment>.csv files replace MLflow's runs
+  sweep_results: null          # e.g. results/sweep: the committed Table 3, sweep_vs_paper and plots replace MLflow's
   profile: auto                # whose runs: auto (this env's where it has runs of a grid, else the profile with the
                                # most runs), or an env: base, quick, ci ...
   epochs: null                 # only the runs of these epochs (null: any; auto prefers the grid's own)

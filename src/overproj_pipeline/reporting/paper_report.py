@@ -359,16 +359,41 @@ def _no_run(pipeline: str, requested: str, used: str | None = None) -> str:
     return f"No `{pipeline}` run in MLflow yet: run {hint}."
 
 
+def _committed_sweep(folder: Path) -> tuple[dict, list[str]]:
+    """(figures, Markdown lines) of the committed sweep results in ``folder`` (tools/sweep_results.py)."""
+    import cv2
+
+    from overproj_pipeline.reporting import sweep_vs_paper
+
+    paired = sweep_vs_paper.markdown(pd.read_csv(folder / "sweep_vs_paper.csv"), "sweep_vs_paper")
+    parts = [f"From the committed results in `{folder.as_posix()}/` (`report.sweep_results`).", ""]
+    parts += [unsigned_zeros((folder / "table3.md").read_text()), paired]
+    figures = {}
+    for path in sorted((folder / "figures").glob("*.png")):
+        figures[f"sweep.{path.stem}"] = cv2.imread(str(path))
+        parts += [f"![{path.stem}](report/figures/sweep.{path.stem}.png)", ""]
+    return figures, parts
+
+
 def sweep_and_throughput(
-    experiment_id: str, paper_tables: dict, requested: str = profiles.BASE_PROFILE, used: str | None = None
+    experiment_id: str,
+    paper_tables: dict,
+    requested: str = profiles.BASE_PROFILE,
+    used: str | None = None,
+    sweep_results: str | None = None,
 ) -> tuple[dict, dict, str]:
-    """(tables, figures, Markdown) of the newest ``sweep`` (Table 3 from the search, its plots) and ``throughput``
-    (Table 12) runs in MLflow, of any profile (each named); ``requested``: this report's profile."""
+    """(tables, figures, Markdown) of the newest ``sweep`` (Table 3 from the search), ``sweep_vs_paper`` and the
+    sweep's plots, then the newest ``throughput`` (Table 12) run in MLflow, of any profile (each named);
+    ``requested``: this report's profile. ``sweep_results`` (e.g. ``results/sweep``): the sweep's part from those
+    committed files instead."""
     from overproj_pipeline.reporting import table12
 
     tables, figures, parts = {}, {}, ["# Hyperparameter search (Table 3) and inference speed (Table 12)", ""]
-    texts, run_id = mlflow_store.pipeline_texts(experiment_id, "sweep", "tables")
-    if "table3" in texts:
+    texts, run_id = ({}, "") if sweep_results else mlflow_store.pipeline_texts(experiment_id, "sweep", "tables")
+    if sweep_results:
+        figures, lines = _committed_sweep(Path(sweep_results))
+        parts += lines
+    elif "table3" in texts:
         parts += [f"From {_from_run('sweep', run_id)}.", "", unsigned_zeros(texts["table3"])]
         paired, paired_id = mlflow_store.pipeline_texts(experiment_id, "sweep_vs_paper", "tables")
         if "sweep_vs_paper" in paired:
@@ -529,7 +554,7 @@ def build_report(
             figures.update(f)
             parts.append(text)
     if cfg.get("sweep_and_throughput", True):
-        t, f, text = sweep_and_throughput(experiment_id, paper_tables, profile, used)
+        t, f, text = sweep_and_throughput(experiment_id, paper_tables, profile, used, cfg.get("sweep_results"))
         tables.update(t)
         figures.update(f)
         parts.append(text)
