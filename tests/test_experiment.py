@@ -74,7 +74,7 @@ def test_list_of_grids_is_a_union():
         ({"grid": {"set": ["Set01"], "arch": ["M"]}}, "exp.epochs is missing"),
         (
             {"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"]}, "tables": {"t": {"kind": "pie", "title": "x"}}},
-            "exp.tables.t.kind must be 'grid' or 'best_arch'",
+            "exp.tables.t.kind must be 'grid', 'best_arch' or 'sweep_vs_paper'",
         ),
     ],
 )

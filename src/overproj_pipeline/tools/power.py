@@ -386,27 +386,36 @@ def _run(change: str | None, env: dict, tmp: Path, tag: str) -> dict:
     return json.loads(out.read_text())
 
 
-def measure() -> pd.DataFrame:
-    """The whole measurement: baseline, calibration, every change (same machine and the stand-in) and control."""
-    rows = []
+def measure(jobs: int = 2) -> pd.DataFrame:
+    """The whole measurement: baseline, calibration, every change (same machine and the stand-in) and control,
+    ``jobs`` probe processes at a time; writes :data:`BASELINE` and :data:`POWER_CSV`."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    runs = {"baseline": (None, {})}
+    runs |= {f"cal-{name}": (None, env) for name, env in CALIBRATION.items()}
+    for i, name in enumerate(CHANGES):
+        runs |= {f"change{i}": (name, {}), f"change{i}-other": (name, STAND_IN)}
+    runs |= {f"control{i}": (None, env) for i, env in enumerate(CONTROLS.values())}
     started = time.time()
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        baseline = _run(None, {}, tmp, "baseline")
-        calibration = {name: _run(None, env, tmp, f"cal-{name}") for name, env in CALIBRATION.items()}
-        baseline["thresholds"] = thresholds(baseline, list(calibration.values()))
-        baseline["calibration"] = {name: CALIBRATION[name] for name in calibration}
-        baseline["safety"] = SAFETY
-        baseline["floors"] = FLOORS
-        for i, name in enumerate(CHANGES):
-            same = compare(baseline, _run(name, {}, tmp, f"change{i}"), exact=True)
-            other = compare(baseline, _run(name, STAND_IN, tmp, f"change{i}-other"), exact=False)
-            rows.append(_row("change", name, same, other))
-        for i, (name, env) in enumerate(CONTROLS.items()):
-            result = _run(None, env, tmp, f"control{i}")
-            same = compare(baseline, result, exact=True) if not env else None
-            rows.append(_row("control", name, same, compare(baseline, result, exact=False)))
-    baseline["measured"] = {"minutes": round((time.time() - started) / 60, 1), "stand_in": STAND_IN}
+    with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(jobs) as pool:
+        futures = {tag: pool.submit(_run, change, env, Path(tmp), tag) for tag, (change, env) in runs.items()}
+        done = {tag: f.result() for tag, f in futures.items()}
+    baseline = done["baseline"]
+    baseline["thresholds"] = thresholds(baseline, [done[f"cal-{name}"] for name in CALIBRATION])
+    baseline |= {"calibration": CALIBRATION, "safety": SAFETY, "floors": FLOORS}
+    rows = []
+    for i, name in enumerate(CHANGES):
+        same = compare(baseline, done[f"change{i}"], exact=True)
+        rows.append(_row("change", name, same, compare(baseline, done[f"change{i}-other"], exact=False)))
+    for i, (name, env) in enumerate(CONTROLS.items()):
+        same = compare(baseline, done[f"control{i}"], exact=True) if not env else None
+        rows.append(_row("control", name, same, compare(baseline, done[f"control{i}"], exact=False)))
+    baseline["measured"] = {
+        "minutes": round((time.time() - started) / 60, 1),
+        "jobs": jobs,
+        "stand_in": STAND_IN,
+        "date": time.strftime("%Y-%m-%d", time.gmtime()),
+    }
     BASELINE.write_text(json.dumps(baseline, indent=1) + "\n")
     table = pd.DataFrame(rows)
     POWER_CSV.parent.mkdir(parents=True, exist_ok=True)
@@ -429,7 +438,8 @@ def _row(kind: str, name: str, same: dict | None, other: dict) -> dict:
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(prog="python -m overproj_pipeline.tools.power", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    sub.add_parser("measure", help="rerun the whole power measurement; writes the baseline and power.csv")
+    meas = sub.add_parser("measure", help="rerun the whole power measurement; writes the baseline and power.csv")
+    meas.add_argument("--jobs", type=int, default=2, help="probe processes at a time")
     probe = sub.add_parser("probe", help="run the probes once here (optionally with one injected change)")
     probe.add_argument("--out", type=Path, required=True)
     probe.add_argument("--change", choices=list(CHANGES), default=None)
@@ -437,7 +447,7 @@ def main(argv=None) -> None:
     sub.add_parser("check", help="compare this machine's probes with the committed baseline")
     args = parser.parse_args(argv)
     if args.command == "measure":
-        print(measure().to_markdown(index=False))
+        print(measure(args.jobs).to_markdown(index=False))
     elif args.command == "probe":
         probe_main(args.change, args.out)
     elif args.command == "make-data":
