@@ -36,6 +36,7 @@ def test_a_hand_edited_number_is_regenerated(tmp_path):
     for name in ("results", "data"):
         (tmp_path / name).symlink_to(ROOT / name)
     (tmp_path / readme_sections.DOCUMENT).write_text(edited)
+    (tmp_path / "docs/regression.md").write_text((ROOT / "docs/regression.md").read_text())
     with pytest.raises(
         SystemExit,
         match=r"docs/results.md differs from what results/ produces: run `python -m "
@@ -100,3 +101,22 @@ def test_the_report_reads_the_committed_results(project):
     ours = cells[(cells["metric"] == "acc") & cells["n_runs"].eq(1)].set_index(["set", "arch"])["ours"]
     committed = pd.read_csv(folder / "train.csv").set_index(["set", "arch"])["test_acc"]
     pd.testing.assert_series_equal(ours.sort_index(), committed.sort_index(), check_names=False)
+
+
+def test_the_committed_sweep_results_follow_from_their_runs():
+    from overproj_pipeline.reporting import sweep_vs_paper
+
+    folder = ROOT / committed.SWEEP
+    table = pd.read_csv(folder / "sweep_vs_paper.csv")
+    needed = ["arch", "set", "preset_mean", "preset_std", "sweep_mean", "sweep_std", "diff", "diff_low", "diff_high"]
+    assert needed + ["n_seeds"] == list(table.columns[:10])
+    runs = pd.read_csv(folder / "sweep_vs_paper_runs.csv")
+    assert sweep_vs_paper.paired_table(runs).to_csv(index=False) == table.to_csv(index=False)
+    assert set(runs["epochs"]) == {5000} and (table["n_seeds"] == 3).all()  # the paper's epochs, three seeds
+    studies = pd.read_csv(folder / "studies.csv")
+    assert list(studies["study"]) == list(dict.fromkeys(table["arch"]))  # every swept study is compared
+    swept = runs[runs["hyperparameters"] == "sweep"]
+    for row in studies.to_dict("records"):  # the sweep's runs trained the study's chosen trial
+        assert set(swept.loc[swept["arch"] == row["study"], "lr"]) == {row["best_lr"]}
+    provenance = json.loads((folder / "provenance.json").read_text())
+    assert provenance["source_commit"] and set(provenance["budget"]) == set(studies["study"])

@@ -70,7 +70,7 @@ def test_config_changes_reach_the_probes():
     power.CHANGES["M batch size 8 -> 16"][1](changed)
     power.CHANGES["dropout 0.10 -> 0.12 (the dropout runs)"][1](changed)
     specs = {s["name"]: s for s in power._probe_specs(changed)}
-    assert specs["M"]["hp"]["batch_size"] == 16 and "M/dropout0.12" in specs
+    assert specs["M"]["hp"]["batch_size"] == 16 and specs["M/dropout"]["dropout"] == 0.12
     assert {s["name"] for s in power._probe_specs(params)} >= {"XS", "S", "M", "L", "XL", "linear", "M/mhoe"}
 
 

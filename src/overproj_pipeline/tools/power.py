@@ -9,8 +9,10 @@ here keep the signal and drop that noise:
 - **short, paired training**: each preset (read from the project's parameters, so a changed preset is a changed
   probe) trains :data:`EPOCHS` epochs with the seeds :data:`SEEDS`; the same seed on the same data diverges only at
   rounding level across kernels in so few epochs, while a changed learning rate, batch size, scheduler, dropout or
-  target moves the whole trajectory. Statistics per seed: the validation loss after epochs 5, 10 and 20, the best
-  validation accuracy, the test mean pixel error and the mean signed test error in x and y (pixels);
+  target moves the whole trajectory. Statistics per seed: the validation loss after epochs 5, 10 and 20, the test
+  mean pixel error and the mean signed test error in x and y (pixels). All are continuous: an accuracy is not one,
+  because a single validation sample near the threshold flips under other kernels (seen: XL's best validation
+  accuracy moved by 1/300 under ``MKL_CBWR=COMPATIBLE`` with ``ATEN_CPU_CAPABILITY=default``);
 - **an invariant**: the checkpoint kept is the epoch of best validation accuracy (lowest validation loss among
   ties), checked on :data:`CHECKPOINT_EPOCHS`-epoch runs (a count of violations, 0 on every machine);
 - **the simulator**: each set simulated on a coarse grid, the spread of its box and projection deviations (a
@@ -52,8 +54,8 @@ CHECKPOINT_EPOCHS = 150
 SIM_Z_COUNT = 6  # depths of the coarse simulation grid (the sets' own x, height and rotation ranges)
 SAFETY = 10.0
 # A statistic's kind: how its deviation is measured (relative to the baseline, or absolute) and its floor.
-FLOORS = {"relative": 1e-4, "absolute_px": 1e-3, "absolute_acc": 1e-9}
-KINDS = {"val_loss": "relative", "test_ME": "relative", "signed": "absolute_px", "best_val_acc": "absolute_acc"}
+FLOORS = {"relative": 1e-4, "absolute_px": 1e-3}
+KINDS = {"val_loss": "relative", "test_ME": "relative", "signed": "absolute_px"}
 KINDS |= {"bbox_sigma": "relative", "proj_sigma": "relative"}
 STAND_IN = {"MKL_CBWR": "COMPATIBLE", "ATEN_CPU_CAPABILITY": "default"}  # "another machine" for the changes
 CALIBRATION = {"mkl_compatible": {"MKL_CBWR": "COMPATIBLE"}, "aten_default": {"ATEN_CPU_CAPABILITY": "default"}}
@@ -103,7 +105,7 @@ def _probe_specs(params: dict) -> list[dict]:
     if dropouts:
         specs.append(
             {
-                "name": f"M/dropout{dropouts[0]:g}",
+                "name": "M/dropout",
                 "arch": "M",
                 "loss": "mse",
                 "hp": presets["M"],
@@ -157,7 +159,6 @@ def training_probes(params: dict, data: pd.DataFrame) -> dict[str, list[float]]:
         name = spec["name"]
         for e in LOSS_EPOCHS:
             stats[f"{name}/val_loss@{e}"] = [float(r.history.set_index("epoch").loc[e, "val_loss"]) for r in results]
-        stats[f"{name}/best_val_acc"] = [float(r.best_val_acc) for r in results]
         errors = [
             predict_pixels(r.model, arrays["boxes_test"], arrays["width"], arrays["height"], True) - arrays["proj_test"]
             for r in results

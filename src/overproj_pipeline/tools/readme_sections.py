@@ -247,7 +247,7 @@ def beyond_limit(tables: dict, paper: dict) -> str:
 
 
 HP = {"batch_size": "batch", "lr": "lr", "scheduler": "scheduler", "eps": "eps", "weight_decay": "weight decay"}
-SCHEDULERS = {"one_cycle_momentum": "OCS", "one_cycle": "OCS (β fixed)", "time_based_decay": "TBDS"}
+SCHEDULERS = {"one_cycle_momentum": "OCS", "one_cycle": "OCS", "time_based_decay": "TBDS"}
 SCHEDULERS["reduce_on_plateau"] = "RPS"
 
 
@@ -283,7 +283,7 @@ def sweep_table3(tables: dict, paper: dict) -> str:
     text = (
         f"Each study: {int(first['n_trials'])} trials ({int(first['parallel_trials'])} per round) of "
         f"{int(first['epochs'])} epochs with {first['pruner']} pruning, where not said otherwise in "
-        f"{_link('results/sweep/studies.csv')}; the chosen trial is the best mean validation accuracy over the "
+        f"[studies.csv]({_link('results/sweep/studies.csv')}); the chosen trial is the best mean validation accuracy over the "
         "seeds among the top trials. Cells: ours (paper's Table 3); OCS one-cycle, TBDS time-based decay, RPS "
         "reduce on plateau."
     )

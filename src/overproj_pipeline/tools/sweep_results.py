@@ -28,7 +28,7 @@ from overproj_pipeline.tools.fidelity_results import _machine, _open_copy, _sour
 DROP = ("run_id", "reused_from", "reason", "model_run_id")  # store-specific ids: the run_key identifies a run
 
 
-def export(db: Path, folder: Path) -> list[str]:
+def export(db: Path, folder: Path, note: str | None = None) -> list[str]:
     """Write the files of ``results/sweep/`` from the newest FINISHED ``sweep`` and ``sweep_vs_paper`` runs of the
     store ``db``; returns the files written. Everything is written to a new folder first, then moved in place."""
     import cv2
@@ -76,6 +76,7 @@ def export(db: Path, folder: Path) -> list[str]:
             },
             **_machine(),
             "exported": _utc(time.time() * 1000),
+            **({"note": note} if note else {}),
         }
         _write_atomic(new / "provenance.json", json.dumps(provenance, indent=1, default=str) + "\n")
         written = sorted(p.relative_to(new).as_posix() for p in new.rglob("*") if p.is_file())
@@ -99,9 +100,10 @@ def main(argv=None) -> None:
     ex = sub.add_parser("export", help="export from an MLflow SQLite store")
     ex.add_argument("--store", type=Path, required=True, help="the mlflow.db of the checkout that ran the sweep")
     ex.add_argument("--root", type=Path, default=Path.cwd(), help="the project folder (default: here)")
+    ex.add_argument("--note", default=None, help="what the provenance should say about how the runs were made")
     args = parser.parse_args(argv)
     folder = args.root / committed.SWEEP
-    files = export(args.store, folder)
+    files = export(args.store, folder, args.note)
     print(f"{folder}: {', '.join(files)}")
 
 
