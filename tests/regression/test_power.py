@@ -75,7 +75,7 @@ def test_config_changes_reach_the_probes():
 
 
 def test_the_committed_power_measurement_catches_every_change_and_no_control():
-    table = pd.read_csv(ROOT / "results/regression/power.csv")
+    table = pd.read_csv(ROOT / "results/regression/power.csv", keep_default_na=False)  # "n/a" stays a string
     assert list(table.columns) == [
         "kind", "name", "caught_same_fingerprint", "caught_other_fingerprint", "statistic", "threshold"
     ]  # fmt: skip

@@ -300,7 +300,7 @@ def sweep_vs_paper_section(tables: dict, paper: dict) -> str:
 
 def regression_power(tables: dict, paper: dict) -> str:
     """The power table of the regression check: each injected change and control, caught or not."""
-    table = tables["power"]
+    table = tables["power"].fillna({"caught_same_fingerprint": "n/a"})  # read_csv takes "n/a" for missing
     changes, controls = table[table["kind"] == "change"], table[table["kind"] == "control"]
     caught = int((changes["caught_other_fingerprint"].astype(str) == "True").sum())
     alarms = int((controls["caught_other_fingerprint"].astype(str) == "True").sum())
