@@ -537,6 +537,7 @@ def test_fidelity_results_readme(tmp_path):
     text = (ROOT / "docs/results.md").read_text()
     (tmp_path / "docs").mkdir()
     (tmp_path / "docs/results.md").write_text(text.replace("| Set01 | .882 (.891) |", "| Set01 | .900 (.891) |"))
+    shutil.copy(ROOT / "docs/regression.md", tmp_path / "docs/regression.md")  # its power table is generated too
     command = [sys.executable, "-m", "overproj_pipeline.tools.fidelity_results", "readme"]
     stale = subprocess.run([*command, "--check"], cwd=tmp_path, env=_env(), capture_output=True, text=True)
     assert stale.returncode != 0 and "docs/results.md differs" in stale.stderr

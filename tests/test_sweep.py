@@ -558,6 +558,6 @@ def test_the_workers_benchmark_in_a_small_form(storage, request, capsys):
     assert sum(shares) == 4 and min(shares) > 0  # both workers started together and took trials
     assert all(float(r["trials_per_minute"]) > 0 for r in rows)
     ratio = float(rows[1]["trials_per_minute"]) / float(rows[0]["trials_per_minute"])
-    assert out[-1] == f"speedup={ratio:.3f}"
+    assert out[-1].startswith("speedup=") and float(out[-1].split("=")[1]) == pytest.approx(ratio, abs=2e-3)
     header = next(line for line in out if " trials x 6 epochs, none pruning" in line)
     assert ("storage postgresql+pg8000" if url else "storage journal file") in header

@@ -222,8 +222,9 @@ def _await_others(
     elsewhere: dict[str, tuple[dict, str | None]], keys, tracker, inputs, metas
 ) -> tuple[dict[str, dict], list[dict]]:
     """Wait for the runs that other processes train (``{run name: (spec row, their run id)}``): (the checkpoints
-    of those that finished, reused; the spec rows to train here after all). Returns as soon as one is to be trained
-    here (its process died, or its run ended unfinished), so that it is not left waiting behind the others."""
+    of those that finished, reused; the spec rows still to settle: those to train here after all, then those still
+    trained elsewhere). Returns as soon as one is to be trained here (its process died, or its run ended
+    unfinished), so that it is not left waiting behind the others."""
     waiting, reused, again = dict(elsewhere), {}, []
     for name, (_, other) in waiting.items():
         if other:
@@ -273,7 +274,8 @@ def _await_others(
             )
             next_note = time.monotonic() + 60
         time.sleep(max(WAIT_POLL_S, 2 * (time.monotonic() - check)))  # a long grid's checks take a while
-    return reused, again
+    # the runs still trained elsewhere go back to the caller too: it sorts them out again after training `again`
+    return reused, again + [r for r, _ in waiting.values()]
 
 
 def _stack_job(stack: pd.DataFrame, inputs) -> tuple[list[dict], list[str], tuple]:
