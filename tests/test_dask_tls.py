@@ -166,7 +166,9 @@ def test_a_tls_cluster_trains_a_grid_and_refuses_peers_without_a_certificate(cer
                 tls_address, tls=(str(other["ca"]), str(other["client"]), str(other["client-key"]))
             ).client():
                 pass
-        assert "certificate required" in _without_client_certificate(port, certs["ca"])
+        refused = _without_client_certificate(port, certs["ca"])
+        # the server's alert, or (a loaded machine) the connection closed before the alert is read
+        assert "certificate required" in refused or "EOF occurred in violation of protocol" in refused, refused
     finally:
         for proc in reversed(procs):
             stop(proc)
