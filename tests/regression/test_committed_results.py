@@ -33,7 +33,7 @@ def test_a_hand_edited_number_is_regenerated(tmp_path):
     edited = text.replace(cell, "| Set01 | .890 (.891) |")
     assert readme_sections.render_sections(edited, ROOT) == text
     (tmp_path / "docs").mkdir()
-    for name in ("results", "data"):
+    for name in ("results", "data", "conf"):
         (tmp_path / name).symlink_to(ROOT / name)
     (tmp_path / readme_sections.DOCUMENT).write_text(edited)
     (tmp_path / "docs/regression.md").write_text((ROOT / "docs/regression.md").read_text())
@@ -46,6 +46,44 @@ def test_a_hand_edited_number_is_regenerated(tmp_path):
     assert (tmp_path / readme_sections.DOCUMENT).read_text() == edited  # --check writes nothing
     assert "updated" in readme_sections.update_document(tmp_path)
     assert (tmp_path / readme_sections.DOCUMENT).read_text() == text
+
+
+@pytest.mark.slow
+def test_figures_12_to_15_are_drawn_from_the_committed_runs(tmp_path):
+    import shutil
+
+    import cv2
+
+    for name in ("data", "conf"):
+        (tmp_path / name).symlink_to(ROOT / name)
+    shutil.copytree(ROOT / "results", tmp_path / "results")
+    shutil.copytree(ROOT / "docs", tmp_path / "docs")
+    figure = committed.FIGURES / "fig13_ct_by_arch.png"
+    drawn = cv2.imread(str(ROOT / figure))
+    assert drawn is not None and drawn.shape[2] == 3
+    cv2.imwrite(str(tmp_path / figure), drawn[:, ::-1])  # a stale figure: other pixels
+    with pytest.raises(SystemExit, match=r"fig13_ct_by_arch.png differs from what results/ produces"):
+        readme_sections.update_document(tmp_path, check=True)
+    assert "fig13_ct_by_arch.png redrawn" in readme_sections.update_document(tmp_path)
+    assert (cv2.imread(str(tmp_path / figure)) == drawn).all()
+    assert not list((tmp_path / committed.FIGURES).glob(".*partial"))
+    text = DOCUMENT.read_text()
+    for name in readme_sections.committed_figures(ROOT):  # every drawn figure is shown on the results page
+        assert f"](../{name.as_posix()})" in text
+
+
+def test_the_xl_column_of_tables_6_and_7_is_generated_from_the_committed_runs():
+    tables = committed.load(ROOT / committed.PAPER_FIDELITY)
+    paper = json.loads((ROOT / readme_sections.PAPER_TABLES).read_text())
+    text = readme_sections.tables6_7_xl(tables, paper)
+    dev = tables["ablation_deviations"]
+    row = dev[(dev["set"] == "Set01") & (dev["mode"] == "proj_dev") & (dev["arch"] == "XL")].iloc[0]
+    ours = f"{row['test_acc']:.3f}".replace("0.", ".", 1)
+    assert f"| Set01 | {ours} (.991)" in text
+    ct = tables["ablation_coord_transform"]
+    xl = ct[(ct["arch"] == "XL") & ~ct["transform"]]
+    committed_cells = len(dev[dev["arch"] == "XL"].drop_duplicates(["set", "mode"])) + len(xl)
+    assert f"{committed_cells} of 35 XL cells committed" in text
 
 
 def test_the_generated_sections_live_in_docs_not_in_the_readme():

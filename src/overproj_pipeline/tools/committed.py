@@ -15,8 +15,17 @@ PAPER_FIDELITY = Path("results/paper_fidelity")  # one <experiment>.csv per expe
 BEYOND = Path("results/beyond")  # the tables and the limit plot of the newest `beyond` run
 REGRESSION = Path("results/regression")  # power.csv of the regression check (tools/power.py)
 SWEEP = Path("results/sweep")  # the newest `sweep` and `sweep_vs_paper` runs (tools/sweep_results.py)
+FIGURES = PAPER_FIDELITY / "figures"  # Figures 12-15 drawn from the committed ablation_coord_transform.csv
 
 
 def load(folder: Path) -> dict[str, pd.DataFrame]:
     """``{name: table}`` of every ``<name>.csv`` in ``folder`` (``{}`` if there is none)."""
     return {p.stem: pd.read_csv(p) for p in sorted(Path(folder).glob("*.csv"))}
+
+
+def parameters(root: Path) -> dict:
+    """The project's base parameters under ``root/conf`` (the grids and layouts the committed files follow)."""
+    from overproj_pipeline.framework.config_loader import ProjectConfigLoader
+    from overproj_pipeline.settings import CONFIG_LOADER_ARGS
+
+    return ProjectConfigLoader(str(Path(root) / "conf"), **CONFIG_LOADER_ARGS)["parameters"]

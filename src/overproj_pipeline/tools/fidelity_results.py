@@ -23,7 +23,7 @@ import pandas as pd
 
 from overproj_pipeline.core.experiment import run_specs
 from overproj_pipeline.pipelines import experiments as registry
-from overproj_pipeline.tools import regression, results_merge
+from overproj_pipeline.tools import committed, regression, results_merge
 from overproj_pipeline.tools.committed import PAPER_FIDELITY as FOLDER, load as load  # load: re-exported
 from overproj_pipeline.tracking import store as mlflow_store
 
@@ -200,13 +200,6 @@ def export_tables(db: Path, folder: Path, pipeline: str = "beyond", artifact: st
     return written
 
 
-def _parameters(root: Path) -> dict:
-    from overproj_pipeline.framework.config_loader import ProjectConfigLoader
-    from overproj_pipeline.settings import CONFIG_LOADER_ARGS
-
-    return ProjectConfigLoader(str(root / "conf"), **CONFIG_LOADER_ARGS)["parameters"]
-
-
 def main(argv=None) -> None:
     from overproj_pipeline.tools import readme_sections
 
@@ -226,7 +219,7 @@ def main(argv=None) -> None:
         p.add_argument("--root", type=Path, default=Path.cwd(), help="the project folder (default: here)")
     args = parser.parse_args(argv)
     if args.command == "export":
-        tables = export(_parameters(args.root), args.store, args.root / FOLDER, args.experiments)
+        tables = export(committed.parameters(args.root), args.store, args.root / FOLDER, args.experiments)
         print("\n".join(f"{args.root / FOLDER / name}.csv: {len(t)} runs" for name, t in tables.items()))
         return
     if args.command == "export-tables":

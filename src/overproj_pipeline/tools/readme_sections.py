@@ -180,6 +180,84 @@ def tables6_7(tables: dict, paper: dict) -> str:
     )
 
 
+TABLES_6_7 = (  # (column label, mode, transform, paper's table): the accuracy cells of Tables 6 and 7
+    ("6a proj_dev", "proj_dev", True, ("table6a_no_bbox_dev_with_ct",)),
+    ("6b bbox_dev", "bbox_dev", True, ("table6b_no_proj_dev_with_ct",)),
+    ("6c no_dev", "no_dev", True, ("table6c_no_dev_with_ct",)),
+    ("7 both_dev", "both_dev", False, ("table7_without_ct", "both_dev")),
+    ("7 proj_dev", "proj_dev", False, ("table7_without_ct", "proj_dev_only (OSIG=0)")),
+    ("7 bbox_dev", "bbox_dev", False, ("table7_without_ct", "bbox_dev_only (PSIG=0)")),
+    ("7 no_dev", "no_dev", False, ("table7_without_ct", "no_dev")),
+)
+
+
+def tables6_7_xl(tables: dict, paper: dict) -> str:
+    """The XL column of Tables 6 and 7: ours (paper) per set, "–" where the run is not committed."""
+    dev, ct = tables["ablation_deviations"], tables["ablation_coord_transform"]
+    sets = list(dict.fromkeys(tables["train"]["set"]))
+    rows, gaps = [], []
+    for s in sets:
+        row = {"set": s}
+        for label, mode, transform, key in TABLES_6_7:
+            source = dev if label.startswith("6") else ct
+            mine = source[(source["set"] == s) & (source["mode"] == mode) & (source["arch"] == "XL")]
+            mine = mine[mine["transform"] == transform]["test_acc"]
+            ref = paper
+            for k in key:
+                ref = ref[k]
+            theirs = ref.get(f"OSI/{s}", {}).get("XL", {}).get("acc", np.nan)
+            row[label] = f"{_acc(mine.mean()) if len(mine) else '–'} ({_acc(theirs)})"
+            if len(mine):
+                gaps.append(abs(mine.mean() - theirs))
+        rows.append(row)
+    gaps = np.array(gaps)
+    text = (
+        f"{len(gaps)} of {len(sets) * len(TABLES_6_7)} XL cells committed; {int((gaps <= WITHIN).sum())} within "
+        f"{WITHIN} of the paper, mean |ours − paper| {gaps.mean():.3f}, largest {gaps.max():.3f}."
+        if len(gaps)
+        else "No XL run of Tables 6 and 7 is committed."
+    )
+    return "\n" + _md(pd.DataFrame(rows)) + "\n\n" + _wrap(text)
+
+
+FIGURE_SOURCES = {committed.FIGURES: "ablation_coord_transform"}  # folder -> experiment whose figures it holds
+
+
+def committed_figures(root: Path) -> dict[Path, np.ndarray]:
+    """``{path relative to root: BGR image}``: each experiment's declared figures (``figures:`` of its parameters)
+    drawn from its committed CSV, as the experiment's own pipeline draws them from MLflow."""
+    from overproj_pipeline.reporting import layouts
+
+    params = committed.parameters(root)
+    images = {}
+    for folder, name in FIGURE_SOURCES.items():
+        table = committed.load(root / committed.PAPER_FIDELITY)[name]
+        for figure, image in layouts.make_figures(name, table, params[name]).items():
+            images[folder / f"{figure}.png"] = image
+    return images
+
+
+def paper_fidelity_figures(tables: dict, paper: dict) -> str:
+    """Figures 12-15 (drawn by :func:`committed_figures`) and the pairs each architecture contributes."""
+    from overproj_pipeline.reporting import figures
+
+    diffs = figures.ct_differences(tables["ablation_coord_transform"], "acc", "Figures 12-15")
+    by_arch = diffs.groupby("arch")["diff"]
+    archs = [a for a in ARCHS if a in by_arch.groups]
+    text = (
+        f"Pairs of runs that differ only in CT: {len(diffs)} ("
+        + ", ".join(f"{a} {by_arch.size()[a]}" for a in archs)
+        + "); median difference "
+        + ", ".join(f"{a} {_gain(by_arch.median()[a])}" for a in archs)
+        + "."
+    )
+    links = "\n".join(
+        f"![{name}]({_link((committed.FIGURES / f'{name}.png').as_posix())})"
+        for name in ("fig12_ct_overall", "fig13_ct_by_arch", "fig14_ct_by_set", "fig15_ct_by_mode")
+    )
+    return "\n" + _wrap(text) + "\n" + links + "\n\n"
+
+
 def beyond_limit(tables: dict, paper: dict) -> str:
     """The limit table of the ``beyond`` run (test accuracy per set, both_dev), the baselines on both_dev and
     no_dev, the paired CT difference and the recipe against the paper's best."""
@@ -316,6 +394,8 @@ SECTIONS = {  # name -> (results folder, renderer)
     "paper_fidelity_table4": (committed.PAPER_FIDELITY, table4),
     "paper_fidelity_tables8_11": (committed.PAPER_FIDELITY, tables8_11),
     "paper_fidelity_tables6_7": (committed.PAPER_FIDELITY, tables6_7),
+    "paper_fidelity_tables6_7_xl": (committed.PAPER_FIDELITY, tables6_7_xl),
+    "paper_fidelity_figures": (committed.PAPER_FIDELITY, paper_fidelity_figures),
     "beyond_limit": (committed.BEYOND, beyond_limit),
     "sweep_table3": (committed.SWEEP, sweep_table3),
     "sweep_vs_paper": (committed.SWEEP, sweep_vs_paper_section),
@@ -360,7 +440,7 @@ def update_document(root: Path, check: bool = False) -> str:
     """Rewrite the generated sections of every document of :data:`DOCUMENTS` under ``root`` from the committed
     files; a line per document saying what changed. With ``check`` nothing is written, and a stale document exits
     (SystemExit) naming the command."""
-    lines = []
+    lines = [_update_figures(root, check)]
     for document in DOCUMENTS:
         path = root / document
         text = path.read_text()
@@ -374,3 +454,30 @@ def update_document(root: Path, check: bool = False) -> str:
             path.write_text(new)
         lines.append(f"{path}: generated sections {'updated' if new != text else 'already up to date'}")
     return "\n".join(lines)
+
+
+def _update_figures(root: Path, check: bool) -> str:
+    """Redraw :func:`committed_figures` under ``root`` (only those whose pixels differ are written, each atomically);
+    with ``check`` nothing is written and a stale or missing figure exits (SystemExit) naming the command."""
+    import cv2
+
+    written = []
+    for rel, image in committed_figures(root).items():
+        path = root / rel
+        old = cv2.imread(str(path)) if path.is_file() else None
+        if old is not None and old.shape == image.shape and np.array_equal(old, image):
+            continue
+        if check:
+            raise SystemExit(f"{path} differs from what results/ produces: run `{COMMAND}`")
+        ok, png = cv2.imencode(".png", image)
+        if not ok:
+            raise ValueError(f"{path}: the figure could not be encoded as PNG")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_name(f".{path.name}.partial")
+        partial.write_bytes(png.tobytes())
+        os.replace(partial, path)
+        written.append(rel.name)
+    folder = root / committed.FIGURES
+    if check:
+        return f"{folder}: figures up to date"
+    return f"{folder}: " + (f"figures {', '.join(written)} redrawn" if written else "figures already up to date")
