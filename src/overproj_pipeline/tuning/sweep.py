@@ -123,39 +123,36 @@ class _Round:
                 self.tracker.close(self.run_ids[k], self.study.study_name, self.storage.get_trial(trial._trial_id))
 
 
+def _trainer(key: str, params: Mapping, seeds_and_params: list[tuple[int, Mapping]], data, cfg: Sweep):
+    """The stacked trainer of a study's runs that share ``params``' batch size and scheduler: one run per
+    ``(seed, params)`` (its lr, eps and weight decay), all on the study's arch and loss and ``cfg``'s epochs."""
+    from overproj_pipeline.core.training.stacked import RunConfig, StackedTrainer
+
+    arch, loss = study_arch_loss(key)
+    arrays = {k: data[k] for k in ("X_train", "Y_train", "X_val", "Y_val")}
+    runs = [
+        RunConfig(seed=seed, lr=p["lr"], eps=p["eps"], weight_decay=p["weight_decay"], **arrays)
+        for seed, p in seeds_and_params
+    ]
+    return StackedTrainer(
+        runs,
+        ARCHITECTURES[arch],
+        int(params["batch_size"]),
+        params["scheduler"],
+        loss=loss,
+        epochs=cfg.epochs,
+        acc_threshold=metrics.ACC_SHARE,
+        num_threads=cfg.threads,
+    )
+
+
 def _train_round(
     study, storage, key: str, trials: list, data: Mapping[str, np.ndarray], cfg: Sweep, tracker: TrialTracker
 ) -> None:
     """Train trials that share batch size and scheduler as one stack, pruning and telling as they go."""
-    from overproj_pipeline.core.training.stacked import RunConfig, StackedTrainer
-
-    arch, loss = study_arch_loss(key)
-    first = trials[0].params
-    runs = [
-        RunConfig(
-            seed=cfg.seed,
-            lr=t.params["lr"],
-            eps=t.params["eps"],
-            weight_decay=t.params["weight_decay"],
-            X_train=data["X_train"],
-            Y_train=data["Y_train"],
-            X_val=data["X_val"],
-            Y_val=data["Y_val"],
-        )
-        for t in trials
-    ]
     rnd = _Round(study, storage, trials, [tracker.open(study.study_name, key, t) for t in trials], cfg, tracker)
     try:
-        trainer = StackedTrainer(
-            runs,
-            ARCHITECTURES[arch],
-            int(first["batch_size"]),
-            first["scheduler"],
-            loss=loss,
-            epochs=cfg.epochs,
-            acc_threshold=metrics.ACC_SHARE,
-            num_threads=cfg.threads,
-        )
+        trainer = _trainer(key, trials[0].params, [(cfg.seed, t.params) for t in trials], data, cfg)
         start = time.perf_counter()
         results = trainer.fit(on_epoch=rnd.on_epoch)
         rnd.finish(results, time.perf_counter() - start)
@@ -240,23 +237,8 @@ def _claimed_by_other(study, trial, cfg: Sweep) -> bool:
 
 
 def _confirm_trial(study, cfg: Sweep, key: str, trial, seeds: list[int], data: Mapping[str, np.ndarray]) -> None:
-    from overproj_pipeline.core.training.stacked import RunConfig, StackedTrainer
-
-    arch, loss = study_arch_loss(key)
-    arrays = {k: data[k] for k in ("X_train", "Y_train", "X_val", "Y_val")}
-    p = trial.params
-    runs = [RunConfig(seed=s, lr=p["lr"], eps=p["eps"], weight_decay=p["weight_decay"], **arrays) for s in seeds]
     log.info("study %s: confirming trial %d with seeds %s", study.study_name, trial.number, seeds)
-    results = StackedTrainer(
-        runs,
-        ARCHITECTURES[arch],
-        int(p["batch_size"]),
-        p["scheduler"],
-        loss=loss,
-        epochs=cfg.epochs,
-        acc_threshold=metrics.ACC_SHARE,
-        num_threads=cfg.threads,
-    ).fit()
+    results = _trainer(key, trial.params, [(s, trial.params) for s in seeds], data, cfg).fit()
     accs = [float(r.best_val_acc) if np.isfinite(r.best_val_acc) else None for r in results]
     study.set_user_attr(f"confirm_{trial.number}", {"seeds": seeds, "best_val_acc": accs})
 
