@@ -118,6 +118,10 @@ def test_grid_table_beside_paper():
     assert xs_acc["n_runs"] == 1  # the failed run is not averaged in
     md = report.grid_markdown(table, "T4")
     assert "0.890 ± 0.014 (0.894, -0.004)" in md and "0.950 (0.891, +0.059)" in md
+    assert (
+        "1 of 2 cells within ±0.03 of the paper; mean |ours − paper| 0.031 over 2 cells, largest 0.059 (Set01 XS)" in md
+    )
+    assert "\n\nmean |ours − paper| 0.74 over 2 cells, largest 1.13 (Set01 XS)." in md  # ME: no "within"
 
 
 def test_best_arch_table():

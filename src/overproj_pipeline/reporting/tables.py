@@ -279,7 +279,28 @@ def grid_markdown(table: pd.DataFrame, title: str, row: str = "set", col: str = 
         wide = group.pivot(index=row, columns=col, values="cell")
         wide = wide.reindex(index=list(dict.fromkeys(group[row])), columns=list(dict.fromkeys(group[col])))
         parts += ["", f"### {metric}", "", wide.fillna("").to_markdown(disable_numparse=True)]
+        summary = gap_summary(group, row, col, decimals, CLOSE.get(metric))
+        if summary:
+            parts += ["", summary]
     return "\n".join(parts) + "\n"
+
+
+CLOSE = {"acc": 0.03}  # "close to the paper": |ours - paper| at most this (test accuracy)
+
+
+def gap_summary(group: pd.DataFrame, row: str, col: str, decimals: int, close: float | None = None) -> str:
+    """One line on how far one metric's cells are from the paper's: the cells within ``close`` (when given), the
+    mean and the largest |ours − paper| with its cell; "" when no cell has both values."""
+    both = group.dropna(subset=["ours", "paper"])
+    if both.empty:
+        return ""
+    gap = (both["ours"] - both["paper"]).abs()
+    worst = both.loc[gap.idxmax()]
+    within = f"{int((gap <= close).sum())} of {len(both)} cells within ±{close} of the paper; " if close else ""
+    return (
+        f"{within}mean |ours − paper| {number(gap.mean(), decimals)} over {len(both)} cells, largest "
+        f"{number(gap.max(), decimals)} ({worst[row]} {worst[col]})."
+    )
 
 
 def best_arch_markdown(table: pd.DataFrame, title: str) -> str:
