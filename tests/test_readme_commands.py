@@ -532,6 +532,8 @@ def test_fidelity_results_readme(tmp_path):
     """docs/results.md's generated sections, rebuilt from a copy of the committed results: a hand-edited cell
     reverts, and ``--check`` fails on the edited page and passes on the rebuilt one."""
     shutil.copytree(ROOT / "results", tmp_path / "results")
+    shutil.copytree(ROOT / "conf/base", tmp_path / "conf/base")  # Figures 12-15 follow the experiment's layouts
+    (tmp_path / "conf/local").mkdir()
     (tmp_path / "data/01_raw").mkdir(parents=True)
     shutil.copy(ROOT / "data/01_raw/paper_tables.json", tmp_path / "data/01_raw/paper_tables.json")
     text = (ROOT / "docs/results.md").read_text()

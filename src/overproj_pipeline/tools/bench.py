@@ -1,7 +1,9 @@
 """Benchmarks: ``python -m overproj_pipeline.tools.bench simulate`` and ``... bench train --arch M``.
 
 Each prints its measurements and, as its last line, ``<metric>=<float>``. ``bench train --busy N`` measures
-while N competing multi-threaded PyTorch processes run (how training holds up on a shared machine).
+while N competing multi-threaded PyTorch processes run (how training holds up on a shared machine);
+``bench train --compare-lean`` also times a lean stock-PyTorch loop on the same runs, interleaved, and ends with
+``ratio_to_lean=<float>`` (trainer / lean, medians).
 """
 
 from __future__ import annotations
@@ -71,29 +73,77 @@ def bench_simulate(set_name: str, repeats: int, env: str | None = None) -> float
 
 
 def bench_train(
-    arch: str, runs: int, epochs: int, threads: int | None = None, report_every: int = 0, env: str | None = None
+    arch: str,
+    runs: int,
+    epochs: int,
+    threads: int | None = None,
+    report_every: int = 0,
+    env: str | None = None,
+    one_stack: bool = False,
+    compare_lean: bool = False,
+    repeats: int = 1,
+    lean_validate: bool = True,
 ) -> float:
-    """ms per model-epoch for ``runs`` runs of Set01 both_dev trained as one stack (Table 3 hyperparameters)."""
+    """ms per model-epoch for ``runs`` runs of Set01 both_dev (Table 3 hyperparameters), trained as one process of
+    the pipeline trains them (stacks of at most ``max_runs_per_stack`` runs one after another; ``one_stack``: all
+    as one stack). With ``compare_lean``, the lean stock-PyTorch loop (:func:`lean_training`) trains the same runs
+    (same data, batch size, epochs, hyperparameters) in the same process, ``repeats`` times each, interleaved
+    (trainer, lean, lean, trainer, ...); returns the ratio of the medians, trainer / lean."""
     from overproj_pipeline.core import cpu
     from overproj_pipeline.core.inputs import split_tables
+    from overproj_pipeline.core.models import ARCHITECTURES
     from overproj_pipeline.core.preprocess import model_arrays
     from overproj_pipeline.core.simulation import simulate_set
-    from overproj_pipeline.core.training.bench_utils import benchmark_training
+    from overproj_pipeline.core.training.bench_utils import benchmark_training, lean_training
+    from overproj_pipeline.core.training.stacked import max_runs_per_stack, run_working_set_bytes
 
     params = project_parameters(env)
     hp = hyperparameters(params, arch)
     poses = simulate_set(*simulated_set(params, "Set01"))["both_dev"]
     parts = split_tables(poses, "train")
     (X_train, Y_train), (X_val, Y_val) = model_arrays(parts["train"], True), model_arrays(parts["val"], True)
+    options = {"batch_norm": hp.get("batch_norm", False), "dropout": hp.get("dropout", 0.0)}
+    cap = runs if one_stack else max_runs_per_stack(ARCHITECTURES[arch], options)
     print(
         f"Set01 both_dev: {len(X_train)} train / {len(X_val)} val samples; {arch} {hp}; "
         f"{runs} runs x {epochs} epochs; {cpu.describe()}; --threads {threads}"
     )
-    timing = benchmark_training(arch, runs, epochs, X_train, Y_train, X_val, Y_val, hp, num_threads=threads)
-    if report_every:
-        for i, ms in enumerate(timing.block_ms_per_model_epoch(report_every)):
-            print(f"epochs {i * report_every + 1}-{min((i + 1) * report_every, epochs)}: {ms:.3f} ms per model-epoch")
-    return timing.ms_per_model_epoch
+    print(
+        f"working set {run_working_set_bytes(ARCHITECTURES[arch], options) / (1 << 20):.1f} MiB per run; "
+        f"stacks of at most {cap} runs{' (--one-stack)' if one_stack else ''}"
+    )
+    data = (X_train, Y_train, X_val, Y_val)
+
+    def trainer() -> float:
+        timing = benchmark_training(arch, runs, epochs, *data, hp, num_threads=threads, one_stack=one_stack)
+        if report_every:
+            for i, ms in enumerate(timing.block_ms_per_model_epoch(report_every)):
+                print(
+                    f"epochs {i * report_every + 1}-{min((i + 1) * report_every, epochs)}: {ms:.3f} ms per model-epoch"
+                )
+        return timing.ms_per_model_epoch
+
+    def lean() -> float:
+        return lean_training(
+            arch, runs, epochs, *data, hp, num_threads=threads, validate=lean_validate
+        ).ms_per_model_epoch
+
+    if not compare_lean:
+        times = [trainer() for _ in range(repeats)]
+        if repeats > 1:
+            print("trainer ms per model-epoch: " + ", ".join(f"{t:.2f}" for t in times))
+        return statistics.median(times)
+    got: dict[str, list[float]] = {"trainer": [], "lean": []}
+    for i in range(repeats):  # ABBA order: a drift of the machine's speed hits both alike
+        for name in ("trainer", "lean") if i % 2 == 0 else ("lean", "trainer"):
+            got[name].append(trainer() if name == "trainer" else lean())
+            print(f"repeat {i + 1} {name}: {got[name][-1]:.3f} ms per model-epoch", flush=True)
+    med = {name: statistics.median(v) for name, v in got.items()}
+    what = "train + validation + best copy" if lean_validate else "training steps only"
+    print(f"trainer (median of {repeats}): {med['trainer']:.3f} ms per model-epoch")
+    print(f"lean stock-PyTorch loop, {what} (median of {repeats}): {med['lean']:.3f} ms per model-epoch")
+    print(f"ms_per_model_epoch={med['trainer']:.3f}")
+    return med["trainer"] / med["lean"]
 
 
 COMPETITOR = """
@@ -167,6 +217,18 @@ def main(argv: list[str] | None = None) -> None:
     )
     train.add_argument("--threads", type=int, default=None, help="training threads (default: the CPU policy)")
     train.add_argument(
+        "--one-stack", action="store_true", help="train all runs as one stack (not split by the cache budget)"
+    )
+    train.add_argument(
+        "--compare-lean",
+        action="store_true",
+        help="also time a lean stock-PyTorch loop on the same runs, interleaved; last line ratio_to_lean=<float>",
+    )
+    train.add_argument("--lean-train-only", action="store_true", help="the lean loop without its per-epoch validation")
+    train.add_argument(
+        "--repeats", type=int, default=None, help="measurements of each (default 1; 3 with --compare-lean)"
+    )
+    train.add_argument(
         "--report-every",
         type=int,
         default=0,
@@ -177,11 +239,23 @@ def main(argv: list[str] | None = None) -> None:
     if args.what == "simulate":
         print(f"seconds={bench_simulate(args.set, args.repeats, args.env):.4f}")
         return
-    if args.busy < 0 or args.runs < 1 or args.epochs < 1 or args.report_every < 0:
-        parser.error("--busy and --report-every must be >= 0, --runs and --epochs >= 1")
+    repeats = args.repeats if args.repeats is not None else 3 if args.compare_lean else 1
+    if args.busy < 0 or args.runs < 1 or args.epochs < 1 or args.report_every < 0 or repeats < 1:
+        parser.error("--busy and --report-every must be >= 0, --runs, --epochs and --repeats >= 1")
     with competitors(args.busy):
-        ms = bench_train(args.arch, args.runs, args.epochs, args.threads, args.report_every, args.env)
-    print(f"ms_per_model_epoch={ms:.3f}")
+        value = bench_train(
+            args.arch,
+            args.runs,
+            args.epochs,
+            args.threads,
+            args.report_every,
+            args.env,
+            one_stack=args.one_stack,
+            compare_lean=args.compare_lean,
+            repeats=repeats,
+            lean_validate=not args.lean_train_only,
+        )
+    print(f"ratio_to_lean={value:.3f}" if args.compare_lean else f"ms_per_model_epoch={value:.3f}")
 
 
 if __name__ == "__main__":

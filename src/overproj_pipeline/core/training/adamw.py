@@ -12,7 +12,10 @@ import torch
 
 BETA1, BETA2 = 0.9, 0.999
 TINY_MOMENT = 1e-30  # Adam moments below this are zeroed once per epoch (see _zero_tiny)
+_STEP_DTYPE = torch.float32  # torch.optim's fused AdamW keeps its step count as a float32 tensor
 _FLT_MIN = float(torch.finfo(torch.float32).tiny)
+# the largest float32 below TINY_MOMENT: |x| <= it  <=>  |x| < TINY_MOMENT for every float32 x
+_BELOW_TINY = torch.nextafter(torch.tensor(TINY_MOMENT), torch.tensor(0.0)).item()
 
 
 def _zero_tiny(*moments: torch.Tensor) -> None:
@@ -21,9 +24,13 @@ def _zero_tiny(*moments: torch.Tensor) -> None:
     Moments of parameters whose gradient is exactly zero (dead ReLUs) decay geometrically and would reach
     the subnormal range, where CPU arithmetic is ~30x slower. Called once per epoch; a moment of 1e-30
     cannot go subnormal within one epoch, and its update (m / (sqrt(v) + eps), eps >= 1e-12) is far below float32 resolution of any weight.
+
+    One in-place pass per tensor: ``hardshrink`` with the largest float32 below TINY_MOMENT zeroes exactly the
+    elements with ``|x| < TINY_MOMENT`` (NaN and everything else kept bit for bit), as
+    ``t.masked_fill_(t.abs() < TINY_MOMENT, 0)`` did, without its two temporaries (~15x faster on an XL row).
     """
     for t in moments:
-        t.masked_fill_(t.abs() < TINY_MOMENT, 0.0)
+        torch.hardshrink(t, _BELOW_TINY, out=t)
 
 
 class VectorAdamW:
@@ -78,16 +85,25 @@ class VectorAdamW:
 
 
 class FusedAdamW:
-    """torch.optim.AdamW(fused=True) with one param group per run (row k of the flat buffer)."""
+    """torch.optim.AdamW(fused=True) with one param group per run (row k of the flat buffer), called directly.
+
+    Each step of an active run is the one kernel call ``torch.optim.AdamW.step`` makes for that run's group,
+    ``torch._fused_adamw_`` on its row, gradient, moments and float32 step counter (incremented by 1 first, as
+    the optimizer does), with the same Python-float lr, beta1, beta2, weight decay and eps, so the numbers are
+    bit for bit those of ``torch.optim.AdamW(fused=True)`` (``tests/test_stack_split.py`` checks this);
+    without the optimizer's per-step bookkeeping (grouping, state look-ups), about a quarter millisecond a step.
+    A run that does not step is not touched.
+    """
 
     def __init__(self, flat, gflat, eps, weight_decay) -> None:
         self.rows = [flat[k] for k in range(len(flat))]
         self.grows = [gflat[k] for k in range(len(flat))]
-        groups = [
-            {"params": [r], "lr": 0.0, "eps": float(e), "weight_decay": float(w)}
-            for r, e, w in zip(self.rows, eps, weight_decay)
-        ]
-        self.opt = torch.optim.AdamW(groups, betas=(BETA1, BETA2), fused=True)
+        # one tensor per run, as the optimizer's state would hold them
+        self.exp_avg = [torch.zeros_like(r, memory_format=torch.preserve_format) for r in self.rows]
+        self.exp_avg_sq = [torch.zeros_like(r, memory_format=torch.preserve_format) for r in self.rows]
+        self.state_step = [torch.zeros((), dtype=_STEP_DTYPE) for _ in self.rows]
+        self.eps = [float(e) for e in eps]
+        self.wd = [float(w) for w in weight_decay]
 
     def prepare_epoch(self, lr: np.ndarray, t0: np.ndarray, active: np.ndarray, beta1=None) -> None:
         self.lr, self.active = lr.tolist(), active.tolist()
@@ -95,19 +111,31 @@ class FusedAdamW:
 
     def step(self, s: int) -> None:
         lr, active = self.lr[s], self.active[s]
-        for k, group in enumerate(self.opt.param_groups):
-            if active[k]:
-                group["lr"] = lr[k]
-                if self.beta1 is not None:
-                    group["betas"] = (self.beta1[s][k], BETA2)
-                self.rows[k].grad = self.grows[k]
-            else:
-                self.rows[k].grad = None
-        self.opt.step()
+        beta1 = None if self.beta1 is None else self.beta1[s]
+        for k, on in enumerate(active):
+            if on:
+                step = self.state_step[k]
+                step.add_(1)
+                torch._fused_adamw_(
+                    [self.rows[k]],
+                    [self.grows[k]],
+                    [self.exp_avg[k]],
+                    [self.exp_avg_sq[k]],
+                    [],
+                    [step],
+                    amsgrad=False,
+                    lr=lr[k],
+                    beta1=BETA1 if beta1 is None else beta1[k],
+                    beta2=BETA2,
+                    weight_decay=self.wd[k],
+                    eps=self.eps[k],
+                    maximize=False,
+                    grad_scale=None,
+                    found_inf=None,
+                )
 
     def reset(self, k: int) -> None:
-        self.rows[k].grad = None
+        """Run k is frozen: it takes no further steps (its moments are never read again)."""
 
     def flush_tiny(self) -> None:
-        for state in self.opt.state.values():
-            _zero_tiny(state["exp_avg"], state["exp_avg_sq"])
+        _zero_tiny(*self.exp_avg, *self.exp_avg_sq)

@@ -112,7 +112,9 @@ class StackedTrainer:
     ``optimizer``: "vector" (whole-buffer AdamW ops, for small nets), "fused" (torch's fused AdamW, one
     param group per run, for large nets) or "auto" (by the parameters per run). ``num_threads``: torch threads
     during training (default :func:`overproj_pipeline.core.cpu.training_threads`, i.e. 1); the previous count is
-    restored afterwards.
+    restored afterwards. ``val_rows``: pad every run's validation set to at least this many rows (default: the
+    longest of the stack). A run's validation loss is a float sum over the padded rows, so its last bits depend on
+    that length (not on the other runs' values); a stack split into smaller ones passes the length of the whole.
     """
 
     def __init__(
@@ -128,6 +130,7 @@ class StackedTrainer:
         acc_threshold: float = ACC_SHARE,
         optimizer: str = "auto",
         num_threads: int | None = None,
+        val_rows: int | None = None,
     ) -> None:
         if not runs:
             raise ValueError("a stack needs at least one run")
@@ -151,7 +154,7 @@ class StackedTrainer:
         models = [self._new_model(r.seed) for r in self.runs]
         self.n_in, self.n_out = models[0].n_in, models[0].n_out
         self.net = StackedMLP(models)
-        self._set_data()
+        self._set_data(val_rows or 0)
         self.lr = np.array([r.lr for r in self.runs], np.float64)
         eps = [r.eps for r in self.runs]
         wd = [r.weight_decay for r in self.runs]
@@ -182,7 +185,7 @@ class StackedTrainer:
             torch.manual_seed(seed)
             return OverProjNet(self.hidden, batch_norm=self.batch_norm, dropout=self.dropout)
 
-    def _set_data(self) -> None:
+    def _set_data(self, val_rows: int = 0) -> None:
         xs = [_as_matrix(r.X_train, self.n_in, "X_train") for r in self.runs]
         ys = [_as_matrix(r.Y_train, self.n_out, "Y_train") for r in self.runs]
         xv = [_as_matrix(r.X_val, self.n_in, "X_val") for r in self.runs]
@@ -196,8 +199,9 @@ class StackedTrainer:
         self.steps_per_epoch = -(-self.n_train // self.B)
         self.total_steps = self.epochs * self.steps_per_epoch
         self.n_val = np.array([len(x) for x in xv])
-        self.Xv, self.Yv = _pad_stack(xv, self.n_val.max()), _pad_stack(yv, self.n_val.max())
-        self.val_mask = torch.arange(self.n_val.max())[None, :] < torch.from_numpy(self.n_val)[:, None]
+        nv = max(int(self.n_val.max()), val_rows)
+        self.Xv, self.Yv = _pad_stack(xv, nv), _pad_stack(yv, nv)
+        self.val_mask = torch.arange(nv)[None, :] < torch.from_numpy(self.n_val)[:, None]
         self._kidx = torch.arange(self.K).view(1, self.K, 1)
         self._val_bufs: list[torch.Tensor] | None = None
 
@@ -407,6 +411,7 @@ def train_stack(
     progress: bool = False,
     desc: str = "",
     workers: int | None = None,
+    stack_bytes: int | None = None,
     **options,
 ) -> list[RunResult]:
     """Train a stack of runs and return one :class:`RunResult` per run, in order.
@@ -414,30 +419,108 @@ def train_stack(
     ``options`` are those of :class:`StackedTrainer` (loss, epochs, batch_norm, dropout, acc_threshold, ...);
     ``hidden`` is a tuple of hidden widths or an architecture name of :data:`ARCHITECTURES`. A large stack (at
     least ``PARALLEL_MIN_ELEMENTS`` parameters in all) is split into ``workers`` sub-stacks (default
-    :func:`overproj_pipeline.core.cpu.training_workers`: one per core) trained in single-threaded worker processes;
-    each run's arithmetic is the same as in one stack.
+    :func:`overproj_pipeline.core.cpu.training_workers`: one per core) trained in single-threaded worker processes.
+    Each process (this one for a small stack) trains its runs in stacks of at most :func:`max_runs_per_stack`
+    runs, one after another: the bytes the optimizer touches every step (parameters, gradients, AdamW's two
+    moments) of a stack stay within ``stack_bytes`` (default :func:`overproj_pipeline.core.cpu.stack_cache_bytes`
+    for ``workers``: half the per-worker share of the L3 cache). A run's weights do not depend on the runs it
+    trains with, and every stack pads the validation sets to the longest of its worker's part, as that part
+    trained as one stack did, so this split changes no number (``tests/test_stack_split.py`` checks it bit for
+    bit). (The split over workers pads per part: a validation loss can differ in its last bits from the one of
+    the whole stack in one process when the runs' validation sets differ in size.)
     """
-    chunks = sub_stacks(len(runs), hidden, cpu.training_workers(workers), options)
+    n_workers = cpu.training_workers(workers)
+    budget = cpu.stack_cache_bytes(stack_bytes, n_workers)
+    chunks = sub_stacks(len(runs), hidden, n_workers, options)
     if len(chunks) < 2:
-        return StackedTrainer(runs, hidden, batch_size, scheduler, **options).fit(progress=progress, desc=desc)
-    jobs = [([runs[i] for i in c], hidden, batch_size, scheduler, options) for c in chunks]
+        return _train_in_chunks(
+            list(runs), hidden, batch_size, scheduler, options, budget, progress=progress, desc=desc
+        )
+    jobs = [
+        ([runs[i] for i in c], hidden, batch_size, scheduler, {**options, STACK_BYTES_OPTION: budget}) for c in chunks
+    ]
     return [result for part in run_workers(jobs) for result in part]
 
 
-def sub_stacks(n_runs: int, hidden: Sequence[int] | str, workers: int, options: dict) -> list[list[int]]:
-    """The run indices of each sub-stack: ``min(workers, n_runs)`` even parts for a large stack (at least
-    ``PARALLEL_MIN_ELEMENTS`` parameters in all), else one part, the whole stack (``options`` as in train_stack)."""
-    template = OverProjNet(
+# A job's options may carry the stack budget to its worker under this key (it is not a StackedTrainer option).
+STACK_BYTES_OPTION = "_stack_bytes"
+#: fp32 copies of every parameter that each optimizer step reads and writes: weights, gradients, AdamW's two moments
+WORKING_SET_COPIES = 4
+
+
+def _template(hidden: Sequence[int] | str, options: dict) -> OverProjNet:
+    return OverProjNet(
         ARCHITECTURES[hidden] if isinstance(hidden, str) else hidden,
         batch_norm=options.get("batch_norm", False),
         dropout=options.get("dropout", 0.0),
     )
-    size = n_runs * sum(p.numel() for p in template.parameters())
+
+
+def run_working_set_bytes(hidden: Sequence[int] | str, options: dict | None = None) -> int:
+    """Bytes one run's optimizer step touches: parameters, gradients and AdamW's two moments, float32
+    (:data:`WORKING_SET_COPIES` x 4 bytes per parameter; XL: about 9 MB)."""
+    params = sum(p.numel() for p in _template(hidden, options or {}).parameters())
+    return WORKING_SET_COPIES * 4 * params
+
+
+def max_runs_per_stack(hidden: Sequence[int] | str, options: dict | None = None, stack_bytes: int | None = None) -> int:
+    """Most runs of this architecture trained together in one process: as many as fit their working set
+    (:func:`run_working_set_bytes`) into ``stack_bytes`` (default
+    :func:`overproj_pipeline.core.cpu.stack_cache_bytes`), at least 1. On the 2-core, 32 MiB-L3 machine with two
+    workers (a budget of 8 MiB each): XL 1, L 27, M 233.
+
+    A stack's runs advance in lock-step, so every optimizer step touches the whole stack's working set; once that
+    outgrows the cache, each step streams it from memory (measured: 4 XL runs as one stack, 36 MB, 113-124 ms per
+    model-epoch; one run, 87)."""
+    budget = cpu.stack_cache_bytes(stack_bytes)
+    return max(1, budget // run_working_set_bytes(hidden, options))
+
+
+def stack_chunks(n_runs: int, cap: int) -> list[list[int]]:
+    """Run indices 0..n_runs-1 in consecutive, evenly sized groups of at most ``cap``."""
+    parts = max(1, -(-n_runs // max(cap, 1)))
+    return [c.tolist() for c in np.array_split(np.arange(n_runs), parts)]
+
+
+def _train_in_chunks(
+    runs: list[RunConfig],
+    hidden,
+    batch_size: int,
+    scheduler: str,
+    options: dict,
+    stack_bytes: int | None = None,
+    progress: bool = False,
+    desc: str = "",
+) -> list[RunResult]:
+    """Train ``runs`` in this process, in stacks of at most :func:`max_runs_per_stack` runs, one after another.
+
+    Every stack pads the validation sets to the longest of all ``runs``, as one stack of them would: each run's
+    numbers are then those of training ``runs`` as one stack, bit for bit (see :class:`StackedTrainer`)."""
+    chunks = stack_chunks(len(runs), max_runs_per_stack(hidden, options, stack_bytes))
+    if len(chunks) > 1:
+        options = {**options, "val_rows": max(len(r.X_val) for r in runs)}
+    out = []
+    for i, c in enumerate(chunks, 1):
+        part_desc = desc if len(chunks) == 1 else f"{desc} [{i}/{len(chunks)}]".lstrip()
+        trainer = StackedTrainer([runs[j] for j in c], hidden, batch_size, scheduler, **options)
+        out += trainer.fit(progress=progress, desc=part_desc)
+    return out
+
+
+def sub_stacks(n_runs: int, hidden: Sequence[int] | str, workers: int, options: dict) -> list[list[int]]:
+    """The run indices of each worker's sub-stack: ``min(workers, n_runs)`` even parts for a large stack (at least
+    ``PARALLEL_MIN_ELEMENTS`` parameters in all), else one part, the whole stack (``options`` as in train_stack).
+    Each part is then trained in stacks of at most :func:`max_runs_per_stack` runs (:func:`train_part`)."""
+    size = n_runs * sum(p.numel() for p in _template(hidden, options).parameters())
     parts = min(workers, n_runs) if size >= PARALLEL_MIN_ELEMENTS else 1
     return [c.tolist() for c in np.array_split(np.arange(n_runs), max(parts, 1))]
 
 
 def train_part(job: tuple) -> list[RunResult]:
-    """One sub-stack, ``(runs, hidden, batch_size, scheduler, options)``, as a worker process trains it."""
+    """One sub-stack, ``(runs, hidden, batch_size, scheduler, options)``, as a worker process trains it: in
+    stacks of at most :func:`max_runs_per_stack` runs (the budget: ``options[STACK_BYTES_OPTION]`` if the parent
+    set it, else this machine's :func:`overproj_pipeline.core.cpu.stack_cache_bytes`), one after another."""
     runs, hidden, batch_size, scheduler, options = job
-    return StackedTrainer(runs, hidden, batch_size, scheduler, **options).fit()
+    options = dict(options)
+    stack_bytes = options.pop(STACK_BYTES_OPTION, None)
+    return _train_in_chunks(list(runs), hidden, batch_size, scheduler, options, stack_bytes)
