@@ -64,6 +64,20 @@ def test_an_injected_learning_rate_change_is_caught_in_process(baseline, monkeyp
     assert verdict["caught"] and any(f.startswith("XS/") for f in verdict["failures"])
 
 
+def test_the_checkpoint_change_swaps_only_the_trainers_selection_rule(monkeypatch):
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from overproj_pipeline.core.training.stacked import StackedTrainer
+
+    best = SimpleNamespace(best_acc=np.array([0.5, 0.5, 0.5]), best_loss=np.array([1.0, 1.0, 1.0]))
+    loss, acc = np.array([0.9, 1.1, 0.8]), np.array([0.4, 0.6, 0.5])
+    assert StackedTrainer.better(best, loss, acc).tolist() == [False, True, True]  # accuracy, then loss on a tie
+    power.CHANGES["best checkpoint by validation loss"][0](monkeypatch.setattr)
+    assert StackedTrainer.better(best, loss, acc).tolist() == [True, False, True]  # validation loss alone
+
+
 def test_config_changes_reach_the_probes():
     params = bench.project_parameters(None)
     changed = copy.deepcopy(params)

@@ -309,22 +309,13 @@ def _patch_ct_shift(px: float, put=setattr) -> None:
 
 
 def _patch_checkpoint_by_loss(put=setattr) -> None:
+    """The best checkpoint chosen by validation loss alone (the trainer's selection rule swapped)."""
     from overproj_pipeline.core.training import stacked
 
-    def end_epoch(self, train_loss, val_loss, val_acc):
-        live = self.alive.copy()
-        self._history.append((self.epoch, live, train_loss, val_loss, val_acc, self.last_lr.copy()))
-        improved = np.flatnonzero(live & (val_loss < self.best_loss))
-        for k in improved:
-            self.best_flat[k].copy_(self.net.flat[k])
-            self.best_buf[k].copy_(self.net.buf[k])
-        self.best_acc[improved], self.best_loss[improved] = val_acc[improved], val_loss[improved]
-        self.best_epoch[improved] = self.epoch
-        self.best_steps[improved] = self.steps_done[improved]
-        if self.plateau is not None:
-            self.plateau.step(val_loss, active=live)
+    def better(self, val_loss, val_acc):
+        return val_loss < self.best_loss
 
-    put(stacked.StackedTrainer, "end_epoch", end_epoch)
+    put(stacked.StackedTrainer, "better", better)
 
 
 def _set_param(params: dict, path: str, value) -> None:

@@ -325,12 +325,16 @@ class StackedTrainer:
         acc = hit.sum(1).double() / torch.from_numpy(self.n_val)
         return loss.double().numpy(), acc.numpy()
 
+    def better(self, val_loss: np.ndarray, val_acc: np.ndarray) -> np.ndarray:
+        """Per run, whether this epoch's checkpoint replaces the best: higher validation accuracy, or the same
+        accuracy at a lower validation loss (the selection rule; the regression check's power test swaps it)."""
+        return (val_acc > self.best_acc) | ((val_acc == self.best_acc) & (val_loss < self.best_loss))
+
     def end_epoch(self, train_loss: np.ndarray, val_loss: np.ndarray, val_acc: np.ndarray) -> None:
         """Record history, update best checkpoints and the plateau scheduler for the live runs."""
         live = self.alive.copy()
         self._history.append((self.epoch, live, train_loss, val_loss, val_acc, self.last_lr.copy()))
-        better = (val_acc > self.best_acc) | ((val_acc == self.best_acc) & (val_loss < self.best_loss))
-        improved = np.flatnonzero(live & better)
+        improved = np.flatnonzero(live & self.better(val_loss, val_acc))
         if len(improved):
             for k in improved:  # row copies: no gather temporaries (XL rows are 2 MB each)
                 self.best_flat[k].copy_(self.net.flat[k])
