@@ -117,3 +117,13 @@ def test_a_figure_whose_where_matches_no_runs_is_skipped(caplog):
         images = make_figures("exp", _results(), experiment)
     assert list(images) == ["fig13"] and "figure exp.fig_crane: no runs match" in caplog.text
     assert make_figures("exp", _results(), {k: v for k, v in experiment.items() if k != "figures"}) == {}
+
+
+def test_a_style_another_library_set_does_not_change_the_figures():
+    import matplotlib
+
+    diffs = pd.DataFrame({"arch": ["XS", "XS", "M", "M"], "diff": [0.01, -0.02, 0.03, 0.05]})
+    plain = ct_difference_plot(diffs, "arch", "t")
+    with matplotlib.style.context("ggplot"):  # what optuna's matplotlib plots set for the whole process
+        styled = ct_difference_plot(diffs, "arch", "t")
+    assert plain.shape == styled.shape and (plain == styled).all()

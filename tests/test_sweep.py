@@ -548,8 +548,10 @@ def test_the_workers_benchmark_in_a_small_form(storage, request, capsys):
     from overproj_pipeline.tools import bench_sweep
 
     url = request.getfixturevalue("postgres_url") if storage == "postgresql" else None
-    argv = ["bench", "--arch", "XS", "--trials", "4", "--epochs", "6", "--parallel", "2", "--workers", "1", "2"]
-    argv += ["--pruner", "none", "--report-every", "3"] + (["--storage", url] if url else [])
+    # rounds of 60 epochs (seconds, not milliseconds): on a loaded machine one worker cannot take both rounds
+    # before the other, released by the same barrier, asks for its own
+    argv = ["bench", "--arch", "XS", "--trials", "4", "--epochs", "60", "--parallel", "2", "--workers", "1", "2"]
+    argv += ["--pruner", "none", "--report-every", "30"] + (["--storage", url] if url else [])
     bench_sweep.main(argv)
     out = capsys.readouterr().out.strip().splitlines()
     rows = [dict(kv.split("=") for kv in line.split(", ")) for line in out if line.startswith("parallel_trials=")]
@@ -559,5 +561,5 @@ def test_the_workers_benchmark_in_a_small_form(storage, request, capsys):
     assert all(float(r["trials_per_minute"]) > 0 for r in rows)
     ratio = float(rows[1]["trials_per_minute"]) / float(rows[0]["trials_per_minute"])
     assert out[-1].startswith("speedup=") and float(out[-1].split("=")[1]) == pytest.approx(ratio, abs=2e-3)
-    header = next(line for line in out if " trials x 6 epochs, none pruning" in line)
+    header = next(line for line in out if " trials x 60 epochs, none pruning" in line)
     assert ("storage postgresql+pg8000" if url else "storage journal file") in header

@@ -102,6 +102,13 @@ def ct_difference_plot(
     with the points overlaid and a dashed zero line; a BGR uint8 image."""
     if by is not None and by not in diffs.columns:
         raise ValueError(f"figure {title!r}: no axis {by!r} in the differences; axes: {', '.join(PAIR_AXES)}")
+    import matplotlib
+
+    with matplotlib.rc_context(matplotlib.rcParamsDefault):  # not a style another library set (optuna: ggplot)
+        return _ct_difference_plot(diffs, by, title, metric, dpi)
+
+
+def _ct_difference_plot(diffs: pd.DataFrame, by: str | None, title: str, metric: str, dpi: int) -> np.ndarray:
     groups = box_groups(diffs, by)
     width = max(6.0, 1.2 * len(groups) + 2.4)  # inches
     fig = Figure(figsize=(width, 4.6), dpi=dpi)

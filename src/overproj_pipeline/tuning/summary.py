@@ -188,7 +188,7 @@ def study_plots(storage, cfg: Sweep) -> dict[str, np.ndarray]:
     images = {}
     for key in cfg.studies:
         study, stem = _load(storage, cfg, key), key.replace("/", "_")
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), matplotlib.rc_context():  # optuna's ggplot style stays inside
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
             images[f"{stem}_history"] = _png_to_bgr(plots.plot_optimization_history(study).figure)
             try:
