@@ -1,6 +1,11 @@
 """Geometry oracle and fitted-camera baseline on a small simulated set."""
 
 import copy
+import json
+import os
+import platform
+import subprocess
+import sys
 
 import numpy as np
 import pandas as pd
@@ -9,14 +14,18 @@ import pytest
 from overproj_pipeline.core.metrics import pixel_metrics
 from overproj_pipeline.core.simulation import simulate_set
 from overproj_pipeline.fitting.baselines import (
+    METHODS,
     PREDICTION_COLUMNS,
     baseline_predictions,
+    baseline_row,
     baseline_run,
     baseline_scores,
     oracle_predictions,
     oracle_solution,
 )
 from overproj_pipeline.fitting.camera_fit import GAUGE_HEIGHT, fit_camera
+from overproj_pipeline.fitting.pose_solver import EXACT_PX2, SELECT_TIE_PX2, invert_boxes, pick_start
+from tests.helpers import ROOT
 from tests.helpers.small_set import SMALL_SET
 
 SET = copy.deepcopy(SMALL_SET)
@@ -152,3 +161,190 @@ def test_bad_configs_and_splits_are_named(frames):
         fit_camera(table.iloc[:0], W, H)
     with pytest.raises(ValueError, match="predictions: no rows to score"):
         baseline_scores(pd.DataFrame(columns=PREDICTION_COLUMNS, dtype=float), W, H)
+
+
+# --- independence of the CPU ------------------------------------------------------------------------------------
+# Set03's camera and long object: many boxes have two exact inversions (the yaw's sign), whose costs are rounding
+# residue; a solver that let rounding choose between them moved ~10% of these predictions by 1-20 px between
+# OpenBLAS kernels (and between the simulator's last bits on two machines).
+AMBIGUOUS = copy.deepcopy(SMALL_SET)
+AMBIGUOUS["camera"].update(position=[10.0, -12.0, 0.0], roll_deg=5.0, pitch_deg=-15.0, yaw_deg=20.0)
+AMBIGUOUS["object"] = {"width": 1.0, "height": 2.5, "length": 5.0}
+AMBIGUOUS["split"] = {"train": 0.1, "val": 0.05, "test": 0.15}
+PRED_TOL_PX = 1e-5  # what the CPU may move a prediction by: far below the accuracy threshold's 7.3 px, and far
+# below the 1e-3 px by which the committed test samples nearest it clear it
+
+
+@pytest.fixture(scope="module")
+def ambiguous_boxes():
+    frames = simulate_set(AMBIGUOUS, seed=0, modes=("no_dev", "both_dev"))
+    return {mode: _split(frame, "test")[["x_l", "y_t", "x_r", "y_b"]].to_numpy() for mode, frame in frames.items()}
+
+
+def _argmin_jumps(a: dict, b: dict) -> int:
+    """How many predictions an argmin over the starts' costs (the old rule) moves by more than 1e-3 px."""
+    cols = np.arange(a["start_cost"].shape[1])
+    pa = a["start_pred"][np.argmin(a["start_cost"], axis=0), cols]
+    pb = b["start_pred"][np.argmin(b["start_cost"], axis=0), cols]
+    return int(np.sum(np.abs(pa - pb).max(axis=1) > 1e-3))
+
+
+def test_tied_starts_are_chosen_by_a_fixed_order_not_by_their_rounding():
+    cost = np.array([[3e-26, 1e-27, 8e-26], [4.0, 4.0 + 2e-7, 3.9], [1.0, 1.0 - 1e-9, 1.0 + 1e-9]]).T  # [start, box]
+    assert pick_start(cost).tolist() == [1, 2, 1]  # the middle start first among ties; a real difference counts
+    assert pick_start(np.array([[0.0], [5.0], [0.0]])).tolist() == [0]  # then the lower yaw
+    assert pick_start(np.array([[2.0], [1.0], [1.0 + 10 * SELECT_TIE_PX2]])).tolist() == [1]
+    assert pick_start(np.array([[0.0], [1e-26]]), preference=[0, 1]).tolist() == [0]
+
+
+def test_last_bit_changes_of_the_boxes_do_not_move_the_oracle(ambiguous_boxes):
+    """Another machine's simulator writes boxes that differ in their last bits (measured: 40-48 % of the values
+    under other OpenBLAS kernels): the oracle's predictions must not move beyond PRED_TOL_PX."""
+    rng = np.random.default_rng(0)
+    for mode, boxes in ambiguous_boxes.items():
+        other = np.nextafter(boxes, np.where(rng.random(boxes.shape) < 0.5, -np.inf, np.inf))
+        a, b = (invert_boxes(x, AMBIGUOUS["camera"], AMBIGUOUS["object"], YAW) for x in (boxes, other))
+        assert _argmin_jumps(a, b) > 5, mode  # the problem has ties that rounding alone would decide
+        assert (a["start"] == b["start"]).all(), mode
+        assert np.abs(a["pred"] - b["pred"]).max() < PRED_TOL_PX, mode
+        exact = a["start_cost"] < EXACT_PX2
+        assert (exact.sum(axis=0) >= 2).any() and np.all(a["cost"][exact.any(axis=0)] < EXACT_PX2), mode
+
+
+_SOLVE = """
+import json, sys
+import numpy as np
+from overproj_pipeline.fitting.pose_solver import invert_boxes
+cfg = json.loads(sys.argv[1])
+boxes = np.load(sys.argv[2])
+np.save(sys.argv[3], invert_boxes(boxes, cfg["camera"], cfg["object"], cfg["yaw"])["pred"])
+"""
+
+
+def _kernel_settings() -> list[dict]:
+    """Environment settings that select other numeric kernels on this machine: OpenBLAS's (the CPU it thinks it
+    runs on) and numpy's own SIMD level."""
+    from numpy._core._multiarray_umath import __cpu_features__
+
+    settings = [{"OPENBLAS_CORETYPE": core} for core in ("Haswell", "Sandybridge", "Prescott")]
+    if __cpu_features__.get("X86_V3"):
+        settings.append({"NPY_DISABLE_CPU_FEATURES": "X86_V3"})
+    return settings
+
+
+@pytest.mark.process
+@pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="the emulated kernels are x86 ones")
+def test_the_oracle_gives_the_same_predictions_on_other_cpu_kernels(ambiguous_boxes, tmp_path):
+    """The solver in fresh interpreters on other OpenBLAS kernels and numpy SIMD levels: before the fix, ~10 % of
+    these predictions moved by 1-20 px between OpenBLAS's Haswell and Sandybridge kernels."""
+    boxes = ambiguous_boxes["both_dev"]
+    np.save(tmp_path / "boxes.npy", boxes)
+    cfg = json.dumps({"camera": AMBIGUOUS["camera"], "object": AMBIGUOUS["object"], "yaw": list(YAW)})
+    here = invert_boxes(boxes, AMBIGUOUS["camera"], AMBIGUOUS["object"], YAW)["pred"]
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_CORETYPE", "NPY_DISABLE_CPU_FEATURES")}
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "src"), env.get("PYTHONPATH", "")])
+    for i, setting in enumerate(_kernel_settings()):
+        out = tmp_path / f"pred{i}.npy"
+        subprocess.run(
+            [sys.executable, "-c", _SOLVE, cfg, str(tmp_path / "boxes.npy"), str(out)],
+            env={**env, **setting},
+            check=True,
+            capture_output=True,
+        )
+        assert np.abs(np.load(out) - here).max() < PRED_TOL_PX, setting
+
+
+@pytest.mark.slow  # two camera fits of 75 noisy pairs
+def test_last_bit_changes_of_the_training_pairs_do_not_move_the_fitted_camera():
+    """Before the pose solver chose among tied starts by a fixed order (the restarts too) and polished its inexact
+    fits, one-ulp changes of these 75 training pairs moved the fitted HFOV by 6e-4 deg and test predictions by up
+    to 4.4 px; now by 7e-8 deg and 5e-7 px. Not a guarantee on more pairs: with 149 of them the joint fits, which
+    stop at their iteration cap before converging, still move the HFOV by 1e-3 deg (predictions by 0.14 px)."""
+    small = copy.deepcopy(SET)
+    small["split"] = {"train": 0.05, "val": 0.05, "test": 0.2}
+    table = simulate_set(small, seed=0, modes=("both_dev",))["both_dev"]
+    train, test = _split(table, "train"), _split(table, "test")
+    columns = ["x_l", "y_t", "x_r", "y_b", "proj_x", "proj_y"]
+    other = train.copy()
+    values = train[columns].to_numpy()
+    rng = np.random.default_rng(0)
+    other[columns] = np.nextafter(values, np.where(rng.random(values.shape) < 0.5, -np.inf, np.inf))
+    a, b = fit_camera(train, W, H, seed=3), fit_camera(other, W, H, seed=3)
+    for key in ("hfov_deg", "roll_deg", "pitch_deg"):
+        assert a["camera"][key] == pytest.approx(b["camera"][key], abs=1e-5), key
+    pa, pb = (oracle_predictions(test, f["camera"], f["object"], f["yaw_range"]) for f in (a, b))
+    assert np.abs(pa - pb).max() < 1e-3
+
+
+# --- the committed rows ------------------------------------------------------------------------------------------
+COMMITTED = ROOT / "results/beyond"
+SIMULATED = ROOT / "data/01_raw/OverheadSimIntenseye"
+METRIC_TOL_PX = 1e-6  # ME and MXE (px) recomputed on another machine: see PRED_TOL_PX
+
+
+def test_the_committed_baselines_cover_the_grid_and_say_where_they_come_from():
+    rows = pd.read_csv(COMMITTED / "baselines.csv")
+    assert rows["run_name"].is_unique and len(rows) == 5 * 4 * 2
+    assert set(rows["mode"]) == {"no_dev", "bbox_dev", "proj_dev", "both_dev"} and set(rows["method"]) == set(METHODS)
+    provenance = json.loads((COMMITTED / "provenance.json").read_text())
+    rerun = provenance["baselines_rerun"]
+    assert set(rerun["files"]) <= set(provenance["files"]) and len(rerun["source_commit"]) == 40
+    assert rerun["exported_on"]["cpu_model"] and "/" not in json.dumps({k: rerun[k] for k in ("note", "command")})
+    limit = pd.read_csv(COMMITTED / "limit.csv").set_index("set")
+    both = rows[rows["mode"] == "both_dev"].pivot(index="set", columns="method", values="test_acc")
+    pd.testing.assert_frame_equal(limit[list(METHODS)], both[list(METHODS)], check_names=False)
+
+
+@pytest.mark.slow  # the oracle on the 8 cells of Set02 and Set03
+@pytest.mark.skipif(not (SIMULATED / "Set03").is_dir(), reason="needs the sets: kedro run --pipelines=simulate")
+def test_the_committed_oracle_rows_are_what_this_machine_computes():
+    """The cells the Intel Xeon's export and an AMD EPYC disagreed on (Set02 both_dev; Set03 both_dev, bbox_dev,
+    no_dev, proj_dev) and Set02's others: the same accuracy to the sample, ME and MXE within METRIC_TOL_PX.
+
+    The fitted camera is left to ``python -m overproj_pipeline.tools.rerun_baselines --check`` (half an hour): it
+    still depends on the CPU, as results/beyond/provenance.json (``baselines_rerun``) records. Its joint fits stop
+    at their iteration cap before they converge; between OpenBLAS's Haswell and Sandybridge kernels 2 of its 20
+    accuracies differ by 1-2 test samples (Set01 both_dev, Set04 both_dev) and predictions by up to 2.4 px."""
+    from overproj_pipeline.framework.datasets.simulated import SimulatedSetsDataset
+
+    committed = pd.read_csv(COMMITTED / "baselines.csv").set_index("run_name")
+    sets = SimulatedSetsDataset(str(SIMULATED)).load()
+    for set_name in ("Set02", "Set03"):
+        for mode in ("both_dev", "no_dev", "bbox_dev", "proj_dev"):
+            data = sets[f"{set_name}/{mode}"]()
+            _, row = baseline_row("oracle", set_name, mode, data["table"], data["record"])
+            want = committed.loc[row["run_name"]]
+            assert row["test_acc"] == want["test_acc"], row["run_name"]
+            for metric in ("test_ME", "test_MXE"):
+                assert row[metric] == pytest.approx(want[metric], abs=METRIC_TOL_PX), (row["run_name"], metric)
+
+
+def test_the_rerun_tool_replaces_rows_and_the_limit_tables_baseline_columns():
+    from overproj_pipeline.tools import rerun_baselines
+
+    committed = pd.DataFrame(
+        {
+            "run_name": ["oracle-A-both_dev", "oracle-A-no_dev", "fitted_camera-A-both_dev"],
+            "set": ["A"] * 3,
+            "mode": ["both_dev", "no_dev", "both_dev"],
+            "method": ["oracle", "oracle", "fitted_camera"],
+            "test_acc": [0.80, 1.0, 0.70],
+            "seconds": [1.0, 1.0, 5.0],
+        }
+    )
+    new = committed.iloc[[2, 0]].assign(test_acc=[0.75, 0.85], seconds=[6.0, 2.0])
+    merged = rerun_baselines.merge(committed, new)
+    assert merged["run_name"].tolist() == committed["run_name"].tolist()
+    assert merged["test_acc"].tolist() == [0.85, 1.0, 0.75] and merged["seconds"].tolist() == [2.0, 1.0, 6.0]
+    assert rerun_baselines.changes(committed, merged) == {
+        "oracle-A-both_dev": {"test_acc": [0.80, 0.85]},
+        "fitted_camera-A-both_dev": {"test_acc": [0.70, 0.75]},
+    }
+    limit = pd.DataFrame(
+        {"set": ["A"], "paper_best": [0.60], "recipe": [0.70], "fitted_camera": [0.0], "oracle": [0.0]}
+    )
+    limit = rerun_baselines.limit_with(limit, merged)
+    assert limit.loc[0, "oracle"] == 0.85 and limit.loc[0, "fitted_camera"] == 0.75
+    assert limit.loc[0, "gap_closed"] == pytest.approx((0.70 - 0.60) / (0.85 - 0.60))
+    with pytest.raises(ValueError, match=r"rows not in the committed table: \['oracle-B-no_dev'\]"):
+        rerun_baselines.merge(committed, new.assign(run_name=["oracle-B-no_dev", "oracle-A-both_dev"]))

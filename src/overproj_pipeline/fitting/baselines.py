@@ -3,7 +3,9 @@
 Geometry oracle: with the set's true camera and true object size, each test box is inverted by least squares
 into the prism's pose (x, z, height, yaw) and the pose's ground point is projected. It is a reference, not a
 strict bound: least squares inverts one noisy box exactly, while a model of E[target | box] (such as a well-trained
-OverProjNet) may beat it on average; and a box can have several exact inversions (the yaw's sign ambiguity).
+OverProjNet) may beat it on average; and a box can have several exact inversions (the yaw's sign ambiguity). Which
+one it predicts is a fixed rule (:func:`.pose_solver.pick_start`), not the rounding residue of their costs: before
+that rule the CPU chose (1-20 px between OpenBLAS kernels for ~10 % of Set03's boxes).
 
 Fitted-camera baseline: the classical flow without a calibration target. The camera (HFOV, roll, pitch, k1) and
 the object size are fitted to the training split's boxes and projections only (:mod:`.camera_fit`), from generic
@@ -13,6 +15,8 @@ Both score with :func:`overproj_pipeline.core.metrics.pixel_metrics` on the `tes
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 import pandas as pd
@@ -120,3 +124,27 @@ def baseline_scores(predictions: pd.DataFrame, width: int, height: int) -> dict:
     return pixel_metrics(
         predictions[["pred_x", "pred_y"]].to_numpy(np.float64), predictions[PROJ].to_numpy(np.float64), width, height
     )
+
+
+def baseline_row(
+    method: str, set_name: str, mode: str, table: pd.DataFrame, camera_json: dict
+) -> tuple[pd.DataFrame, dict]:
+    """(test predictions, the row of the ``beyond`` pipeline's baseline table) of `method` on one set and mode:
+    ``run_name``, ``set``, ``mode``, ``method``, ``test_acc``, ``test_ME``, ``test_MXE``, ``width``, ``height``
+    and ``seconds`` (the wall time of the fit and the inversion)."""
+    width, height = int(table["width"].iloc[0]), int(table["height"].iloc[0])
+    start = time.perf_counter()
+    predictions = baseline_predictions(method, table, camera_json)
+    seconds = time.perf_counter() - start
+    scores = {f"test_{k}": v for k, v in baseline_scores(predictions, width, height).items()}
+    row = {
+        "run_name": f"{method}-{set_name}-{mode}",
+        "set": set_name,
+        "mode": mode,
+        "method": method,
+        **scores,
+        "width": width,
+        "height": height,
+        "seconds": seconds,
+    }
+    return predictions, row

@@ -16,7 +16,17 @@ import pandas as pd
 from overproj_pipeline.core.geometry import Camera, pixel_to_ground
 from overproj_pipeline.core.preprocess import BOX, PROJ
 
-from .pose_solver import POSE_STEP, YAW_LIMIT, batched_lm, check_table, render, render_smooth
+from .pose_solver import (
+    POSE_STEP,
+    YAW_LIMIT,
+    as_camera,
+    batched_lm,
+    check_table,
+    pick_start,
+    polish_poses,
+    render,
+    render_smooth,
+)
 
 GAUGE_HEIGHT = 10.0  # metres: the camera height that sets the fit's unit of length
 START_HFOV_DEG = (50.0, 80.0, 110.0)  # generic starting cameras, roll 0, k1 0
@@ -33,6 +43,7 @@ ASPECT_STARTS = (1.4, 1 / 1.4)  # width / length factors of the two starts after
 RESTART_ROUNDS = 2  # per-sample restarts, each followed by a joint fit at the smallest scale
 MAX_ITER = 200  # Levenberg-Marquardt iterations per joint fit
 GLOBAL_STEP = 1e-6  # forward-difference step of the globals
+JOINT_TIE = 1e-6  # joint fits whose costs differ by less than this share are equal (the first start is kept)
 
 
 def camera_dict(g: np.ndarray, width: int, height: int) -> dict:
@@ -160,12 +171,21 @@ def _joint_fit(g, poses, boxes, proj, width, height, shared_yaw: bool, tau: floa
     return g, p, r, it
 
 
+def _first_best(fits) -> int:
+    """Index of the first joint fit whose cost is within JOINT_TIE of the least: two starts that end in the same
+    minimum differ by what the step test left (~1e-7 of the cost), and rounding must not choose between them."""
+    costs = np.array([np.sum(fit[2] ** 2) for fit in fits])
+    return int(np.flatnonzero(costs <= costs.min() * (1 + JOINT_TIE))[0])
+
+
 def _restart_poses(g, poses, boxes, proj, width, height, rng: np.random.Generator):
-    """Refit each sample's pose alone (camera fixed) from its yaw and random ones; keep the best.
+    """Refit each sample's pose alone (camera fixed) from its yaw and random ones; keep the best (the current pose
+    where a restart fits no better than it, by :func:`pose_solver.pick_start`; inexact fits polished by
+    :func:`pose_solver.polish_poses`).
 
     Returns (poses, how many samples a restart improved).
     """
-    cam_cfg, obj = camera_dict(g, width, height), object_dict(g)
+    cam_cfg, obj = as_camera(camera_dict(g, width, height)), object_dict(g)
     observed = np.concatenate([boxes, proj], axis=1)
     n, starts = len(poses), YAW_RESTARTS + 1
     p0 = np.tile(poses, (starts, 1))
@@ -176,8 +196,9 @@ def _restart_poses(g, poses, boxes, proj, width, height, rng: np.random.Generato
     fitted, cost = batched_lm(
         lambda p, rows: np.concatenate(render(cam_cfg, obj, p), axis=1) - obs[rows], p0, lower, upper
     )
+    fitted, cost = polish_poses(cam_cfg, obj, fitted, obs, lower, upper)
     cost, fitted = cost.reshape(starts, n), fitted.reshape(starts, n, 4)
-    best = np.argmin(cost, axis=0)
+    best = pick_start(cost, preference=np.arange(starts))  # the current pose first, then the restarts in order
     moved = int(np.sum(cost[best, np.arange(n)] < cost[0] - 1e-6))
     return fitted[best, np.arange(n)], moved
 
@@ -201,17 +222,17 @@ def fit_camera(train: pd.DataFrame, width: int, height: int, seed: int = 0) -> d
         raise ValueError(f"train split: {len(train)} rows; the camera fit needs at least 3 labelled boxes")
     boxes, proj = train[BOX].to_numpy(np.float64), train[PROJ].to_numpy(np.float64)
     rng = np.random.default_rng(seed)
-    best = None
-    for hfov in START_HFOV_DEG:
-        g, poses = _start_globals(hfov, boxes, proj, width, height)
-        fitted = _joint_fit(g, poses, boxes, proj, width, height, shared_yaw=True)
-        if best is None or np.sum(fitted[2] ** 2) < np.sum(best[2] ** 2):
-            best, start_hfov = fitted, hfov
+    fits = [
+        _joint_fit(*_start_globals(hfov, boxes, proj, width, height), boxes, proj, width, height, shared_yaw=True)
+        for hfov in START_HFOV_DEG
+    ]
+    chosen = _first_best(fits)
+    best, start_hfov = fits[chosen], START_HFOV_DEG[chosen]
     fits = []
     for aspect in ASPECT_STARTS:  # the shared-yaw fit leaves width ~ length; break the tie both ways
         g = best[0] + np.log([1, 1, 1, 1, aspect, 1, 1 / aspect])
         fits.append(_joint_fit(g, best[1], boxes, proj, width, height, False, TAU_SCHEDULE_PX[0]))
-    g, poses = min(fits, key=lambda fit: np.sum(fit[2] ** 2))[:2]
+    g, poses = fits[_first_best(fits)][:2]
     for tau in TAU_SCHEDULE_PX[1:]:
         g, poses, r, iterations = _joint_fit(g, poses, boxes, proj, width, height, False, tau)
     moved = 0

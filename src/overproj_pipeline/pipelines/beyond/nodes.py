@@ -5,7 +5,6 @@ model (a baseline, the recipe's ensemble) is also an MLflow child run with its o
 from __future__ import annotations
 
 import logging
-import time
 from collections.abc import Mapping
 
 import numpy as np
@@ -35,28 +34,21 @@ def run_baselines(
     for set_name in sets:
         for mode in cfg.baselines.modes:
             data = simulated_sets[f"{set_name}/{mode}"]()
-            width, height = int(data["table"]["width"].iloc[0]), int(data["table"]["height"].iloc[0])
             for method in cfg.baselines.methods:
-                start = time.perf_counter()
-                p = baselines.baseline_predictions(method, data["table"], data["record"])
-                seconds = time.perf_counter() - start
-                name = f"{method}-{set_name}-{mode}"
-                scores = {f"test_{k}": v for k, v in baselines.baseline_scores(p, width, height).items()}
-                row = {
-                    "run_name": name,
-                    "set": set_name,
-                    "mode": mode,
-                    "method": method,
-                    **scores,
-                    "width": width,
-                    "height": height,
-                    "seconds": seconds,
-                }
-                log.info("%s: test acc %.3f, ME %.2f px (%.1f s)", name, scores["test_acc"], scores["test_ME"], seconds)
+                p, row = baselines.baseline_row(method, set_name, mode, data["table"], data["record"])
+                log.info(
+                    "%s: test acc %.3f, ME %.2f px (%.1f s)",
+                    row["run_name"],
+                    row["test_acc"],
+                    row["test_ME"],
+                    row["seconds"],
+                )
                 rows.append(row)
-                preds.append(p.assign(run_name=name))
+                preds.append(p.assign(run_name=row["run_name"]))
                 records.append(
-                    _result_run("beyond_baselines", name, row, {"set": set_name, "mode": mode, "method": method})
+                    _result_run(
+                        "beyond_baselines", row["run_name"], row, {"set": set_name, "mode": mode, "method": method}
+                    )
                 )
     log_result_runs(records)
     return pd.concat(preds, ignore_index=True), pd.DataFrame(rows)
