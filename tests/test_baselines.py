@@ -358,3 +358,33 @@ def test_the_rerun_tool_replaces_rows_and_the_limit_tables_baseline_columns():
     assert limit.loc[0, "gap_closed"] == pytest.approx((0.70 - 0.60) / (0.85 - 0.60))
     with pytest.raises(ValueError, match=r"rows not in the committed table: \['oracle-B-no_dev'\]"):
         rerun_baselines.merge(committed, new.assign(run_name=["oracle-B-no_dev", "oracle-A-both_dev"]))
+
+
+def test_the_rerun_tool_merges_a_recipe_table_and_recomputes_the_gap_closed(tmp_path):
+    from overproj_pipeline.tools import rerun_baselines
+
+    columns = ["set", "mode", "method", "members", "test_acc"]
+    committed = pd.DataFrame([["A", "both_dev", "r", 5, 0.70], ["B", "both_dev", "r", 5, 0.90]], columns=columns)
+    committed.to_csv(tmp_path / "recipe.csv", index=False)
+    pd.DataFrame(
+        {
+            "set": ["A", "B"],
+            "paper_best": [0.60, 0.80],
+            "recipe": [0.70, 0.90],
+            "fitted_camera": [0.7, 0.9],
+            "oracle": [0.85, 0.95],
+            "gap_closed": [0.4, 2 / 3],
+        }
+    ).to_csv(tmp_path / "limit.csv", index=False)
+    pd.DataFrame(columns=["run_name", "set", "mode", "method", "test_acc"]).to_csv(tmp_path / "baselines.csv")
+    (tmp_path / "provenance.json").write_text(json.dumps({"files": ["recipe.csv"]}))
+    new = committed.iloc[[1, 0]].assign(test_acc=[0.90, 0.75])  # B unchanged, A moved; another row order
+    entry = rerun_baselines.write_recipe(tmp_path, new, "a test")
+    assert pd.read_csv(tmp_path / "recipe.csv")["test_acc"].tolist() == [0.75, 0.90]  # in the committed order
+    limit = pd.read_csv(tmp_path / "limit.csv")
+    assert limit["recipe"].tolist() == [0.75, 0.90]
+    assert limit["gap_closed"].tolist() == pytest.approx([(0.75 - 0.60) / (0.85 - 0.60), (0.90 - 0.80) / 0.15])
+    assert entry["changed"] == {"A": {"test_acc": [0.70, 0.75]}}
+    assert json.loads((tmp_path / "provenance.json").read_text())["recipe_rerun"]["note"] == "a test"
+    with pytest.raises(ValueError, match=r"recipe table: sets \['A'\]"):
+        rerun_baselines.write_recipe(tmp_path, new.iloc[[1]], "one set missing")

@@ -14,6 +14,12 @@ under ``baselines_rerun`` (the commit, the exporting machine, each cell whose ac
 ``--rows`` merges rows computed already (the pipeline's ``data/07_model_output/beyond/baseline_results.csv``, or
 this tool's own ``--check`` output) instead of recomputing them. ``--check`` writes nothing but the recomputed rows
 (``--out``) and exits non-zero when a recomputed accuracy differs from the committed one.
+
+The recipe trains on synthetic pairs from the fitted camera, so a change of the solver moves it too. ``--recipe
+data/08_reporting/beyond/recipe.csv`` merges the recipe table of a ``beyond`` run that trained only what the recipe
+needs (its other experiments cut down to one reused run; the recipe's runs at the committed settings) in place of
+``recipe.csv``, recomputes the limit table's recipe and gap-closed columns, redraws the plot and records it under
+``recipe_rerun``.
 """
 
 from __future__ import annotations
@@ -59,17 +65,26 @@ def merge(committed: pd.DataFrame, new: pd.DataFrame) -> pd.DataFrame:
     return merged.reset_index()[list(committed.columns)].astype(committed.dtypes.to_dict())
 
 
-def limit_with(limit: pd.DataFrame, rows: pd.DataFrame, mode: str = LIMIT_MODE) -> pd.DataFrame:
-    """The limit table with its baseline columns (and the gap closed, which uses the oracle) taken from `rows`,
-    as :func:`overproj_pipeline.reporting.beyond.limit_table` computes them."""
+def limit_with(
+    limit: pd.DataFrame, rows: pd.DataFrame, mode: str = LIMIT_MODE, recipe: pd.DataFrame | None = None
+) -> pd.DataFrame:
+    """The limit table with its baseline columns taken from `rows` (and its recipe column from `recipe`, a
+    ``recipe.csv``, where given), and the gap closed (which uses both) recomputed, as
+    :func:`overproj_pipeline.reporting.beyond.limit_table` computes them."""
     limit = limit.copy()
     for i, r in limit.iterrows():
         for method in ("fitted_camera", "oracle"):
             hit = rows[(rows["set"] == r["set"]) & (rows["mode"] == mode) & (rows["method"] == method)]
             if len(hit):
                 limit.loc[i, method] = float(hit["test_acc"].iloc[0])
+        if recipe is not None:
+            hit = recipe[recipe["set"] == r["set"]]
+            if len(hit) != 1:
+                raise ValueError(f"recipe table: {len(hit)} rows for {r['set']} (expected one per set of limit.csv)")
+            limit.loc[i, "recipe"] = float(hit["test_acc"].iloc[0])
         gap = limit.loc[i, "oracle"] - r["paper_best"]
-        limit.loc[i, "gap_closed"] = (r["recipe"] - r["paper_best"]) / gap if gap > 0 else float("nan")
+        recipe_acc = limit.loc[i, "recipe"]
+        limit.loc[i, "gap_closed"] = (recipe_acc - r["paper_best"]) / gap if gap > 0 else float("nan")
     return limit
 
 
@@ -93,31 +108,69 @@ def _uncommitted() -> list[str]:
     return [] if status in ("", "unknown") else sorted(line.split(maxsplit=1)[1] for line in status.splitlines())
 
 
-def write(folder: Path, committed: pd.DataFrame, merged: pd.DataFrame, note: str) -> dict:
-    """Write ``baselines.csv``, the limit table and plot and the ``baselines_rerun`` provenance entry."""
+def _write_limit(folder: Path, limit: pd.DataFrame) -> None:
     import cv2
 
     from overproj_pipeline.reporting.beyond import limit_plot
-    from overproj_pipeline.tools import regression
 
-    merged.to_csv(folder / "baselines.csv", index=False)
-    limit = limit_with(pd.read_csv(folder / "limit.csv"), merged)
     limit.to_csv(folder / "limit.csv", index=False)
     cv2.imwrite(str(folder / "limit.png"), limit_plot(limit))
+
+
+def _record(folder: Path, key: str, entry: dict, source_commit: str | None = None) -> dict:
+    """Add ``entry`` (with the commit, the time and the machine) to ``provenance.json`` under ``key``;
+    `source_commit`: the commit that computed the rows, where not this checkout's."""
+    from overproj_pipeline.tools import regression
+
+    entry = {
+        "source_commit": source_commit or _git("rev-parse", "HEAD"),
+        "source_uncommitted": [] if source_commit else _uncommitted(),
+        "rerun": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        **entry,
+        "exported_on": regression.fingerprint(),
+    }
     provenance = json.loads((folder / "provenance.json").read_text())
+    provenance[key] = entry
+    (folder / "provenance.json").write_text(json.dumps(provenance, indent=1) + "\n")
+    return entry
+
+
+def write(folder: Path, committed: pd.DataFrame, merged: pd.DataFrame, note: str) -> dict:
+    """Write ``baselines.csv``, the limit table and plot and the ``baselines_rerun`` provenance entry."""
+    merged.to_csv(folder / "baselines.csv", index=False)
+    _write_limit(folder, limit_with(pd.read_csv(folder / "limit.csv"), merged))
     entry = {
         "files": ["baselines.csv", "limit.csv", "limit.png"],
-        "source_commit": _git("rev-parse", "HEAD"),
-        "source_uncommitted": _uncommitted(),
-        "rerun": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "command": "python -m overproj_pipeline.tools.rerun_baselines",
         "note": note,
         "changed": changes(committed, merged),
-        "exported_on": regression.fingerprint(),
     }
-    provenance["baselines_rerun"] = entry
-    (folder / "provenance.json").write_text(json.dumps(provenance, indent=1) + "\n")
-    return entry
+    return _record(folder, "baselines_rerun", entry)
+
+
+def write_recipe(folder: Path, recipe: pd.DataFrame, note: str, source_commit: str | None = None) -> dict:
+    """Replace ``recipe.csv`` by `recipe` (a ``beyond`` run's own recipe table, every set of the committed one, the
+    same columns), recompute the limit table's recipe column and gap closed, redraw the plot, and record it
+    under ``recipe_rerun``."""
+    committed = pd.read_csv(folder / "recipe.csv")
+    if sorted(recipe["set"]) != sorted(committed["set"]) or list(recipe.columns) != list(committed.columns):
+        raise ValueError(
+            f"recipe table: sets {sorted(recipe['set'])} and columns {list(recipe.columns)}; expected the committed "
+            f"sets {sorted(committed['set'])} and columns {list(committed.columns)}"
+        )
+    recipe = recipe.set_index("set").loc[committed["set"]].reset_index()
+    limit = pd.read_csv(folder / "limit.csv")
+    rows = pd.read_csv(folder / "baselines.csv")
+    recipe.to_csv(folder / "recipe.csv", index=False)
+    _write_limit(folder, limit_with(limit, rows, recipe=recipe))
+    old, new = committed.set_index("set")["test_acc"], recipe.set_index("set")["test_acc"]
+    entry = {
+        "files": ["recipe.csv", "limit.csv", "limit.png"],
+        "command": "python -m overproj_pipeline.tools.rerun_baselines --recipe <a beyond run's recipe.csv>",
+        "note": note,
+        "changed": {s: {"test_acc": [float(old[s]), float(new[s])]} for s in old.index if old[s] != new[s]},
+    }
+    return _record(folder, "recipe_rerun", entry, source_commit)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -128,7 +181,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rows", type=Path, help="merge these computed rows instead of recomputing them")
     parser.add_argument("--check", action="store_true", help="compare only; exit 1 if an accuracy differs")
     parser.add_argument("--out", type=Path, help="with --check: write the recomputed rows here")
+    parser.add_argument("--recipe", type=Path, help="instead: merge this recipe table (a beyond run's recipe.csv)")
+    parser.add_argument("--source-commit", help="with --recipe: the commit of the checkout whose run made it")
     args = parser.parse_args(argv)
+    if args.recipe:
+        entry = write_recipe(args.results, pd.read_csv(args.recipe), args.note, args.source_commit)
+        print(f"{args.results}: recipe table replaced, {len(entry['changed'])} accuracies changed")
+        return 0
     committed = pd.read_csv(args.results / "baselines.csv")
     rows = pd.read_csv(args.rows) if args.rows else recompute(committed, args.data)
     if args.out:
