@@ -296,13 +296,13 @@ def test_the_committed_baselines_cover_the_grid_and_say_where_they_come_from():
 
 @pytest.fixture(scope="module")
 def committed_sets(tmp_path_factory):
-    """Set02 and Set03 simulated from conf/base as ``kedro run --pipelines=simulate`` does, saved and loaded by the
-    catalog's dataset (a fresh clone has no simulated sets)."""
+    """Set01, Set02 and Set03 simulated from conf/base as ``kedro run --pipelines=simulate`` does, saved and loaded
+    by the catalog's dataset (a fresh clone has no simulated sets)."""
     from overproj_pipeline.framework.datasets.simulated import SimulatedSetsDataset
     from overproj_pipeline.pipelines.simulate.nodes import simulate_sets
     from tests.helpers.pipelines import params_of
 
-    simulate = dict(params_of(ROOT)["parameters"]["simulate"], generate=["Set02", "Set03"], preview_frames=0)
+    simulate = dict(params_of(ROOT)["parameters"]["simulate"], generate=["Set01", "Set02", "Set03"], preview_frames=0)
     folder = tmp_path_factory.mktemp("OverheadSimIntenseye")
     SimulatedSetsDataset(str(folder)).save(simulate_sets(simulate))
     return SimulatedSetsDataset(str(folder)).load()
@@ -327,6 +327,30 @@ def test_the_committed_oracle_rows_are_what_this_machine_computes(committed_sets
             assert row["test_acc"] == want["test_acc"], row["run_name"]
             for metric in ("test_ME", "test_MXE"):
                 assert row[metric] == pytest.approx(want[metric], abs=METRIC_TOL_PX), (row["run_name"], metric)
+
+
+# The fitted camera still depends on the CPU (its joint fits stop at their iteration cap before they converge).
+# Measured on an AMD EPYC between OpenBLAS's Haswell kernel (the committed rows) and its Sandybridge kernel: 2 of
+# its 20 accuracies flipped, by 1 and 2 test samples (Set01 both_dev .9264 vs .9250, Set04 both_dev .9110 vs .9137).
+FITTED_CAMERA_FLIPS_MEASURED = 2  # cells of 20 (stated, not rerun here: the 20 fits take half an hour)
+FITTED_CAMERA_TOLERANCE_SAMPLES = 2  # the most a committed fitted-camera accuracy may move on another CPU
+
+
+@pytest.mark.slow  # one camera fit on Set01's 298 training pairs (about a minute)
+def test_a_committed_fitted_camera_row_reproduces_within_the_stated_tolerance(committed_sets):
+    """Set01 both_dev, one of the two cells that flipped between BLAS kernels: on the machine kind that exported
+    the rows (the same fingerprint) the accuracy is the committed one exactly; elsewhere within
+    FITTED_CAMERA_TOLERANCE_SAMPLES test samples."""
+    from overproj_pipeline.tools import regression
+
+    committed = pd.read_csv(COMMITTED / "baselines.csv").set_index("run_name")
+    rerun = json.loads((COMMITTED / "provenance.json").read_text())["baselines_rerun"]
+    data = committed_sets["Set01/both_dev"]()
+    _, row = baseline_row("fitted_camera", "Set01", "both_dev", data["table"], data["record"])
+    n_test = int((data["table"]["split"] == "test").sum())
+    moved = abs(row["test_acc"] - committed.loc["fitted_camera-Set01-both_dev", "test_acc"]) * n_test
+    same_kind = not regression.fingerprint_differences(rerun["exported_on"], regression.fingerprint())
+    assert moved <= (1e-9 if same_kind else FITTED_CAMERA_TOLERANCE_SAMPLES + 1e-9), (row["test_acc"], same_kind)
 
 
 def test_the_rerun_tool_replaces_rows_and_the_limit_tables_baseline_columns():
