@@ -150,10 +150,15 @@ def limit_table(
         for method in ("fitted_camera", "oracle"):
             b = select(baselines, {"set": set_name, "mode": cfg.mode, "method": method}) if len(baselines) else []
             row[method] = float(b["test_acc"].iloc[0]) if len(b) else float("nan")
-        gap = row["oracle"] - row["paper_best"]
-        row["gap_closed"] = (row["recipe"] - row["paper_best"]) / gap if gap > 0 else float("nan")
+        row["gap_closed"] = gap_closed(row["recipe"], row["paper_best"], row["oracle"])
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def gap_closed(recipe: float, paper_best: float, oracle: float) -> float:
+    """The share of the gap from the paper's best to the oracle that the recipe closes (NaN without a gap)."""
+    gap = oracle - paper_best
+    return (recipe - paper_best) / gap if gap > 0 else float("nan")
 
 
 def _f(value, decimals: int = 3) -> str:

@@ -34,6 +34,7 @@ from pathlib import Path
 import pandas as pd
 
 from overproj_pipeline.fitting import baselines
+from overproj_pipeline.reporting.beyond import gap_closed
 
 DATA = Path("data/01_raw/OverheadSimIntenseye")
 RESULTS = Path("results/beyond")
@@ -82,9 +83,7 @@ def limit_with(
             if len(hit) != 1:
                 raise ValueError(f"recipe table: {len(hit)} rows for {r['set']} (expected one per set of limit.csv)")
             limit.loc[i, "recipe"] = float(hit["test_acc"].iloc[0])
-        gap = limit.loc[i, "oracle"] - r["paper_best"]
-        recipe_acc = limit.loc[i, "recipe"]
-        limit.loc[i, "gap_closed"] = (recipe_acc - r["paper_best"]) / gap if gap > 0 else float("nan")
+        limit.loc[i, "gap_closed"] = gap_closed(limit.loc[i, "recipe"], r["paper_best"], limit.loc[i, "oracle"])
     return limit
 
 

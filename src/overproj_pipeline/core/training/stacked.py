@@ -452,19 +452,20 @@ STACK_BYTES_OPTION = "_stack_bytes"
 WORKING_SET_COPIES = 4
 
 
-def _template(hidden: Sequence[int] | str, options: dict) -> OverProjNet:
-    return OverProjNet(
+def _param_count(hidden: Sequence[int] | str, options: dict) -> int:
+    """Parameters of one run of this architecture (``options``: its batch_norm and dropout)."""
+    template = OverProjNet(
         ARCHITECTURES[hidden] if isinstance(hidden, str) else hidden,
         batch_norm=options.get("batch_norm", False),
         dropout=options.get("dropout", 0.0),
     )
+    return sum(p.numel() for p in template.parameters())
 
 
 def run_working_set_bytes(hidden: Sequence[int] | str, options: dict | None = None) -> int:
     """Bytes one run's optimizer step touches: parameters, gradients and AdamW's two moments, float32
     (:data:`WORKING_SET_COPIES` x 4 bytes per parameter; XL: about 9 MB)."""
-    params = sum(p.numel() for p in _template(hidden, options or {}).parameters())
-    return WORKING_SET_COPIES * 4 * params
+    return WORKING_SET_COPIES * 4 * _param_count(hidden, options or {})
 
 
 def max_runs_per_stack(hidden: Sequence[int] | str, options: dict | None = None, stack_bytes: int | None = None) -> int:
@@ -515,7 +516,7 @@ def sub_stacks(n_runs: int, hidden: Sequence[int] | str, workers: int, options: 
     """The run indices of each worker's sub-stack: ``min(workers, n_runs)`` even parts for a large stack (at least
     ``PARALLEL_MIN_ELEMENTS`` parameters in all), else one part, the whole stack (``options`` as in train_stack).
     Each part is then trained in stacks of at most :func:`max_runs_per_stack` runs (:func:`train_part`)."""
-    size = n_runs * sum(p.numel() for p in _template(hidden, options).parameters())
+    size = n_runs * _param_count(hidden, options)
     parts = min(workers, n_runs) if size >= PARALLEL_MIN_ELEMENTS else 1
     return [c.tolist() for c in np.array_split(np.arange(n_runs), max(parts, 1))]
 
