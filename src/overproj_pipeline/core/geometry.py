@@ -1,7 +1,8 @@
 """Camera geometry of the OverheadSimIntenseye simulator.
 
 World frame: X right, Y down, Z forward; the ground is the plane Y = 0.
-All functions are vectorised over leading array dimensions.
+All functions are vectorised over leading array dimensions. Trigonometry and matrix products go through
+:mod:`overproj_pipeline.core.portable`, so their bits do not depend on the CPU.
 """
 
 from __future__ import annotations
@@ -9,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from overproj_pipeline.core import portable
 
 # Distorted points are only imageable inside this radius and above this factor.
 MAX_R2 = 4.0
@@ -18,32 +21,32 @@ MIN_FACTOR = 0.5
 def intrinsics(hfov_deg: float, width: float, height: float) -> np.ndarray:
     """Pinhole matrix K: square pixels, principal point at the image centre."""
     cx, cy = width / 2.0, height / 2.0
-    f = cx / np.tan(np.radians(hfov_deg) / 2.0)
+    f = cx / float(portable.tan(np.radians(hfov_deg) / 2.0))
     return np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
 
 
 def rot_x(a: float) -> np.ndarray:
     """Elementary rotation about X (angle in radians)."""
-    c, s = np.cos(a), np.sin(a)
+    c, s = float(portable.cos(a)), float(portable.sin(a))
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
 
 def rot_y(a: float) -> np.ndarray:
     """Elementary rotation about Y with the dataset convention's sign pattern (radians)."""
-    c, s = np.cos(a), np.sin(a)
+    c, s = float(portable.cos(a)), float(portable.sin(a))
     return np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
 
 
 def rot_z(a: float) -> np.ndarray:
     """Elementary rotation about Z (angle in radians)."""
-    c, s = np.cos(a), np.sin(a)
+    c, s = float(portable.cos(a)), float(portable.sin(a))
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def rotation(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
     """World-to-camera rotation R = Rz(-roll) @ Rx(-pitch) @ Ry(-yaw)."""
     roll, pitch, yaw = np.radians([roll_deg, pitch_deg, yaw_deg])
-    return rot_z(-roll) @ rot_x(-pitch) @ rot_y(-yaw)
+    return portable.matmul(portable.matmul(rot_z(-roll), rot_x(-pitch)), rot_y(-yaw))
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,9 +64,9 @@ class Camera:
     P_inv: np.ndarray = field(init=False, repr=False)  # R^T @ K^-1
 
     def __post_init__(self):
-        P = self.K @ self.R
+        P = portable.matmul(self.K, self.R)
         object.__setattr__(self, "P", P)
-        object.__setattr__(self, "P_inv", np.linalg.inv(P))
+        object.__setattr__(self, "P_inv", portable.inv3(P))
 
     @classmethod
     def from_config(cls, cfg: dict) -> Camera:
@@ -94,7 +97,7 @@ def project(camera: Camera, points: np.ndarray, return_depth: bool = False):
     Points with depth <= 0 (behind the camera) get NaN pixels. With
     `return_depth` the camera-frame depth `[...]` is returned as well.
     """
-    h = (np.asarray(points, dtype=np.float64) - camera.C) @ camera.P.T
+    h = portable.matmul(np.asarray(points, dtype=np.float64) - camera.C, camera.P.T)
     return dehomogenise(h, return_depth)
 
 
@@ -166,7 +169,7 @@ def pixel_to_ground(camera: Camera, pixels: np.ndarray) -> np.ndarray:
     """
     p = undistort(camera, pixels)
     hom = np.concatenate([p, np.ones(p.shape[:-1] + (1,))], axis=-1)
-    direction = hom @ camera.P_inv.T
+    direction = portable.matmul(hom, camera.P_inv.T)
     with np.errstate(divide="ignore", invalid="ignore"):
         t = -camera.C[1] / direction[..., 1]
     t = np.where(t > 0, t, np.nan)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from overproj_pipeline.core import portable
 from overproj_pipeline.core.geometry import Camera, pixel_to_ground
 from overproj_pipeline.core.preprocess import diagonal
 
@@ -50,11 +51,11 @@ def reference_ground_map(camera_cfg: dict, pixels: np.ndarray) -> np.ndarray:
     """
     camera = Camera.from_config(camera_cfg)
     W, H = camera.width, camera.height
-    P = np.hstack([camera.K @ camera.R, np.zeros((3, 1))])
-    P_pinv = P.T @ np.linalg.inv(P @ P.T)
+    M = camera.P  # K @ R; P = [M | 0], so P Pᵀ = M Mᵀ and P⁺ = [Mᵀ; 0] (M Mᵀ)⁻¹
+    P_pinv = portable.matmul(np.vstack([M.T, np.zeros((1, 3))]), portable.inv3(portable.matmul(M, M.T)))
     pixels = np.asarray(pixels, dtype=np.float64)
     hom = np.concatenate([pixels + 0.5, np.ones((len(pixels), 1))], axis=1)
-    ray = hom @ P_pinv.T  # [n, 4]: direction in its first three entries (P has no translation)
+    ray = portable.matmul(hom, P_pinv.T)  # [n, 4]: direction in its first three entries (P has no translation)
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = -camera.C[1] / ray[:, 1]
     ground = np.stack([camera.C[0] + scale * ray[:, 0], camera.C[2] + scale * ray[:, 2]], axis=1)

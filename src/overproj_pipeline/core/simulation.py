@@ -1,6 +1,8 @@
 """OverheadSimIntenseye simulator: pose grid, projection, deviations, split.
 
-A library without Kedro; every step is vectorised over poses.
+A library without Kedro; every step is vectorised over poses. Its bytes do not depend on the CPU: trigonometry,
+logarithms and products go through :mod:`overproj_pipeline.core.portable`, the rest is IEEE arithmetic, exact
+comparisons and numpy's seeded Generator (docs/pipelines.md#the-same-data-on-every-cpu).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import math
 import numpy as np
 import pandas as pd
 
+from . import portable
 from .geometry import Camera, dehomogenise, distort
 from .preprocess import BOX, PROJ, SPLITS, UNUSED
 
@@ -38,7 +41,7 @@ def pose_grid(grid: dict, obj: dict, rng: np.random.Generator) -> pd.DataFrame:
     z is log-spaced (both ends included); x and the height above the floor are
     stepped with exclusive upper ends; the height starts at max(min, h/2).
     """
-    z = np.geomspace(grid["z"]["min"], grid["z"]["max"], int(grid["z"]["count"]))
+    z = portable.geomspace(float(grid["z"]["min"]), float(grid["z"]["max"]), int(grid["z"]["count"]))
     hg = grid["height"]
     height = _arange(max(hg["min"], obj["height"] / 2.0), hg["max"], hg["step"])
     x = _arange(grid["x"]["min"], grid["x"]["max"], grid["x"]["step"])
@@ -53,7 +56,7 @@ def corner_offsets(obj: dict, rot_deg: np.ndarray):
     dx = np.array([-half_l, -half_l, half_l, half_l])
     dz = np.array([-half_w, half_w, -half_w, half_w])
     xi = np.radians(rot_deg)[:, None]
-    c, s = np.cos(xi), np.sin(xi)
+    c, s = portable.cos(xi), portable.sin(xi)
     ox = dx * c + dz * s
     oz = -dx * s + dz * c
     half_h = obj["height"] / 2.0
@@ -92,7 +95,7 @@ def _project_block(camera: Camera, obj: dict, x, y, z, rot_deg):
     offsets[:, 4:8, 2] = oz
     offsets[:, 8, 1] = -np.asarray(y)  # target: ground point (x, 0, z)
     offsets += centre[:, None, :]
-    hom = offsets @ P.T
+    hom = portable.matmul(offsets, P.T)
     pixels, depth = dehomogenise(hom, return_depth=True)
     pixels, valid = distort(camera, pixels)
     valid = np.all(valid & (depth > 0), axis=1)

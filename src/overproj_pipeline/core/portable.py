@@ -1,0 +1,121 @@
+"""Float64 arithmetic whose results do not depend on the CPU: what the simulator and the geometry compute with.
+
+numpy dispatches ``cos``, ``sin``, ``tan``, ``log10`` and ``power`` to vector kernels chosen by the CPU (AVX-512
+machines get other last bits than AVX2 ones), and ``@`` to the BLAS kernel of the CPU (with or without fused
+multiply-adds, in a kernel-dependent order). This module computes the same quantities from operations whose result
+is fixed by IEEE 754 alone:
+
+- ``+ - * /`` and ``sqrt`` on float64 arrays (correctly rounded on every x86-64; numpy never fuses two ufuncs);
+- a fused multiply-add emulated exactly from them (:func:`fma`, Boldo and Melquiond's algorithm with rounding to odd),
+  so a product does not depend on whether the CPU has FMA;
+- products in one fixed order (:func:`matmul`: ``fma(a2, b2, fma(a1, b1, a0 * b0))``, the order the AVX2 OpenBLAS
+  kernel of the machine that made the canonical data uses, so the canonical sets equal what it wrote);
+- transcendental functions from the C library's libm through Python's :mod:`math`, one value at a time (no vector
+  kernel).
+
+The guarantee ends at the C library: glibc's scalar ``sin``, ``cos``, ``tan``, ``log10`` and ``pow`` give the same bits
+on every x86-64 CPU that runs the same glibc (its FMA and non-FMA variants agree on our inputs: checked by
+``tools/data_digests --matrix``); another libm (musl, macOS, Windows) or another architecture may differ in last bits.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+_SPLITTER = 134217729.0  # 2**27 + 1: Veltkamp's split of a float64 into two 26-bit halves
+
+
+def _two_sum(a, b):
+    """(s, e) with s = fl(a + b) and s + e = a + b exactly (Knuth)."""
+    s = a + b
+    bb = s - a
+    return s, (a - (s - bb)) + (b - bb)
+
+
+def _two_prod(a, b):
+    """(p, e) with p = fl(a * b) and p + e = a * b exactly (Dekker), without a hardware FMA."""
+    p = a * b
+    t = _SPLITTER * a
+    ah = t - (t - a)
+    al = a - ah
+    t = _SPLITTER * b
+    bh = t - (t - b)
+    bl = b - bh
+    return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
+
+
+def _sum_round_to_odd(a, b):
+    """a + b rounded to odd: exact if representable, else the neighbour whose last mantissa bit is 1."""
+    s, e = _two_sum(a, b)
+    even = (np.asarray(s, dtype=np.float64).view(np.int64) & 1) == 0
+    toward = np.where(e > 0, np.inf, -np.inf)
+    return np.where((e != 0) & even, np.nextafter(s, toward), s)
+
+
+def fma(a, b, c) -> np.ndarray:
+    """a * b + c rounded once, as a hardware fused multiply-add gives it (no overflow or underflow assumed)."""
+    a, b, c = (np.asarray(v, dtype=np.float64) for v in (a, b, c))
+    ph, pl = _two_prod(a, b)
+    th, tl = _two_sum(c, ph)
+    return th + _sum_round_to_odd(tl, pl)
+
+
+def matmul(a, b) -> np.ndarray:
+    """``a @ b`` for ``a [..., k]`` and ``b [k, m]``, each entry ``fma(a_k-1, b_k-1, ... fma(a1, b1, a0 * b0))``."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if b.ndim != 2 or a.shape[-1] != b.shape[0]:
+        raise ValueError(f"matmul: shapes {a.shape} and {b.shape} do not chain")
+    out = a[..., :1] * b[0]
+    for k in range(1, b.shape[0]):
+        out = fma(a[..., k : k + 1], b[k], out)
+    return out
+
+
+def inv3(m) -> np.ndarray:
+    """Inverse of a 3x3 matrix by its adjugate, every product through :func:`matmul`'s fixed order."""
+    m = np.asarray(m, dtype=np.float64)
+    if m.shape != (3, 3):
+        raise ValueError(f"inv3 expects a 3x3 matrix, got {m.shape}")
+    cof = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            r, c = [k for k in range(3) if k != i], [k for k in range(3) if k != j]
+            minor = fma(m[r[0], c[0]], m[r[1], c[1]], -(m[r[0], c[1]] * m[r[1], c[0]]))
+            cof[i, j] = minor if (i + j) % 2 == 0 else -minor
+    det = float(matmul(m[0], cof[0][:, None])[0])
+    if det == 0.0 or not math.isfinite(det):
+        raise ValueError("inv3: the matrix is singular")
+    return cof.T / det
+
+
+def _scalar(fn, x) -> np.ndarray:
+    x = np.asarray(x, dtype=np.float64)
+    return np.fromiter(map(fn, x.ravel().tolist()), dtype=np.float64, count=x.size).reshape(x.shape)
+
+
+def cos(x) -> np.ndarray:
+    return _scalar(math.cos, x)
+
+
+def sin(x) -> np.ndarray:
+    return _scalar(math.sin, x)
+
+
+def tan(x) -> np.ndarray:
+    return _scalar(math.tan, x)
+
+
+def geomspace(start: float, stop: float, num: int) -> np.ndarray:
+    """``np.geomspace(start, stop, num)`` for positive ends, its powers from libm: ``10 ** linspace(log10 ends)``
+    with both ends exactly ``start`` and ``stop``."""
+    if not (start > 0 and stop > 0):
+        raise ValueError(f"geomspace needs positive ends, got {start} and {stop}")
+    exponents = np.linspace(math.log10(start), math.log10(stop), int(num))
+    out = _scalar(lambda e: math.pow(10.0, e), exponents)
+    if num > 0:
+        out[0] = start
+    if num > 1:
+        out[-1] = stop
+    return out

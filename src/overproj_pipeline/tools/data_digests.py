@@ -1,0 +1,141 @@
+"""The simulated sets' committed digests: simulate in a temporary folder and compare with ``results/data_digests.json``.
+
+``python -m overproj_pipeline.tools.data_digests`` simulates every set of ``conf/base`` (the same node and the same
+writer as ``kedro run --pipelines=simulate``, previews aside) and compares the sha256 of every data file with the
+committed ones; ``--write`` records them instead; ``--matrix`` repeats the check in subprocesses under every numpy
+SIMD level, OpenBLAS kernel and thread count and glibc hardware-capability mask that this machine can run
+(docs/pipelines.md#the-same-data-on-every-cpu).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from overproj_pipeline.tools.committed import parameters
+
+DIGESTS = Path("results/data_digests.json")
+
+# (name, environment) of the settings --matrix runs the check under; each changes which machine code numpy,
+# OpenBLAS or glibc's libm runs, never what the simulator computes.
+MATRIX = [
+    ("native", {}),
+    ("numpy baseline X86_V2 (no AVX2/FMA loops)", {"NPY_DISABLE_CPU_FEATURES": "X86_V3"}),
+    ("OpenBLAS Prescott kernel", {"OPENBLAS_CORETYPE": "Prescott"}),
+    ("OpenBLAS Sandybridge kernel", {"OPENBLAS_CORETYPE": "Sandybridge"}),
+    ("OpenBLAS Haswell kernel, 1 thread", {"OPENBLAS_CORETYPE": "Haswell", "OPENBLAS_NUM_THREADS": "1"}),
+    ("OpenBLAS Zen kernel, 2 threads", {"OPENBLAS_CORETYPE": "Zen", "OPENBLAS_NUM_THREADS": "2"}),
+    ("glibc without AVX2/FMA variants", {"GLIBC_TUNABLES": "glibc.cpu.hwcaps=-AVX2,-FMA,-AVX"}),
+    (
+        "all of them at once",
+        {
+            "NPY_DISABLE_CPU_FEATURES": "X86_V3",
+            "OPENBLAS_CORETYPE": "Prescott",
+            "OPENBLAS_NUM_THREADS": "1",
+            "GLIBC_TUNABLES": "glibc.cpu.hwcaps=-AVX2,-FMA,-AVX",
+        },
+    ),
+]
+
+
+def set_digest(files: dict[str, str]) -> str:
+    """One sha256 over a set's data files (their relative paths and sha256, sorted)."""
+    return hashlib.sha256("".join(f"{rel}\0{sha}\n" for rel, sha in sorted(files.items())).encode()).hexdigest()
+
+
+def simulated_digests(root: Path = Path("."), sets: list[str] | None = None) -> dict[str, dict]:
+    """``{set: {"files": {rel: sha256}, "digest": sha256}}`` of a fresh simulation of ``root``'s base config."""
+    from overproj_pipeline.framework.datasets.simulated import SimulatedSetDataset
+    from overproj_pipeline.pipelines.simulate.nodes import simulate_sets
+
+    cfg = dict(parameters(root)["simulate"])
+    cfg.update(generate=sets, preview_frames=0)
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, data in simulate_sets(cfg).items():
+            folder = Path(tmp) / name
+            folder.mkdir()
+            SimulatedSetDataset(str(folder))._write(folder, data)
+            files = json.loads((folder / "manifest.json").read_text())["files"]
+            files = {rel: sha for rel, sha in files.items() if not rel.startswith("previews/")}
+            out[name] = {"files": files, "digest": set_digest(files)}
+    return out
+
+
+def committed(root: Path = Path(".")) -> dict:
+    return json.loads((Path(root) / DIGESTS).read_text())
+
+
+def differences(expected: dict[str, dict], actual: dict[str, dict]) -> list[str]:
+    """One line per set or file whose digest differs (empty when all agree)."""
+    lines = []
+    for name in sorted(set(expected) | set(actual)):
+        want, got = expected.get(name, {}).get("files", {}), actual.get(name, {}).get("files", {})
+        for rel in sorted(set(want) | set(got)):
+            if want.get(rel) != got.get(rel):
+                lines.append(f"{name}/{rel}: committed {want.get(rel)}, simulated {got.get(rel)}")
+    return lines
+
+
+def _machine() -> dict:
+    import numpy as np
+
+    cpu = next(
+        (
+            line.split(":", 1)[1].strip()
+            for line in Path("/proc/cpuinfo").read_text().splitlines()
+            if "model name" in line
+        ),
+        platform.processor(),
+    )
+    features = np._core._multiarray_umath.__cpu_features__  # noqa: SLF001 -- numpy exposes no public list
+    return {"cpu": cpu, "avx512f": bool(features.get("AVX512F")), "libc": "-".join(platform.libc_ver())}
+
+
+def _matrix(root: Path) -> int:
+    failed = 0
+    for name, env in MATRIX:
+        run = subprocess.run(
+            [sys.executable, "-m", "overproj_pipeline.tools.data_digests"],
+            cwd=root,
+            env={**os.environ, **env},
+            capture_output=True,
+            text=True,
+        )
+        failed += run.returncode != 0
+        print(f"{'same' if run.returncode == 0 else 'DIFFERENT'}: {name} {env}")
+        if run.returncode != 0:
+            print(run.stdout[-2000:] + run.stderr[-2000:])
+    return 1 if failed else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--root", type=Path, default=Path("."))
+    parser.add_argument("--write", action="store_true", help=f"record the digests in {DIGESTS}")
+    parser.add_argument("--matrix", action="store_true", help="check under every SIMD, BLAS and libm setting")
+    args = parser.parse_args(argv)
+    if args.matrix:
+        return _matrix(args.root)
+    actual = simulated_digests(args.root)
+    if args.write:
+        record = {"machine": _machine(), "sets": actual}
+        (args.root / DIGESTS).write_text(json.dumps(record, indent=1, sort_keys=True) + "\n")
+        print(f"wrote {args.root / DIGESTS}: " + ", ".join(f"{k} {v['digest'][:12]}" for k, v in actual.items()))
+        return 0
+    diff = differences(committed(args.root)["sets"], actual)
+    for line in diff:
+        print(line)
+    print(f"{len(diff)} of {sum(len(v['files']) for v in actual.values())} data files differ from {DIGESTS}")
+    return 1 if diff else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
