@@ -8,7 +8,11 @@ from pathlib import Path
 
 import pytest
 
-import overproj_pipeline  # noqa: F401  (first: the package sets the CPU policy before any test module loads torch)
+# The suite runs in portable numerics (the same numbers on every x86-64 CPU, so tests/regression compares exactly on
+# any machine); the package applies it when it loads, before any test module loads torch.
+os.environ.setdefault("OVERPROJ_NUMERICS", "portable")
+
+import overproj_pipeline  # noqa: E402, F401  (first: the package sets the CPU policy and numerics before torch)
 from tests.helpers import ROOT
 
 os.environ.setdefault("KEDRO_DISABLE_TELEMETRY", "true")

@@ -22,6 +22,12 @@ hyperparameter_source: paper
 # (e.g. CraneIntenseye, available from the paper's authors on request, as CRI_Set01 and CRI_Set02).
 annotation_sets: []
 
+# How training and evaluation compute: `native` (this CPU's fastest kernels; numbers agree bit for bit only on the
+# same kind of CPU) or `portable` (torch's default kernels, MKL's reproducible path, one thread: the same numbers on
+# every x86-64 CPU, at a cost: docs/performance.md#portable-numerics). It takes effect before torch loads, so set it
+# here or in an env (conf/ci sets portable), or with OVERPROJ_NUMERICS=portable; a portable run's key says so.
+numerics: native
+
 # Reuse runs already trained: a run whose key (spec, data hash, training code version) has a FINISHED MLflow run
 # is not trained again (`--params reuse=false`, or `<experiment>.reuse: false`, trains every run).
 reuse: true

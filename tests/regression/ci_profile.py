@@ -17,7 +17,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from overproj_pipeline.pipelines import experiments
+os.environ.setdefault("OVERPROJ_NUMERICS", "portable")  # the ci env's numerics (conf/ci), applied before torch loads
+
+from overproj_pipeline.pipelines import experiments  # noqa: E402
 from overproj_pipeline.tools import regression
 from tests.helpers import ROOT
 

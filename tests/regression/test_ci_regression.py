@@ -12,6 +12,7 @@ import sys
 import pandas as pd
 import pytest
 
+from overproj_pipeline.core import numerics
 from overproj_pipeline.core.training import adamw
 from overproj_pipeline.tools import regression
 from tests.helpers import ROOT
@@ -81,11 +82,13 @@ def test_a_learning_rate_times_1_1_is_a_regression(ci_run, tmp_path, monkeypatch
 
 @pytest.mark.slow
 @pytest.mark.process
-def test_other_cpu_kernels_are_not_a_regression(ci_run, tmp_path):
-    """MKL_CBWR=COMPATIBLE (MKL's code path of another CPU) moves some numbers; its fingerprint differs, so the
-    comparison takes the baseline's tolerances, and the metrics stay inside them."""
+def test_native_numerics_on_other_kernels_stay_within_the_tolerances(ci_run, tmp_path):
+    """The tolerance path, kept for native runs: native numerics with MKL_CBWR=COMPATIBLE (MKL's code path of
+    another CPU) move some numbers against the portable profile; the fingerprint differs, so the comparison takes
+    the baseline's tolerances, and the metrics stay inside them."""
     out = tmp_path / "metrics.json"
-    env = {**os.environ, "MKL_CBWR": "COMPATIBLE", "PYTHONPATH": f"{ROOT / 'src'}{os.pathsep}{ROOT}"}
+    env = {k: v for k, v in os.environ.items() if k not in numerics.PORTABLE_ENV}
+    env |= {"MKL_CBWR": "COMPATIBLE", "OVERPROJ_NUMERICS": "native", "PYTHONPATH": f"{ROOT / 'src'}{os.pathsep}{ROOT}"}
     subprocess.run(
         [sys.executable, "-m", "tests.regression.ci_profile", "--out", str(out), "--pipelines", *PART],
         cwd=ROOT,
@@ -94,7 +97,7 @@ def test_other_cpu_kernels_are_not_a_regression(ci_run, tmp_path):
         capture_output=True,
     )
     other = json.loads(out.read_text())
-    assert other["fingerprint"]["env"] == {"MKL_CBWR": "COMPATIBLE"}
+    assert other["fingerprint"]["env"] == {"MKL_CBWR": "COMPATIBLE"} and other["fingerprint"]["numerics"] == "native"
     reference = {
         **regression.read_baseline(BASELINE),
         "fingerprint": regression.fingerprint(),
@@ -103,6 +106,54 @@ def test_other_cpu_kernels_are_not_a_regression(ci_run, tmp_path):
     assert any(other["metrics"][k] != v for k, v in reference["metrics"].items())  # the kernels did change numbers
     mode, differences = regression.compare(reference, other["metrics"], other["fingerprint"])
     assert mode == "tolerance" and differences == [], regression.table(differences)
+
+
+# Settings that change which machine code numpy, OpenBLAS, MKL and glibc run here: the nearest this machine comes to
+# another x86-64 CPU. Portable numerics must not see them.
+OTHER_MACHINE = {
+    "NPY_DISABLE_CPU_FEATURES": "X86_V3",
+    "OPENBLAS_CORETYPE": "Prescott",
+    "MKL_ENABLE_INSTRUCTIONS": "SSE4_2",
+    "GLIBC_TUNABLES": "glibc.cpu.hwcaps=-AVX2,-FMA,-AVX",
+}
+
+
+@pytest.mark.slow
+@pytest.mark.process
+def test_portable_numerics_are_exact_under_other_kernels(ci_run, tmp_path):
+    out = tmp_path / "metrics.json"
+    env = {**os.environ, **OTHER_MACHINE, "PYTHONPATH": f"{ROOT / 'src'}{os.pathsep}{ROOT}"}
+    subprocess.run(
+        [sys.executable, "-m", "tests.regression.ci_profile", "--out", str(out), "--pipelines", *PART],
+        cwd=ROOT,
+        env=env,
+        check=True,
+        capture_output=True,
+    )
+    other = json.loads(out.read_text())
+    assert (
+        other["fingerprint"]["numerics"] == "portable"
+        and other["fingerprint"]["env"] != regression.fingerprint()["env"]
+    )
+    reference = {"fingerprint": regression.fingerprint(), "tolerances": {}, "metrics": _part(ci_run[1])}
+    mode, differences = regression.compare(reference, other["metrics"], other["fingerprint"])
+    assert mode == "portable" and differences == [], regression.table(differences)
+    assert {k: other["metrics"][k] for k in reference["metrics"]} == reference["metrics"]  # bit for bit, in fact
+
+
+@pytest.mark.slow
+def test_a_looser_accuracy_criterion_is_caught_on_another_machine(ci_run, tmp_path, monkeypatch):
+    """The finding that made the ci profile portable: a 10 % looser accuracy threshold passed off the baseline's
+    CPU under the tolerance path. Portable numerics compare exactly on any machine, so it fails there too."""
+    from overproj_pipeline.core import metrics
+
+    monkeypatch.setattr(metrics, "ACC_SHARE", metrics.ACC_SHARE * 1.1)
+    changed = run_profile(copy_project(tmp_path), pipelines=PART)
+    elsewhere = {**regression.fingerprint(), "cpu_model": "another CPU", "cpu_flags": ["avx512f"]}
+    reference = {"fingerprint": elsewhere, "tolerances": {"test_acc": 0.1}, "metrics": _part(ci_run[1])}
+    mode, differences = regression.compare(reference, changed, regression.fingerprint())
+    raised = [d for d in differences if d.metric.endswith("/test_acc") and d.now > d.baseline]
+    assert mode == "portable" and raised, regression.table(differences)
 
 
 @pytest.mark.slow

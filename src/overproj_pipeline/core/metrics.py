@@ -91,3 +91,9 @@ def metric_error_ref(
     true_px = reference_lookup_pixels(true_targets, model_inputs, width, height)
     diff = reference_ground_map(camera_cfg, pred_px) - reference_ground_map(camera_cfg, true_px)
     return float(np.linalg.norm(diff, axis=1).mean())
+
+
+def signed_errors(pred: np.ndarray, true: np.ndarray) -> tuple[float, float]:
+    """Mean signed error (prediction minus truth) in x and in y, pixels: a bias the absolute errors hide."""
+    diff = np.asarray(pred, float) - np.asarray(true, float)
+    return float(diff[:, 0].mean()), float(diff[:, 1].mean())

@@ -24,6 +24,7 @@ import pandas as pd
 import torch
 
 from overproj_pipeline.core import metrics
+from overproj_pipeline.core import numerics
 from overproj_pipeline.core.experiment import PARAM_FIELDS, stacks
 from overproj_pipeline.core.inputs import DataError, meta, spec_part
 from overproj_pipeline.core.models import ARCHITECTURES
@@ -59,6 +60,7 @@ def run_key(spec: Mapping, digest: str, training_split: str) -> str:
         "data": digest,
         "training_split": training_split,
         "training_version": TRAINING_VERSION,
+        **numerics.key_part(),  # a portable run's key says so; a native one's is as it was before the setting
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:32]
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import yaml
 from kedro.framework.hooks import hook_impl
 
+from overproj_pipeline.core import numerics
 from overproj_pipeline.core.config import ConfigError
 
 log = logging.getLogger(__name__)
@@ -36,6 +37,7 @@ class StartChecksHook:
             return
         env = loader.env or loader.default_run_env
         check_env(conf, env, loader.base_env, loader.env is None)
+        check_numerics(context.params)
         check_tracking_server(conf, [env, loader.base_env], Path(context.project_path))
 
 
@@ -51,6 +53,23 @@ def check_env(conf: Path, env: str, base: str, default: bool) -> None:
             f"it holds local settings such as mlflow.yml) or pass --env; {known}"
         )
     raise ConfigError(f"--env {env}: there is no folder {conf.name}/{env}; {known}")
+
+
+def check_numerics(params: dict) -> None:
+    """The run's ``numerics`` (``$OVERPROJ_NUMERICS`` over the parameters) must be what this process runs with: it
+    is applied when the package loads, before torch (:mod:`overproj_pipeline.core.numerics`)."""
+    var = numerics.VAR
+    wanted = os.environ.get(var) or str(params.get("numerics", "native"))
+    where = f"${var}" if os.environ.get(var) else "parameter numerics"
+    if wanted not in numerics.CHOICES:
+        raise ConfigError(f"{where}: expected one of {list(numerics.CHOICES)}, got {wanted!r}")
+    if wanted != numerics.current():
+        raise ConfigError(
+            f"{where} is {wanted!r} but this process runs {numerics.current()!r} numerics: the setting takes effect "
+            f"only before torch loads; set it in conf/<env>/parameters.yml or with {var}={wanted}, not through "
+            "--config or code that runs later"
+        )
+    numerics.verify_torch()
 
 
 def tracking_uri_source(conf: Path, envs: list[str]) -> tuple[str | None, Path | None]:

@@ -18,6 +18,8 @@ from pathlib import Path
 
 from kedro.framework.hooks import hook_impl
 
+from overproj_pipeline.core import numerics
+
 _OBJECT_REPR = re.compile(r"<(?:[\w.]+\.)?(\w+) object at 0x[0-9a-fA-F]+>")
 
 
@@ -51,7 +53,10 @@ class RunTagsHook:
         active = mlflow.active_run()
         if active is None:  # tracking disabled for this pipeline
             return
-        tags = {"runner": runner_name(str(run_params.get("runner") or "SequentialRunner"))}
+        tags = {
+            "runner": runner_name(str(run_params.get("runner") or "SequentialRunner")),
+            "numerics": numerics.current(),
+        }
         command = kedro_command(sys.argv)
         if command:
             tags["kedro_command"] = command

@@ -55,18 +55,31 @@ SIM_Z_COUNT = 6  # depths of the coarse simulation grid (the sets' own x, height
 SAFETY = 10.0
 # A statistic's kind: how its deviation is measured (relative to the baseline, or absolute) and its floor.
 FLOORS = {"relative": 1e-4, "absolute_px": 1e-3}
-KINDS = {"val_loss": "relative", "test_ME": "relative", "signed": "absolute_px"}
+FLOORS |= {"count": 0.0}  # accuracies: a share of a fixed test set, moved only by a whole sample
+KINDS = {"val_loss": "relative", "test_ME": "relative", "signed": "absolute_px", "test_acc": "count"}
+KINDS |= {"test_MXE": "relative", "test_MME": "relative", "test_MME_ref": "relative"}
 KINDS |= {"bbox_sigma": "relative", "proj_sigma": "relative"}
-STAND_IN = {"MKL_CBWR": "COMPATIBLE", "ATEN_CPU_CAPABILITY": "default"}  # "another machine" for the changes
-CALIBRATION = {"mkl_compatible": {"MKL_CBWR": "COMPATIBLE"}, "aten_default": {"ATEN_CPU_CAPABILITY": "default"}}
+PORTABLE = {"OVERPROJ_NUMERICS": "portable"}  # the probes' numerics: the same numbers on every x86-64 CPU
+# "another machine" for the changes: the settings that change which machine code numpy, OpenBLAS, MKL and glibc run
+# here, in portable numerics (the ci profile's test uses the same ones)
+STAND_IN = PORTABLE | {
+    "NPY_DISABLE_CPU_FEATURES": "X86_V3",
+    "OPENBLAS_CORETYPE": "Prescott",
+    "MKL_ENABLE_INSTRUCTIONS": "SSE4_2",
+    "GLIBC_TUNABLES": "glibc.cpu.hwcaps=-AVX2,-FMA,-AVX",
+}
+# the thresholds of the tolerance path, kept for native numerics: native runs under other MKL and ATen kernels
+CALIBRATION = {
+    "mkl_compatible": {"OVERPROJ_NUMERICS": "native", "MKL_CBWR": "COMPATIBLE"},
+    "aten_default": {"OVERPROJ_NUMERICS": "native", "ATEN_CPU_CAPABILITY": "default"},
+}
 CONTROLS = {
-    "exact rerun": {},
-    "MKL_CBWR=COMPATIBLE and ATEN_CPU_CAPABILITY=default": STAND_IN,
-    "MKL_CBWR=SSE4_2": {"MKL_CBWR": "SSE4_2"},
-    "MKL_CBWR=AVX": {"MKL_CBWR": "AVX"},
-    "ATEN_CPU_CAPABILITY=avx2": {"ATEN_CPU_CAPABILITY": "avx2"},
-    "two torch threads": {"OVERPROJ_NUM_THREADS": "2"},
-    "MKL_CBWR=SSE4_2 and ATEN_CPU_CAPABILITY=default": {"MKL_CBWR": "SSE4_2", "ATEN_CPU_CAPABILITY": "default"},
+    "exact rerun": PORTABLE,
+    "numpy at its X86_V2 baseline": PORTABLE | {"NPY_DISABLE_CPU_FEATURES": "X86_V3"},
+    "OpenBLAS Prescott kernel": PORTABLE | {"OPENBLAS_CORETYPE": "Prescott"},
+    "MKL_ENABLE_INSTRUCTIONS=SSE4_2": PORTABLE | {"MKL_ENABLE_INSTRUCTIONS": "SSE4_2"},
+    "glibc without its AVX2 and FMA variants": PORTABLE | {"GLIBC_TUNABLES": "glibc.cpu.hwcaps=-AVX2,-FMA,-AVX"},
+    "all of them (the stand-in)": STAND_IN,
 }
 
 
@@ -151,21 +164,30 @@ def _train(spec: dict, arrays: dict, epochs: int):
 
 def training_probes(params: dict, data: pd.DataFrame) -> dict[str, list[float]]:
     """``{probe/statistic: one value per seed}`` of every training probe."""
-    from overproj_pipeline.core.evaluation import predict_pixels
+    from overproj_pipeline.core import metrics
+    from overproj_pipeline.core.evaluation import predict
 
     arrays, stats = _arrays(data), {}
+    arrays["camera"] = dict(params["simulate"]["sets"]["Set01"]["camera"])  # the probe set's camera (MME, MME_ref)
     for spec in _probe_specs(params):
         results = _train(spec, arrays, EPOCHS)
         name = spec["name"]
         for e in LOSS_EPOCHS:
             stats[f"{name}/val_loss@{e}"] = [float(r.history.set_index("epoch").loc[e, "val_loss"]) for r in results]
-        errors = [
-            predict_pixels(r.model, arrays["boxes_test"], arrays["width"], arrays["height"], True) - arrays["proj_test"]
-            for r in results
+        predicted = [predict(r.model, arrays["boxes_test"], arrays["width"], arrays["height"], True) for r in results]
+        errors = [p[2] - arrays["proj_test"] for p in predicted]
+        outputs = [p[1] for p in predicted]
+        true, (w, h) = arrays["proj_test"], (arrays["width"], arrays["height"])
+        scores = [metrics.pixel_metrics(e + true, true, w, h) for e in errors]
+        for m in ("acc", "ME", "MXE"):
+            stats[f"{name}/test_{m}"] = [s[m] for s in scores]
+        stats[f"{name}/test_MME"] = [metrics.metric_error(e + true, true, arrays["camera"]) for e in errors]
+        stats[f"{name}/test_MME_ref"] = [
+            metrics.metric_error_ref(out, arrays["Y_test"], arrays["X_test"], arrays["camera"]) for out in outputs
         ]
-        stats[f"{name}/test_ME"] = [float(np.hypot(*e.T).mean()) for e in errors]
-        stats[f"{name}/signed_x"] = [float(e[:, 0].mean()) for e in errors]
-        stats[f"{name}/signed_y"] = [float(e[:, 1].mean()) for e in errors]
+        signed = [metrics.signed_errors(e + true, true) for e in errors]
+        stats[f"{name}/signed_x"] = [s[0] for s in signed]
+        stats[f"{name}/signed_y"] = [s[1] for s in signed]
     return stats
 
 
@@ -252,11 +274,14 @@ def compare(baseline: dict, now: dict, exact: bool | None = None) -> dict:
     (or ``exact`` says so), else within the thresholds. ``failures`` names each check, statistic, threshold and the
     seeds behind it; ``worst`` is the statistic nearest (or furthest past) its threshold."""
     if exact is None:
-        exact = not regression.fingerprint_differences(baseline["fingerprint"], now["fingerprint"])
+        mode = regression.comparison_mode(baseline["fingerprint"], now["fingerprint"])
+        exact = mode in ("exact", "portable")
     failures, worst = [], {"name": None, "statistic": 0.0, "threshold": 0.0, "ratio": -1.0}
     for name, base in baseline["stats"].items():
         value = deviation(name, base, now["stats"].get(name, []))
         limit = 0.0 if exact else baseline["thresholds"][name]
+        if exact and stat_kind(name) == "relative":
+            limit = regression.PORTABLE_RTOL  # two portable runs: floats equal to 1e-12 relative (bit for bit here)
         ratio = value / limit if limit else (np.inf if value else 0.0)
         if ratio > worst["ratio"]:
             worst = {"name": name, "statistic": value, "threshold": limit, "ratio": ratio}
@@ -318,6 +343,69 @@ def _patch_checkpoint_by_loss(put=setattr) -> None:
     put(stacked.StackedTrainer, "better", better)
 
 
+def _wrap(module, name: str, make, put=setattr) -> None:
+    """Replace ``module.name`` by ``make(original)``."""
+    put(module, name, make(getattr(module, name)))
+
+
+def _metric_change(name: str):
+    """A change to how one reported metric is computed (core/metrics.py), as a ``put``-taking patch."""
+    from overproj_pipeline.core import metrics
+
+    def pixel(key, fn):
+        def make(original):
+            def patched(pred, true, width, height):
+                out = original(pred, true, width, height)
+                return {**out, key: float(fn(metrics.pixel_errors(pred, true)))}
+
+            return patched
+
+        return lambda put=setattr: _wrap(metrics, "pixel_metrics", make, put)
+
+    def no_distortion(original):
+        return lambda pred, true, camera_cfg: original(pred, true, {**camera_cfg, "k1": 0.0, "k2": 0.0})
+
+    def floor_lookup(original):
+        return lambda t, x, w, h: np.floor(original(t, x, w, h) - 0.5)
+
+    def flipped(original):
+        return lambda pred, true: tuple(-v for v in original(pred, true))
+
+    return {
+        "acc": lambda put=setattr: put(metrics, "ACC_SHARE", metrics.ACC_SHARE * 1.1),
+        "ME": pixel("ME", np.median),
+        "MXE": pixel("MXE", lambda e: np.percentile(e, 99)),
+        "MME": lambda put=setattr: _wrap(metrics, "metric_error", no_distortion, put),
+        "MME_ref": lambda put=setattr: _wrap(metrics, "reference_lookup_pixels", floor_lookup, put),
+        "signed": lambda put=setattr: _wrap(metrics, "signed_errors", flipped, put),
+    }[name]
+
+
+PRESETS = ("XS", "S", "M", "L", "XL", "linear", "M/mhoe")
+
+
+def _preset_change(preset: str, key: str, value) -> Callable[[dict], None]:
+    def change(params: dict) -> None:
+        hp = params["hyperparameters"][preset]
+        hp[key] = value(hp[key])
+
+    return change
+
+
+def unmoved_reason(params: dict, change: str) -> str:
+    """Why a change moves no number, where the arithmetic says so (else a plain statement)."""
+    for preset in PRESETS:
+        if change == f"{preset} weight decay x 1.1":
+            hp = params["hyperparameters"][preset]
+            step = float(hp["lr"]) * float(hp["weight_decay"]) * 1.1
+            if step < 2.0**-25:
+                return (
+                    f"decoupled decay multiplies the weights by 1 - lr*wd = 1 - {step:.2g} at most, which is 1.0 in "
+                    "float32 (below half its last bit, 2^-25) before and after the change"
+                )
+    return "no probe statistic moved on this machine"
+
+
 def _set_param(params: dict, path: str, value) -> None:
     node = params
     *head, last = path.split(".")
@@ -350,7 +438,16 @@ CHANGES: dict[str, tuple[Callable[..., None] | None, Callable[[dict], None] | No
             p, "simulate.sets.Set03.sigma", {k: v * 1.2 for k, v in p["simulate"]["sets"]["Set03"]["sigma"].items()}
         ),
     ),
+    "accuracy threshold x 1.1 (test_acc)": (_metric_change("acc"), None),
+    "ME as the median error (test_ME)": (_metric_change("ME"), None),
+    "MXE as the 99th percentile (test_MXE)": (_metric_change("MXE"), None),
+    "MME without the lens distortion (test_MME)": (_metric_change("MME"), None),
+    "MME_ref lookup by floor, not round (test_MME_ref)": (_metric_change("MME_ref"), None),
+    "signed error as truth minus prediction": (_metric_change("signed"), None),
 }
+for _p in PRESETS:  # every preset: one step of batch size, and weight decay x 1.1
+    CHANGES[f"{_p} batch size x 2"] = (None, _preset_change(_p, "batch_size", lambda b: int(b) * 2))
+    CHANGES[f"{_p} weight decay x 1.1"] = (None, _preset_change(_p, "weight_decay", lambda w: float(w) * 1.1))
 
 
 def probe_main(change: str | None, out: Path) -> None:
@@ -371,7 +468,10 @@ def _run(change: str | None, env: dict, tmp: Path, tag: str) -> dict:
     command = [sys.executable, "-m", "overproj_pipeline.tools.power", "probe", "--out", str(out)]
     if change:
         command += ["--change", change]
-    clean = {k: v for k, v in os.environ.items() if k not in regression.NUMERIC_ENV}
+    from overproj_pipeline.core import numerics
+
+    drop = {*regression.NUMERIC_ENV, *numerics.PORTABLE_ENV, numerics.VAR, *STAND_IN}
+    clean = {k: v for k, v in os.environ.items() if k not in drop}
     done = subprocess.run(command, env={**clean, **env}, capture_output=True, text=True)
     if done.returncode != 0:
         raise RuntimeError(f"probe run {tag} failed:\n{done.stderr[-4000:]}")
@@ -383,10 +483,10 @@ def measure(jobs: int = 2) -> pd.DataFrame:
     ``jobs`` probe processes at a time; writes :data:`BASELINE` and :data:`POWER_CSV`."""
     from concurrent.futures import ThreadPoolExecutor
 
-    runs = {"baseline": (None, {})}
+    runs = {"baseline": (None, PORTABLE)}
     runs |= {f"cal-{name}": (None, env) for name, env in CALIBRATION.items()}
     for i, name in enumerate(CHANGES):
-        runs |= {f"change{i}": (name, {}), f"change{i}-other": (name, STAND_IN)}
+        runs |= {f"change{i}": (name, PORTABLE), f"change{i}-other": (name, STAND_IN)}
     runs |= {f"control{i}": (None, env) for i, env in enumerate(CONTROLS.values())}
     started = time.time()
     with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(jobs) as pool:
@@ -395,13 +495,15 @@ def measure(jobs: int = 2) -> pd.DataFrame:
     baseline = done["baseline"]
     baseline["thresholds"] = thresholds(baseline, [done[f"cal-{name}"] for name in CALIBRATION])
     baseline |= {"calibration": CALIBRATION, "safety": SAFETY, "floors": FLOORS}
-    rows = []
+    rows, params = [], bench.project_parameters(None)
     for i, name in enumerate(CHANGES):
         same = compare(baseline, done[f"change{i}"], exact=True)
-        rows.append(_row("change", name, same, compare(baseline, done[f"change{i}-other"], exact=False)))
+        other = compare(baseline, done[f"change{i}-other"])
+        unmoved = not same["caught"] and done[f"change{i}"]["stats"] == baseline["stats"]
+        rows.append(_row("change", name, same, other, unmoved_reason(params, name) if unmoved else None))
     for i, (name, env) in enumerate(CONTROLS.items()):
-        same = compare(baseline, done[f"control{i}"], exact=True) if not env else None
-        rows.append(_row("control", name, same, compare(baseline, done[f"control{i}"], exact=False)))
+        same = compare(baseline, done[f"control{i}"], exact=True) if env == PORTABLE else None
+        rows.append(_row("control", name, same, compare(baseline, done[f"control{i}"])))
     baseline["measured"] = {
         "minutes": round((time.time() - started) / 60, 1),
         "jobs": jobs,
@@ -415,14 +517,18 @@ def measure(jobs: int = 2) -> pd.DataFrame:
     return table
 
 
-def _row(kind: str, name: str, same: dict | None, other: dict) -> dict:
+NO_NUMBER_MOVED = "no number moved"
+
+
+def _row(kind: str, name: str, same: dict | None, other: dict, unmoved: str | None = None) -> dict:
+    """One row of power.csv; a change that moves no number says so (and why, in ``statistic``)."""
     w = other["worst"]
     return {
         "kind": kind,
         "name": name,
-        "caught_same_fingerprint": "n/a" if same is None else same["caught"],
-        "caught_other_fingerprint": other["caught"],
-        "statistic": f"{w['name']}: {w['statistic']:.4g}",
+        "caught_same_fingerprint": NO_NUMBER_MOVED if unmoved else ("n/a" if same is None else same["caught"]),
+        "caught_other_fingerprint": NO_NUMBER_MOVED if unmoved else other["caught"],
+        "statistic": unmoved or f"{w['name']}: {w['statistic']:.4g}",
         "threshold": f"{w['threshold']:.4g}",
     }
 

@@ -4,7 +4,9 @@ comparison with a committed baseline.
 A run is bit-identical to itself on one machine, but the CPU kernels torch and numpy pick (AVX-512 or AVX2, MKL's
 code path) change the last bits of every sum, and a few hundred epochs of training turn those bits into different
 numbers. :func:`compare` therefore compares **exactly** when the baseline's :func:`fingerprint` equals this
-machine's, and within each metric's tolerance (measured across seeds and CPU kernels) otherwise.
+machine's, and within each metric's tolerance (measured across seeds and CPU kernels) otherwise. A baseline made in
+``portable`` numerics (:mod:`overproj_pipeline.core.numerics`, the ``ci`` profile's) is compared exactly on any
+machine that also runs portable: counts (accuracies, epochs) equal, other floats within :data:`PORTABLE_RTOL`.
 """
 
 from __future__ import annotations
@@ -49,6 +51,8 @@ CPU_FLAGS = (
     "amx_bf16",
     "amx_int8",
 )
+PORTABLE_RTOL = 1e-12  # relative: floats of two portable runs (the issue's bound is 1e-9)
+COUNT_KINDS = ("test_acc", "best_val_acc", "best_epoch", "mean_test_acc", "mean_best_val_acc", "value")
 RUN_METRICS = ("test_acc", "test_ME", "test_MXE", "test_MME", "best_epoch", "best_val_acc")
 MEAN_METRICS = ("test_acc", "test_ME", "best_val_acc")
 NUMBER_COLUMNS = (
@@ -95,7 +99,7 @@ def fingerprint() -> dict:
     torch chose, library versions, the variables that pin kernels or threads, and the training thread count."""
     import torch
 
-    from overproj_pipeline.core import cpu
+    from overproj_pipeline.core import cpu, numerics
 
     model, flags = _cpu_info()
     blas = np.show_config(mode="dicts")["Build Dependencies"]["blas"]
@@ -110,6 +114,7 @@ def fingerprint() -> dict:
         "numpy_blas": f"{blas.get('name')} {blas.get('version')}",
         "python": platform.python_version(),
         "training_threads": cpu.training_threads(),
+        "numerics": numerics.current(),
         "env": {k: os.environ[k] for k in NUMERIC_ENV if k in os.environ},
     }
 
@@ -177,23 +182,42 @@ class Difference:
         return [self.metric, fmt(self.baseline), fmt(self.now), f"{self.tolerance:g}"]
 
 
+def comparison_mode(baseline_fingerprint: dict, machine: dict) -> str:
+    """``exact`` (same fingerprint), ``portable`` (both portable numerics, any machine) or ``tolerance`` (native
+    runs on another machine)."""
+    if not fingerprint_differences(baseline_fingerprint, machine):
+        return "exact"
+    if baseline_fingerprint.get("numerics") == machine.get("numerics") == "portable":
+        return "portable"
+    return "tolerance"
+
+
+def _allowed(mode: str, name: str, old: float | None, tolerances: dict) -> float | None:
+    if mode == "exact":
+        return 0.0
+    if mode == "portable":
+        return 0.0 if kind(name) in COUNT_KINDS or old is None else PORTABLE_RTOL * abs(old)
+    return tolerances.get(kind(name), 0.0)
+
+
 def compare(baseline: dict, now: dict[str, float], machine: dict) -> tuple[str, list[Difference]]:
-    """(mode, differences): ``exact`` when the baseline's fingerprint equals ``machine`` (every metric must be
-    equal), else ``tolerance`` (each metric within ``baseline["tolerances"][kind]``; a kind whose tolerance is
-    ``None`` is compared only in exact mode, one without an entry must be equal). A metric missing on either side
-    is always a difference, and so is NaN where it is compared."""
-    exact = not fingerprint_differences(baseline["fingerprint"], machine)
+    """(mode, differences) in the :func:`comparison_mode`: ``exact`` requires every metric equal; ``portable``
+    counts equal and other floats within :data:`PORTABLE_RTOL`; ``tolerance`` (native numerics on another machine)
+    each metric within ``baseline["tolerances"][kind]`` (a kind whose tolerance is ``None`` is compared only in
+    the other modes, one without an entry must be equal). A metric missing on either side is always a difference,
+    and so is NaN where it is compared."""
+    mode = comparison_mode(baseline["fingerprint"], machine)
     tolerances = baseline.get("tolerances", {})
     found = []
     for name in sorted(set(baseline["metrics"]) | set(now)):
         old, new = baseline["metrics"].get(name), now.get(name)
-        tol = 0.0 if exact else tolerances.get(kind(name), 0.0)
+        tol = _allowed(mode, name, old, tolerances)
         if tol is None and old is not None and new is not None:
             continue
         tol = float(tol or 0.0)
         if old is None or new is None or math.isnan(new) or abs(new - old) > tol:
             found.append(Difference(name, old, new, tol))
-    return ("exact" if exact else "tolerance"), found
+    return mode, found
 
 
 def table(differences: list[Difference]) -> str:

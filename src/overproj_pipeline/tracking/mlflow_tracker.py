@@ -24,6 +24,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from overproj_pipeline.core import numerics
 from overproj_pipeline.core.experiment import PARAM_FIELDS, TAG_FIELDS
 from overproj_pipeline.core.processes import process_alive, process_tags
 
@@ -74,7 +75,11 @@ def open_runs(specs: pd.DataFrame, extra_tags: dict | list[dict] | None = None) 
     per_run = extra_tags if isinstance(extra_tags, list) else [extra_tags or {}] * len(records)
     for spec, extra in zip(records, per_run):
         run_id = _create_child(
-            client, experiment_id, parent, spec["run_name"], {**{f: str(spec[f]) for f in TAG_FIELDS}, **extra}
+            client,
+            experiment_id,
+            parent,
+            spec["run_name"],
+            {**{f: str(spec[f]) for f in TAG_FIELDS}, "numerics": numerics.current(), **extra},
         )
         client.log_batch(run_id, params=[Param(f, str(spec[f])) for f in PARAM_FIELDS])
         ids.append(run_id)
