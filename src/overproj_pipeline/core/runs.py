@@ -23,8 +23,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from overproj_pipeline.core import metrics
-from overproj_pipeline.core import numerics
+from overproj_pipeline.core import metrics, numerics
 from overproj_pipeline.core.experiment import PARAM_FIELDS, stacks
 from overproj_pipeline.core.inputs import DataError, meta, spec_part
 from overproj_pipeline.core.models import ARCHITECTURES
