@@ -9,6 +9,7 @@ while N competing multi-threaded PyTorch processes run (how training holds up on
 from __future__ import annotations
 
 import argparse
+import os
 import resource
 import statistics
 import subprocess
@@ -196,6 +197,34 @@ def competitors(n: int):
                 p.wait()
 
 
+def bench_numerics(archs: list[str], runs: int, epochs: int, repeats: int) -> list[dict]:
+    """``bench train`` for each architecture in native and in portable numerics, alternating in one sitting, each
+    in a process of its own (numerics are chosen before torch loads): the median ms per model-epoch of each."""
+    from overproj_pipeline.core import numerics
+
+    base = {k: v for k, v in os.environ.items() if k not in numerics.PORTABLE_ENV and k != numerics.VAR}
+    rows = []
+    for arch in archs:
+        times: dict[str, list[float]] = {"native": [], "portable": []}
+        for _ in range(repeats):
+            for mode in times:
+                done = subprocess.run(
+                    [sys.executable, "-m", "overproj_pipeline.tools.bench", "train", "--arch", arch]
+                    + ["--runs", str(runs), "--epochs", str(epochs)],
+                    env={**base, numerics.VAR: mode},
+                    capture_output=True,
+                    text=True,
+                    check=True,
+                )
+                times[mode].append(float(done.stdout.strip().splitlines()[-1].split("=")[1]))
+        native, portable = (statistics.median(times[m]) for m in ("native", "portable"))
+        rows.append(
+            {"arch": arch, "runs": runs, "native_ms": native, "portable_ms": portable, "ratio": portable / native}
+        )
+        print(f"{arch}: native {native:.3f}, portable {portable:.3f} ms per model-epoch, x{portable / native:.2f}")
+    return rows
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m overproj_pipeline.tools.bench", description=__doc__)
     sub = parser.add_subparsers(dest="what", required=True)
@@ -235,7 +264,15 @@ def main(argv: list[str] | None = None) -> None:
         metavar="E",
         help="also print ms per model-epoch for every block of E epochs (drift check)",
     )
+    num = sub.add_parser("numerics", help="native against portable numerics, side by side (ms per model-epoch)")
+    num.add_argument("--archs", nargs="+", default=["XS", "M", "XL"])
+    num.add_argument("--runs", type=int, default=8)
+    num.add_argument("--epochs", type=int, default=10)
+    num.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args(argv)
+    if args.what == "numerics":
+        bench_numerics(args.archs, args.runs, args.epochs, args.repeats)
+        return
     if args.what == "simulate":
         print(f"seconds={bench_simulate(args.set, args.repeats, args.env):.4f}")
         return

@@ -84,6 +84,83 @@ def differences(expected: dict[str, dict], actual: dict[str, dict]) -> list[str]
     return lines
 
 
+MODES = ("no_dev", "bbox_dev", "proj_dev", "both_dev")
+# committed files without run keys, and the data their rows came from (their provenance's sources say where they ran)
+UNKEYED = {
+    "results/beyond": {
+        "baselines.csv": "canonical (rerun on the AMD machine, provenance baselines_rerun)",
+        "limit.csv": "mixed: ours_* and ensemble from runs on other data, recipe rerun on the canonical data",
+        "recipe.csv": "canonical (retrained on the AMD machine, provenance recipe_rerun)",
+        "seeds.csv": "other (the beyond run on the AVX-512 machine)",
+        "ct_paired.csv": "other (from the AVX-512 machine's runs of Tables 4 and 7)",
+        "data_rich.csv": "other (the beyond run on the AVX-512 machine)",
+    },
+    "results/sweep": {
+        "studies.csv": "canonical (the studies ran on the AMD machine)",
+        "trials.csv": "canonical (the studies ran on the AMD machine)",
+    },
+}
+
+
+def part_digests(sets: dict[str, dict]) -> dict[str, str]:
+    """``{set/mode: digest}`` as a run key takes it (framework.datasets.simulated: the poses' and camera's sha256)."""
+    from overproj_pipeline.framework.datasets.simulated import _digest
+
+    return {
+        f"{name}/{mode}": _digest(record["files"][f"{mode}/poses.parquet"], record["files"]["camera.json"])
+        for name, record in sets.items()
+        for mode in MODES
+        if f"{mode}/poses.parquet" in record["files"]
+    }
+
+
+def rows_on_other_data(table, parts: dict[str, str]) -> list[str]:
+    """Run names of a committed results table whose run key is not the one of its spec on the canonical data."""
+    from overproj_pipeline.core.experiment import PARAM_FIELDS
+    from overproj_pipeline.core.runs import run_key
+
+    other = []
+    for row in table.to_dict("records"):
+        spec = {f: row[f] for f in PARAM_FIELDS}
+        spec |= {f: bool(spec[f]) for f in ("transform", "batch_norm")}
+        spec |= {f: int(spec[f]) for f in ("seed", "batch_size", "epochs")}
+        if run_key(spec, parts.get(f"{row['set']}/{row['mode']}", ""), "train") != row["run_key"]:
+            other.append(str(row["run_name"]))
+    return other
+
+
+def annotate_provenance(root: Path = Path(".")) -> dict[str, dict]:
+    """Write into each ``provenance.json`` under ``results/`` the canonical data digests and which committed rows
+    were made on other data; returns ``{folder: that record}``."""
+    import pandas as pd
+
+    sets = committed(root)["sets"]
+    parts = part_digests(sets)
+    out = {}
+    for prov in sorted((Path(root) / "results").glob("*/provenance.json")):
+        folder = prov.parent
+        record = {
+            "data_digests": {name: v["digest"] for name, v in sorted(sets.items())},
+            "data_digests_file": str(DIGESTS),
+            "rows_on_other_data": {},
+            "rows_on_canonical_data": {},
+        }
+        for csv in sorted(folder.glob("*.csv")):
+            table = pd.read_csv(csv)
+            if "run_key" in table.columns:
+                other = rows_on_other_data(table, parts)
+                record["rows_on_other_data"][csv.name] = other
+                record["rows_on_canonical_data"][csv.name] = len(table) - len(other)
+        rel = folder.relative_to(root).as_posix()
+        if rel in UNKEYED:
+            record["files_without_run_keys"] = UNKEYED[rel]
+        data = json.loads(prov.read_text())
+        data["data"] = record
+        prov.write_text(json.dumps(data, indent=1) + "\n")
+        out[rel] = record
+    return out
+
+
 def _machine() -> dict:
     import numpy as np
 
@@ -121,9 +198,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--root", type=Path, default=Path("."))
     parser.add_argument("--write", action="store_true", help=f"record the digests in {DIGESTS}")
     parser.add_argument("--matrix", action="store_true", help="check under every SIMD, BLAS and libm setting")
+    parser.add_argument(
+        "--provenance", action="store_true", help="record in results/*/provenance.json which rows used other data"
+    )
     args = parser.parse_args(argv)
     if args.matrix:
         return _matrix(args.root)
+    if args.provenance:
+        for folder, record in annotate_provenance(args.root).items():
+            counts = {
+                k: f"{len(v)} other, {record['rows_on_canonical_data'][k]} canonical"
+                for k, v in record["rows_on_other_data"].items()
+            }
+            print(folder, counts)
+        return 0
     actual = simulated_digests(args.root)
     if args.write:
         record = {"machine": _machine(), "sets": actual}
