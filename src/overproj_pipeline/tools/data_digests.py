@@ -23,6 +23,7 @@ from overproj_pipeline.tools.committed import parameters
 
 DIGESTS = Path("results/data_digests.json")
 
+NO_FMA_GLIBC = "glibc.cpu.hwcaps=-AVX2,-FMA,-AVX"
 # (name, environment) of the settings --matrix runs the check under; each changes which machine code numpy,
 # OpenBLAS or glibc's libm runs, never what the simulator computes.
 MATRIX = [
@@ -32,17 +33,18 @@ MATRIX = [
     ("OpenBLAS Sandybridge kernel", {"OPENBLAS_CORETYPE": "Sandybridge"}),
     ("OpenBLAS Haswell kernel, 1 thread", {"OPENBLAS_CORETYPE": "Haswell", "OPENBLAS_NUM_THREADS": "1"}),
     ("OpenBLAS Zen kernel, 2 threads", {"OPENBLAS_CORETYPE": "Zen", "OPENBLAS_NUM_THREADS": "2"}),
-    ("glibc without AVX2/FMA variants", {"GLIBC_TUNABLES": "glibc.cpu.hwcaps=-AVX2,-FMA,-AVX"}),
     (
-        "all of them at once",
-        {
-            "NPY_DISABLE_CPU_FEATURES": "X86_V3",
-            "OPENBLAS_CORETYPE": "Prescott",
-            "OPENBLAS_NUM_THREADS": "1",
-            "GLIBC_TUNABLES": "glibc.cpu.hwcaps=-AVX2,-FMA,-AVX",
-        },
+        "numpy baseline, OpenBLAS Prescott, 1 thread at once",
+        {"NPY_DISABLE_CPU_FEATURES": "X86_V3", "OPENBLAS_CORETYPE": "Prescott", "OPENBLAS_NUM_THREADS": "1"},
     ),
+    ("glibc without its AVX2/FMA variants (a CPU without FMA3)", {"GLIBC_TUNABLES": NO_FMA_GLIBC}),
 ]
+# Where the guarantee ends, measured: glibc's sin and cos have FMA and SSE2 variants, picked by the CPU, that round
+# some values differently; only Set04's yaw range (+-30 degrees) reaches them (112 cos and 785 sin values of its
+# 608,000), and only its pose tables keep all the bits (the annotation files round the pixels).
+EXPECTED_DIFFERENT = {
+    NO_FMA_GLIBC: {f"Set04/{mode}/poses.parquet" for mode in ("no_dev", "bbox_dev", "proj_dev", "both_dev")}
+}
 
 
 def set_digest(files: dict[str, str]) -> str:
@@ -177,6 +179,8 @@ def _machine() -> dict:
 
 
 def _matrix(root: Path) -> int:
+    """The check under each setting of :data:`MATRIX`: 0 when each gives the committed digests, or differs in
+    exactly the files :data:`EXPECTED_DIFFERENT` states."""
     failed = 0
     for name, env in MATRIX:
         run = subprocess.run(
@@ -186,9 +190,13 @@ def _matrix(root: Path) -> int:
             capture_output=True,
             text=True,
         )
-        failed += run.returncode != 0
-        print(f"{'same' if run.returncode == 0 else 'DIFFERENT'}: {name} {env}")
-        if run.returncode != 0:
+        differ = {line.split(":", 1)[0] for line in run.stdout.splitlines() if ": committed " in line}
+        expected = EXPECTED_DIFFERENT.get(env.get("GLIBC_TUNABLES"), set())
+        ok = differ == expected and run.returncode == (1 if expected else 0)
+        failed += not ok
+        verdict = "same" if not differ else f"{len(differ)} files differ, as stated" if ok else "DIFFERENT"
+        print(f"{verdict}: {name} {env}" + (f" ({', '.join(sorted(differ))})" if differ else ""))
+        if not ok:
             print(run.stdout[-2000:] + run.stderr[-2000:])
     return 1 if failed else 0
 
