@@ -1,7 +1,7 @@
 """Project errors from a real ``kedro run``: a short message (at most five lines, no traceback) and exit status 1,
 the traceback on request; and the errors that used to be silent, slow or unclear (issue 19): unknown top-level
 parameters, an unknown ``--env`` or ``--pipelines``, a dead tracking server, a truncated checkpoint, a file size
-limit on a set being written, an MLflow store that cannot grow."""
+limit on a set being written, an MLflow store that cannot grow; and (issue 30) a checkpoint with a bit flipped."""
 
 from __future__ import annotations
 
@@ -12,6 +12,8 @@ import subprocess
 import time
 from pathlib import Path
 
+import mlflow
+import pandas as pd
 import pytest
 import torch
 from kedro.io import DatasetError
@@ -20,6 +22,7 @@ from overproj_pipeline import cli
 from overproj_pipeline.core.config import ConfigError
 from overproj_pipeline.core.inputs import DataError
 from overproj_pipeline.framework.datasets import TorchDataset
+from tests.helpers.corrupt import flip_bit
 from tests.helpers.servers import free_port, subprocess_env
 
 SMALL_TRAIN = "train.epochs=2,train.grid.set=[Set02],train.grid.arch=[XS]"
@@ -189,14 +192,29 @@ def test_an_mlflow_store_that_cannot_grow_is_named(project, empty_mlflow_store):
 
 @pytest.mark.slow
 @pytest.mark.process
-def test_a_truncated_checkpoint_names_the_fix_and_a_plain_rerun_fetches_it_from_mlflow(project):
+def test_a_damaged_checkpoint_is_fetched_again_from_mlflow_or_names_the_fix(project):
     _ok(_kedro(project, *SIMULATE_SET02))
     train = ["--pipelines=train", "--env", "quick", "--params", SMALL_TRAIN]
     _ok(_kedro(project, *train))
     (checkpoint,) = (project / "data/06_models/train").glob("*.pt")
+    intact = checkpoint.read_bytes()
     trained = torch.load(checkpoint, weights_only=True)
-    checkpoint.write_bytes(checkpoint.read_bytes()[:200])
 
+    # one bit flipped in its weights: it no longer matches its sha256, and evaluate fetches it again from MLflow
+    flip_bit(checkpoint, "data/0", byte=3)
+    done = _kedro(project, *train, "--from-nodes=train.evaluate")
+    _ok(done)
+    assert f"{checkpoint.name} was corrupt" in " ".join((done.stdout + done.stderr).split())
+    assert checkpoint.read_bytes() == intact
+    acc = pd.read_csv(project / "data/07_model_output/train/results.csv")["test_acc"]
+    history = mlflow.MlflowClient(f"sqlite:///{project / 'mlflow.db'}").get_metric_history(
+        trained["run_id"], "test_acc"
+    )
+    assert [m.value for m in history] == [acc.iloc[0]] * 2  # the intact weights' score, twice
+
+    # truncated, and written before digests were kept (no sidecar): the error says how to get it back
+    checkpoint.with_name(checkpoint.name + ".sha256").unlink()
+    checkpoint.write_bytes(intact[:200])
     message = _short_error(_kedro(project, *train, "--from-nodes=train.evaluate"))
     assert f"data/06_models/train/{checkpoint.name} cannot be read" in message
     assert "`kedro run --pipelines=train` (no --from-nodes, reuse on) fetches it again from MLflow" in message

@@ -3,11 +3,12 @@
 from overproj_pipeline.framework.config_loader import ProjectConfigLoader as CONFIG_LOADER_CLASS  # noqa: F401
 from overproj_pipeline.framework.hooks import InterruptedRunsHook, StartChecksHook
 from overproj_pipeline.framework.run_tags import RunTagsHook, quiet_upstream
+from overproj_pipeline.framework.store_lock import StoreReadyHook
 from overproj_pipeline.pipelines import experiments
 
 quiet_upstream()  # upstream warnings and progress bars: see overproj_pipeline.framework.run_tags
 
-HOOKS = (StartChecksHook(), InterruptedRunsHook(), RunTagsHook())
+HOOKS = (StartChecksHook(), InterruptedRunsHook(), RunTagsHook(), StoreReadyHook())
 
 CONFIG_LOADER_ARGS = {
     "base_env": "base",

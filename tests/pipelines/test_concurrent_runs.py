@@ -1,5 +1,5 @@
-"""Two runs of one grid at once on one MLflow store (two ``kedro run --pipelines=train``, or two processes of the
-library's ``runs.train``): each run key is trained once, by one of them; the other waits for it and records a
+"""Runs of one grid at once on one MLflow store (four first ``kedro run --pipelines=train`` in a new project, or
+two processes of the library's ``runs.train``): each run key is trained once, by one of them; the other waits for it and records a
 reuse, or trains it itself if the process training it dies."""
 
 from __future__ import annotations
@@ -24,21 +24,14 @@ from tests.helpers.servers import subprocess_env
 PARAMS = "train.epochs=300,train.progress=false,train.grid.set=[Set01,Set02],train.grid.arch=[XS,S]"
 
 
-def _store(project):
-    """The project copy's store with the experiment made (not by the two runs at once)."""
-    db = project / "mlflow.db"
-    shutil.copy(helpers.EMPTY_STORE, db)
-    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{db}")
-    client.create_experiment("overproj_pipeline", artifact_location=(project / "mlruns").as_uri())
-    return client
-
-
 @pytest.mark.slow
 @pytest.mark.process
-def test_two_runs_of_one_grid_at_once_train_each_run_once(simulated):
-    project = simulated
-    client = _store(project)
-    logs = [project / f"kedro-{i}.log" for i in (1, 2)]
+def test_four_first_runs_of_one_grid_at_once_make_the_store_once_and_train_each_run_once(simulated):
+    """A new project: no mlflow.db. The four runs make (and migrate) the store one at a time (its lock), then
+    each run key is trained by one of them and reused by the other three."""
+    project, n = simulated, 4
+    assert not (project / "mlflow.db").exists()
+    logs = [project / f"kedro-{i}.log" for i in range(n)]
     procs = []
     try:
         for log in logs:
@@ -63,12 +56,13 @@ def test_two_runs_of_one_grid_at_once_train_each_run_once(simulated):
                 proc.kill()
                 proc.wait()
 
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{project / 'mlflow.db'}")
     experiment = client.get_experiment_by_name("overproj_pipeline").experiment_id
     runs = client.search_runs([experiment], max_results=1000)
     parents = [r for r in runs if "mlflow.parentRunId" not in r.data.tags]
     children = [r for r in runs if "mlflow.parentRunId" in r.data.tags]
-    assert len(parents) == 2 and {r.info.status for r in parents} == {"FINISHED"}
-    assert len(children) == 8 and {r.info.status for r in children} == {"FINISHED"}, [
+    assert len(parents) == n and {r.info.status for r in parents} == {"FINISHED"}
+    assert len(children) == 4 * n and {r.info.status for r in children} == {"FINISHED"}, [
         (r.info.run_name, r.info.status) for r in children
     ]
     keys = {r.data.tags["run_key"] for r in children}
@@ -77,11 +71,11 @@ def test_two_runs_of_one_grid_at_once_train_each_run_once(simulated):
         of_key = [r for r in children if r.data.tags["run_key"] == key]
         trained = [r for r in of_key if "reused_from" not in r.data.tags]
         assert len(trained) == 1, f"run key {key} was trained {len(trained)} times"
-        (reuse,) = [r for r in of_key if "reused_from" in r.data.tags]
-        assert reuse.data.tags["reused_from"] == trained[0].info.run_id
+        reuses = [r for r in of_key if "reused_from" in r.data.tags]
+        assert len(reuses) == n - 1 and {r.data.tags["reused_from"] for r in reuses} == {trained[0].info.run_id}
         assert {r.data.tags["mlflow.parentRunId"] for r in of_key} == {p.info.run_id for p in parents}
-        assert reuse.data.metrics["best_epoch"] == trained[0].data.metrics["best_epoch"]
-    # they ran at once: one of them waited for runs the other was training (log lines unwrapped: COLUMNS)
+        assert all(r.data.metrics["best_epoch"] == trained[0].data.metrics["best_epoch"] for r in reuses)
+    # they ran at once: some waited for runs another was training (log lines unwrapped: COLUMNS)
     assert any("is being trained by process" in log.read_text() for log in logs)
 
 

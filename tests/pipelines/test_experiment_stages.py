@@ -4,6 +4,7 @@ interrupt, the camera that travels with the data, and the static graph."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 import warnings
@@ -14,9 +15,12 @@ import pandas as pd
 import pytest
 from kedro.io import DatasetError
 
+from overproj_pipeline import cli
 from overproj_pipeline.core import runs
-from overproj_pipeline.core.inputs import DataError
+from overproj_pipeline.core.inputs import DataError, arrays_digest
 from overproj_pipeline.framework.datasets import NpzDataset, TorchDataset
+from overproj_pipeline.framework.datasets.files import recorded_digest
+from tests.helpers.corrupt import flip_bit
 from tests.helpers.pipelines import SIM, children, make_catalog, pipelines as registered, run
 
 GRID = {"set": ["Set01", "Set02"], "mode": ["both_dev"], "arch": ["XS", "M"], "seed": [0]}
@@ -109,6 +113,48 @@ def test_evaluate_reruns_from_stored_models_without_training(simulated, counting
     pd.testing.assert_frame_equal(first[SCORES + ["run_id"]], again[SCORES + ["run_id"]])
     assert (project / "data/07_model_output/train/predictions.parquet").exists()
     assert (project / "data/08_reporting/train/table4.md").exists()
+
+    # every checkpoint and model input has its sha256 beside it and on its MLflow run
+    name, kids = "XS-Set01-both_dev-s0", children(project).set_index("run_id")
+    path, inputs_path = (
+        project / f"data/06_models/train/{name}.pt",
+        project / "data/05_model_input/train/Set01/both_dev/ct.npz",
+    )
+    intact, run_id = path.read_bytes(), first.loc[name, "run_id"]
+    assert recorded_digest(path) == hashlib.sha256(intact).hexdigest() == kids.loc[run_id, "tags.checkpoint_sha256"]
+    arrays = NpzDataset(str(inputs_path)).load()
+    assert recorded_digest(inputs_path) == arrays_digest(arrays) == kids.loc[run_id, "tags.model_input_sha256"]
+    client = mlflow.MlflowClient()
+    logged = len(client.get_metric_history(run_id, "test_acc"))
+
+    # one bit flipped in its weights: the evaluation fetches it again from MLflow and scores the intact weights
+    flip_bit(path, "data/0", byte=3)
+    run(project, "train", _params(), from_nodes=["train.evaluate"])
+    assert path.read_bytes() == intact and counting["calls"] == []
+    pd.testing.assert_frame_equal(first[SCORES], _results(project)[SCORES])
+    assert client.get_metric_history(run_id, "test_acc")[-1].value == first.loc[name, "test_acc"]
+    logged += 1
+
+    # a bit flipped in its pickled part, and MLflow without its artifact: a clear error, no metric logged from it
+    (artifact,) = [p for p in (project / "mlruns").rglob("checkpoint.pt") if run_id in p.parts]
+    artifact.unlink()
+    flip_bit(path, "data.pkl", byte=40)
+    with pytest.raises(DatasetError) as info:
+        run(project, "train", _params(), from_nodes=["train.evaluate"])
+    message = cli.project_error(info.value)
+    assert f"checkpoint {path} is corrupt: its sha256 is {hashlib.sha256(path.read_bytes()).hexdigest()}" in message
+    assert f"{path.name}.sha256 and MLflow record {hashlib.sha256(intact).hexdigest()}" in message
+    assert "no MLflow run has an intact copy" in message and "`kedro run --pipelines=train` (no --from-nodes" in message
+    assert len(client.get_metric_history(run_id, "test_acc")) == logged
+
+    # a bit flipped in stored model inputs: a clear error naming the file and the fix
+    path.write_bytes(intact)
+    flip_bit(inputs_path, "X_test.npy", byte=200)
+    with pytest.raises(DatasetError) as info:
+        run(project, "train", _params(), from_nodes=["train.evaluate"])
+    message = cli.project_error(info.value)
+    assert f"model inputs {inputs_path}" in message and "`kedro run --pipelines=train` (no --from-nodes)" in message
+    assert len(client.get_metric_history(run_id, "test_acc")) == logged
 
 
 @pytest.mark.slow

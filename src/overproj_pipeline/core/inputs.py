@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Callable, Mapping
 
@@ -95,6 +96,17 @@ def model_input(data: dict, transform: bool, training_split: str, name: str) -> 
     }
     arrays["meta"] = np.array(json.dumps(meta))
     return arrays
+
+
+def arrays_digest(arrays: Mapping[str, np.ndarray]) -> str:
+    """The sha256 (64 hex characters) of a set of model inputs: each array's name, dtype, shape and bytes, by name.
+    The same arrays give the same digest whatever file holds them (an ``.npz`` carries its write time)."""
+    digest = hashlib.sha256()
+    for name in sorted(arrays):
+        array = np.ascontiguousarray(arrays[name])
+        digest.update(json.dumps([name, array.dtype.str, list(array.shape)]).encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
 
 
 def meta(inputs: Mapping[str, np.ndarray]) -> dict:

@@ -25,7 +25,7 @@ import torch
 
 from overproj_pipeline.core import metrics
 from overproj_pipeline.core.experiment import PARAM_FIELDS, stacks
-from overproj_pipeline.core.inputs import DataError, meta, spec_part
+from overproj_pipeline.core.inputs import DataError, arrays_digest, meta, spec_part
 from overproj_pipeline.core.models import ARCHITECTURES
 from overproj_pipeline.core.preprocess import BOX
 from overproj_pipeline.core.tracker import NullTracker, Tracker
@@ -40,6 +40,8 @@ TRAINING_VERSION = 1
 SCORES = ("acc", "ME", "MXE", "MME", "MME_ref")
 TRAIN_SCORES = ("best_epoch", "best_val_acc", "best_val_loss", "train_seconds")
 WAIT_POLL_S = 5.0  # how often (seconds) train() looks whether the runs that other processes train have finished
+CHECKPOINT_TAG = "checkpoint_sha256"  # the MLflow tag of a run: the sha256 of its checkpoint file (checkpoint_bytes)
+INPUT_TAG = "model_input_sha256"  # the MLflow tag of a run: the sha256 of its model inputs (inputs.arrays_digest)
 ARRAYS = ("X_train", "Y_train", "X_val", "Y_val", "X_test", "Y_test", "boxes_test", "proj_test", "sample_test")
 
 
@@ -98,13 +100,23 @@ def _input_record(spec: dict, inputs: Mapping[str, np.ndarray], m: dict) -> dict
 
 
 def _tags(key: str, m: dict) -> dict:
-    return {"run_key": key, "data_digest": m["digest"], "training_version": str(TRAINING_VERSION)}
+    tags = {"run_key": key, "data_digest": m["digest"], "training_version": str(TRAINING_VERSION)}
+    if m.get("input_sha256"):
+        tags[INPUT_TAG] = m["input_sha256"]
+    return tags
 
 
 def checkpoint_bytes(checkpoint: dict) -> bytes:
+    """A checkpoint as ``torch.save`` bytes: the same checkpoint gives the same bytes (the file's content; its
+    sha256 is :func:`checkpoint_digest`)."""
     buffer = io.BytesIO()
     torch.save(checkpoint, buffer)
     return buffer.getvalue()
+
+
+def checkpoint_digest(content: bytes) -> str:
+    """The sha256 (64 hex characters) of a checkpoint's bytes: the MLflow tag :data:`CHECKPOINT_TAG` of its run."""
+    return hashlib.sha256(content).hexdigest()
 
 
 def checkpoint_from_bytes(content: bytes) -> dict:
@@ -139,7 +151,7 @@ def train(
     remove_stale_worker_folders()  # what the workers of a killed run left (also when this run starts none)
     records = specs.to_dict("records")
     inputs = {part: _inputs(model_inputs, part) for part in dict.fromkeys(spec_part(r) for r in records)}
-    metas = {part: meta(a) for part, a in inputs.items()}
+    metas = {part: {**meta(a), "input_sha256": arrays_digest(a)} for part, a in inputs.items()}
     for part, m in metas.items():
         if m["training_split"] != training_split:
             raise DataError(
@@ -194,6 +206,7 @@ def _reused(r: dict, key: str, tracker, inputs, metas) -> dict | None:
         r, _tags(key, metas[part]), _input_record(r, inputs[part], metas[part]), scores, old
     )
     ckpt["reused_from"] = old
+    tracker.log_tags(ckpt["run_id"], {CHECKPOINT_TAG: checkpoint_digest(checkpoint_bytes(ckpt))})
     log.info("%s: reused run %s (run key %s), not trained again", r["run_name"], old, key)
     return ckpt
 
@@ -449,11 +462,13 @@ def _finish(spec, part, result, run_id, key, m, inputs, tracker, history_stride,
         "state_dict": {k: v.detach().clone() for k, v in result.model.state_dict().items()},
         "history": {c: result.history[c].tolist() for c in result.history.columns},
     }
+    content = checkpoint_bytes(ckpt)  # the bytes of the checkpoint file and of the run's artifact
     tracker.log_history(run_id, result.history, history_stride)
     tracker.log_metrics(run_id, {k: ckpt[k] for k in TRAIN_SCORES})
+    tracker.log_tags(run_id, {CHECKPOINT_TAG: checkpoint_digest(content)})
     if result.status == "ok":
         example = pd.DataFrame(inputs["boxes_test"][:5], columns=BOX)
-        tracker.log_model(run_id, result.model, settings, example, checkpoint_bytes(ckpt))
+        tracker.log_model(run_id, result.model, settings, example, content)
     else:
         log.warning("%s failed: %s", spec["run_name"], result.reason)
     tracker.finish(run_id, result.status, result.reason)

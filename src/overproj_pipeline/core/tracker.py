@@ -31,6 +31,9 @@ class Tracker(Protocol):
 
     def log_metrics(self, run_id: str | None, metrics: dict[str, float]) -> None: ...
 
+    def log_tags(self, run_id: str | None, tags: dict[str, str]) -> None:
+        """Tag a run (e.g. the sha256 of its checkpoint)."""
+
     def log_model(self, run_id: str | None, model, settings: dict, example: pd.DataFrame, checkpoint: bytes) -> None:
         """Log the served model and the checkpoint (``checkpoint``: its ``torch.save`` bytes)."""
 
@@ -56,7 +59,8 @@ class Tracker(Protocol):
         """Remove a run this process opened and will not train (another process trains its run key)."""
 
     def load_checkpoint(self, run_id: str) -> bytes | None:
-        """The checkpoint bytes logged by :meth:`log_model` on ``run_id``, ``None`` if it has none."""
+        """The checkpoint bytes logged by :meth:`log_model` on ``run_id``, ``None`` if it has none or they are not
+        the bytes its run recorded (a corrupt copy is not reused)."""
 
     def record_reuse(
         self, spec: dict, tags: dict, inputs: dict, metrics: dict[str, float], reused_from: str
@@ -78,6 +82,9 @@ class NullTracker:
         pass
 
     def log_metrics(self, run_id, metrics):
+        pass
+
+    def log_tags(self, run_id, tags):
         pass
 
     def log_model(self, run_id, model, settings, example, checkpoint):

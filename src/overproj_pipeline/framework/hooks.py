@@ -11,6 +11,7 @@ import yaml
 from kedro.framework.hooks import hook_impl
 
 from overproj_pipeline.core.config import ConfigError
+from overproj_pipeline.framework.store_lock import STORE_LOCK, sqlite_store
 
 log = logging.getLogger(__name__)
 
@@ -25,7 +26,9 @@ class StartChecksHook:
       no configuration there, and kedro-mlflow, finding no ``mlflow.yml``, falls back to a ``mlruns/`` file store
       that MLflow refuses;
     - an ``http(s)`` tracking URI must answer within :data:`PROBE_TIMEOUT_S` (MLflow retries a dead server for
-      about four minutes before it fails); the error names the URI and the file that sets it.
+      about four minutes before it fails); the error names the URI and the file that sets it;
+    - then an SQLite store's lock is taken, so that two runs never create or migrate a store at once
+      (:mod:`overproj_pipeline.framework.store_lock`).
     """
 
     @hook_impl(tryfirst=True)
@@ -36,7 +39,11 @@ class StartChecksHook:
             return
         env = loader.env or loader.default_run_env
         check_env(conf, env, loader.base_env, loader.env is None)
-        check_tracking_server(conf, [env, loader.base_env], Path(context.project_path))
+        project = Path(context.project_path)
+        check_tracking_server(conf, [env, loader.base_env], project)
+        store = sqlite_store(tracking_uri_source(conf, [env, loader.base_env])[0], project)
+        if store is not None:
+            STORE_LOCK.acquire(store)  # released once kedro-mlflow has set the store up (StoreReadyHook)
 
 
 def check_env(conf: Path, env: str, base: str, default: bool) -> None:

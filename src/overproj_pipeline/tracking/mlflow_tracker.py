@@ -26,6 +26,7 @@ import pandas as pd
 
 from overproj_pipeline.core.experiment import PARAM_FIELDS, TAG_FIELDS
 from overproj_pipeline.core.processes import process_alive, process_tags
+from overproj_pipeline.core.runs import CHECKPOINT_TAG, checkpoint_bytes, checkpoint_digest, checkpoint_from_bytes
 
 CHECKPOINT_ARTIFACT = "checkpoint/checkpoint.pt"  # the run's checkpoint (weights, history, scores), for reuse
 CLAIM_LOCK_TIMEOUT_S = 120.0  # MlflowTracker.claiming goes on without the lock after this long
@@ -281,6 +282,10 @@ class MlflowTracker:
         now = int(time.time() * 1000)
         self.client.log_batch(run_id, metrics=[Metric(k, v, now, 0) for k, v in finite.items()])
 
+    def log_tags(self, run_id, tags):
+        for key, value in tags.items():
+            self.client.set_tag(run_id, key, str(value))
+
     def log_model(self, run_id, model, settings, example, checkpoint):
         import mlflow
 
@@ -342,16 +347,17 @@ class MlflowTracker:
         self.client.delete_run(run_id)
 
     def load_checkpoint(self, run_id):
-        import mlflow
-
-        try:
-            with tempfile.TemporaryDirectory() as tmp:
-                path = mlflow.artifacts.download_artifacts(
-                    run_id=run_id, artifact_path=CHECKPOINT_ARTIFACT, dst_path=tmp
-                )
-                return Path(path).read_bytes()
-        except Exception:  # no such artifact (an older run), or a store that lost it: train again
+        content = download_checkpoint(run_id)
+        recorded = self.client.get_run(run_id).data.tags.get(CHECKPOINT_TAG) if content is not None else None
+        if recorded and checkpoint_digest(content) != recorded:
+            log.warning(
+                "the checkpoint artifact of MLflow run %s is corrupt (sha256 %s, the run recorded %s): not reused",
+                run_id,
+                checkpoint_digest(content),
+                recorded,
+            )
             return None
+        return content
 
     def record_reuse(self, spec, tags, inputs, metrics, reused_from):
         frame = pd.DataFrame([spec])
@@ -360,6 +366,37 @@ class MlflowTracker:
         self.log_metrics(rid, metrics)
         self.client.set_terminated(rid, "FINISHED")
         return rid
+
+
+def download_checkpoint(run_id: str) -> bytes | None:
+    """The bytes of the checkpoint artifact of ``run_id``; ``None`` where it has none (an older run, a failed one, or
+    a store that lost its artifacts)."""
+    import mlflow
+
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=CHECKPOINT_ARTIFACT, dst_path=tmp)
+            return Path(path).read_bytes()
+    except Exception:  # no such artifact, or a store that lost it
+        return None
+
+
+def fetch_checkpoint(digest: str) -> tuple[bytes, str] | None:
+    """The checkpoint file whose sha256 is ``digest``, rebuilt from MLflow, and the run tagged with it: the artifact
+    of the run that trained it (for a reuse record, the artifact of the run it reused, with the record's ids, as
+    :func:`overproj_pipeline.core.runs.train` wrote it). ``None`` where no run has an intact copy."""
+    client = MlflowClient()
+    experiments = [e.experiment_id for e in client.search_experiments()]
+    for run in client.search_runs(experiments, f"tags.{CHECKPOINT_TAG} = '{digest}'", max_results=20):
+        reused_from = run.data.tags.get("reused_from")
+        content = download_checkpoint(reused_from or run.info.run_id)
+        if content is not None and reused_from:
+            checkpoint = checkpoint_from_bytes(content)
+            checkpoint["run_id"], checkpoint["reused_from"] = run.info.run_id, reused_from
+            content = checkpoint_bytes(checkpoint)
+        if content is not None and checkpoint_digest(content) == digest:
+            return content, run.info.run_id
+    return None
 
 
 def log_result_runs(records: list[dict]) -> list[str]:

@@ -14,6 +14,8 @@ import os
 import re
 import secrets
 import shutil
+import zipfile
+import zlib
 from pathlib import Path, PurePosixPath
 from typing import Any
 
@@ -21,6 +23,7 @@ import numpy as np
 import pandas as pd
 from kedro.io import AbstractDataset, DatasetError
 
+from overproj_pipeline.core.inputs import arrays_digest
 from overproj_pipeline.core.processes import pid_alive
 
 log = logging.getLogger(__name__)
@@ -220,38 +223,130 @@ class TextDataset(_AtomicFileDataset):
         path.write_text(data)
 
 
-class NpzDataset(_AtomicFileDataset):
-    """A dict of numpy arrays as one ``.npz`` file (no pickled objects)."""
+DIGEST_SUFFIX = ".sha256"  # the sidecar of a checkpoint or model-input file: its sha256, one line
+
+
+def digest_path(path: Path) -> Path:
+    """The sidecar ``<file>.sha256`` beside ``path``."""
+    return path.with_name(path.name + DIGEST_SUFFIX)
+
+
+def recorded_digest(path: Path) -> str | None:
+    """The sha256 that the sidecar of ``path`` records; ``None`` for a file written before digests were kept."""
+    sidecar = digest_path(path)
+    return sidecar.read_text().split()[0] if sidecar.is_file() and sidecar.read_text().strip() else None
+
+
+def _producer(path: Path, layer: str) -> str:
+    """``kedro run --pipelines=<experiment>`` for a file under ``data/<layer>/<experiment>/``."""
+    for parent in path.parents:
+        if parent.parent.name == layer:
+            return f"kedro run --pipelines={parent.name}"
+    return "the pipeline that wrote it"
+
+
+class _DigestedDataset(_AtomicFileDataset):
+    """A file with a sidecar ``<file>.sha256`` (:func:`digest_path`), written before the file and checked on every
+    load; subclasses define ``_digest(data)``."""
+
+    def save(self, data: Any) -> None:
+        path = Path(self._filepath)
+        _TextFile(str(digest_path(path))).save(self._digest(data) + "\n")  # first: a file older than it mismatches
+        super().save(data)
+
+
+class _TextFile(_AtomicFileDataset):
+    def _write(self, data: str, path: Path) -> None:
+        path.write_text(data)
+
+
+class NpzDataset(_DigestedDataset):
+    """A dict of numpy arrays as one ``.npz`` file (no pickled objects), with the sha256 of its arrays
+    (:func:`~overproj_pipeline.core.inputs.arrays_digest`) beside it. Arrays that do not match it, or a file that
+    cannot be read, are a ``DatasetError`` naming the file, both digests and the command that writes it again."""
+
+    def _digest(self, data: dict[str, np.ndarray]) -> str:
+        return arrays_digest(data)
 
     def _read(self, path: Path) -> dict[str, np.ndarray]:
-        with np.load(path, allow_pickle=False) as npz:
-            return {k: npz[k] for k in npz.files}
+        fix = f"a plain run of `{_producer(path, '05_model_input')}` (no --from-nodes) prepares it again"
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                data = {k: npz[k] for k in npz.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as err:
+            raise DatasetError(f"model inputs {path} cannot be read ({_first_line(err)}); {fix}") from None
+        expected, actual = recorded_digest(path), arrays_digest(data)
+        if expected is not None and actual != expected:
+            raise DatasetError(
+                f"model inputs {path} are corrupt: the sha256 of their arrays is {actual}, {digest_path(path).name} "
+                f"records {expected}; {fix}"
+            )
+        return data
 
     def _write(self, data: dict[str, np.ndarray], path: Path) -> None:
         with open(path, "wb") as f:
             np.savez(f, **data)
 
 
-class TorchDataset(_AtomicFileDataset):
-    """A checkpoint (nested dicts / lists of tensors, numbers and strings) as one ``torch.save`` file.
+class TorchDataset(_DigestedDataset):
+    """A checkpoint (nested dicts / lists of tensors, numbers and strings) as one ``torch.save`` file, the bytes of
+    :func:`~overproj_pipeline.core.runs.checkpoint_bytes`, with their sha256 beside it (``<file>.sha256``, also the
+    ``checkpoint_sha256`` tag of the checkpoint's MLflow run).
 
-    A file that cannot be read (empty, truncated, overwritten) is a ``DatasetError`` that says how to get it back: a
-    checkpoint of ``data/06_models/<experiment>/`` is also the ``checkpoint`` artifact of the MLflow run that
-    trained it, and a plain run of the experiment's pipeline (its train step reuses that finished run by its run key)
-    fetches it from there and writes the file again.
+    A file whose bytes do not match the sidecar is fetched again from MLflow (the run tagged with that sha256) and
+    written again; where MLflow has no intact copy, or a file cannot be read (empty, truncated, overwritten), it is a
+    ``DatasetError`` that says how to get it back: a checkpoint of ``data/06_models/<experiment>/`` is also the
+    ``checkpoint`` artifact of the MLflow run that trained it, and a plain run of the experiment's pipeline (its
+    train step reuses that finished run by its run key, or trains it again) writes the file again.
     """
 
+    def _digest(self, data: Any) -> str:
+        from overproj_pipeline.core.runs import checkpoint_bytes, checkpoint_digest
+
+        return checkpoint_digest(checkpoint_bytes(data))
+
     def _read(self, path: Path) -> Any:
-        import pickle
+        from overproj_pipeline.core.runs import checkpoint_digest, checkpoint_from_bytes
 
-        import torch
-
+        content = path.read_bytes()
+        expected, actual = recorded_digest(path), checkpoint_digest(content)
+        if expected is not None and actual != expected:
+            content = self._fetch_again(path, expected, actual)
         try:
-            return torch.load(path, weights_only=True)
-        except (RuntimeError, EOFError, pickle.UnpicklingError, ValueError) as err:
-            size = path.stat().st_size
+            return checkpoint_from_bytes(content)
+        except Exception as err:  # a damaged file: the unpickler's and the zip reader's errors, whatever they are
+            size = len(content)
             detail = "it is empty" if size == 0 else f"{size} bytes, truncated or not a torch file: {_first_line(err)}"
             raise DatasetError(f"checkpoint {path} cannot be read ({detail}). {self._recovery(path)}") from None
+
+    def _fetch_again(self, path: Path, expected: str, actual: str) -> bytes:
+        """The checkpoint whose sha256 is ``expected``, from MLflow, written again to ``path``; else an error."""
+        from overproj_pipeline.tracking.mlflow_tracker import fetch_checkpoint
+
+        try:
+            found, why = fetch_checkpoint(expected), "no MLflow run has an intact copy"
+        except Exception as err:  # an unreachable store
+            found, why = None, f"MLflow could not be asked: {_first_line(err)}"
+        if found is None:
+            raise DatasetError(
+                f"checkpoint {path} is corrupt: its sha256 is {actual}, {digest_path(path).name} and MLflow record "
+                f"{expected}, and {why}. {self._recovery(path)}"
+            )
+        content, run_id = found
+        tmp = _temp_path(path)
+        try:
+            tmp.write_bytes(content)
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
+        log.warning(
+            "checkpoint %s was corrupt (sha256 %s, recorded %s): fetched it again from MLflow run %s",
+            path,
+            actual,
+            expected,
+            run_id,
+        )
+        return content
 
     def _recovery(self, path: Path) -> str:
         command = (self.metadata or {}).get("produced_by")
@@ -260,11 +355,12 @@ class TorchDataset(_AtomicFileDataset):
         rerun = f"`{command}`" if command else "the pipeline that trained it"
         return (
             f"A plain run of {rerun} (no --from-nodes, reuse on) fetches it again from MLflow, where the run "
-            f"that trained it keeps it as artifact {CHECKPOINT_ARTIFACT}; or fetch it yourself: `mlflow artifacts "
-            f"download -r <model_run_id> -a {CHECKPOINT_ARTIFACT}` (model_run_id: see results.csv) to {path}"
+            f"that trained it keeps it as artifact {CHECKPOINT_ARTIFACT}, or trains it again where MLflow lost it; "
+            f"or fetch it yourself: `mlflow artifacts download -r <model_run_id> -a {CHECKPOINT_ARTIFACT}` "
+            f"(model_run_id: see results.csv) to {path}"
         )
 
     def _write(self, data: Any, path: Path) -> None:
-        import torch
+        from overproj_pipeline.core.runs import checkpoint_bytes
 
-        torch.save(data, path)
+        path.write_bytes(checkpoint_bytes(data))
