@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -127,12 +128,30 @@ def test_other_simulate_numbers_are_strict(path, value, message):
             {"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"], "seed": [True]}},
             "train.grid.seed.0 must be a valid integer, got True",
         ),
+        (
+            {"epochs": 1, "grid": {"set": ["Set01"], "arch": ["M"], "seed": [0, 2**70]}},
+            "train.grid.seed.1 must be a seed from 0 to 4294967295 (2**32 - 1), got 1180591620717411303424",
+        ),
     ],
 )
 def test_empty_grids_and_axes_and_strict_experiment_numbers(experiment, message):
     with pytest.raises(ConfigError) as info:
         validate_experiment("train", experiment)
     assert message in str(info.value)
+
+
+@pytest.mark.parametrize("seed", [2**70, 2**32, -1])
+def test_every_seed_out_of_range_names_the_range_a_seed_may_take(seed):
+    """A seed that torch or NumPy would refuse mid-run (torch.manual_seed: an overflow) is a parameter error."""
+    from overproj_pipeline.tuning.settings import validate_sweep
+
+    expected = f"must be a seed from 0 to 4294967295 (2**32 - 1), got {seed}"
+    with pytest.raises(ConfigError, match=re.escape(f"simulate.seed {expected}")):
+        validate(Simulate, {**SIMULATE, "seed": seed}, "simulate")
+    sweep = yaml.safe_load((ROOT / "conf/base/parameters_sweep.yml").read_text())["sweep"]
+    with pytest.raises(ConfigError, match=re.escape(f"sweep.sampler.seed {expected}")):
+        validate_sweep({**sweep, "sampler": {**sweep.get("sampler", {}), "seed": seed}})
+    assert validate(Simulate, {**SIMULATE, "seed": 2**32 - 1}, "simulate").seed == 2**32 - 1
 
 
 # --- overrides: runtime parameters, envs and the project's `kedro run --params` ---------------------------------

@@ -1,13 +1,18 @@
-"""The public JSON annotation format: round trip and every rejected input."""
+"""The public JSON annotation format: round trip, every rejected input, and large files (a stream, a size limit)."""
 
 from __future__ import annotations
 
 import json
+import tracemalloc
 
 import pandas as pd
 import pytest
+from kedro.io import DatasetError
 
+from overproj_pipeline.core import coords_json
 from overproj_pipeline.core.coords_json import AnnotationError, read_coordinates, read_split, to_coordinates
+from overproj_pipeline.framework.datasets import CoordinatesDataset
+from overproj_pipeline.tools.bench_annotations import write_set
 
 
 def _frame(box=(100.0, 50.0, 200.0, 150.0), proj=(150.0, 300.0), size=(1280, 720), obj_id=0, image=None):
@@ -159,3 +164,39 @@ def test_a_split_without_labelled_objects_names_set_and_split(tmp_path, frames):
     with pytest.raises(AnnotationError) as info:
         read_coordinates(folder)
     assert "coordinates_test.json: set 'MyCam' has no labelled object in its test split" in str(info.value)
+
+
+# --- large files: read as a stream, or refused at once over the limit (issue 30) ---------------------------------
+
+
+def test_a_file_over_the_limit_is_refused_at_once_naming_file_size_and_setting(tmp_path):
+    folder = write_set(tmp_path / "Big", rows=3000, other_rows=10)
+    path = folder / "coordinates_train.json"
+    with pytest.raises(DatasetError) as info:  # Kedro's wrapper of the AnnotationError
+        CoordinatesDataset(str(folder), max_file_mb=0.5).load()
+    size = path.stat().st_size / 2**20
+    assert str(info.value).splitlines()[-1] == (
+        f"{path}: the file is {size:.1f} MiB, over the limit of 0.5 MiB for one annotation file (max_file_mb of the "
+        "annotations entries in conf/base/catalog.yml); split the set, or raise the limit"
+    )
+    assert len(CoordinatesDataset(str(folder), max_file_mb=None).load()) == 3020
+
+
+def test_a_large_file_is_read_as_a_stream_in_memory_for_its_rows(tmp_path, monkeypatch):
+    folder = write_set(tmp_path / "Large", rows=20_000, other_rows=10)
+    text = (folder / "coordinates_train.json").read_text()
+    whole = json.loads(text)  # what the file holds, read whole
+    monkeypatch.setattr(coords_json, "CHUNK_CHARS", 1 << 16)
+    tracemalloc.start()
+    try:
+        table = read_coordinates(folder)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 2 * len(text), (peak, len(text))  # reading it whole (json.loads) takes about 15 times its text
+    train = table[table["split"] == "train"]
+    assert list(train["frame"]) == list(whole)
+    first = whole["train_0000000"]["objects"][0]
+    assert train.iloc[0][["x_l", "proj_y"]].tolist() == [first["bbox_coords"]["x_l"], first["projection"]["y"]]
+    monkeypatch.setattr(coords_json, "CHUNK_CHARS", 7)  # chunks that end inside every token
+    pd.testing.assert_frame_equal(read_coordinates(folder).head(50), table.head(50))

@@ -15,11 +15,11 @@ simulated_sets:
 
 # Sets in the public JSON format, one folder each (named in `annotation_sets`); {"<set>": loader}.
 # An optional camera.json in the folder gives the set's metric error (MME). Each file is read as a stream; one over
-# max_file_mb (MiB; about 3,100 objects a MiB) is refused before it is read (null: no limit).
+# max_file_mb (MiB; about 3,000 objects a MiB) is refused before it is read (null: no limit).
 annotations:
   type: overproj_pipeline.framework.datasets.AnnotationSetsDataset
   path: data/01_raw/annotations
-  max_file_mb: 1024
+  max_file_mb: 256
 
 # One set / mode on its own, for notebooks (`catalog.load("Set01__both_dev__poses")`); no pipeline uses them.
 _poses: &poses
@@ -40,7 +40,7 @@ _poses: &poses
 _annotations: &annotations
   type: overproj_pipeline.framework.datasets.CoordinatesDataset
   path: data/01_raw/annotations/{set}
-  max_file_mb: 1024
+  max_file_mb: 256
 
 "{set}.annotations": *annotations
 "{set}__annotations": *annotations

@@ -9,7 +9,7 @@ import math
 from typing import Annotated, Any, Literal, TypeVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import PydanticCustomError
 
 from overproj_pipeline.core.simulation import MODES
@@ -23,6 +23,16 @@ Positive = Annotated[Float, Field(gt=0)]
 Finite = Float
 Share = Annotated[Float, Field(gt=0, le=1)]
 Mode = Literal[MODES]  # type: ignore[valid-type]
+MAX_SEED = 2**32 - 1  # the range every seed's user takes (torch, NumPy, Optuna's samplers: NumPy's RandomState)
+
+
+def _seed_in_range(value: int) -> int:
+    if not 0 <= value <= MAX_SEED:
+        raise ValueError(f"must be a seed from 0 to {MAX_SEED} (2**32 - 1)")
+    return value
+
+
+Seed = Annotated[Int, AfterValidator(_seed_in_range)]  # every seed of the parameters
 
 
 class ConfigError(ValueError):
@@ -172,7 +182,7 @@ class SimSet(Strict):
 
 
 class Simulate(Strict):
-    seed: Annotated[Int, Field(ge=0)]
+    seed: Seed
     modes: Annotated[list[Mode], Field(min_length=1)] = list(MODES)
     generate: list[str] | None = None
     preview_frames: Annotated[Int, Field(ge=0, le=100)] = 4

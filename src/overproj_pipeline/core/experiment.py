@@ -17,7 +17,7 @@ import pandas as pd
 from pydantic import Field, create_model, model_validator
 from pydantic_core import PydanticCustomError
 
-from overproj_pipeline.core.config import ConfigError, Float, Int, Mode, Strict, validate
+from overproj_pipeline.core.config import ConfigError, Float, Int, Mode, Seed, Strict, validate
 from overproj_pipeline.core.models import ARCHITECTURES
 from overproj_pipeline.core.training.schedules import SCHEDULERS
 
@@ -31,7 +31,7 @@ class Augment(Strict):
 
     method: str = "fitted_camera"
     samples: Annotated[Int, Field(ge=1, le=1_000_000)] = 20000
-    seed: Annotated[Int, Field(ge=0)] = 0
+    seed: Seed = 0
     jitter: Annotated[Float, Field(gt=0, le=5)] = 1.0  # the pose jitter, in Silverman bandwidths
 
 
@@ -85,7 +85,7 @@ AXES: tuple[Axis, ...] = (
     Axis("loss", Loss, "mse", True, lambda v: "" if v == "mse" else str(v)),
     Axis("batch_norm", bool, False, True, lambda v: "bn" if v else ""),
     Axis("dropout", Annotated[Float, Field(ge=0, lt=1)], 0.0, True, lambda v: f"do{v:g}" if v else ""),
-    Axis("seed", Annotated[Int, Field(ge=0)], 0, False, lambda v: f"s{v}"),
+    Axis("seed", Seed, 0, False, lambda v: f"s{v}"),
 )
 AXIS_NAMES = [a.name for a in AXES]
 NAME_ORDER = ["arch", "set", "mode", "transform", "loss", "batch_norm", "dropout", "seed"]  # the UI truncates names

@@ -23,7 +23,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from pydantic import Field
 
-from overproj_pipeline.core.config import Float, Int, Mode, Strict, validate
+from overproj_pipeline.core.config import Float, Int, Mode, Seed, Strict, validate
 from overproj_pipeline.reporting import seed_stats
 from overproj_pipeline.reporting.figures import bgr_image
 from overproj_pipeline.reporting.tables import number, paper_key
@@ -33,7 +33,7 @@ PAPER_TABLE4 = "table4_main_both_dev_with_ct"
 
 class Bootstrap(Strict):
     draws: Annotated[Int, Field(ge=100, le=100000)] = 2000
-    seed: Annotated[Int, Field(ge=0)] = 0
+    seed: Seed = 0
     level: Annotated[Float, Field(gt=0.5, lt=1)] = 0.95
 
 
@@ -47,7 +47,7 @@ class Recipe(Strict):
 class Baselines(Strict):
     methods: list[str] = ["oracle", "fitted_camera"]
     modes: Annotated[list[Mode], Field(min_length=1)] = ["both_dev", "no_dev"]
-    fit_seed: Annotated[Int, Field(ge=0)] = 0
+    fit_seed: Seed = 0
 
 
 class Beyond(Strict):

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 from pydantic import BeforeValidator, Field, create_model
 
-from overproj_pipeline.core.config import Int, Strict
+from overproj_pipeline.core.config import Int, Seed, Strict
 from overproj_pipeline.core.experiment import AXES
 from overproj_pipeline.core.preprocess import BOX
 from overproj_pipeline.reporting.render import BOX as BOX_COLOUR, FLOOR, TARGET as TRUE_COLOUR
@@ -55,7 +55,7 @@ class Qualitative(Strict):
     where: Where = Where(mode="both_dev", transform=True, seed=0, loss="mse", batch_norm=False, dropout=0.0)
     random_frames: Frames = 3
     worst_frames: Frames = 3
-    seed: Annotated[Int, Field(ge=0)] = 0
+    seed: Seed = 0
     image_sizes: dict[str, tuple[Side, Side]] = {}
 
 

@@ -2,7 +2,10 @@
 objects (public JSON format, one labelled object per frame), in a fresh process.
 
     python -m overproj_pipeline.tools.bench_annotations --rows 1000000
-    # last line: rows=<int> file_mb=<float> seconds=<float> peak_rss_mb=<float> start_rss_mb=<float>
+    # last line: file_mb=<float> rows=<int> seconds=<float> cpu_seconds=<float> peak_rss_mb=<float> start_rss_mb=<float>
+
+The set is read without the size limit (``max_file_mb`` of the catalog), as the pipeline reads it otherwise;
+``seconds`` is wall-clock time, ``cpu_seconds`` the reading process's CPU time (the same on a busy machine).
 """
 
 from __future__ import annotations
@@ -68,11 +71,11 @@ def read(folder: Path) -> dict:
     """Read the set as the pipeline does (the table and its digest), in this process: rows, seconds, peak RSS."""
     from overproj_pipeline.framework.datasets import AnnotationSetsDataset
 
-    start_rss = _rss_mb()
-    start = time.perf_counter()
+    start_rss, start, cpu = _rss_mb(), time.perf_counter(), time.process_time()
     part = AnnotationSetsDataset(str(folder.parent), max_file_mb=None).load()[folder.name]()
-    seconds = time.perf_counter() - start
-    return {"rows": len(part["table"]), "seconds": seconds, "peak_rss_mb": _rss_mb(), "start_rss_mb": start_rss}
+    seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
+    rows = len(part["table"])
+    return {"rows": rows, "seconds": seconds, "cpu_seconds": cpu, "peak_rss_mb": _rss_mb(), "start_rss_mb": start_rss}
 
 
 def bench(rows: int) -> dict:

@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, TypeAdapter, ValidationError, model_validator
 
-from overproj_pipeline.core.config import ConfigError, Float, Int, Mode, Strict, validate
+from overproj_pipeline.core.config import ConfigError, Float, Int, Mode, Seed, Strict, validate
 from overproj_pipeline.core.experiment import HYPERPARAMETER_TYPES, Loss, Scheduler
 from overproj_pipeline.core.models import ARCHITECTURES
 
@@ -72,11 +72,11 @@ class Confirm(Strict):
     seed and these (0 or no seeds: the best single trial)."""
 
     top_k: Annotated[Int, Field(ge=1)] = 4
-    seeds: list[Annotated[Int, Field(ge=0)]] = []
+    seeds: list[Seed] = []
 
 
 class Sampler(Strict):
-    seed: Annotated[Int, Field(ge=0)] = 0
+    seed: Seed = 0
     startup_trials: Annotated[Int, Field(ge=0)] = 10  # random trials before TPE models the results
     multivariate: bool = True
 
@@ -86,7 +86,7 @@ class Sweep(Strict):
     mode: Mode = "both_dev"
     transform: bool = True
     training_split: Literal["train", "train+unused"] = "train"
-    seed: Annotated[Int, Field(ge=0)] = 0  # every trial's training seed (initialisation, shuffling)
+    seed: Seed = 0  # every trial's training seed (initialisation, shuffling)
     studies: Annotated[list[str], Field(min_length=1)]
     n_trials: Annotated[Int, Field(ge=1)]
     epochs: Annotated[Int, Field(ge=1, le=100000)]

@@ -22,7 +22,9 @@ def _missing_annotations(folder: Path) -> DatasetError:
     )
 
 
-MAX_FILE_MB = 1024  # the default of ``max_file_mb``: about 3 million objects in one split file
+# the default of ``max_file_mb``: about 800,000 objects in one split file, read in about 30 s of CPU time
+# (python -m overproj_pipeline.tools.bench_annotations)
+MAX_FILE_MB = 256
 
 
 LIMIT_SETTING = "max_file_mb of the annotations entries in conf/base/catalog.yml"
