@@ -2,14 +2,20 @@
 
 from __future__ import annotations
 
+import errno
+import os
 import re
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 from kedro.io import DatasetError
 
+from overproj_pipeline import cli
 from overproj_pipeline.framework import datasets
+from tests.helpers.pipelines import make_catalog
+from tests.helpers.throughput import checkpoint
 
 OLD_TABLE = pd.DataFrame({"x_l": [1.0, 2.0], "split": ["train", "test"]})
 NEW_TABLE = pd.DataFrame({"x_l": np.arange(500.0), "split": ["val"] * 500})
@@ -83,3 +89,33 @@ def test_a_failed_image_folder_write_keeps_the_old_folder(tmp_path, monkeypatch)
     assert [p.name for p in tmp_path.iterdir()] == ["target"]
     loaded = dataset.load()
     assert sorted(loaded) == ["a", "b"] and all(np.array_equal(image, black) for image in loaded.values())
+
+
+@pytest.mark.parametrize(
+    "code, refused, cause",
+    [
+        (errno.EROFS, "mkdir", "Read-only file system (EROFS): the file system is read-only"),
+        (errno.ENOSPC, "write_bytes", "No space left on device (ENOSPC): the disk is full: free space and run again"),
+    ],
+    ids=["read-only", "disk-full"],
+)
+def test_a_read_only_or_full_disk_under_data_names_the_file_and_the_cause(project, monkeypatch, code, refused, cause):
+    """The system's refusal as the catalog's checkpoint writer meets it: a short project error (issue 30), not
+    Kedro's raw ``[Errno 30]`` or torch's ``basic_ios::clear: iostream error``; and nothing half-written."""
+    catalog = make_catalog(project)
+    checkpoints = {"XS-Set01-both_dev-s0": checkpoint("XS")}
+
+    def refuse(self, *args, **kwargs):
+        raise OSError(code, os.strerror(code), str(self))
+
+    monkeypatch.setattr(Path, refused, refuse)
+    with pytest.raises(DatasetError) as info:
+        catalog.save("train.models", checkpoints)
+    message = cli.project_error(info.value)
+    assert message is not None and message.startswith(
+        f"could not write {project}/data/06_models/train/XS-Set01-both_dev-s0.pt"
+    )
+    assert message.endswith(cause), message
+    monkeypatch.undo()
+    folder = project / "data/06_models/train"
+    assert not folder.exists() or not [p.name for p in folder.iterdir() if p.name.endswith(".partial")]

@@ -50,7 +50,9 @@ def test_kedro_run_throughput_stops_on_an_untrained_architecture(project, empty_
         command, cwd=project, env=subprocess_env(COLUMNS="400"), capture_output=True, text=True, timeout=600
     )
     out = " ".join((done.stdout + done.stderr).split())
-    assert done.returncode != 0, out[-3000:]
+    assert done.returncode == 1 and "Traceback" not in out, out[-3000:]  # the project's short error (issue 30)
+    assert done.stderr.rstrip().splitlines()[-1].startswith("(a project error; --traceback"), out[-3000:]
+    assert "Error: throughput.where.arch asks for L" in out, out[-3000:]
     assert "throughput.where.arch asks for L" in out and "L/Set01 (never trained)" in out, out[-3000:]
     assert '`kedro run --pipelines=train --params "train.grid.arch=[L],train.grid.set=[Set01]"`' in out, out[-3000:]
     assert not (project / f"{TABLE}.csv").exists()

@@ -21,6 +21,11 @@ _DEFAULTS = {a.name: a.default for a in AXES if a.default is not ...}  # a grid 
 # --- the models -------------------------------------------------------------------------------------------------
 
 
+class SelectionError(ValueError):
+    """``throughput.where`` selects no checkpoint, or asks for an architecture without an ok one (a project error:
+    ``kedro run`` shows its message, not a traceback)."""
+
+
 def select(
     checkpoints: Mapping[str, Any], model_inputs: Mapping[str, Any], where: Mapping[str, Any], experiment: str = "train"
 ) -> list[dict]:
@@ -57,13 +62,13 @@ def select(
             "boxes_test": inputs["boxes_test"],
         }
     if not chosen:
-        raise ValueError(
+        raise SelectionError(
             f"throughput.where {dict(where)} selects none of the {len(checkpoints)} checkpoints of "
             f"{experiment}; run `kedro run --pipelines={experiment}` (or change throughput.where)"
         )
     missing = [a for a in where.get("arch") or [] if a not in chosen]
     if missing:
-        raise ValueError(_missing_message(missing, failed, where, experiment))
+        raise SelectionError(_missing_message(missing, failed, where, experiment))
     return [chosen[a] for a in list(where.get("arch") or sorted(chosen)) if a in chosen]
 
 

@@ -110,6 +110,16 @@ def write_error(path: Path, err: OSError) -> DatasetError:
     return DatasetError(f"could not write {path}: {what}{cause}")
 
 
+def _make_folder(folder: Path) -> None:
+    """``folder`` and its parents; an error names the first one that could not be made."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        if not err.filename:
+            err.filename = str(folder)
+        raise
+
+
 def _last_written(folder: Path) -> Path | None:
     """The file of ``folder`` written last (the one a failed write was writing)."""
     files = [p for p in folder.rglob("*") if p.is_file()] if folder.is_dir() else []
@@ -118,9 +128,9 @@ def _last_written(folder: Path) -> Path | None:
 
 def _write_folder(path: Path, write) -> None:
     """Build a folder with ``write(tmp)`` under a temporary name, then swap it in whole."""
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = _temp_path(path)
     try:
+        _make_folder(path.parent)
         tmp.mkdir()
         write(tmp)
         _swap_in(tmp, path)
@@ -158,9 +168,9 @@ class _AtomicFileDataset(AbstractDataset):
 
     def save(self, data: Any) -> None:
         path = Path(self._filepath)
-        path.parent.mkdir(parents=True, exist_ok=True)
         tmp = _temp_path(path)  # created by the writer, so with the umask's mode
         try:
+            _make_folder(path.parent)
             self._write(data, tmp)
             os.replace(tmp, path)
         except OSError as err:
