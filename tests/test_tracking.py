@@ -100,12 +100,29 @@ def test_runs_of_dead_processes_end_as_killed_and_live_ones_stay(store):
         "reused_pid": ({"host": host, "pid": me, "pid_start": "another-boot:1"}, "KILLED"),
         "other_host": ({"host": host + "-elsewhere", "pid": str(dead.pid)}, "RUNNING"),
         "untagged": ({}, "RUNNING"),
+        "trial": ({"host": host, "pid": str(dead.pid), "pid_start": "x:1", "state": "RUNNING"}, "KILLED"),
     }
     ids = {name: store.create_run(exp, tags=tags, run_name=name).info.run_id for name, (tags, _) in cases.items()}
-    assert set(tracking.end_orphaned_runs(exp)) == {ids["dead"], ids["reused_pid"]}
+    assert set(tracking.end_orphaned_runs(exp)) == {ids["dead"], ids["reused_pid"], ids["trial"]}
     for name, (_, status) in cases.items():
         assert store.get_run(ids[name]).info.status == status, name
     assert store.get_run(ids["dead"]).data.tags["failure"].startswith(f"killed: process {dead.pid} on {host}")
+    assert store.get_run(ids["trial"]).data.tags["state"] == "KILLED"  # a sweep trial's run: no longer RUNNING
+    assert "state" not in store.get_run(ids["dead"]).data.tags
+
+
+def test_a_trial_run_of_an_interrupted_sweep_is_not_left_tagged_running(store):
+    from types import SimpleNamespace
+
+    from overproj_pipeline.tuning.trial_runs import MlflowTrialTracker
+
+    with mlflow.start_run() as parent:
+        trial = SimpleNamespace(number=3, params={"lr": 0.01})
+        run_id = MlflowTrialTracker().open("XS-mse", "XS", trial)
+        assert store.get_run(run_id).data.tags["state"] == "RUNNING"
+        tracking.end_interrupted(parent.info.run_id, "interrupted: SIGTERM")
+    run = store.get_run(run_id)
+    assert (run.info.status, run.data.tags["state"]) == ("KILLED", "KILLED")
 
 
 def test_child_runs_carry_the_process_tags(store):

@@ -82,6 +82,15 @@ def open_runs(specs: pd.DataFrame, extra_tags: dict | list[dict] | None = None) 
     return ids
 
 
+def end_killed(client, run_id: str, tags: dict, reason: str, killed: bool = True) -> None:
+    """End a RUNNING run as KILLED (or FAILED) with its ``failure`` reason; a sweep trial's run
+    (:mod:`overproj_pipeline.tuning.trial_runs`, tagged ``state=RUNNING`` while its trial runs) gets ``state`` too."""
+    client.set_tag(run_id, "failure", reason)
+    if tags.get("state") == "RUNNING":
+        client.set_tag(run_id, "state", "KILLED" if killed else "FAIL")
+    client.set_terminated(run_id, "KILLED" if killed else "FAILED")
+
+
 def end_orphaned_runs(experiment_id: str) -> list[str]:
     """End as KILLED the RUNNING runs of ``experiment_id`` opened on this host by processes that are gone.
 
@@ -95,12 +104,10 @@ def end_orphaned_runs(experiment_id: str) -> list[str]:
         tags = run.data.tags
         if not tags.get("pid", "").isdigit() or process_alive(int(tags["pid"]), tags.get("pid_start", "")):
             continue
-        client.set_tag(
-            run.info.run_id,
-            "failure",
-            f"killed: process {tags['pid']} on {host} ended without closing this run (found by process {os.getpid()})",
+        reason = (
+            f"killed: process {tags['pid']} on {host} ended without closing this run (found by process {os.getpid()})"
         )
-        client.set_terminated(run.info.run_id, "KILLED")
+        end_killed(client, run.info.run_id, tags, reason)
         ended.append(run.info.run_id)
     return ended
 
@@ -117,9 +124,9 @@ def end_interrupted(parent_id: str, reason: str) -> None:
         max_results=50000,
     )
     for run in [*children, parent]:
-        if client.get_run(run.info.run_id).info.status == "RUNNING":
-            client.set_tag(run.info.run_id, "failure", reason)
-            client.set_terminated(run.info.run_id, "KILLED")
+        now = client.get_run(run.info.run_id)
+        if now.info.status == "RUNNING":
+            end_killed(client, run.info.run_id, now.data.tags, reason)
     while mlflow.active_run():
         mlflow.end_run("KILLED")
 
@@ -198,9 +205,9 @@ def closing_on_error(run_ids: list[str]):
         killed = isinstance(err, KeyboardInterrupt)
         client = MlflowClient()
         for rid in run_ids:
-            if client.get_run(rid).info.status == "RUNNING":
-                client.set_tag(rid, "failure", f"{type(err).__name__}: {err}"[:5000])
-                client.set_terminated(rid, "KILLED" if killed else "FAILED")
+            now = client.get_run(rid)
+            if now.info.status == "RUNNING":
+                end_killed(client, rid, now.data.tags, f"{type(err).__name__}: {err}"[:5000], killed)
         while killed and mlflow.active_run():
             mlflow.end_run("KILLED")
         raise
