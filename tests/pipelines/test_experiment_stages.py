@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import shutil
 import warnings
 
@@ -158,7 +159,7 @@ def test_evaluate_reruns_from_stored_models_without_training(simulated, counting
 
 
 @pytest.mark.slow
-def test_rerun_reuses_finished_runs_and_resumes_after_an_interrupt(simulated, counting):
+def test_rerun_reuses_finished_runs_and_resumes_after_an_interrupt(simulated, counting, caplog):
     project = simulated
     counting["fail_at"] = 2  # Ctrl-C while the second stack (M) trains
     with pytest.raises(KeyboardInterrupt):
@@ -193,6 +194,17 @@ def test_rerun_reuses_finished_runs_and_resumes_after_an_interrupt(simulated, co
     run(project, "train", _params())
     assert counting["calls"] == []
     pd.testing.assert_frame_equal(resumed[SCORES], _results(project)[SCORES])
+
+    # mlruns/ deleted, mlflow.db kept: a warning with the count and the cause, before anything trains again
+    shutil.rmtree(project / "mlruns")
+    counting["calls"].clear()
+    with caplog.at_level(logging.INFO, logger="overproj_pipeline"):
+        run(project, "train", _params())
+    assert counting["calls"] == [2, 2]
+    lines = [r.getMessage() for r in caplog.records if r.name == "overproj_pipeline.core.runs"]
+    warned = next(i for i, m in enumerate(lines) if "4 of 4 runs finished before" in m)
+    assert "checkpoints are gone from its artifact store (for MLflow: mlruns/ deleted" in lines[warned]
+    assert warned < next(i for i, m in enumerate(lines) if ": training 2 runs x 3 epochs" in m)
 
 
 @pytest.mark.slow

@@ -162,7 +162,18 @@ def train(
     out: dict[str, dict] = {}
     pending, first = records, True
     while pending:
-        todo, elsewhere = _sort_out(pending, keys, tracker, inputs, metas, out) if reuse else (pending, {})
+        lost: list[str] = []
+        todo, elsewhere = _sort_out(pending, keys, tracker, inputs, metas, out, lost) if reuse else (pending, {})
+        if lost and first:
+            log.warning(
+                "%d of %d runs finished before (the tracker has their runs, e.g. MLflow run %s) but their "
+                "checkpoints are gone from its artifact store (for MLflow: mlruns/ deleted or moved while mlflow.db "
+                "was kept, or a corrupt artifact): training them again. To reuse them, put the artifact store back "
+                "and stop this run",
+                len(lost),
+                len(records),
+                lost[0],
+            )
         if reuse and first:
             log.info(
                 "%d of %d runs reused (finished before with the same run key), %d being trained by another "
@@ -193,12 +204,15 @@ def train(
     return {r["run_name"]: out[r["run_name"]] for r in records}
 
 
-def _reused(r: dict, key: str, tracker, inputs, metas) -> dict | None:
-    """The checkpoint of the tracker's finished run of ``key``, recorded as reused by this run; None if none."""
+def _reused(r: dict, key: str, tracker, inputs, metas, lost: list | None = None) -> dict | None:
+    """The checkpoint of the tracker's finished run of ``key``, recorded as reused by this run; None if none. A
+    finished run whose checkpoint the tracker no longer has (or has corrupt) goes to ``lost``, as its run id."""
     part = spec_part(r)
     old = tracker.find_finished(key)
     content = tracker.load_checkpoint(old) if old else None
     if content is None:
+        if old and lost is not None:
+            lost.append(old)
         return None
     ckpt = checkpoint_from_bytes(content)
     scores = {k: ckpt[k] for k in TRAIN_SCORES}
@@ -212,14 +226,15 @@ def _reused(r: dict, key: str, tracker, inputs, metas) -> dict | None:
 
 
 def _sort_out(
-    rows: list[dict], keys, tracker, inputs, metas, reused: dict[str, dict]
+    rows: list[dict], keys, tracker, inputs, metas, reused: dict[str, dict], lost: list | None = None
 ) -> tuple[list[dict], dict[str, tuple[dict, str | None]]]:
     """(the rows to train here, ``{run name: (spec row, run id)}`` of those another live process is training); the
-    checkpoints of those the tracker finished before go to ``reused``, recorded as reused."""
+    checkpoints of those the tracker finished before go to ``reused``, recorded as reused (``lost``: see
+    :func:`_reused`)."""
     todo, elsewhere = [], {}
     for r in rows:
         key = keys[r["run_name"]]
-        ckpt = _reused(r, key, tracker, inputs, metas)
+        ckpt = _reused(r, key, tracker, inputs, metas, lost)
         if ckpt is not None:
             reused[r["run_name"]] = ckpt
             continue
