@@ -27,6 +27,7 @@ import pandas as pd
 from overproj_pipeline.core import numerics
 from overproj_pipeline.core.experiment import PARAM_FIELDS, TAG_FIELDS
 from overproj_pipeline.core.processes import process_alive, process_tags
+from overproj_pipeline.core.runs import CHECKPOINT_TAG, checkpoint_bytes, checkpoint_digest, checkpoint_from_bytes
 
 CHECKPOINT_ARTIFACT = "checkpoint/checkpoint.pt"  # the run's checkpoint (weights, history, scores), for reuse
 CLAIM_LOCK_TIMEOUT_S = 120.0  # MlflowTracker.claiming goes on without the lock after this long
@@ -86,6 +87,15 @@ def open_runs(specs: pd.DataFrame, extra_tags: dict | list[dict] | None = None) 
     return ids
 
 
+def end_killed(client, run_id: str, tags: dict, reason: str, killed: bool = True) -> None:
+    """End a RUNNING run as KILLED (or FAILED) with its ``failure`` reason; a sweep trial's run
+    (:mod:`overproj_pipeline.tuning.trial_runs`, tagged ``state=RUNNING`` while its trial runs) gets ``state`` too."""
+    client.set_tag(run_id, "failure", reason)
+    if tags.get("state") == "RUNNING":
+        client.set_tag(run_id, "state", "KILLED" if killed else "FAIL")
+    client.set_terminated(run_id, "KILLED" if killed else "FAILED")
+
+
 def end_orphaned_runs(experiment_id: str) -> list[str]:
     """End as KILLED the RUNNING runs of ``experiment_id`` opened on this host by processes that are gone.
 
@@ -99,12 +109,10 @@ def end_orphaned_runs(experiment_id: str) -> list[str]:
         tags = run.data.tags
         if not tags.get("pid", "").isdigit() or process_alive(int(tags["pid"]), tags.get("pid_start", "")):
             continue
-        client.set_tag(
-            run.info.run_id,
-            "failure",
-            f"killed: process {tags['pid']} on {host} ended without closing this run (found by process {os.getpid()})",
+        reason = (
+            f"killed: process {tags['pid']} on {host} ended without closing this run (found by process {os.getpid()})"
         )
-        client.set_terminated(run.info.run_id, "KILLED")
+        end_killed(client, run.info.run_id, tags, reason)
         ended.append(run.info.run_id)
     return ended
 
@@ -121,9 +129,9 @@ def end_interrupted(parent_id: str, reason: str) -> None:
         max_results=50000,
     )
     for run in [*children, parent]:
-        if client.get_run(run.info.run_id).info.status == "RUNNING":
-            client.set_tag(run.info.run_id, "failure", reason)
-            client.set_terminated(run.info.run_id, "KILLED")
+        now = client.get_run(run.info.run_id)
+        if now.info.status == "RUNNING":
+            end_killed(client, run.info.run_id, now.data.tags, reason)
     while mlflow.active_run():
         mlflow.end_run("KILLED")
 
@@ -202,9 +210,9 @@ def closing_on_error(run_ids: list[str]):
         killed = isinstance(err, KeyboardInterrupt)
         client = MlflowClient()
         for rid in run_ids:
-            if client.get_run(rid).info.status == "RUNNING":
-                client.set_tag(rid, "failure", f"{type(err).__name__}: {err}"[:5000])
-                client.set_terminated(rid, "KILLED" if killed else "FAILED")
+            now = client.get_run(rid)
+            if now.info.status == "RUNNING":
+                end_killed(client, rid, now.data.tags, f"{type(err).__name__}: {err}"[:5000], killed)
         while killed and mlflow.active_run():
             mlflow.end_run("KILLED")
         raise
@@ -286,6 +294,10 @@ class MlflowTracker:
         now = int(time.time() * 1000)
         self.client.log_batch(run_id, metrics=[Metric(k, v, now, 0) for k, v in finite.items()])
 
+    def log_tags(self, run_id, tags):
+        for key, value in tags.items():
+            self.client.set_tag(run_id, key, str(value))
+
     def log_model(self, run_id, model, settings, example, checkpoint):
         import mlflow
 
@@ -347,16 +359,17 @@ class MlflowTracker:
         self.client.delete_run(run_id)
 
     def load_checkpoint(self, run_id):
-        import mlflow
-
-        try:
-            with tempfile.TemporaryDirectory() as tmp:
-                path = mlflow.artifacts.download_artifacts(
-                    run_id=run_id, artifact_path=CHECKPOINT_ARTIFACT, dst_path=tmp
-                )
-                return Path(path).read_bytes()
-        except Exception:  # no such artifact (an older run), or a store that lost it: train again
+        content = download_checkpoint(run_id)
+        recorded = self.client.get_run(run_id).data.tags.get(CHECKPOINT_TAG) if content is not None else None
+        if recorded and checkpoint_digest(content) != recorded:
+            log.warning(
+                "the checkpoint artifact of MLflow run %s is corrupt (sha256 %s, the run recorded %s): not reused",
+                run_id,
+                checkpoint_digest(content),
+                recorded,
+            )
             return None
+        return content
 
     def record_reuse(self, spec, tags, inputs, metrics, reused_from):
         frame = pd.DataFrame([spec])
@@ -365,6 +378,37 @@ class MlflowTracker:
         self.log_metrics(rid, metrics)
         self.client.set_terminated(rid, "FINISHED")
         return rid
+
+
+def download_checkpoint(run_id: str) -> bytes | None:
+    """The bytes of the checkpoint artifact of ``run_id``; ``None`` where it has none (an older run, a failed one, or
+    a store that lost its artifacts)."""
+    import mlflow
+
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=CHECKPOINT_ARTIFACT, dst_path=tmp)
+            return Path(path).read_bytes()
+    except Exception:  # no such artifact, or a store that lost it
+        return None
+
+
+def fetch_checkpoint(digest: str) -> tuple[bytes, str] | None:
+    """The checkpoint file whose sha256 is ``digest``, rebuilt from MLflow, and the run tagged with it: the artifact
+    of the run that trained it (for a reuse record, the artifact of the run it reused, with the record's ids, as
+    :func:`overproj_pipeline.core.runs.train` wrote it). ``None`` where no run has an intact copy."""
+    client = MlflowClient()
+    experiments = [e.experiment_id for e in client.search_experiments()]
+    for run in client.search_runs(experiments, f"tags.{CHECKPOINT_TAG} = '{digest}'", max_results=20):
+        reused_from = run.data.tags.get("reused_from")
+        content = download_checkpoint(reused_from or run.info.run_id)
+        if content is not None and reused_from:
+            checkpoint = checkpoint_from_bytes(content)
+            checkpoint["run_id"], checkpoint["reused_from"] = run.info.run_id, reused_from
+            content = checkpoint_bytes(checkpoint)
+        if content is not None and checkpoint_digest(content) == digest:
+            return content, run.info.run_id
+    return None
 
 
 def log_result_runs(records: list[dict]) -> list[str]:
