@@ -118,7 +118,7 @@ def test_worker_processes_give_the_numbers_of_one_stack():
 def test_small_stacks_stay_in_process(monkeypatch):
     from overproj_pipeline.core.training import stacked
 
-    def no_workers(jobs):
+    def no_workers(jobs, on_progress=None):
         raise AssertionError("a small stack must not start worker processes")
 
     monkeypatch.setattr(stacked, "run_workers", no_workers)

@@ -163,7 +163,7 @@ def test_rounds_train_stacks_of_one_key_and_a_seeded_study_is_reproducible(monke
     train_round = sweep._train_round
 
     def spy(study, storage, key, trials, *args):
-        stacks.append([tuple(t.params[k] for k in sweep.STACKED) for t in trials])
+        stacks.append([tuple(t.params[k] for k in sweep.STACKED_HYPERPARAMETERS) for t in trials])
         return train_round(study, storage, key, trials, *args)
 
     monkeypatch.setattr(sweep, "_train_round", spy)

@@ -89,9 +89,11 @@ AXES: tuple[Axis, ...] = (
 )
 AXIS_NAMES = [a.name for a in AXES]
 NAME_ORDER = ["arch", "set", "mode", "transform", "loss", "batch_norm", "dropout", "seed"]  # the UI truncates names
-# Hyperparameters the runs of one stack share (the trainer steps them together); the others are per run.
-STACKED_HYPERPARAMETERS = ["batch_size", "scheduler", "epochs"]
-STACK_KEYS = [a.name for a in AXES if a.stack] + STACKED_HYPERPARAMETERS
+# The one definition of which hyperparameters the runs of one stack share (the trainer steps them together; the
+# others, lr, eps and weight decay, are per run): the grid's stacks (STACK_KEYS) and the sweep's trial groups.
+STACKED_HYPERPARAMETERS = ("batch_size", "scheduler")
+# What the runs of one stack share: the stacked axes, those hyperparameters and the epochs.
+STACK_KEYS = [a.name for a in AXES if a.stack] + list(STACKED_HYPERPARAMETERS) + ["epochs"]
 # A child run's params: the axes, every hyperparameter and the epochs; its tags: the experiment and the axes.
 PARAM_FIELDS = AXIS_NAMES + list(HYPERPARAMETER_TYPES) + ["epochs"]
 TAG_FIELDS = ["experiment"] + AXIS_NAMES

@@ -2,7 +2,9 @@
 :mod:`overproj_pipeline.core.inputs` (preprocess) and :mod:`overproj_pipeline.core.evaluation` (evaluate).
 
 * :func:`train` trains, stack by stack, the runs that need training, and returns one checkpoint per run
-  (best-validation weights, history, scores and the tracker's run id). A run is identified by :func:`run_key`
+  (best-validation weights, history, scores and the tracker's run id). Each stack is a :class:`StackJob`, claimed
+  (:func:`claim_stack`), trained by a :class:`StackRunner` (here: :class:`LocalStackRunner`; on Dask:
+  :class:`overproj_pipeline.framework.distributed.DaskStackRunner`) and finished (:func:`finish_stack`). A run is identified by :func:`run_key`
   (its spec, the digest of its data, :data:`TRAINING_VERSION`); a run whose key the tracker already finished is
   reused, not retrained.
 All stages take plain mappings of lazy loaders (``{key: () -> value}``, like Kedro's PartitionedDataset) and a
@@ -17,7 +19,9 @@ import json
 import logging
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
 import pandas as pd
@@ -29,6 +33,7 @@ from overproj_pipeline.core.inputs import DataError, meta, spec_part
 from overproj_pipeline.core.models import ARCHITECTURES
 from overproj_pipeline.core.preprocess import BOX
 from overproj_pipeline.core.tracker import NullTracker, Tracker
+from overproj_pipeline.core.training.progress import Progress
 from overproj_pipeline.core.training.stacked import RunConfig, train_stack
 from overproj_pipeline.core.training.workers import remove_stale_worker_folders
 
@@ -122,8 +127,8 @@ def train(
     reuse: bool = True,
     stack_runner=None,
 ) -> dict[str, dict]:
-    """One checkpoint per spec row, keyed by run name: trained here (or by ``stack_runner``, see
-    :func:`_train_stacks`), or reused from the tracker's finished run.
+    """One checkpoint per spec row, keyed by run name: trained by ``stack_runner`` (a :class:`StackRunner`; default
+    :class:`LocalStackRunner`, here), or reused from the tracker's finished run.
 
     Stacks are formed from the runs that need training only, so a rerun after an interrupt trains what had not
     finished. A checkpoint holds the spec, run key, run id (this run's record in the tracker), the run that trained
@@ -147,6 +152,7 @@ def train(
                 f"{training_split!r}: rerun the preprocess step"
             )
     keys = {r["run_name"]: run_key(r, metas[spec_part(r)]["digest"], training_split) for r in records}
+    ctx = TrainContext(inputs, metas, keys, tracker, history_stride, claim=reuse)
     out: dict[str, dict] = {}
     pending, first = records, True
     while pending:
@@ -162,18 +168,9 @@ def train(
             )
         first = False
         if todo:
-            trained, given_up = _train_stacks(
-                pd.DataFrame(todo),
-                inputs,
-                metas,
-                keys,
-                tracker,
-                max_stack,
-                progress,
-                history_stride,
-                stack_runner,
-                claim=reuse,
-            )
+            trained, given_up = {}, {}
+            runner = stack_runner or LocalStackRunner(progress)
+            trained.update(runner.train_jobs(stack_jobs(ctx, pd.DataFrame(todo), max_stack, trained, given_up), ctx))
             out.update(trained)
             elsewhere.update(given_up)
         reused, pending = _await_others(elsewhere, keys, tracker, inputs, metas)
@@ -278,9 +275,62 @@ def _await_others(
     return reused, again + [r for r, _ in waiting.values()]
 
 
-def _stack_job(stack: pd.DataFrame, inputs) -> tuple[list[dict], list[str], tuple]:
-    """A stack's spec rows, their model-input parts and its training job, ``(run configs, hidden, batch size,
-    scheduler, options)`` as :func:`~overproj_pipeline.core.training.stacked.train_part` takes it."""
+# --- stacks: one public job per stack, claimed, trained (here or by a stack runner) and finished -----------------
+
+
+@dataclass(frozen=True)
+class TrainContext:
+    """What the stacks of one :func:`train` call share: the model inputs and their metadata by part, the run key by
+    run name, the tracker, the history stride, and whether a stack's runs are claimed (``reuse``, see
+    :func:`claim_stack`)."""
+
+    inputs: Mapping[str, Mapping[str, np.ndarray]]
+    metas: Mapping[str, dict]
+    keys: Mapping[str, str]
+    tracker: Tracker
+    history_stride: int = 10
+    claim: bool = True
+
+
+@dataclass(frozen=True, eq=False)
+class StackJob:
+    """One stack of a grid, claimed and ready to train: its spec rows (``specs``, ``rows``), their model-input parts
+    and the tracker's open runs (in row order), and the trainer's arguments (:meth:`part`). The runs of one stack
+    share :data:`~overproj_pipeline.core.experiment.STACK_KEYS`; ``number`` of ``total`` is its place in the grid."""
+
+    number: int
+    total: int
+    specs: pd.DataFrame
+    rows: tuple[dict, ...]
+    parts: tuple[str, ...]
+    run_ids: tuple[str | None, ...]
+    configs: tuple[RunConfig, ...]
+    hidden: tuple[int, ...]
+    batch_size: int
+    scheduler: str
+    options: Mapping[str, Any]
+
+    @property
+    def epochs(self) -> int:
+        return int(self.options["epochs"])
+
+    @property
+    def desc(self) -> str:
+        first = self.rows[0]
+        return f"{first['arch']} x{len(self.rows)} {first['loss']}{' bn' if first['batch_norm'] else ''}"
+
+    @property
+    def label(self) -> str:
+        return f"stack {self.number}/{self.total} ({self.desc})"
+
+    def part(self, members: Sequence[int] | None = None) -> tuple:
+        """The training job of the runs ``members`` (indices; default all), ``(run configs, hidden, batch size,
+        scheduler, options)`` as :func:`~overproj_pipeline.core.training.stacked.train_part` takes it."""
+        members = range(len(self.rows)) if members is None else members
+        return ([self.configs[i] for i in members], self.hidden, self.batch_size, self.scheduler, dict(self.options))
+
+
+def _stack_job(number: int, total: int, stack: pd.DataFrame, run_ids: list, inputs) -> StackJob:
     first = stack.iloc[0]
     rows = stack.to_dict("records")
     parts = [spec_part(r) for r in rows]
@@ -304,31 +354,34 @@ def _stack_job(stack: pd.DataFrame, inputs) -> tuple[list[dict], list[str], tupl
         "dropout": float(first.dropout),
         "acc_threshold": metrics.ACC_SHARE,
     }
-    return rows, parts, (configs, ARCHITECTURES[first.arch], int(first.batch_size), first.scheduler, options)
-
-
-def _stack_desc(stack: pd.DataFrame) -> str:
-    first = stack.iloc[0]
-    return f"{first.arch} x{len(stack)} {first.loss}{' bn' if first.batch_norm else ''}"
-
-
-def _open_stack(tracker, stack: pd.DataFrame, rows, parts, inputs, metas, keys) -> list:
-    """The tracker's (RUNNING) runs of one stack, in row order."""
-    return tracker.open_runs(
+    return StackJob(
+        number,
+        total,
         stack,
-        [_tags(keys[r["run_name"]], metas[p]) for r, p in zip(rows, parts)],
-        [_input_record(r, inputs[p], metas[p]) for r, p in zip(rows, parts)],
+        tuple(rows),
+        tuple(parts),
+        tuple(run_ids),
+        tuple(configs),
+        ARCHITECTURES[first.arch],
+        int(first.batch_size),
+        first.scheduler,
+        options,
     )
 
 
-def _claim_stack(
-    tracker,
-    stack: pd.DataFrame,
-    inputs,
-    metas,
-    keys,
-    out: dict[str, dict],
-    elsewhere: dict[str, tuple[dict, str | None]],
+def _open_stack(ctx: TrainContext, stack: pd.DataFrame) -> list:
+    """The tracker's (RUNNING) runs of one stack, in row order."""
+    rows = stack.to_dict("records")
+    parts = [spec_part(r) for r in rows]
+    return ctx.tracker.open_runs(
+        stack,
+        [_tags(ctx.keys[r["run_name"]], ctx.metas[p]) for r, p in zip(rows, parts)],
+        [_input_record(r, ctx.inputs[p], ctx.metas[p]) for r, p in zip(rows, parts)],
+    )
+
+
+def _claim_rows(
+    ctx: TrainContext, stack: pd.DataFrame, out: dict[str, dict], elsewhere: dict[str, tuple[dict, str | None]]
 ) -> tuple[pd.DataFrame, list]:
     """The rows of ``stack`` to train here and their opened (RUNNING) runs. The rows whose key the tracker finished
     meanwhile are reused (into ``out``), those another process trains are left to it (into ``elsewhere``,
@@ -339,12 +392,12 @@ def _claim_stack(
     one (a process that did not take the lock, e.g. on a system without one) is dropped and left to that process:
     the earliest opened run of a key is trained.
     """
+    tracker, keys = ctx.tracker, ctx.keys
     with tracker.claiming():
-        rows, found = _sort_out(stack.to_dict("records"), keys, tracker, inputs, metas, out)
+        rows, found = _sort_out(stack.to_dict("records"), keys, tracker, ctx.inputs, ctx.metas, out)
         elsewhere.update(found)
-        free = {r["run_name"] for r in rows}
-        stack = stack[stack["run_name"].isin(free)]
-        run_ids = _open_stack(tracker, stack, rows, [spec_part(r) for r in rows], inputs, metas, keys) if rows else []
+        stack = stack[stack["run_name"].isin({r["run_name"] for r in rows})]
+        run_ids = _open_stack(ctx, stack) if rows else []
     kept = []
     with tracker.closing_on_error(run_ids):
         for i, (r, run_id) in enumerate(zip(rows, run_ids)):
@@ -364,66 +417,106 @@ def _claim_stack(
     return stack.iloc[kept], [run_ids[i] for i in kept]
 
 
-def _train_stacks(
+def claim_stack(
+    ctx: TrainContext,
+    stack: pd.DataFrame,
+    number: int,
+    total: int,
+    out: dict[str, dict],
+    elsewhere: dict[str, tuple[dict, str | None]],
+) -> StackJob | None:
+    """The job of ``stack`` (spec rows of one stack), its runs opened in the tracker; ``None`` if none is left to
+    train here. With ``ctx.claim``, a run that the tracker finished meanwhile is reused (into ``out``) and one that
+    another process trains is left to it (into ``elsewhere``), see :func:`_claim_rows`; without, every run is opened.
+    The step every stack runner takes before training a stack (:func:`stack_jobs`)."""
+    if ctx.claim:
+        stack, run_ids = _claim_rows(ctx, stack, out, elsewhere)
+        if stack.empty:
+            return None
+    else:
+        run_ids = _open_stack(ctx, stack)
+    return _stack_job(number, total, stack, run_ids, ctx.inputs)
+
+
+def stack_jobs(
+    ctx: TrainContext,
     todo: pd.DataFrame,
-    inputs,
-    metas,
-    keys,
-    tracker,
-    max_stack,
-    progress,
-    history_stride,
-    stack_runner=None,
-    claim: bool = False,
-) -> tuple[dict[str, dict], dict[str, tuple[dict, str | None]]]:
-    """Train the stacks of ``todo`` here, one after another, or with ``stack_runner`` (e.g.
-    :class:`overproj_pipeline.framework.distributed.DaskStackRunner`: ``train_stacks(groups, inputs, metas, keys,
-    tracker, history_stride)``): (one checkpoint per trained run name, ``{run name: (spec row, run id)}`` of the
-    runs left to another process, see :func:`_claim_stack`, with ``claim`` and no ``stack_runner``)."""
+    max_stack: int,
+    out: dict[str, dict],
+    elsewhere: dict[str, tuple[dict, str | None]],
+) -> Iterator[StackJob]:
+    """The stacks of ``todo`` (:func:`~overproj_pipeline.core.experiment.stacks`) as jobs, each claimed
+    (:func:`claim_stack`) only when the runner takes it: the local runner claims a stack just before training it, the
+    Dask runner claims them all before it submits any."""
     groups = stacks(todo, max_stack)
-    if stack_runner is not None:
-        return stack_runner.train_stacks(groups, inputs, metas, keys, tracker, history_stride), {}
-    out, elsewhere = {}, {}
     for number, stack in enumerate(groups, 1):
-        if claim:
-            stack, run_ids = _claim_stack(tracker, stack, inputs, metas, keys, out, elsewhere)
-            if stack.empty:
-                log.info("stack %d/%d: its runs are reused or trained by other processes", number, len(groups))
-                continue
-        rows, parts, (configs, hidden, batch_size, scheduler, options) = _stack_job(stack, inputs)
-        if not claim:
-            run_ids = _open_stack(tracker, stack, rows, parts, inputs, metas, keys)
-        desc, epochs = _stack_desc(stack), options["epochs"]
-        log.info("stack %d/%d (%s): training %d runs x %d epochs", number, len(groups), desc, len(stack), epochs)
-        start = time.perf_counter()
-        with tracker.closing_on_error(run_ids):
-            trained = train_stack(
-                configs, hidden, batch_size, scheduler, **options, desc=desc, progress=progress and sys.stderr.isatty()
-            )  # a bar redrawn into a log file is noise
-            seconds = time.perf_counter() - start
-            log.info(
-                "stack %d/%d (%s): trained %d runs x %d epochs in %.1f s",
-                number,
-                len(groups),
-                desc,
-                len(stack),
-                epochs,
-                seconds,
-            )
-            for r, part, result, run_id in zip(rows, parts, trained, run_ids):
-                out[r["run_name"]] = _finish(
-                    r,
-                    part,
-                    result,
-                    run_id,
-                    keys[r["run_name"]],
-                    metas[part],
-                    inputs[part],
-                    tracker,
-                    history_stride,
-                    seconds / len(stack),
+        job = claim_stack(ctx, stack, number, len(groups), out, elsewhere)
+        if job is None:
+            log.info("stack %d/%d: its runs are reused or trained by other processes", number, len(groups))
+            continue
+        yield job
+
+
+def finish_stack(
+    ctx: TrainContext, job: StackJob, results: Sequence, seconds: float, members: Sequence[int] | None = None
+) -> dict[str, dict]:
+    """The checkpoints, by run name, of the job's runs ``members`` (indices, default all) from their training
+    ``results`` (in the order of ``members``), trained together in ``seconds``; each run's history, scores and model
+    go to the tracker and its run is ended. The step every stack runner takes after training."""
+    members = range(len(job.rows)) if members is None else members
+    out = {}
+    for i, result in zip(members, results):
+        r, part = job.rows[i], job.parts[i]
+        out[r["run_name"]] = _finish(
+            r,
+            part,
+            result,
+            job.run_ids[i],
+            ctx.keys[r["run_name"]],
+            ctx.metas[part],
+            ctx.inputs[part],
+            ctx.tracker,
+            ctx.history_stride,
+            seconds / len(members),
+        )
+    return out
+
+
+class StackRunner(Protocol):
+    """Trains the claimed stack jobs and returns one checkpoint per run name (:func:`finish_stack`)."""
+
+    def train_jobs(self, jobs: Iterable[StackJob], ctx: TrainContext) -> dict[str, dict]: ...
+
+
+@dataclass(frozen=True)
+class LocalStackRunner:
+    """Trains the jobs here, one after another (a large stack over worker processes, see
+    :func:`~overproj_pipeline.core.training.stacked.train_stack`), with a progress line at least every
+    :func:`~overproj_pipeline.core.training.progress.interval_s` (and a bar with ``progress`` on a terminal)."""
+
+    progress: bool = False
+
+    def train_jobs(self, jobs: Iterable[StackJob], ctx: TrainContext) -> dict[str, dict]:
+        out = {}
+        for job in jobs:
+            log.info("%s: training %d runs x %d epochs", job.label, len(job.rows), job.epochs)
+            start = time.perf_counter()
+            with ctx.tracker.closing_on_error(list(job.run_ids)):
+                configs, hidden, batch_size, scheduler, options = job.part()
+                trained = train_stack(
+                    configs,
+                    hidden,
+                    batch_size,
+                    scheduler,
+                    **options,
+                    desc=job.desc,
+                    progress=self.progress and sys.stderr.isatty(),  # a bar redrawn into a log file is noise
+                    on_progress=Progress(job.label, job.epochs),
                 )
-    return out, elsewhere
+                seconds = time.perf_counter() - start
+                log.info("%s: trained %d runs x %d epochs in %.1f s", job.label, len(job.rows), job.epochs, seconds)
+                out.update(finish_stack(ctx, job, trained, seconds))
+        return out
 
 
 def _finish(spec, part, result, run_id, key, m, inputs, tracker, history_stride, seconds) -> dict:

@@ -30,12 +30,15 @@ from pydantic import Field
 
 from overproj_pipeline.core import cpu
 from overproj_pipeline.core.config import ConfigError, Strict, validate
+from overproj_pipeline.core.training.progress import duration, interval_s
 from overproj_pipeline.core.training.stacked import sub_stacks, train_part
 
 log = logging.getLogger(__name__)
 
 CONNECT_TIMEOUT_S = 30  # for the scheduler to answer
 WORKERS_TIMEOUT_S = 120  # for its first worker to join
+NO_WORKER_DEADLINE_S = 120  # for a worker to join again, once the scheduler has lost all of them mid-run
+WATCH_S = 2.0  # how often the driver looks at the cluster while tasks run
 
 
 def train_task(job: tuple) -> tuple[list, float]:
@@ -97,6 +100,16 @@ def tls_files(
     return tuple(files)
 
 
+async def _close_http_server(scheduler) -> None:
+    """Close the HTTP server of a LocalCluster's scheduler. Dask's scheduler starts one whatever its dashboard setting:
+    ``dashboard_address=None`` only leaves out the dashboard's pages, and the server still listens, on port 8787 by
+    default (where a user takes it for a dashboard). A run's own cluster needs none; for a dashboard, start a
+    scheduler yourself (``dask scheduler`` serves one on 8787 when bokeh is installed) and set
+    ``dask.scheduler_address``."""
+    scheduler.http_server.stop()
+    scheduler.services.pop("dashboard", None)
+
+
 @dataclass(frozen=True)
 class DaskStackRunner:
     """Trains stacks as Dask tasks: on the cluster at ``scheduler_address``, else on a LocalCluster of ``workers``
@@ -145,75 +158,119 @@ class DaskStackRunner:
         import dask
 
         n = cpu.training_workers(self.workers)
-        # one task at a time per worker: a queued task waits at the scheduler for the first free worker
+        # one task at a time per worker: a queued task waits at the scheduler for the first free worker; no HTTP
+        # routes (dashboard, JSON, Prometheus): a run's own cluster serves nothing (see _close_http_server)
         with (
-            dask.config.set({"distributed.scheduler.worker-saturation": 1.0}),
+            dask.config.set(
+                {
+                    "distributed.scheduler.worker-saturation": 1.0,
+                    "distributed.scheduler.http.routes": [],
+                    "distributed.worker.http.routes": [],
+                }
+            ),
             LocalCluster(
-                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.WARNING
+                n_workers=n,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},  # not 8787, see _close_http_server
+                silence_logs=logging.WARNING,
             ) as cluster,
-            Client(cluster) as client,
         ):
-            yield client
+            cluster.sync(_close_http_server, cluster.scheduler)
+            with Client(cluster) as client:
+                yield client
 
-    def train_stacks(self, groups, inputs, metas, keys, tracker, history_stride) -> dict[str, dict]:
-        """Train every stack of ``groups`` as tasks; one checkpoint per run name (see ``runs._train_stacks``)."""
-        from dask.distributed import as_completed
-
+    def train_jobs(self, jobs, ctx) -> dict[str, dict]:
+        """Train the stack jobs (:class:`~overproj_pipeline.core.runs.StackJob`, claimed here, all before any task is
+        submitted) as tasks; one checkpoint per run name (:func:`~overproj_pipeline.core.runs.finish_stack`)."""
         from overproj_pipeline.core import runs
 
         with self.client() as client:
             threads = sum(client.nthreads().values())
-            token, tasks, run_ids = uuid.uuid4().hex[:8], [], []
-            for number, stack in enumerate(groups, 1):
-                rows, parts, (configs, hidden, batch_size, scheduler, options) = runs._stack_job(stack, inputs)
-                ids = runs._open_stack(tracker, stack, rows, parts, inputs, metas, keys)
-                run_ids += ids
-                desc = runs._stack_desc(stack)
-                for p, members in enumerate(sub_stacks(len(rows), hidden, threads, options), 1):
-                    job = ([configs[i] for i in members], hidden, batch_size, scheduler, options)
-                    key = f"stack-{number}-{desc.replace(' ', '_')}-part{p}-{token}"
-                    tasks.append((key, job, [(rows[i], parts[i], ids[i]) for i in members]))
+            jobs = list(jobs)  # claims each stack: the runs another process trains are left to it
+            token, tasks = uuid.uuid4().hex[:8], []
+            for job in jobs:
+                for p, members in enumerate(sub_stacks(len(job.rows), job.hidden, threads, job.options), 1):
+                    key = f"stack-{job.number}-{job.desc.replace(' ', '_')}-part{p}-{token}"
+                    tasks.append((key, job.part(members), job, members))
             log.info(
                 "%d stacks as %d tasks on %d Dask worker threads (%s)",
-                len(groups),
+                len(jobs),
                 len(tasks),
                 threads,
                 self.scheduler_address or "LocalCluster",
             )
             tasks.sort(key=lambda task: -_cost(task[1]))  # longest first: idle workers take tasks as they come
             out: dict[str, dict] = {}
-            with tracker.closing_on_error(run_ids):
+            with ctx.tracker.closing_on_error([i for job in jobs for i in job.run_ids]):
                 futures = {
-                    client.submit(train_task, job, key=key, pure=False, retries=self.retries, priority=_cost(job)): (
+                    client.submit(train_task, part, key=key, pure=False, retries=self.retries, priority=_cost(part)): (
                         key,
+                        job,
                         members,
                     )
-                    for key, job, members in tasks
+                    for key, part, job, members in tasks
                 }
                 try:
-                    for done, finished in enumerate(as_completed(futures), 1):
-                        key, members = futures[finished]
+                    for done, finished in enumerate(self._completed(client, futures), 1):
+                        key, job, members = futures[finished]
                         trained, seconds = finished.result()
                         log.info(
                             "task %d/%d %s: trained %d runs in %.1f s", done, len(tasks), key, len(members), seconds
                         )
-                        for (r, part, run_id), result in zip(members, trained):
-                            name = r["run_name"]
-                            out[name] = runs._finish(
-                                r,
-                                part,
-                                result,
-                                run_id,
-                                keys[name],
-                                metas[part],
-                                inputs[part],
-                                tracker,
-                                history_stride,
-                                seconds / len(members),
-                            )
+                        out.update(runs.finish_stack(ctx, job, trained, seconds, members))
                 finally:
                     client.cancel(list(futures))
             return out
+
+    def _completed(self, client, futures: dict):
+        """The futures as they complete. Every :func:`interval_s` a line says how many tasks are done; while the
+        scheduler has no worker a warning says so, and after :data:`NO_WORKER_DEADLINE_S` without one the run stops
+        with a :class:`ConnectionError` (its open runs end as FAILED)."""
+        from dask.distributed import wait
+
+        pending, total, start, every = set(futures), len(futures), time.monotonic(), interval_s()
+        last_note, alone_since = start, None
+        where = self.scheduler_address or "LocalCluster"
+        while pending:
+            try:
+                done, pending = wait(pending, timeout=WATCH_S, return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                done = set()
+            yield from done
+            now = time.monotonic()
+            if not pending:
+                break
+            if not client.nthreads():
+                if alone_since is None:
+                    alone_since = now
+                    log.warning(
+                        "the Dask scheduler %s has no worker: %d tasks wait; start one with `dask worker %s` (the run "
+                        "stops after %d s without one)",
+                        where,
+                        len(pending),
+                        self.scheduler_address or "<address>",
+                        NO_WORKER_DEADLINE_S,
+                    )
+                elif now - alone_since > NO_WORKER_DEADLINE_S:
+                    raise ConnectionError(
+                        f"the Dask scheduler {where} has had no worker for {NO_WORKER_DEADLINE_S} s, with "
+                        f"{len(pending)} of {total} tasks left: start workers (`dask worker "
+                        f"{self.scheduler_address or '<address>'}`) and run again (finished runs are reused)"
+                    )
+            elif alone_since is not None:
+                log.info("the Dask scheduler %s has workers again", where)
+                alone_since = None
+            if now - last_note >= every:
+                last_note = now
+                log.info(
+                    "%d of %d tasks done, %s elapsed (on %d Dask worker threads)",
+                    total - len(pending),
+                    total,
+                    duration(now - start),
+                    sum(client.nthreads().values()),
+                )
 
 
 def stack_runner(runner: str, dask_settings) -> DaskStackRunner | None:

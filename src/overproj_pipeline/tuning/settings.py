@@ -12,7 +12,6 @@ from overproj_pipeline.core.experiment import HYPERPARAMETER_TYPES, Loss, Schedu
 from overproj_pipeline.core.models import ARCHITECTURES
 
 DEFAULT_STORAGE = "data/06_models/sweep/optuna.journal"
-STACKED = ("batch_size", "scheduler")  # the trials' hyperparameters that runs of one stack share
 
 
 class Choices(Strict):

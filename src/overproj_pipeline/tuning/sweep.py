@@ -23,9 +23,9 @@ import numpy as np
 
 from overproj_pipeline.core import metrics
 from overproj_pipeline.core.config import ConfigError, validate
-from overproj_pipeline.core.experiment import Hyperparameters
+from overproj_pipeline.core.experiment import STACKED_HYPERPARAMETERS, Hyperparameters
 from overproj_pipeline.core.models import ARCHITECTURES
-from overproj_pipeline.tuning.settings import STACKED, Sweep, budget, distributions, study_arch_loss
+from overproj_pipeline.tuning.settings import Sweep, budget, distributions, study_arch_loss
 from overproj_pipeline.tuning.storage import (
     _owner,
     counted_trials,
@@ -285,10 +285,11 @@ def ask_round(study, cfg: Sweep, space: dict, key: str) -> list:
 
 
 def stack_groups(trials: list) -> list[list]:
-    """The trials grouped by stack key (batch size, scheduler), in the order they were asked."""
+    """The trials grouped by the hyperparameters a stack shares (:data:`STACKED_HYPERPARAMETERS`, the grid's too), in
+    the order they were asked."""
     groups: dict[tuple, list] = {}
     for trial in trials:
-        groups.setdefault(tuple(trial.params[k] for k in STACKED), []).append(trial)
+        groups.setdefault(tuple(trial.params[k] for k in STACKED_HYPERPARAMETERS), []).append(trial)
     return list(groups.values())
 
 

@@ -416,6 +416,7 @@ def train_stack(
     desc: str = "",
     workers: int | None = None,
     stack_bytes: int | None = None,
+    on_progress: Callable[[float], None] | None = None,
     **options,
 ) -> list[RunResult]:
     """Train a stack of runs and return one :class:`RunResult` per run, in order.
@@ -432,18 +433,29 @@ def train_stack(
     trained as one stack did, so this split changes no number (``tests/test_stack_split.py`` checks it bit for
     bit). (The split over workers pads per part: a validation loss can differ in its last bits from the one of
     the whole stack in one process when the runs' validation sets differ in size.)
+
+    ``on_progress(done)`` is called with the share of the stack's training done (0 to 1): after every epoch here,
+    about once a second from the workers (the slowest one's share), see :mod:`.progress`.
     """
     n_workers = cpu.training_workers(workers)
     budget = cpu.stack_cache_bytes(stack_bytes, n_workers)
     chunks = sub_stacks(len(runs), hidden, n_workers, options)
     if len(chunks) < 2:
         return _train_in_chunks(
-            list(runs), hidden, batch_size, scheduler, options, budget, progress=progress, desc=desc
+            list(runs),
+            hidden,
+            batch_size,
+            scheduler,
+            options,
+            budget,
+            progress=progress,
+            desc=desc,
+            on_progress=on_progress,
         )
     jobs = [
         ([runs[i] for i in c], hidden, batch_size, scheduler, {**options, STACK_BYTES_OPTION: budget}) for c in chunks
     ]
-    return [result for part in run_workers(jobs) for result in part]
+    return [result for part in run_workers(jobs, on_progress) for result in part]
 
 
 # A job's options may carry the stack budget to its worker under this key (it is not a StackedTrainer option).
@@ -487,6 +499,14 @@ def stack_chunks(n_runs: int, cap: int) -> list[list[int]]:
     return [c.tolist() for c in np.array_split(np.arange(n_runs), parts)]
 
 
+def _share_done(on_progress: Callable[[float], None] | None, before: int, parts: int):
+    """An ``on_epoch`` of :meth:`StackedTrainer.fit` that gives ``on_progress`` the share done of ``parts`` equal
+    parts of which ``before`` are done (``None`` without ``on_progress``)."""
+    if on_progress is None:
+        return None
+    return lambda trainer, _: on_progress((before + trainer.epoch / trainer.epochs) / parts)
+
+
 def _train_in_chunks(
     runs: list[RunConfig],
     hidden,
@@ -496,11 +516,13 @@ def _train_in_chunks(
     stack_bytes: int | None = None,
     progress: bool = False,
     desc: str = "",
+    on_progress: Callable[[float], None] | None = None,
 ) -> list[RunResult]:
     """Train ``runs`` in this process, in stacks of at most :func:`max_runs_per_stack` runs, one after another.
 
     Every stack pads the validation sets to the longest of all ``runs``, as one stack of them would: each run's
-    numbers are then those of training ``runs`` as one stack, bit for bit (see :class:`StackedTrainer`)."""
+    numbers are then those of training ``runs`` as one stack, bit for bit (see :class:`StackedTrainer`).
+    ``on_progress(done)``: the share of all their epochs done, after every epoch."""
     chunks = stack_chunks(len(runs), max_runs_per_stack(hidden, options, stack_bytes))
     if len(chunks) > 1:
         options = {**options, "val_rows": max(len(r.X_val) for r in runs)}
@@ -508,7 +530,7 @@ def _train_in_chunks(
     for i, c in enumerate(chunks, 1):
         part_desc = desc if len(chunks) == 1 else f"{desc} [{i}/{len(chunks)}]".lstrip()
         trainer = StackedTrainer([runs[j] for j in c], hidden, batch_size, scheduler, **options)
-        out += trainer.fit(progress=progress, desc=part_desc)
+        out += trainer.fit(progress=progress, desc=part_desc, on_epoch=_share_done(on_progress, i - 1, len(chunks)))
     return out
 
 
@@ -521,11 +543,11 @@ def sub_stacks(n_runs: int, hidden: Sequence[int] | str, workers: int, options: 
     return [c.tolist() for c in np.array_split(np.arange(n_runs), max(parts, 1))]
 
 
-def train_part(job: tuple) -> list[RunResult]:
+def train_part(job: tuple, on_progress: Callable[[float], None] | None = None) -> list[RunResult]:
     """One sub-stack, ``(runs, hidden, batch_size, scheduler, options)``, as a worker process trains it: in
     stacks of at most :func:`max_runs_per_stack` runs (the budget: ``options[STACK_BYTES_OPTION]`` if the parent
     set it, else this machine's :func:`overproj_pipeline.core.cpu.stack_cache_bytes`), one after another."""
     runs, hidden, batch_size, scheduler, options = job
     options = dict(options)
     stack_bytes = options.pop(STACK_BYTES_OPTION, None)
-    return _train_in_chunks(list(runs), hidden, batch_size, scheduler, options, stack_bytes)
+    return _train_in_chunks(list(runs), hidden, batch_size, scheduler, options, stack_bytes, on_progress=on_progress)

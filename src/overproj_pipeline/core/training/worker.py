@@ -1,6 +1,7 @@
 """A training worker process: ``python -m overproj_pipeline.core.training.worker <folder> [<parent pid>]``.
 
-It reads one pickled sub-stack job from ``<folder>/job.pkl``, trains it single-threaded and writes the pickled
+It reads one pickled sub-stack job from ``<folder>/job.pkl``, trains it single-threaded (writing the share done to
+``<folder>/progress`` about once a second, for the parent's progress lines) and writes the pickled
 list of :class:`~overproj_pipeline.core.training.stacked.RunResult` to ``<folder>/results.pkl`` (written under a
 temporary name, then renamed: a results file is always whole).
 :func:`overproj_pipeline.core.training.workers.run_workers` starts one per job. A plain subprocess rather than
@@ -18,10 +19,26 @@ from __future__ import annotations
 import os
 import pickle
 import sys
+import time
 from pathlib import Path
 
 from overproj_pipeline.core.processes import exit_with_parent
-from overproj_pipeline.core.training.workers import JOB, RESULTS
+from overproj_pipeline.core.training.workers import JOB, PROGRESS, PROGRESS_WRITE_S, RESULTS
+
+
+class ProgressFile:
+    """Writes the share done to ``<folder>/progress`` (whole: written aside, then renamed), at most every PROGRESS_WRITE_S."""
+
+    def __init__(self, folder: Path):
+        self.folder, self.last = folder, 0.0
+
+    def __call__(self, done: float) -> None:
+        now = time.monotonic()
+        if now - self.last >= PROGRESS_WRITE_S:
+            self.last = now
+            partial = self.folder / f"{PROGRESS}.partial"
+            partial.write_text(f"{done:.6f}")
+            os.replace(partial, self.folder / PROGRESS)
 
 
 def main(folder: str, parent: int | None = None) -> None:
@@ -29,7 +46,7 @@ def main(folder: str, parent: int | None = None) -> None:
     from overproj_pipeline.core.training.stacked import train_part  # after the CPU policy (package import)
 
     path = Path(folder)
-    results = train_part(pickle.loads((path / JOB).read_bytes()))
+    results = train_part(pickle.loads((path / JOB).read_bytes()), on_progress=ProgressFile(path))
     partial = path / f"{RESULTS}.partial"
     partial.write_bytes(pickle.dumps(results, protocol=pickle.HIGHEST_PROTOCOL))
     os.replace(partial, path / RESULTS)

@@ -18,11 +18,15 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 from overproj_pipeline.core.processes import pid_alive
 
-JOB, RESULTS = "job.pkl", "results.pkl"
+JOB, RESULTS, PROGRESS = "job.pkl", "results.pkl", "progress"
+POLL_S = 0.2  # how often (seconds) the parent looks at its workers: their exit and their progress
+PROGRESS_WRITE_S = 1.0  # how often (seconds, at most) a worker writes its progress
 WORKER_MODULE = "overproj_pipeline.core.training.worker"
 FOLDER_PREFIX = "overproj-workers-"
 _FOLDER = re.compile(rf"^{re.escape(FOLDER_PREFIX)}(?P<pid>\d+)-\w+$")
@@ -64,8 +68,18 @@ def remove_stale_worker_folders(root: str | Path | None = None) -> list[Path]:
     return removed
 
 
-def run_workers(jobs: list[tuple]) -> list[list]:
-    """Run each ``(runs, hidden, batch_size, scheduler, options)`` job in its own worker; results in order."""
+def read_progress(folder: Path) -> float:
+    """The share of its job a worker has done (its ``progress`` file: a number 0 to 1; 0 before it wrote one)."""
+    try:
+        return float((folder / PROGRESS).read_text())
+    except (OSError, ValueError):
+        return 0.0
+
+
+def run_workers(jobs: list[tuple], on_progress: Callable[[float], None] | None = None) -> list[list]:
+    """Run each ``(runs, hidden, batch_size, scheduler, options)`` job in its own worker; results in order.
+    ``on_progress(done)`` gets the slowest worker's share of its job done, every :data:`POLL_S` seconds (a worker
+    writes it every :data:`PROGRESS_WRITE_S`)."""
     remove_stale_worker_folders()
     with tempfile.TemporaryDirectory(prefix=f"{FOLDER_PREFIX}{os.getpid()}-") as tmp:
         folders = [Path(tmp, str(i)) for i in range(len(jobs))]
@@ -80,12 +94,18 @@ def run_workers(jobs: list[tuple]) -> list[list]:
                         [sys.executable, "-m", WORKER_MODULE, str(folder), str(os.getpid())], stdin=subprocess.DEVNULL
                     )
                 )
-            for proc in procs:
-                if proc.wait() != 0:
-                    raise RuntimeError(
-                        f"training worker (pid {proc.pid}) failed with exit code {proc.returncode}; "
-                        "its traceback is in the log above"
-                    )
+            while True:
+                for proc in procs:
+                    if proc.poll() not in (None, 0):
+                        raise RuntimeError(
+                            f"training worker (pid {proc.pid}) failed with exit code {proc.returncode}; "
+                            "its traceback is in the log above"
+                        )
+                if all(proc.returncode == 0 for proc in procs):
+                    break
+                if on_progress is not None:
+                    on_progress(min(read_progress(f) for f in folders))
+                time.sleep(POLL_S)
             missing = [str(f) for f in folders if not (f / RESULTS).is_file()]
             if missing:
                 raise RuntimeError(f"training workers exited without writing {RESULTS} in {', '.join(missing)}")
