@@ -168,3 +168,76 @@ def test_a_worker_killed_mid_stack_has_its_stack_retried_and_each_run_logged_onc
         assert abs(pd.DataFrame(served).to_numpy() - expected).max() < 1e-3
     finally:
         mlflow.set_tracking_uri(previous_uri)
+
+
+@pytest.mark.process
+def test_the_runs_own_local_cluster_serves_no_http_port():
+    """Dask's scheduler starts an HTTP server on 8787 even with ``dashboard_address=None``: the runner closes it, so
+    the process listens only on the scheduler's own port and the client has no dashboard link."""
+    import psutil
+
+    with distributed.DaskStackRunner(workers=1).client() as client:
+        scheduler_port = int(client.scheduler.address.rsplit(":", 1)[1])
+        listening = {c.laddr.port for c in psutil.Process().net_connections("tcp") if c.status == psutil.CONN_LISTEN}
+        assert listening == {scheduler_port}, f"listening on {sorted(listening)}, not only the scheduler's port"
+        assert not client.dashboard_link
+        assert client.run_on_scheduler(lambda dask_scheduler: "dashboard" in dask_scheduler.services) is False
+
+
+def _one_long_run():
+    specs = run_specs("dist", {"epochs": 5000, "grid": {"set": ["A"], "arch": ["XS"]}}, PRESETS, ["A"])
+    table = simulate_set(SMALL_SET, seed=0, modes=["both_dev"])["both_dev"]
+    data = {"table": table, "camera": SMALL_SET["camera"], "digest": "A", "source": "A"}
+    return specs, preprocess(specs, lambda s, m: data, "train")
+
+
+@pytest.mark.slow
+@pytest.mark.process
+def test_the_only_worker_killed_gives_a_warning_then_a_deadline(monkeypatch, caplog):
+    """A worker without a nanny killed with -9 leaves the scheduler with none: the run says so at once and stops with a
+    ConnectionError after NO_WORKER_DEADLINE_S, instead of waiting for ever."""
+    import subprocess
+    import sys
+
+    from dask.distributed import Client, LocalCluster
+
+    from tests.helpers.servers import subprocess_env
+
+    monkeypatch.setattr(distributed, "NO_WORKER_DEADLINE_S", 3)
+    monkeypatch.setattr(distributed, "WATCH_S", 0.2)
+    specs, inputs = _one_long_run()
+    with (
+        LocalCluster(n_workers=0, dashboard_address=None) as cluster,
+        Client(cluster) as watcher,
+    ):
+        worker = subprocess.Popen(
+            [sys.executable, "-m", "distributed.cli.dask_worker", cluster.scheduler_address, "--no-nanny"]
+            + ["--nthreads", "1", "--no-dashboard"],
+            env=subprocess_env(),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        try:
+            killed, outcome = {}, {}
+            killer = threading.Thread(target=_kill_worker_training, args=(watcher, "-XS_x1_", killed), daemon=True)
+            runner = distributed.DaskStackRunner(scheduler_address=cluster.scheduler_address, retries=0)
+
+            def train():
+                try:
+                    runs.train(specs, inputs, reuse=False, stack_runner=runner)
+                except Exception as err:  # noqa: BLE001 - the outcome is checked below
+                    outcome["error"] = err
+
+            trainer = threading.Thread(target=train, daemon=True)
+            with caplog.at_level("INFO", logger=distributed.__name__):
+                killer.start()
+                trainer.start()
+                trainer.join(120)
+            assert killed, "no worker was seen training the stack"
+            assert not trainer.is_alive(), "the run still waits, 120 s after its only worker was killed"
+        finally:
+            worker.kill()
+            worker.wait()
+    assert isinstance(outcome.get("error"), ConnectionError), outcome
+    assert "has had no worker for 3 s" in str(outcome["error"]) and "`dask worker tcp://" in str(outcome["error"])
+    assert f"the Dask scheduler {cluster.scheduler_address} has no worker: 1 tasks wait" in caplog.text

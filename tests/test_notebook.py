@@ -5,6 +5,8 @@ where it runs. Without the ablation's results, its first code cell names the com
 
 from __future__ import annotations
 
+import subprocess
+
 import nbformat
 import pytest
 from nbclient import NotebookClient
@@ -25,6 +27,8 @@ TINY = {
 
 
 def test_the_notebook_is_committed_without_outputs():
+    ignored = subprocess.run(["git", "check-ignore", "-q", "notebooks/ct_difference.nbconvert.ipynb"], cwd=ROOT)
+    assert ignored.returncode == 0, "`jupyter nbconvert --execute` output is not git-ignored"
     notebook = nbformat.read(NOTEBOOK, as_version=4)
     nbformat.validate(notebook)
     code = [c for c in notebook.cells if c.cell_type == "code"]
@@ -81,5 +85,8 @@ def test_without_the_ablation_the_first_cell_names_the_command(project, monkeypa
     text = f"{info.value.ename}: {info.value.evalue}"
     assert text.startswith("FileNotFoundError: no results of ablation_coord_transform in"), text
     assert "run `kedro run --pipelines=ablation_coord_transform --env quick`" in text, text
+    # what `jupyter nbconvert --execute` prints of the failed cell (Kedro's rich display leaves its traceback empty)
+    shown = str(info.value).split("------------------", 2)[2]
+    assert "run `kedro run --pipelines=ablation_coord_transform --env quick`" in shown, str(info.value)
     assert str(info.value).split("------------------")[1].lstrip().startswith("import contextlib")  # the first cell
     assert not (notebooks / "mlflow.db").exists()

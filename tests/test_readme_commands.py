@@ -30,6 +30,7 @@ from tests.helpers.servers import free_port as _free_port, server as _server, st
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]  # every file whose bash blocks are tested
 SMALL_TRAIN = "train.epochs=2,train.grid.set=[Set02],train.grid.arch=[XS]"
+PROGRESS = {"OVERPROJ_PROGRESS_S": "0.001"}  # seconds between two progress lines of a stack
 
 # Command of a bash block (README.md, docs/**/*.md) -> the test below that runs its small form (None: the test
 # command itself; "<file>::<test>": a test of another file).
@@ -165,10 +166,11 @@ def trained(tmp_path_factory) -> dict:
     """The small forms of the README's main command, run in a copy of the project."""
     project = _project_copy(tmp_path_factory.mktemp("readme"))
     _run(["kedro", "run", "--pipelines=simulate", "--params", "simulate.generate=[Set02]"], project)
-    _run(["kedro", "run", "--pipelines=train", "--env", "quick", "--params", SMALL_TRAIN], project)
+    # a progress line after every epoch (the default: once a minute)
+    log = _run(["kedro", "run", "--pipelines=train", "--env", "quick", "--params", SMALL_TRAIN], project, **PROGRESS)
     with open(project / "data/07_model_output/train/results.csv") as f:
         results = list(csv.DictReader(f))
-    return {"project": project, "results": results, "uri": f"sqlite:///{project}/mlflow.db"}
+    return {"project": project, "results": results, "uri": f"sqlite:///{project}/mlflow.db", "log": log}
 
 
 @pytest.mark.slow
@@ -179,6 +181,17 @@ def test_kedro_run_simulate_then_train(trained):
     assert not (project / "data/01_raw/OverheadSimIntenseye/Set01").exists()
     assert [(r["set"], r["arch"], r["status"]) for r in results] == [("Set02", "XS", "ok")]
     assert (project / "data/08_reporting/train/table4.md").read_text().strip()
+
+
+@pytest.mark.slow
+@pytest.mark.process
+def test_a_piped_log_keeps_whole_lines_and_tells_the_progress(trained):
+    """Output that is not a terminal gets one line per record (conf/logging.yml; rich wrapped it at ~50 characters),
+    and a stack's training says its epochs done, the time elapsed and the time left."""
+    log = trained["log"]
+    whole = "0 of 1 runs reused (finished before with the same run key), 0 being trained by another process, 1 to train"
+    assert whole in log, log[-3000:]
+    assert re.search(r"stack 1/1 \(XS x1 mse\): epoch 1 of 2 \(50 %\), \d+ s elapsed, about \d+ s left", log), log
 
 
 @pytest.mark.slow

@@ -5,6 +5,7 @@ reuse, or trains it itself if the process training it dies."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -88,8 +89,8 @@ def test_two_runs_of_one_grid_at_once_train_each_run_once(simulated):
 # --- the library's runs.train in two processes, released at one instant (the race at the claim) ----------------
 
 # One process of runs.train with an MlflowTracker on the store argv[1], in a parent run: it prepares a small grid
-# (the architectures argv[4], seeds 0 and 1, argv[3] epochs), writes <argv[2]>.ready, waits for <argv[2]>.go, trains,
-# and prints
+# (the architectures argv[4], seeds 0 and 1, argv[3] epochs), writes <argv[2]>.ready, waits for <argv[2]>.go, trains
+# (on the Dask scheduler argv[5] if given), and prints
 # {run name: [run id, reused_from]}. Both processes make the same data, so their runs have the same keys.
 LIBRARY_RUN = """
 import json, logging, sys, time
@@ -102,6 +103,7 @@ from overproj_pipeline.core.experiment import run_specs
 from overproj_pipeline.core.simulation import simulate_set
 from overproj_pipeline.tracking.mlflow_tracker import MlflowTracker
 from overproj_pipeline.core.inputs import preprocess
+from overproj_pipeline.framework.distributed import DaskStackRunner
 from tests.helpers.small_set import SMALL_SET
 
 logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(process)d %(message)s")
@@ -120,7 +122,8 @@ with mlflow.start_run(run_name="lib"):
     go = mark.with_suffix(".go")
     while not go.exists():
         time.sleep(0.0005)
-    checkpoints = runs.train(specs, inputs, MlflowTracker(), "train", reuse=True)
+    runner = DaskStackRunner(sys.argv[5]) if len(sys.argv) > 5 else None
+    checkpoints = runs.train(specs, inputs, MlflowTracker(), "train", reuse=True, stack_runner=runner)
 print(json.dumps({name: [c["run_id"], c["reused_from"]] for name, c in checkpoints.items()}))
 """
 
@@ -135,11 +138,11 @@ def lib_store(tmp_path, _templates):
     return f"sqlite:///{db}", client
 
 
-def _library_run(store: str, mark: Path, epochs: int, archs: str) -> subprocess.Popen:
-    env = subprocess_env(PYTHONPATH=str(ROOT))
+def _library_run(store: str, mark: Path, epochs: int, archs: str, *dask: str) -> subprocess.Popen:
+    env = subprocess_env(PYTHONPATH=f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}".rstrip(os.pathsep))
     with open(mark.with_suffix(".log"), "w") as err:
         return subprocess.Popen(
-            [sys.executable, "-c", LIBRARY_RUN, store, str(mark), str(epochs), archs],
+            [sys.executable, "-c", LIBRARY_RUN, store, str(mark), str(epochs), archs, *dask],
             cwd=mark.parent,
             env=env,
             stdout=subprocess.PIPE,
@@ -175,12 +178,26 @@ def _trained_per_key(client) -> dict[str, list]:
     return out
 
 
+@pytest.fixture
+def dask_scheduler(request):
+    """``()`` for the local runner; for ``"dask"``, the address of a 2-worker LocalCluster both processes share."""
+    if request.param == "local":
+        yield ()
+        return
+    from dask.distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster:
+        yield (cluster.scheduler_address,)
+
+
 @pytest.mark.slow
 @pytest.mark.process
-def test_two_processes_released_at_once_train_each_run_once(tmp_path, lib_store):
+@pytest.mark.parametrize("dask_scheduler", ["local", "dask"], indirect=True)
+def test_two_processes_released_at_once_train_each_run_once(tmp_path, lib_store, dask_scheduler):
+    """Both with the local runner and with the Dask runner (the same claim of each stack before it is trained)."""
     store, client = lib_store
     marks = [tmp_path / "a", tmp_path / "b"]
-    procs = [_library_run(store, mark, 100, "XS,S") for mark in marks]
+    procs = [_library_run(store, mark, 100, "XS,S", *dask_scheduler) for mark in marks]
     try:
         _wait_for(lambda: all(m.with_suffix(".ready").exists() for m in marks), "both to be ready", procs)
         for mark in marks:  # within a millisecond of each other: both look for running runs before either opens
