@@ -173,13 +173,17 @@ def test_a_worker_killed_mid_stack_has_its_stack_retried_and_each_run_logged_onc
 @pytest.mark.process
 def test_the_runs_own_local_cluster_serves_no_http_port():
     """Dask's scheduler starts an HTTP server on 8787 even with ``dashboard_address=None``: the runner closes it, so
-    the process listens only on the scheduler's own port and the client has no dashboard link."""
+    this process listens only on the ports of the scheduler and its nanny (Dask's own protocol, no HTTP) and the
+    client has no dashboard link."""
     import psutil
 
+    def port(address: str) -> int:
+        return int(address.rsplit(":", 1)[1])
+
     with distributed.DaskStackRunner(workers=1).client() as client:
-        scheduler_port = int(client.scheduler.address.rsplit(":", 1)[1])
+        comms = {port(client.scheduler.address)} | {port(n.address) for n in client.cluster.workers.values()}
         listening = {c.laddr.port for c in psutil.Process().net_connections("tcp") if c.status == psutil.CONN_LISTEN}
-        assert listening == {scheduler_port}, f"listening on {sorted(listening)}, not only the scheduler's port"
+        assert listening == comms, f"listening on {sorted(listening)}, not only on the Dask comms {sorted(comms)}"
         assert not client.dashboard_link
         assert client.run_on_scheduler(lambda dask_scheduler: "dashboard" in dask_scheduler.services) is False
 

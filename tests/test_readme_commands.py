@@ -183,6 +183,32 @@ def test_kedro_run_simulate_then_train(trained):
     assert (project / "data/08_reporting/train/table4.md").read_text().strip()
 
 
+def test_the_readme_says_what_a_bare_kedro_run_does():
+    """Kedro's ``__default__`` pipeline is ``simulate`` alone, as the README says (a bare ``kedro run`` trains nothing)."""
+    from tests.helpers.pipelines import pipelines as registered
+
+    pipelines = registered()
+    assert set(pipelines["__default__"].nodes) == set(pipelines["simulate"].nodes)
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    assert (
+        "A bare `kedro run` (no `--pipelines`) runs Kedro's `__default__` pipeline, which is `simulate` alone" in readme
+    )
+
+
+def test_the_own_camera_page_states_the_sweep_budgets_of_conf():
+    """docs/own_camera.md's quick and full sweep budgets are those of conf/quick and conf/base."""
+    from tests.helpers.pipelines import params_of
+
+    def budget(env):
+        sweep = params_of(ROOT, {}, env)["parameters"]["sweep"]
+        trials = (sweep["n_trials"], sweep["budgets"]["L"]["n_trials"], sweep["budgets"]["XL"]["n_trials"])
+        return tuple(str(v) for v in (*trials, sweep["epochs"]))
+
+    text = " ".join((ROOT / "docs/own_camera.md").read_text().split())
+    stated = re.findall(r"(\d+) trials \(L (\d+), XL (\d+)\) of (\d+) epochs", text)
+    assert stated == [budget("quick"), budget(None)]
+
+
 @pytest.mark.slow
 @pytest.mark.process
 def test_a_piped_log_keeps_whole_lines_and_tells_the_progress(trained):

@@ -100,14 +100,15 @@ def tls_files(
     return tuple(files)
 
 
-async def _close_http_server(scheduler) -> None:
+async def _close_http_server(cluster) -> None:
     """Close the HTTP server of a LocalCluster's scheduler. Dask's scheduler starts one whatever its dashboard setting:
     ``dashboard_address=None`` only leaves out the dashboard's pages, and the server still listens, on port 8787 by
     default (where a user takes it for a dashboard). A run's own cluster needs none; for a dashboard, start a
     scheduler yourself (``dask scheduler`` serves one on 8787 when bokeh is installed) and set
     ``dask.scheduler_address``."""
-    scheduler.http_server.stop()
-    scheduler.services.pop("dashboard", None)
+    cluster.scheduler.http_server.stop()
+    cluster.scheduler.services.pop("dashboard", None)
+    cluster.scheduler_info.get("services", {}).pop("dashboard", None)  # what the cluster and its clients link to
 
 
 @dataclass(frozen=True)
@@ -177,7 +178,7 @@ class DaskStackRunner:
                 silence_logs=logging.WARNING,
             ) as cluster,
         ):
-            cluster.sync(_close_http_server, cluster.scheduler)
+            cluster.sync(_close_http_server, cluster)
             with Client(cluster) as client:
                 yield client
 
