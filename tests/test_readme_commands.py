@@ -21,6 +21,7 @@ import urllib.request
 from importlib.metadata import version
 from pathlib import Path
 
+import mlflow
 import pandas as pd
 import pytest
 from packaging.requirements import Requirement
@@ -78,9 +79,9 @@ COVERED_BY = {
     # docs/own_camera.md
     'kedro run --pipelines=sweep --env quick --params "annotation_sets=[MyCam],sweep.set=MyCam,'
     'sweep.study_prefix=MyCam-"': "test_own_camera_walkthrough",
-    'kedro run --pipelines=train --env quick --params "annotation_sets=[MyCam],train.grid.set=[MyCam],'
+    'kedro run --pipelines=own_camera --env quick --params "annotation_sets=[MyCam],own_camera.grid.set=[MyCam],'
     'hyperparameter_source=sweep"': "test_own_camera_walkthrough",
-    "python -c \"import pandas as pd; print(pd.read_csv('data/07_model_output/train/results.csv')"
+    "python -c \"import pandas as pd; print(pd.read_csv('data/07_model_output/own_camera/results.csv')"
     "[['run_name', 'test_acc', 'model_run_id']])\"": "test_own_camera_walkthrough",
     "mlflow models serve -m runs:/<model_run_id>/model --env-manager local -h 127.0.0.1 -p 5001": "test_own_camera_walkthrough",
     "curl -s http://127.0.0.1:5001/invocations -H 'Content-Type: application/json' -d '{\"dataframe_split\": "
@@ -476,8 +477,8 @@ def test_bench_train_busy(tmp_path):
     assert re.fullmatch(r"ms_per_model_epoch=\d+(\.\d+)?", out[-1]), out
 
 
-def _results(project: Path) -> list[dict]:
-    with open(project / "data/07_model_output/train/results.csv") as f:
+def _results(project: Path, experiment: str = "train") -> list[dict]:
+    with open(project / f"data/07_model_output/{experiment}/results.csv") as f:
         return list(csv.DictReader(f))
 
 
@@ -664,17 +665,26 @@ def test_own_camera_walkthrough(trained, tmp_path):
 
     sweep, train = (
         next(c for c in commands if c.startswith(f"kedro run --pipelines={name}")).split()
-        for name in ("sweep", "train")
+        for name in ("sweep", "own_camera")
     )
     _run([*sweep[:-1], sweep[-1].strip('"') + "," + SMALL_SWEEP], project)
     (best,) = (project / "data/06_models/sweep/best_hyperparameters.json").glob("*/best_hyperparameters.json")
     record = json.loads(best.read_text())
     assert set(record["hyperparameters"]) == {"XS"} and record["studies"]["XS"]["study_name"] == "MyCam-XS"
-    _run([*train[:-1], train[-1].strip('"') + ",train.grid.arch=[XS],train.epochs=2"], project)
-    (row,) = _results(project)
+    _run([*train[:-1], train[-1].strip('"') + ",own_camera.grid.arch=[XS],own_camera.epochs=2"], project)
+    (row,) = _results(project, "own_camera")
     assert (row["set"], row["arch"], row["status"]) == ("MyCam", "XS", "ok")
+    # apart from the paper's grids: no output of `train`, no child run tagged experiment=train, titles without modes
+    assert not [p for p in project.glob("data/*/train") if any(p.iterdir())]
+    tagged = {
+        r.data.tags.get("experiment")
+        for r in mlflow.MlflowClient(f"sqlite:///{project}/mlflow.db").search_runs(["1"], "tags.run_key != ''")
+    }
+    assert tagged == {"own_camera"}, tagged
+    tables = " ".join(p.read_text() for p in (project / "data/08_reporting/own_camera").glob("*.md"))
+    assert "annotation set" in tables and "both_dev" not in tables, tables
     swept = json.loads(best.read_text())["hyperparameters"]["XS"]
-    specs = pd.read_csv(project / "data/05_model_input/train/run_specs.csv")
+    specs = pd.read_csv(project / "data/05_model_input/own_camera/run_specs.csv")
     assert specs.loc[0, "lr"] == pytest.approx(swept["lr"])  # the sweep's values, not Table 3's
 
     listing = next(c for c in commands if c.startswith("python -c"))

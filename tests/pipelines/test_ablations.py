@@ -46,7 +46,8 @@ def test_expected_values_name_registered_experiments():
 @pytest.mark.parametrize("name", experiments.names())
 def test_grid_and_tables_are_valid(project, name):
     params = params_of(project)["parameters"]
-    specs = run_specs(name, params[name], params["hyperparameters"], list(params["simulate"]["sets"]))
+    sets = list(params["simulate"]["sets"]) + (params[name]["grid"]["set"] if name == "own_camera" else [])
+    specs = run_specs(name, params[name], params["hyperparameters"], sets)  # own_camera: the docs' annotation set
     assert len(specs) == GRID_RUNS.get(name, len(specs)) and specs["run_name"].is_unique
     exp = validate_experiment(name, params[name])
     for table, layout in exp.tables.items():

@@ -54,6 +54,8 @@ EXPERIMENTS: tuple[Experiment, ...] = (
     Experiment("beyond_data_rich", pipeline="beyond", report=False),
     # the sweep's best against the paper's presets (shown in the report's sweep section; not in the ci profile)
     Experiment("sweep_vs_paper", report=False, ci=False),
+    # your own camera's annotation sets (docs/own_camera.md): apart from the paper's grids, not in the report
+    Experiment("own_camera", report=False, ci=False),
 )
 
 
