@@ -192,3 +192,26 @@ def test_bench_busy_starts_and_stops_competitors():
     assert lines[-1].startswith("ms_per_model_epoch=") and float(lines[-1].split("=")[1]) > 0
     with pytest.raises(ProcessLookupError):
         os.kill(pid, 0)
+
+
+def test_a_progress_line_tells_epochs_elapsed_and_time_left(caplog):
+    from overproj_pipeline.core.training.progress import Progress
+
+    now = [0.0]
+    progress = Progress("stack 5/5 (XL x5 mse)", 2000, every=60, clock=lambda: now[0])
+    with caplog.at_level("INFO", logger="overproj_pipeline.core.training.progress"):
+        for t, done in ((30, 0.2), (75, 0.25), (100, 0.3), (150, 0.75), (300, 1.0)):
+            now[0] = t
+            progress(done)
+    assert caplog.messages == [
+        "stack 5/5 (XL x5 mse): epoch 500 of 2000 (25 %), 1 min 15 s elapsed, about 3 min 45 s left",
+        "stack 5/5 (XL x5 mse): epoch 1500 of 2000 (75 %), 2 min 30 s elapsed, about 50 s left",
+    ]
+
+
+@pytest.mark.slow
+@pytest.mark.process
+def test_a_stack_on_worker_processes_reports_its_progress():
+    shares = []
+    train_stack(_xl_runs(2), "XL", 8, "one_cycle", epochs=40, workers=2, on_progress=shares.append)
+    assert shares and max(shares) > 0 and all(0 <= s <= 1 for s in shares), shares
