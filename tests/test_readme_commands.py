@@ -26,6 +26,7 @@ import pandas as pd
 import pytest
 from packaging.requirements import Requirement
 
+from overproj_pipeline.tracking import store as mlflow_store
 from tests.helpers.servers import free_port as _free_port, server as _server, stop as _stop, subprocess_env as _env
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -676,11 +677,18 @@ def test_own_camera_walkthrough(trained, tmp_path):
     assert (row["set"], row["arch"], row["status"]) == ("MyCam", "XS", "ok")
     # apart from the paper's grids: no output of `train`, no child run tagged experiment=train, titles without modes
     assert not [p for p in project.glob("data/*/train") if any(p.iterdir())]
-    tagged = {
-        r.data.tags.get("experiment")
-        for r in mlflow.MlflowClient(f"sqlite:///{project}/mlflow.db").search_runs(["1"], "tags.run_key != ''")
-    }
-    assert tagged == {"own_camera"}, tagged
+    client = mlflow.MlflowClient(f"sqlite:///{project}/mlflow.db")
+    store = [client.get_experiment_by_name("overproj_pipeline").experiment_id]
+    assert client.search_runs(store, "tags.experiment = 'train'") == []
+    assert [r.info.run_id for r in client.search_runs(store, "tags.experiment = 'own_camera'")] == [row["run_id"]]
+    (sweep_run,) = client.search_runs(store, "tags.pipeline_names = \"['sweep']\"")
+    assert sweep_run.info.status == "FINISHED" and sweep_run.data.tags.get("own_camera") == "true"
+    previous = mlflow.get_tracking_uri()
+    try:  # the report's Table 3 is never this sweep's
+        mlflow.set_tracking_uri(f"sqlite:///{project}/mlflow.db")
+        assert mlflow_store.pipeline_texts(store[0], "sweep", "tables") == ({}, "")
+    finally:
+        mlflow.set_tracking_uri(previous)
     tables = " ".join(p.read_text() for p in (project / "data/08_reporting/own_camera").glob("*.md"))
     assert "annotation set" in tables and "both_dev" not in tables, tables
     swept = json.loads(best.read_text())["hyperparameters"]["XS"]

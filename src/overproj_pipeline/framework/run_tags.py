@@ -43,10 +43,10 @@ class RunTagsHook:
     kedro-mlflow's, with ``--env`` added when the session has an env."""
 
     @hook_impl(trylast=True)  # after kedro-mlflow's before_pipeline_run has opened the parent run
-    def before_pipeline_run(self, run_params: dict) -> None:
+    def before_pipeline_run(self, run_params: dict, catalog) -> None:
         import mlflow
 
-        from overproj_pipeline.tracking.store import command_with_env
+        from overproj_pipeline.tracking.store import OWN_CAMERA_TAG, command_with_env
 
         active = mlflow.active_run()
         if active is None:  # tracking disabled for this pipeline
@@ -59,7 +59,20 @@ class RunTagsHook:
             rebuilt = mlflow.MlflowClient().get_run(active.info.run_id).data.tags.get("kedro_command")
             if rebuilt:
                 tags["kedro_command"] = command_with_env(rebuilt, run_params["env"])
+        if _sweeps_an_annotation_set(run_params, catalog):
+            tags[OWN_CAMERA_TAG] = "true"  # not the paper's Table 3: the report leaves it out
         mlflow.set_tags(tags)
+
+
+def _sweeps_an_annotation_set(run_params: dict, catalog) -> bool:
+    """Whether this run's pipelines include ``sweep`` and ``sweep.set`` is one of ``annotation_sets`` (your camera's)."""
+    if "sweep" not in (run_params.get("pipeline_names") or []):
+        return False
+    try:
+        sweep, annotation_sets = catalog.load("params:sweep"), catalog.load("params:annotation_sets")
+    except Exception:  # noqa: BLE001 - a catalog without these parameters: not a sweep of this project's kind
+        return False
+    return isinstance(sweep, dict) and sweep.get("set") in (annotation_sets or [])
 
 
 def quiet_upstream() -> None:

@@ -235,14 +235,21 @@ def _download(run_id: str, path: str, dst: str) -> Path | None:
         return None
 
 
+# A parent run tagged so (a sweep on one of your camera's annotation sets, framework.run_tags) is not the paper's:
+# the report's searches leave it out.
+OWN_CAMERA_TAG = "own_camera"
+
+
 def _parent_runs(experiment_id: str, pipeline: str) -> list:
-    """FINISHED parent runs of ``kedro run --pipelines=<pipeline>``, newest first."""
-    return _client().search_runs(
+    """FINISHED parent runs of ``kedro run --pipelines=<pipeline>``, newest first, without those of your own camera
+    (:data:`OWN_CAMERA_TAG`)."""
+    found = _client().search_runs(
         [experiment_id],
         f"tags.pipeline_names = \"['{pipeline}']\" and attributes.status = 'FINISHED'",
         order_by=["attributes.start_time DESC"],
         max_results=200,
     )
+    return [r for r in found if r.data.tags.get(OWN_CAMERA_TAG) != "true"]
 
 
 def set_summaries(experiment_id: str, sets: list[str]) -> dict[str, dict]:
