@@ -21,15 +21,18 @@ import urllib.request
 from importlib.metadata import version
 from pathlib import Path
 
+import mlflow
 import pandas as pd
 import pytest
 from packaging.requirements import Requirement
 
+from overproj_pipeline.tracking import store as mlflow_store
 from tests.helpers.servers import free_port as _free_port, server as _server, stop as _stop, subprocess_env as _env
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]  # every file whose bash blocks are tested
 SMALL_TRAIN = "train.epochs=2,train.grid.set=[Set02],train.grid.arch=[XS]"
+PROGRESS = {"OVERPROJ_PROGRESS_S": "0.001"}  # seconds between two progress lines of a stack
 
 # Command of a bash block (README.md, docs/**/*.md) -> the test below that runs its small form (None: the test
 # command itself; "<file>::<test>": a test of another file).
@@ -77,9 +80,9 @@ COVERED_BY = {
     # docs/own_camera.md
     'kedro run --pipelines=sweep --env quick --params "annotation_sets=[MyCam],sweep.set=MyCam,'
     'sweep.study_prefix=MyCam-"': "test_own_camera_walkthrough",
-    'kedro run --pipelines=train --env quick --params "annotation_sets=[MyCam],train.grid.set=[MyCam],'
+    'kedro run --pipelines=own_camera --env quick --params "annotation_sets=[MyCam],own_camera.grid.set=[MyCam],'
     'hyperparameter_source=sweep"': "test_own_camera_walkthrough",
-    "python -c \"import pandas as pd; print(pd.read_csv('data/07_model_output/train/results.csv')"
+    "python -c \"import pandas as pd; print(pd.read_csv('data/07_model_output/own_camera/results.csv')"
     "[['run_name', 'test_acc', 'model_run_id']])\"": "test_own_camera_walkthrough",
     "mlflow models serve -m runs:/<model_run_id>/model --env-manager local -h 127.0.0.1 -p 5001": "test_own_camera_walkthrough",
     "curl -s http://127.0.0.1:5001/invocations -H 'Content-Type: application/json' -d '{\"dataframe_split\": "
@@ -165,10 +168,11 @@ def trained(tmp_path_factory) -> dict:
     """The small forms of the README's main command, run in a copy of the project."""
     project = _project_copy(tmp_path_factory.mktemp("readme"))
     _run(["kedro", "run", "--pipelines=simulate", "--params", "simulate.generate=[Set02]"], project)
-    _run(["kedro", "run", "--pipelines=train", "--env", "quick", "--params", SMALL_TRAIN], project)
+    # a progress line after every epoch (the default: once a minute)
+    log = _run(["kedro", "run", "--pipelines=train", "--env", "quick", "--params", SMALL_TRAIN], project, **PROGRESS)
     with open(project / "data/07_model_output/train/results.csv") as f:
         results = list(csv.DictReader(f))
-    return {"project": project, "results": results, "uri": f"sqlite:///{project}/mlflow.db"}
+    return {"project": project, "results": results, "uri": f"sqlite:///{project}/mlflow.db", "log": log}
 
 
 @pytest.mark.slow
@@ -179,6 +183,43 @@ def test_kedro_run_simulate_then_train(trained):
     assert not (project / "data/01_raw/OverheadSimIntenseye/Set01").exists()
     assert [(r["set"], r["arch"], r["status"]) for r in results] == [("Set02", "XS", "ok")]
     assert (project / "data/08_reporting/train/table4.md").read_text().strip()
+
+
+def test_the_readme_says_what_a_bare_kedro_run_does():
+    """Kedro's ``__default__`` pipeline is ``simulate`` alone, as the README says (a bare ``kedro run`` trains nothing)."""
+    from tests.helpers.pipelines import pipelines as registered
+
+    pipelines = registered()
+    assert set(pipelines["__default__"].nodes) == set(pipelines["simulate"].nodes)
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    assert (
+        "A bare `kedro run` (no `--pipelines`) runs Kedro's `__default__` pipeline, which is `simulate` alone" in readme
+    )
+
+
+def test_the_own_camera_page_states_the_sweep_budgets_of_conf():
+    """docs/own_camera.md's quick and full sweep budgets are those of conf/quick and conf/base."""
+    from tests.helpers.pipelines import params_of
+
+    def budget(env):
+        sweep = params_of(ROOT, {}, env)["parameters"]["sweep"]
+        trials = (sweep["n_trials"], sweep["budgets"]["L"]["n_trials"], sweep["budgets"]["XL"]["n_trials"])
+        return tuple(str(v) for v in (*trials, sweep["epochs"]))
+
+    text = " ".join((ROOT / "docs/own_camera.md").read_text().split())
+    stated = re.findall(r"(\d+) trials \(L (\d+), XL (\d+)\) of (\d+) epochs", text)
+    assert stated == [budget("quick"), budget(None)]
+
+
+@pytest.mark.slow
+@pytest.mark.process
+def test_a_piped_log_keeps_whole_lines_and_tells_the_progress(trained):
+    """Output that is not a terminal gets one line per record (conf/logging.yml; rich wrapped it at ~50 characters),
+    and a stack's training says its epochs done, the time elapsed and the time left."""
+    log = trained["log"]
+    whole = "0 of 1 runs reused (finished before with the same run key), 0 being trained by another process, 1 to train"
+    assert whole in log, log[-3000:]
+    assert re.search(r"stack 1/1 \(XS x1 mse\): epoch 1 of 2 \(50 %\), \d+ s elapsed, about \d+ s left", log), log
 
 
 @pytest.mark.slow
@@ -437,8 +478,8 @@ def test_bench_train_busy(tmp_path):
     assert re.fullmatch(r"ms_per_model_epoch=\d+(\.\d+)?", out[-1]), out
 
 
-def _results(project: Path) -> list[dict]:
-    with open(project / "data/07_model_output/train/results.csv") as f:
+def _results(project: Path, experiment: str = "train") -> list[dict]:
+    with open(project / f"data/07_model_output/{experiment}/results.csv") as f:
         return list(csv.DictReader(f))
 
 
@@ -625,17 +666,33 @@ def test_own_camera_walkthrough(trained, tmp_path):
 
     sweep, train = (
         next(c for c in commands if c.startswith(f"kedro run --pipelines={name}")).split()
-        for name in ("sweep", "train")
+        for name in ("sweep", "own_camera")
     )
     _run([*sweep[:-1], sweep[-1].strip('"') + "," + SMALL_SWEEP], project)
     (best,) = (project / "data/06_models/sweep/best_hyperparameters.json").glob("*/best_hyperparameters.json")
     record = json.loads(best.read_text())
     assert set(record["hyperparameters"]) == {"XS"} and record["studies"]["XS"]["study_name"] == "MyCam-XS"
-    _run([*train[:-1], train[-1].strip('"') + ",train.grid.arch=[XS],train.epochs=2"], project)
-    (row,) = _results(project)
+    _run([*train[:-1], train[-1].strip('"') + ",own_camera.grid.arch=[XS],own_camera.epochs=2"], project)
+    (row,) = _results(project, "own_camera")
     assert (row["set"], row["arch"], row["status"]) == ("MyCam", "XS", "ok")
+    # apart from the paper's grids: no output of `train`, no child run tagged experiment=train, titles without modes
+    assert not [p for p in project.glob("data/*/train") if any(p.iterdir())]
+    client = mlflow.MlflowClient(f"sqlite:///{project}/mlflow.db")
+    store = [client.get_experiment_by_name("overproj_pipeline").experiment_id]
+    assert client.search_runs(store, "tags.experiment = 'train'") == []
+    assert [r.info.run_id for r in client.search_runs(store, "tags.experiment = 'own_camera'")] == [row["run_id"]]
+    (sweep_run,) = client.search_runs(store, "tags.pipeline_names = \"['sweep']\"")
+    assert sweep_run.info.status == "FINISHED" and sweep_run.data.tags.get("own_camera") == "true"
+    previous = mlflow.get_tracking_uri()
+    try:  # the report's Table 3 is never this sweep's
+        mlflow.set_tracking_uri(f"sqlite:///{project}/mlflow.db")
+        assert mlflow_store.pipeline_texts(store[0], "sweep", "tables") == ({}, "")
+    finally:
+        mlflow.set_tracking_uri(previous)
+    tables = " ".join(p.read_text() for p in (project / "data/08_reporting/own_camera").glob("*.md"))
+    assert "annotation set" in tables and "both_dev" not in tables, tables
     swept = json.loads(best.read_text())["hyperparameters"]["XS"]
-    specs = pd.read_csv(project / "data/05_model_input/train/run_specs.csv")
+    specs = pd.read_csv(project / "data/05_model_input/own_camera/run_specs.csv")
     assert specs.loc[0, "lr"] == pytest.approx(swept["lr"])  # the sweep's values, not Table 3's
 
     listing = next(c for c in commands if c.startswith("python -c"))
