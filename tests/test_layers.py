@@ -38,8 +38,9 @@ LAYERS = [
 # Kedro's fixed files, directly in the package (cli.py: the project's commands, which Kedro looks for there): the
 # "project" layer, above pipelines/ and below tools/.
 ENTRY_POINTS = {
-    f"{PACKAGE}{name}": "project" for name in ("", ".__main__", ".settings", ".pipeline_registry", ".cli", ".serving")
-}  # serving: old models' import path
+    **{f"{PACKAGE}{name}": "project" for name in ("", ".__main__", ".settings", ".pipeline_registry", ".cli")},
+    f"{PACKAGE}.serving": "tracking",  # the served model, at the import path that every logged model uses
+}
 # What the core never imports, even lazily: the frameworks (Kedro and its plugins, MLflow, Optuna, Dask).
 FRAMEWORKS = {
     "kedro",

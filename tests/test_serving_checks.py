@@ -18,9 +18,9 @@ import pytest
 import torch
 from mlflow.exceptions import MlflowException
 
+from overproj_pipeline import serving
 from overproj_pipeline.core.models import OverProjNet
 from overproj_pipeline.core.preprocess import BOX
-from overproj_pipeline.tracking import serving
 from tests.helpers import ROOT
 from tests.helpers.servers import free_port, server
 
@@ -120,7 +120,7 @@ def test_a_model_logged_the_previous_way_still_loads(tmp_path, empty_mlflow_stor
     shutil.copy(empty_mlflow_store, tmp_path / "mlflow.db")
     mlflow.set_tracking_uri(f"sqlite:///{tmp_path / 'mlflow.db'}")
     mlflow.set_experiment("old")
-    tracking = Path(serving.__file__).parent
+    tracking = Path(serving.__file__).parent / "tracking"
     weights, meta = tmp_path / "weights.pt", tmp_path / "settings.json"
     torch.save(OverProjNet(SETTINGS["hidden"]).state_dict(), weights)
     meta.write_text(json.dumps(SETTINGS))
@@ -237,7 +237,7 @@ def test_a_failure_of_the_model_itself_names_no_server_path(monkeypatch, caplog)
         raise RuntimeError("cannot open /srv/secret/weights.pt")
 
     monkeypatch.setattr(serving, "predict_pixels", broken)
-    with caplog.at_level("ERROR", logger="overproj_pipeline.tracking.serving"), pytest.raises(MlflowException) as info:
+    with caplog.at_level("ERROR", logger="overproj_pipeline.serving"), pytest.raises(MlflowException) as info:
         pyfunc.predict(None, BOXES)
     assert info.value.error_code == "INTERNAL_ERROR" and "RuntimeError" in info.value.message
     assert "/srv/secret" not in info.value.serialize_as_json() and "/srv/secret" in caplog.text

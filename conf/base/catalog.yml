@@ -86,6 +86,28 @@ paper_tables:
     filepath: data/07_model_output/{experiment}/results.csv
     metadata: {produced_by: "kedro run --pipelines={experiment}"}
 
+# calibrate: the danger-zone calibration of every trained run, from its validation split only ({run: levels, bin
+# edges, counts, radii, validation scores}); zones: their coverage, radii and alarm rates on the test split, one row
+# per (run, level), also an artifact of the parent run (zones/); register: the champions registered per set
+# (`<experiment>.champions: true`).
+"{experiment}.calibration":
+  type: overproj_pipeline.framework.datasets.JSONDataset
+  filepath: data/07_model_output/{experiment}/calibration.json
+  metadata: {produced_by: "kedro run --pipelines={experiment}"}
+
+"{experiment}.zones":
+  type: kedro_mlflow.io.artifacts.MlflowArtifactDataset
+  artifact_path: zones
+  dataset:
+    type: overproj_pipeline.framework.datasets.CSVDataset
+    filepath: data/07_model_output/{experiment}/zones.csv
+    metadata: {produced_by: "kedro run --pipelines={experiment}"}
+
+"{experiment}.champions":
+  type: overproj_pipeline.framework.datasets.JSONDataset
+  filepath: data/07_model_output/{experiment}/champions.json
+  metadata: {produced_by: "kedro run --pipelines={experiment}"}
+
 # report: <table>.csv and <table>.md per table of the experiment (also artifacts of the parent run, tables/).
 "{experiment}.tables":
   type: overproj_pipeline.framework.datasets.ReportTablesDataset

@@ -41,3 +41,13 @@ dask:
   # the cluster's certificate authority and of this client's certificate and key, e.g.
   #   tls: {ca_file: conf/local/tls/ca.pem, cert: conf/local/tls/dask.pem, key: conf/local/tls/dask-key.pem}
   # A scheduler runs the code its clients send: see docs/distributed.md (Several machines) before starting one.
+
+# Danger zones (docs/zones.md): after evaluate, every run gets a disc around each prediction that holds the true
+# projection with probability `levels`, by split conformal prediction on its validation split alone; `bins` groups
+# the boxes by height (Mondrian, edges from the training boxes), each group with its own radius (1: one radius).
+# The alarm rule is measured with `alarm.workers` floor points per test sample, uniform within `spread_m` of its
+# true landing point; a worker within `danger_m` of it is in danger.
+zones:
+  levels: [0.90, 0.95]
+  bins: 3
+  alarm: {danger_m: 1.0, spread_m: 3.0, workers: 20, seed: 0}

@@ -9,6 +9,7 @@ train:
   progress: true
   history_stride: 10             # validation history logged to MLflow every N epochs
   reuse: true                    # false: train every run again, even those already trained
+  champions: true                # each set's best run with its danger zones: models:/overproj-<set>@champion
   grid:
     set: ${globals:sets}
     arch: [XS, S, M, L, XL]

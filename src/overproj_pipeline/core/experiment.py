@@ -198,6 +198,7 @@ class Experiment(Strict):
     runner: Literal["local", "dask"] = "local"  # how stacks run: here, or as tasks on Dask distributed
     dask: DaskSettings = DaskSettings()
     tables: dict[str, TableLayout] = {}
+    champions: bool = False  # register each set's best run (by validation accuracy) with its zones as `champion`
     figures: dict[str, FigureLayout] = {}
     # Train the grid with each of these presets, side by side (paper: Table 3; sweep: the latest sweep's best); a
     # sweep row's run name ends in -sweep and its `hyperparameters` column says which. None: the project's

@@ -52,6 +52,8 @@ EXPERIMENTS: tuple[Experiment, ...] = (
     Experiment("beyond_seeds", pipeline="beyond", report=False),
     Experiment("beyond_recipe", pipeline="beyond", report=False),
     Experiment("beyond_data_rich", pipeline="beyond", report=False),
+    # danger zones over every deviation mode (results/zones/; not in the report's tables nor the ci profile)
+    Experiment("zones_grid", report=False, ci=False),
     # the sweep's best against the paper's presets (shown in the report's sweep section; not in the ci profile)
     Experiment("sweep_vs_paper", report=False, ci=False),
 )

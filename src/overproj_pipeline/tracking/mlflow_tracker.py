@@ -284,7 +284,7 @@ class MlflowTracker:
     def log_model(self, run_id, model, settings, example, checkpoint):
         import mlflow
 
-        from overproj_pipeline.tracking import serving
+        from overproj_pipeline import serving
 
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp, Path(CHECKPOINT_ARTIFACT).name)

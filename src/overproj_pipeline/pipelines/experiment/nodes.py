@@ -1,5 +1,6 @@
 """Nodes shared by every experiment pipeline (``train`` and the ablations): thin wrappers around
-:mod:`overproj_pipeline.core.runs`, :mod:`overproj_pipeline.reporting.tables` and :mod:`overproj_pipeline.reporting.figures`."""
+:mod:`overproj_pipeline.core.runs`, :mod:`overproj_pipeline.core.zones`, :mod:`overproj_pipeline.reporting.tables` and
+:mod:`overproj_pipeline.reporting.figures`."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ from collections.abc import Mapping
 
 import pandas as pd
 
-from overproj_pipeline.core import evaluation, inputs, runs
+from overproj_pipeline import serving
+from overproj_pipeline.core import evaluation, inputs, runs, zones
 from overproj_pipeline.core.config import Camera, ConfigError, Simulate, known_sets, validate
 from overproj_pipeline.core.experiment import DaskSettings, run_specs, validate_experiment
 from overproj_pipeline.fitting import synthetic
@@ -141,3 +143,44 @@ def evaluate(
         exp.training_split,
         produced_by=f"`kedro run --pipelines={name}`",
     )
+
+
+def calibrate_zones(specs: pd.DataFrame, model_inputs: Mapping, checkpoints: Mapping, settings: dict) -> dict:
+    """``{run name: zone calibration}`` of every trained run, from its validation split only (``zones``)."""
+    cfg = validate(zones.ZoneSettings, dict(settings or {}), "zones")
+    return zones.calibrate_runs(specs, model_inputs, checkpoints, cfg.levels, cfg.bins)
+
+
+def measure_zones(
+    specs: pd.DataFrame, calibration: Mapping, predictions: pd.DataFrame, model_inputs: Mapping, settings: dict
+) -> pd.DataFrame:
+    """Coverage, radii and the alarm rule of every calibrated run on its test predictions, one row per level."""
+    cfg = validate(zones.ZoneSettings, dict(settings or {}), "zones")
+    return zones.evaluate_runs(specs, calibration, predictions, model_inputs, cfg.alarm.model_dump())
+
+
+def register_champions(
+    name: str,
+    results: pd.DataFrame,
+    calibration: Mapping,
+    checkpoints: Mapping,
+    predictions: pd.DataFrame,
+    experiment: dict,
+) -> dict:
+    """With ``<experiment>.champions: true``: each set's best run, logged with its zones and registered as
+    ``overproj-<set>@champion``; ``{set: {name, version, run_id, uri}}`` (empty without it)."""
+    if not validate_experiment(name, experiment).champions:
+        return {}
+    out = {}
+    for set_name, run_name in zones.champions(results).items():
+        row = results[results["run_name"] == run_name].iloc[0]
+        ckpt = checkpoints[run_name]() if callable(checkpoints[run_name]) else checkpoints[run_name]
+        model = evaluation.model_from_weights(ckpt["settings"], ckpt["state_dict"])
+        example = predictions[predictions["run_name"] == run_name].head(5)
+        cal = zones.served_calibration(calibration[run_name])
+        out[set_name] = {
+            "run_name": run_name,
+            **serving.register_champion(str(row["model_run_id"]), model, ckpt["settings"], example, cal, set_name),
+        }
+        log.info("%s: %s registered as %s", name, run_name, out[set_name]["uri"])
+    return out

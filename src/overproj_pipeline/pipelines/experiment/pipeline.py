@@ -1,9 +1,11 @@
-"""The generic experiment pipeline: run specs -> preprocess -> train (stacked) -> evaluate -> report tables and figures.
+"""The generic experiment pipeline: run specs -> preprocess -> train (stacked) -> evaluate -> report tables and figures,
+and after evaluate the danger zones: calibrate (validation split) -> zones (test split) -> register (champions).
 
 ``experiment_pipeline(name)`` builds the same graph for every experiment (its parameter block ``name``: a grid plus
 table and figure layouts), with nodes in the namespace ``name`` (``train.preprocess``, ``train.train``,
-``train.evaluate``, ``train.report``, ``train.figures``) and datasets ``<name>.run_specs``, ``.model_inputs``,
-``.models``, ``.predictions``, ``.results``, ``.tables`` and ``.figures`` (``conf/base/catalog.yml``). The graph
+``train.evaluate``, ``train.calibrate``, ``train.zones``, ``train.register``, ``train.report``, ``train.figures``)
+and datasets ``<name>.run_specs``, ``.model_inputs``, ``.models``, ``.predictions``, ``.results``, ``.calibration``,
+``.zones``, ``.champions``, ``.tables`` and ``.figures`` (``conf/base/catalog.yml``). The graph
 does not depend on the parameters: which sets, runs, tables and figures exist is decided when the nodes run, so
 ``--env`` and ``--params`` apply as Kedro documents. Which experiments exist, and which pipeline trains each, is
 listed once in :mod:`overproj_pipeline.pipelines.experiments` (``pipeline_registry.py`` builds them from it).
@@ -77,6 +79,44 @@ def experiment_pipeline(name: str) -> Pipeline:
             },
             [f"{name}.predictions", f"{name}.results"],
             name="evaluate",
+            namespace=name,
+        ),
+        node(
+            nodes.calibrate_zones,
+            {
+                "specs": f"{name}.run_specs",
+                "model_inputs": f"{name}.model_inputs",
+                "checkpoints": f"{name}.models",
+                "settings": "params:zones",
+            },
+            f"{name}.calibration",
+            name="calibrate",
+            namespace=name,
+        ),
+        node(
+            nodes.measure_zones,
+            {
+                "specs": f"{name}.run_specs",
+                "calibration": f"{name}.calibration",
+                "predictions": f"{name}.predictions",
+                "model_inputs": f"{name}.model_inputs",
+                "settings": "params:zones",
+            },
+            f"{name}.zones",
+            name="zones",
+            namespace=name,
+        ),
+        node(
+            _named(nodes.register_champions, name=name),
+            {
+                "results": f"{name}.results",
+                "calibration": f"{name}.calibration",
+                "checkpoints": f"{name}.models",
+                "predictions": f"{name}.predictions",
+                "experiment": p,
+            },
+            f"{name}.champions",
+            name="register",
             namespace=name,
         ),
         node(
