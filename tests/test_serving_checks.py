@@ -28,17 +28,44 @@ SETTINGS = {"hidden": [8], "batch_norm": False, "dropout": 0.0, "width": 1280, "
 BOXES = pd.DataFrame([[100, 50, 200, 150], [600, 300, 700, 500], [10, 10, 20, 700]], columns=BOX)
 
 
+# A zone calibration as core.zones.served_calibration gives it: two box-height bins, two levels.
+ZONES = {"levels": [0.9, 0.95], "edges": [150.0], "n": [150, 148], "radii": [[4.0, 6.0], [9.0, 12.5]]}
+
+
 @pytest.fixture(scope="module")
 def logged(tmp_path_factory, empty_mlflow_store) -> dict:
-    """A tiny model logged to a sqlite store: ``{"folder", "uri", "run_id"}``."""
+    """A tiny model logged to a sqlite store, and the same with zones registered as ``overproj-Tiny@champion``:
+    ``{"folder", "uri", "run_id", "champion"}``."""
     tmp = tmp_path_factory.mktemp("serving")
     shutil.copy(empty_mlflow_store, tmp / "mlflow.db")
     uri = f"sqlite:///{tmp / 'mlflow.db'}"
     mlflow.set_tracking_uri(uri)
     mlflow.set_experiment("serving")
+    net = OverProjNet(SETTINGS["hidden"])
     with mlflow.start_run() as run:
-        serving.log_model(OverProjNet(SETTINGS["hidden"]), SETTINGS, BOXES.astype("float64"))
-    return {"folder": tmp, "uri": uri, "run_id": run.info.run_id}
+        serving.log_model(net, SETTINGS, BOXES.astype("float64"))
+    champion = serving.register_champion(run.info.run_id, net, SETTINGS, BOXES.astype("float64"), ZONES, "Tiny")
+    return {"folder": tmp, "uri": uri, "run_id": run.info.run_id, "champion": champion}
+
+
+@pytest.mark.slow
+def test_the_champion_returns_each_projection_and_its_zone(logged, model):
+    """The registered model answers the plain model's projections plus one zone radius per level, by box height."""
+    mlflow.set_tracking_uri(logged["uri"])
+    assert logged["champion"] == {
+        "name": "overproj-Tiny",
+        "version": 1,
+        "run_id": logged["run_id"],
+        "uri": "models:/overproj-Tiny@champion",
+    }
+    champion = mlflow.pyfunc.load_model("models:/overproj-Tiny@champion")
+    out = champion.predict(BOXES)
+    assert list(out.columns) == ["proj_x", "proj_y", "zone_90_px", "zone_95_px"]
+    np.testing.assert_array_equal(out[["proj_x", "proj_y"]].to_numpy(), model.predict(BOXES).to_numpy())
+    # box heights 100, 200, 690 px: the first in the bin below 150 px, the others above it
+    np.testing.assert_array_equal(out[["zone_90_px", "zone_95_px"]].to_numpy(), [[4, 6], [9, 12.5], [9, 12.5]])
+    outputs = champion.metadata.get_output_schema().input_names()
+    assert outputs == ["proj_x", "proj_y", "zone_90_px", "zone_95_px"]
 
 
 @pytest.fixture(scope="module")
@@ -180,9 +207,10 @@ def _post(url: str, body: str) -> tuple[int, str]:
 
 @pytest.mark.slow
 @pytest.mark.process
-def test_the_served_model_answers_bad_requests_with_the_reason_and_no_server_paths(logged):
-    """``mlflow models serve`` on 127.0.0.1: an empty request and malformed ones get HTTP 400 with the reason in the
-    top-level message, no ``stack_trace`` and no path of the server; a good one still gets its projections."""
+def test_the_served_champion_answers_zones_and_bad_requests_with_the_reason_and_no_server_paths(logged):
+    """``mlflow models serve -m models:/overproj-Tiny@champion`` on 127.0.0.1: a good request gets each box's
+    projection and zones; an empty request and malformed ones get HTTP 400 with the reason in the top-level message,
+    no ``stack_trace`` and no path of the server."""
     port = free_port()
     url = f"http://127.0.0.1:{port}/invocations"
     split = lambda rows: json.dumps({"dataframe_split": {"columns": BOX, "data": rows}})  # noqa: E731
@@ -192,7 +220,7 @@ def test_the_served_model_answers_bad_requests_with_the_reason_and_no_server_pat
             "models",
             "serve",
             "-m",
-            f"runs:/{logged['run_id']}/model",
+            logged["champion"]["uri"],
             "--env-manager",
             "local",
             "-h",
@@ -219,6 +247,7 @@ def test_the_served_model_answers_bad_requests_with_the_reason_and_no_server_pat
             ]
         }
     assert good[0] == 200 and len(json.loads(good[1])["predictions"]) == 2
+    assert [p["zone_95_px"] for p in json.loads(good[1])["predictions"]] == [6.0, 12.5]
     server_paths = [str(ROOT), sys.prefix, str(logged["folder"]), tempfile.gettempdir() + "/"]
     for reason, (status, body) in answers.items():
         answer = json.loads(body)
