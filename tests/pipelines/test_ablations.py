@@ -36,7 +36,7 @@ QUICK_EPOCHS = {
     "beyond_data_rich": 5,
 }  # the others: the quick profile's 2000 (conf/quick/globals.yml)
 PAPER = json.loads((ROOT / "data/01_raw/paper_tables.json").read_text())
-STAGES = ("build_run_specs", "preprocess", "train", "evaluate", "figures", "report")
+STAGES = ("build_run_specs", "preprocess", "train", "evaluate", "calibrate", "zones", "register", "figures", "report")
 
 
 def test_expected_values_name_registered_experiments():
@@ -65,7 +65,7 @@ def test_every_experiment_is_on_its_registered_pipeline():
     for pipeline, names in experiments.pipelines().items():
         nodes = {n.name for n in found[pipeline].nodes}
         assert {f"{name}.{stage}" for name in names for stage in STAGES} <= nodes, pipeline
-        if names == (pipeline,):  # a pipeline of its own: the generic pipeline's six nodes, nothing else
+        if names == (pipeline,):  # a pipeline of its own: the generic pipeline's nine nodes, nothing else
             assert nodes == {f"{pipeline}.{stage}" for stage in STAGES}
     assert {n.name for n in found["beyond"].nodes if not n.name.startswith("beyond_")} == {
         "beyond.baselines",

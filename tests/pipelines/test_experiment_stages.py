@@ -272,9 +272,12 @@ def test_the_graph_is_static_and_has_no_dotted_names_outside_namespaces(project)
         "train.build_run_specs",
         "train.preprocess",
         "train.train",
+        "train.calibrate",
         "train.evaluate",
         "train.figures",
+        "train.register",
         "train.report",
+        "train.zones",
     ]
     assert train.inputs() >= {"simulated_sets", "annotations", "paper_tables"}
     assert pipelines["simulate"].all_outputs() == {"simulated_sets"}

@@ -4,6 +4,8 @@ test_experiment_stages.py."""
 
 from __future__ import annotations
 
+import json
+
 import mlflow
 import numpy as np
 import pandas as pd
@@ -89,6 +91,19 @@ def test_train_grid_tracks_every_run_and_writes_tables(simulated):
     assert list(pred.columns) == ["proj_x", "proj_y"]
     err = np.linalg.norm(pred.to_numpy() - test[["proj_x", "proj_y"]].to_numpy(), axis=1)
     assert err.mean() == pytest.approx(row["test_ME"], rel=1e-5)
+
+    # danger zones: two levels per run, measured on the test split; each set's best run registered with them
+    zones = pd.read_csv(project / "data/07_model_output/train/zones.csv")
+    assert len(zones) == 16 and set(zones["level"]) == {0.9, 0.95}
+    assert (zones["radius_mean_px"] > 0).all() and (zones["coverage"] > 0).all()
+    assert zones["share_without_floor"].between(0, 1).all()  # 4-epoch models: some zones reach above the horizon
+    champions = json.loads((project / "data/07_model_output/train/champions.json").read_text())
+    assert sorted(champions) == ["Set01", "Set02"]
+    mine = results[results["set"] == "Set02"]
+    best = mine.sort_values(["best_val_acc", "best_val_loss"], ascending=[False, True], kind="stable").iloc[0]
+    assert champions["Set02"]["run_name"] == best["run_name"]
+    served = mlflow.pyfunc.load_model("models:/overproj-Set02@champion").predict(test[["x_l", "y_t", "x_r", "y_b"]])
+    assert list(served.columns) == ["proj_x", "proj_y", "zone_90_px", "zone_95_px"]
 
 
 def test_same_seed_same_results(simulated):

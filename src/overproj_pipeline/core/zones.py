@@ -188,6 +188,12 @@ def alarms(camera_cfg: dict, pred: np.ndarray, radius: np.ndarray, seen: tuple, 
     return out
 
 
+def _finite(values: np.ndarray) -> np.ndarray:
+    """The finite values, or one NaN where there are none (a mean or median of nothing is NaN, without a warning)."""
+    values = values[np.isfinite(values)]
+    return values if len(values) else np.array([np.nan])
+
+
 def zone_rows(
     calibration: Mapping,
     val_scores: np.ndarray,
@@ -200,7 +206,8 @@ def zone_rows(
 ) -> list[dict]:
     """One row per level: test coverage against its binomial 95 % interval, the radii (px, and m through the
     reference map where there is a camera), the fixed radius that reaches the zones' validation coverage with its
-    test coverage, and the alarm rules' miss and false-alarm rates for both (:func:`alarms`)."""
+    test coverage, and the alarm rules' miss and false-alarm rates for both (:func:`alarms`). The radii in metres
+    leave out the zones that reach above the horizon (``share_without_floor``)."""
     pred, true = np.asarray(pred, float), np.asarray(true, float)
     err = np.linalg.norm(pred - true, axis=1)
     test_r, val_r = radii(calibration, heights), radii(calibration, val_heights)
@@ -227,9 +234,11 @@ def zone_rows(
         }
         if camera_cfg:
             metres = floor_radius_m(camera_cfg, pred, r)
-            row["radius_mean_m"] = float(np.nanmean(metres))
-            row["radius_median_m"] = float(np.nanmedian(metres))
-            row["fixed_radius_mean_m"] = float(np.nanmean(floor_radius_m(camera_cfg, pred, np.full(len(r), fixed))))
+            fixed_m = floor_radius_m(camera_cfg, pred, np.full(len(r), fixed))
+            row["radius_mean_m"] = float(_finite(metres).mean())
+            row["radius_median_m"] = float(np.median(_finite(metres)))
+            row["fixed_radius_mean_m"] = float(_finite(fixed_m).mean())
+            row["share_without_floor"] = float(np.isnan(metres).mean())
             danger = float(alarm["danger_m"])
             row.update(alarms(camera_cfg, pred, r, seen, danger))
             fixed_rates = alarms(camera_cfg, pred, np.full(len(r), fixed), seen, danger)
