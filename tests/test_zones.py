@@ -56,12 +56,15 @@ def test_mondrian_bins_match_crepes_bins():
     assert r[0, 0] < r[1, 0] and (r[:, 0] < r[:, 1]).all()  # adapts to the box, wider at the higher level
 
 
-def test_too_small_a_bin_is_a_clear_error():
-    with pytest.raises(
-        zones.ZoneError,
-        match=r"bin 1 of 4: 5 calibration samples cannot give a 0.95 zone: it needs at least 19; use fewer zones.bins",
-    ):
-        zones.calibrate(np.ones(8), np.array([1, 1, 1, 1, 1, 2, 2, 3.0]), np.array([1.0, 2, 3, 4]), [0.95], bins=4)
+def test_bins_too_small_for_the_level_are_merged_and_too_few_samples_is_a_clear_error():
+    assert zones.min_samples(0.95) == 19 and zones.min_samples(0.9) == 9
+    heights = np.r_[np.full(30, 10.0), np.full(10, 100.0)]  # a bin above 50 px would hold 10 < 19 samples
+    train = np.r_[np.full(5, 10.0), np.full(5, 100.0)]  # its median, 55 px, is the edge of two bins
+    cal = zones.calibrate(np.arange(40.0), heights, train, [0.9, 0.95], bins=2)
+    assert cal["edges"] == [] and cal["n"] == [40]
+    assert zones.calibrate(np.arange(40.0), heights, train, [0.9], bins=2)["n"] == [30, 10]
+    with pytest.raises(zones.ZoneError, match=r"18 calibration samples cannot give a 0.95 zone: it needs at least 19"):
+        zones.calibrate(np.ones(18), np.ones(18), np.ones(4), [0.9, 0.95], bins=3)
 
 
 @pytest.mark.parametrize("bins", [1, 3])

@@ -83,24 +83,38 @@ def residuals_px(model: OverProjNet, x: np.ndarray, y: np.ndarray, diagonal: flo
     return np.linalg.norm(out - np.asarray(y, dtype=np.float64), axis=1) * diagonal
 
 
+def min_samples(level: float) -> int:
+    """The fewest calibration samples that give a finite radius at ``level``: ``ceil((n + 1) * level) <= n``."""
+    n = 1
+    while math.ceil((n + 1) * level - 1e-9) > n:
+        n += 1
+    return n
+
+
 def calibrate(
     scores: np.ndarray, heights: np.ndarray, train_heights: np.ndarray, levels: Sequence[float], bins: int = 1
 ) -> dict:
     """A zone calibration (JSON-able) from validation ``scores`` and box ``heights``: the inner bin ``edges``
-    (box height, px, quantiles of ``train_heights``), per bin its sample count ``n`` and one radius per level."""
+    (box height, px, quantiles of ``train_heights``), per bin its sample count ``n`` and one radius per level.
+
+    Where a bin would hold fewer validation samples than the highest level needs (:func:`min_samples`), the boxes
+    are cut into fewer bins, down to one."""
     if bins < 1:
         raise ZoneError(f"zones.bins must be at least 1, got {bins}")
-    edges = np.quantile(np.asarray(train_heights, float), np.arange(1, bins) / bins).tolist() if bins > 1 else []
-    group = np.searchsorted(edges, heights, side="right")
-    radii, counts = [], []
-    for b in range(bins):
-        mine = np.asarray(scores, float)[group == b]
-        counts.append(int(len(mine)))
-        try:
-            radii.append([conformal_quantile(mine, lv) for lv in levels])
-        except ZoneError as err:
-            raise ZoneError(f"box-height bin {b + 1} of {bins}: {err}; use fewer zones.bins") from None
-    return {"levels": [float(v) for v in levels], "edges": edges, "n": counts, "radii": radii}
+    scores, heights = np.asarray(scores, float), np.asarray(heights, float)
+    need = max(min_samples(level) for level in levels)
+    if len(scores) < need:
+        raise ZoneError(
+            f"{len(scores)} calibration samples cannot give a {max(levels):g} zone: it needs at least {need}"
+        )
+    for b in range(bins, 0, -1):
+        edges = np.quantile(np.asarray(train_heights, float), np.arange(1, b) / b).tolist()
+        group = np.searchsorted(edges, heights, side="right")
+        counts = np.bincount(group, minlength=b)
+        if counts.min() >= need:
+            break
+    radii_ = [[conformal_quantile(scores[group == g], lv) for lv in levels] for g in range(len(counts))]
+    return {"levels": [float(v) for v in levels], "edges": edges, "n": counts.tolist(), "radii": radii_}
 
 
 def radii(calibration: Mapping, heights: np.ndarray) -> np.ndarray:
