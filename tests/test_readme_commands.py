@@ -48,6 +48,7 @@ COVERED_BY = {
     "MLFLOW_TRACKING_URI=sqlite:///mlflow.db mlflow runs list --experiment-id 1": "test_mlflow_runs_list",
     "mlflow models predict -m runs:/<model_run_id>/model -i boxes.csv -t csv --env-manager local": "test_mlflow_models_predict",
     "mlflow models serve -m runs:/<model_run_id>/model --env-manager local": "test_mlflow_models_serve",
+    'mlflow models serve -m "models:/overproj-Set01@champion" --env-manager local -h 127.0.0.1': "tests/test_serving_checks.py::test_the_served_champion_answers_zones_and_bad_requests_with_the_reason_and_no_server_paths",
     "kedro run --pipelines=train --from-nodes=train.evaluate": "test_rerun_evaluation_only",
     "kedro run --pipelines=train --env quick --params reuse=false": "test_reuse_false_trains_again",
     "kedro run --pipelines=ablation_deviations --env quick": "test_kedro_run_an_ablation",
@@ -81,7 +82,7 @@ COVERED_BY = {
     'hyperparameter_source=sweep"': "test_own_camera_walkthrough",
     "python -c \"import pandas as pd; print(pd.read_csv('data/07_model_output/train/results.csv')"
     "[['run_name', 'test_acc', 'model_run_id']])\"": "test_own_camera_walkthrough",
-    "mlflow models serve -m runs:/<model_run_id>/model --env-manager local -h 127.0.0.1 -p 5001": "test_own_camera_walkthrough",
+    'mlflow models serve -m "models:/overproj-MyCam@champion" --env-manager local -h 127.0.0.1 -p 5001': "test_own_camera_walkthrough",
     "curl -s http://127.0.0.1:5001/invocations -H 'Content-Type: application/json' -d '{\"dataframe_split\": "
     '{"columns": ["x_l", "y_t", "x_r", "y_b"], "data": [[600, 300, 700, 420]]}}\'': "test_own_camera_walkthrough",
 }
@@ -607,8 +608,8 @@ SMALL_SWEEP = "sweep.studies=[XS],sweep.n_trials=2,sweep.parallel_trials=2,sweep
 def test_own_camera_walkthrough(trained, tmp_path):
     """The walkthrough of docs/own_camera.md in a small form, in a project copy that has no simulated set: its
     Python block writes the annotation files of ``MyCam`` from a table of labels (here the labelled poses of the
-    simulated Set02), a sweep of one study and a training of XS (2 epochs each) run on them, and the model is served
-    and asked for a projection with the page's own ``curl`` command."""
+    simulated Set02), a sweep of one study and a training of XS (2 epochs each) run on them, and the registered
+    champion is served and asked for a projection and its zones with the page's own ``curl`` command."""
     doc = (ROOT / "docs/own_camera.md").read_text()
     commands = doc_commands("own_camera.md")
     project = _project_copy(tmp_path / "mycam")
@@ -643,9 +644,10 @@ def test_own_camera_walkthrough(trained, tmp_path):
     serve = next(c for c in commands if c.startswith("mlflow models serve"))
     curl = next(c for c in commands if c.startswith("curl"))
     port = _free_port()
-    serve = serve.replace("<model_run_id>", row["model_run_id"]).replace("5001", str(port)).split()
+    serve = shlex.split(serve.replace("5001", str(port)))
     # no MLFLOW_TRACKING_URI: as the page says, MLflow finds the project's mlflow.db in the working folder
     with _server(serve, project, f"http://127.0.0.1:{port}/ping", tmp_path / "serve.log"):
         answer = json.loads(_run(["bash", "-c", curl.replace("5001", str(port))], project))
     (prediction,) = answer["predictions"]
-    assert set(prediction) == {"proj_x", "proj_y"} and all(v == v for v in prediction.values())
+    assert set(prediction) == {"proj_x", "proj_y", "zone_90_px", "zone_95_px"}
+    assert all(v == v for v in prediction.values()) and 0 < prediction["zone_90_px"] <= prediction["zone_95_px"]
