@@ -28,7 +28,7 @@ def _pixels(camera: Camera, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return pixels, valid & np.isfinite(pixels).all(-1)
 
 
-def _ground_grid(image: np.ndarray, camera: Camera, spacing: float = 5.0) -> None:
+def ground_grid(image: np.ndarray, camera: Camera, spacing: float = 5.0) -> None:
     """Draw floor lines every ``spacing`` metres in front of the camera."""
     cx, cz = camera.C[0], camera.C[2]
     t = np.linspace(-100.0, 100.0, 801)
@@ -48,7 +48,7 @@ def render_frame(camera_cfg: dict, obj: dict, pose) -> np.ndarray:
     """One BGR frame for a pose-table row (``x, y, z, rot_deg`` plus its box and projection)."""
     camera = Camera.from_config(camera_cfg)
     image = np.full((camera.height, camera.width, 3), FLOOR, np.uint8)
-    _ground_grid(image, camera)
+    ground_grid(image, camera)
     corners = np.round(_pixels(camera, prism_corners(obj, pose))[0]).astype(np.int32)
     for a, b in _EDGES:
         cv2.line(image, tuple(map(int, corners[a])), tuple(map(int, corners[b])), PRISM, 2, cv2.LINE_AA)

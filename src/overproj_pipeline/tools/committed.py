@@ -15,6 +15,7 @@ PAPER_FIDELITY = Path("results/paper_fidelity")  # one <experiment>.csv per expe
 BEYOND = Path("results/beyond")  # the tables and the limit plot of the newest `beyond` run
 REGRESSION = Path("results/regression")  # power.csv of the regression check (tools/power.py)
 SWEEP = Path("results/sweep")  # the newest `sweep` and `sweep_vs_paper` runs (tools/sweep_results.py)
+ZONES = Path("results/zones")  # the danger zones of the zones_grid runs (tools/zones_results.py): coverage.csv
 FIGURES = PAPER_FIDELITY / "figures"  # Figures 12-15 drawn from the committed ablation_coord_transform.csv
 
 
