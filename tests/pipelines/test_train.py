@@ -45,7 +45,7 @@ def simulated(project):
     return project
 
 
-def test_train_grid_tracks_every_run_and_writes_tables(simulated):
+def test_train_grid_tracks_every_run_and_writes_tables(simulated, tmp_path):
     project = simulated
     run_pipeline(project, "train", _train_params())
     results = pd.read_csv(project / "data/07_model_output/train/results.csv")
@@ -104,6 +104,16 @@ def test_train_grid_tracks_every_run_and_writes_tables(simulated):
     assert champions["Set02"]["run_name"] == best["run_name"]
     served = mlflow.pyfunc.load_model("models:/overproj-Set02@champion").predict(test[["x_l", "y_t", "x_r", "y_b"]])
     assert list(served.columns) == ["proj_x", "proj_y", "zone_90_px", "zone_95_px"]
+
+    from overproj_pipeline.tools import zones_results
+
+    written = zones_results.export(project, tmp_path, "test", "0" * 40, experiment="train")
+    assert [p.name for p in written] == ["coverage.csv", "provenance.json", "frame.png"]
+    provenance = json.loads(written[1].read_text())
+    assert provenance["runs"] == 8 and provenance["epochs"] == [4] and provenance["profile"] == "test"
+    assert set(provenance["data_digest"]) == {"Set01/both_dev", "Set02/both_dev"} and len(provenance["missing"]) == 96
+    assert provenance["zones"]["levels"] == [0.9, 0.95]
+    assert pd.read_csv(written[0]).equals(zones) and written[2].stat().st_size > 10_000
 
 
 def test_same_seed_same_results(simulated):

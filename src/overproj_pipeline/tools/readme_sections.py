@@ -390,6 +390,100 @@ def regression_power(tables: dict, paper: dict) -> str:
     return "\n" + _wrap(text) + "\n" + _md(table.astype(str)) + "\n"
 
 
+def _pct(v: float) -> str:
+    return f"{100 * v:.1f}"
+
+
+def zones_coverage(tables: dict, paper: dict) -> str:
+    """Danger zones (results/zones/): per set and mode, test coverage at each level over the architectures (the
+    cells outside their binomial 95 % interval counted), the mean radius (px, m) against the fixed radius of equal
+    validation coverage, the cells outside, and the alarm rule against the fixed-radius rule."""
+    t = tables["coverage"]
+    levels = sorted(t["level"].unique())
+    archs = [a for a in ARCHS if a in set(t["arch"])]
+    rows = []
+    for (set_name, mode), g in t.groupby(["set", "mode"], sort=False):
+        row = {"set": set_name, "mode": mode, "test n": str(int(g["n_test"].iloc[0]))}
+        for lv in levels:
+            c = g[g["level"] == lv]
+            out = int((~c["in_interval"].astype(bool)).sum())
+            cov = f"{_pct(c['coverage'].min())}–{_pct(c['coverage'].max())}" + (f" ({out} out)" if out else "")
+            row[f"coverage {_pct(lv)} %"] = cov
+            row[f"radius {_pct(lv)} % px (m)"] = (
+                f"{c['radius_mean_px'].mean():.1f} ({c['radius_mean_m'].mean():.2f})"
+                f" vs {c['fixed_radius_px'].mean():.1f}"
+            )
+        rows.append(row)
+    outside = t[~t["in_interval"].astype(bool)]
+    listed = "; ".join(
+        f"{r['arch']}-{r['set']}-{r['mode']} at {_pct(r['level'])} %: {_pct(r['coverage'])} % "
+        f"(interval {_pct(r['binom_lo'])}–{_pct(r['binom_hi'])})"
+        for r in outside.to_dict("records")
+    )
+    top = t[t["level"] == max(levels)]
+    alarm = (
+        top.groupby("set", sort=False)[
+            [
+                "zone_miss",
+                "fixed_zone_miss",
+                "zone_false_alarm",
+                "fixed_zone_false_alarm",
+                "dilated_miss",
+                "fixed_dilated_miss",
+                "dilated_false_alarm",
+                "fixed_dilated_false_alarm",
+            ]
+        ]
+        .mean()
+        .reset_index()
+    )
+    alarm_rows = [
+        {
+            "set": r["set"],
+            "zone: miss / false alarm": f"{_pct(r['zone_miss'])} / {_pct(r['zone_false_alarm'])}",
+            "fixed: miss / false alarm": f"{_pct(r['fixed_zone_miss'])} / {_pct(r['fixed_zone_false_alarm'])}",
+            "zone + 1 m: miss / false alarm": f"{_pct(r['dilated_miss'])} / {_pct(r['dilated_false_alarm'])}",
+            "fixed + 1 m: miss / false alarm": (
+                f"{_pct(r['fixed_dilated_miss'])} / {_pct(r['fixed_dilated_false_alarm'])}"
+            ),
+        }
+        for r in alarm.to_dict("records")
+    ]
+    text = (
+        f"{len(t) // len(levels)} runs ({', '.join(archs)}; {len(t)} cells). Coverage: the range over the "
+        "architectures of the share of test samples whose true projection lies in its zone, in %, with the count of "
+        "cells outside the binomial 95 % interval around the level for the test size. Radius: the mean zone radius "
+        "over the test samples and architectures in px (in metres through the reference distance map of MME_ref, "
+        "the largest floor distance to the zone's rim), against (vs) the smallest fixed radius that reaches the "
+        "same coverage on validation."
+    )
+    cells = (
+        f"Cells outside their interval ({len(outside)} of {len(t)}): {listed}."
+        if len(outside)
+        else (f"All {len(t)} cells lie inside their interval.")
+    )
+    alarm_text = (
+        f"The alarm rule at {_pct(max(levels))} %, mean over the architectures on all four modes: workers sampled "
+        "uniformly within 3 m of each test sample's true landing point; miss = a worker within 1 m of it with no "
+        "alarm, false alarm = an alarm for a worker further away (in %). zone: the worker's pixel lies in the zone; "
+        "+ 1 m: the worker's floor point lies within 1 m plus the zone's floor radius of the predicted landing "
+        "point; fixed: the same with the fixed radius."
+    )
+    return (
+        "\n"
+        + _wrap(text)
+        + "\n"
+        + _md(pd.DataFrame(rows))
+        + "\n\n"
+        + _wrap(cells)
+        + "\n"
+        + _wrap(alarm_text)
+        + "\n"
+        + _md(pd.DataFrame(alarm_rows))
+        + "\n"
+    )
+
+
 SECTIONS = {  # name -> (results folder, renderer)
     "paper_fidelity_table4": (committed.PAPER_FIDELITY, table4),
     "paper_fidelity_tables8_11": (committed.PAPER_FIDELITY, tables8_11),
@@ -400,6 +494,7 @@ SECTIONS = {  # name -> (results folder, renderer)
     "sweep_table3": (committed.SWEEP, sweep_table3),
     "sweep_vs_paper": (committed.SWEEP, sweep_vs_paper_section),
     "regression_power": (committed.REGRESSION, regression_power),
+    "zones_coverage": (committed.ZONES, zones_coverage),
 }
 # the documents with generated sections, and the sections each holds (every section is in one document)
 DOCUMENTS = {

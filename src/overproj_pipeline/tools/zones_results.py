@@ -61,11 +61,13 @@ def _imwrite(path: Path, image: np.ndarray) -> None:
         raise OSError(f"{path}: OpenCV could not write the figure")
 
 
-def provenance(project: Path, table: pd.DataFrame, results: pd.DataFrame, profile: str, commit: str) -> dict:
+def provenance(
+    project: Path, table: pd.DataFrame, results: pd.DataFrame, profile: str, commit: str, experiment: str = EXPERIMENT
+) -> dict:
     """Where the table comes from: commit, date, host, CPU, profile, epochs, data digest per set and mode, the
     zone settings, and the cells of the 5 x 4 x 5 grid that are missing."""
     digests = {}
-    for npz in sorted((project / "data/05_model_input" / EXPERIMENT).glob("*/*/ct.npz")):
+    for npz in sorted((project / "data/05_model_input" / experiment).glob("*/*/ct.npz")):
         with np.load(npz, allow_pickle=False) as data:
             meta = json.loads(str(data["meta"]))
         digests[f"{npz.parent.parent.name}/{npz.parent.name}"] = meta["digest"]
@@ -73,24 +75,26 @@ def provenance(project: Path, table: pd.DataFrame, results: pd.DataFrame, profil
     missing = [f"{a}-{s}-{m}" for s in SETS for m in MODES for a in ARCHS if (s, m, a) not in have]
     settings = committed.parameters(project)["zones"]
     return {
-        "experiment": EXPERIMENT,
+        "experiment": experiment,
         "commit": commit,
         "date": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "host": socket.gethostname(),
         "cpu": _cpu(),
         "profile": profile,
         "epochs": sorted({int(e) for e in results["epochs"]}),
-        "runs": int(len(have)),
+        "runs": int(table["run_name"].nunique()),
         "missing": missing,
         "zones": settings,
         "data_digest": digests,
     }
 
 
-def figure(project: Path, table: pd.DataFrame) -> np.ndarray:
-    """The zones of :data:`FIGURE_RUN` on a few of its test samples, drawn on its set's camera frame."""
-    out = project / "data/07_model_output" / EXPERIMENT
-    row = table[(table[list(FIGURE_RUN)] == pd.Series(FIGURE_RUN)).all(axis=1)].iloc[0]
+def figure(project: Path, table: pd.DataFrame, experiment: str = EXPERIMENT) -> np.ndarray:
+    """The zones of :data:`FIGURE_RUN` (else the first run) on a few of its test samples, drawn on its set's camera
+    frame."""
+    out = project / "data/07_model_output" / experiment
+    chosen = table[(table[list(FIGURE_RUN)] == pd.Series(FIGURE_RUN)).all(axis=1)]
+    row = (chosen if len(chosen) else table).iloc[0]
     calibration = json.loads((out / "calibration.json").read_text())[row["run_name"]]
     preds = pd.read_parquet(out / "predictions.parquet")
     preds = preds[preds["run_name"] == row["run_name"]]
@@ -98,22 +102,24 @@ def figure(project: Path, table: pd.DataFrame) -> np.ndarray:
     r = zones.radii(calibration, (picks["y_b"] - picks["y_t"]).to_numpy())
     for i in range(r.shape[1]):
         picks[f"zone_{i}"] = r[:, i]
-    part = f"{FIGURE_RUN['set']}/{FIGURE_RUN['mode']}/ct.npz"
-    with np.load(project / "data/05_model_input" / EXPERIMENT / part, allow_pickle=False) as data:
+    part = f"{row['set']}/{row['mode']}/ct.npz"
+    with np.load(project / "data/05_model_input" / experiment / part, allow_pickle=False) as data:
         camera = json.loads(str(data["meta"]))["camera"]
     title = f"{row['run_name']}: test boxes, true (x) and predicted (dot) projections, danger zones"
     return zone_frame(camera, picks, calibration["levels"], title)
 
 
-def export(project: Path, root: Path, profile: str, commit: str) -> list[Path]:
-    out = project / "data/07_model_output" / EXPERIMENT
+def export(project: Path, root: Path, profile: str, commit: str, experiment: str = EXPERIMENT) -> list[Path]:
+    """Write ``root/results/zones/{coverage.csv,provenance.json,frame.png}`` from ``experiment``'s outputs in
+    ``project``; the paths written."""
+    out = project / "data/07_model_output" / experiment
     table = pd.read_csv(out / "zones.csv")
     results = pd.read_csv(out / "results.csv")
     folder = root / committed.ZONES
     folder.mkdir(parents=True, exist_ok=True)
     paths = [folder / "coverage.csv", folder / "provenance.json", folder / "frame.png"]
-    record = provenance(project, table, results, profile, commit)
-    image = figure(project, table)
+    record = provenance(project, table, results, profile, commit, experiment)
+    image = figure(project, table, experiment)
     _write(paths[0], lambda p: table.to_csv(p, index=False))
     _write(paths[1], lambda p: p.write_text(json.dumps(record, indent=1) + "\n"))
     _write(paths[2], lambda p: _imwrite(p, image))
@@ -127,9 +133,10 @@ def main(argv=None) -> None:
     ex.add_argument("--project", type=Path, default=Path("."))
     ex.add_argument("--profile", required=True, help="the profile of the run (quick, or base for the paper's)")
     ex.add_argument("--commit", default=None, help="the code's commit (default: this checkout's HEAD)")
+    ex.add_argument("--experiment", default=EXPERIMENT, help=f"the experiment whose zones to export ({EXPERIMENT})")
     args = parser.parse_args(argv)
     commit = args.commit or subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    for path in export(args.project.resolve(), Path("."), args.profile, commit):
+    for path in export(args.project.resolve(), Path("."), args.profile, commit, args.experiment):
         print(f"wrote {path}")
 
 
