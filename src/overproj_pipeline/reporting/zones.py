@@ -32,17 +32,20 @@ def zone_frame(
             for i in reversed(range(len(levels))):
                 radius = max(1, int(round(getattr(s, f"zone_{i}") * scale)))
                 cv2.circle(image, at(s.pred_x, s.pred_y), radius, ZONE_COLOURS[i], thin, cv2.LINE_AA)
-            cv2.circle(image, at(s.pred_x, s.pred_y), max(2, int(scale)), PRED, -1, cv2.LINE_AA)
-            cv2.drawMarker(image, at(s.proj_x, s.proj_y), TRUE, cv2.MARKER_TILTED_CROSS, int(6 * scale), thin)
+            cv2.circle(image, at(s.pred_x, s.pred_y), int(min(max(2, scale), 6)), PRED, -1, cv2.LINE_AA)
+            size = int(min(max(6 * scale, 8), 24))
+            cv2.drawMarker(image, at(s.proj_x, s.proj_y), TRUE, cv2.MARKER_TILTED_CROSS, size, thin)
 
     draw(frame, thin=2)
     crops = []
     side = camera.width // max(len(samples), 1)
-    half = side / (2 * zoom)
     for s in samples.itertuples():
         crop = np.full((side, side, 3), FLOOR, np.uint8)
         cx, cy = (s.pred_x + s.proj_x) / 2, (s.pred_y + s.proj_y) / 2
-        draw(crop, (cx - half, cy - half), zoom, 2)
+        reach = max(getattr(s, f"zone_{len(levels) - 1}"), np.hypot(s.pred_x - s.proj_x, s.pred_y - s.proj_y), 4.0)
+        zoom = side / (2 * 1.3 * reach)
+        draw(crop, (cx - side / (2 * zoom), cy - side / (2 * zoom)), zoom, 2)
+        cv2.putText(crop, f"x{zoom:.0f}", (6, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, TEXT, 1, cv2.LINE_AA)
         crops.append(crop)
     rows = [frame]
     if crops:
