@@ -13,7 +13,7 @@ from overproj_pipeline.core import metrics
 from overproj_pipeline.core.inputs import meta, spec_part
 from overproj_pipeline.core.models import OverProjNet
 from overproj_pipeline.core.preprocess import BOX, decode_targets, encode_boxes
-from overproj_pipeline.core.runs import SCORES, TRAIN_SCORES, MissingCheckpoint, _inputs, _load, run_key
+from overproj_pipeline.core.runs import TRAIN_SCORES, MissingCheckpoint, _inputs, _load, run_key
 from overproj_pipeline.core.tracker import NullTracker, Tracker
 
 
@@ -41,15 +41,13 @@ def model_from_weights(settings: dict, state_dict: dict) -> OverProjNet:
 
 
 def scores(model, inputs: Mapping[str, np.ndarray], m: dict, transform: bool) -> tuple[dict[str, float], np.ndarray]:
-    """Test acc / ME / MXE (pixels), MME and MME_ref (metres, NaN without a camera) and the predicted pixels."""
+    """Every test metric of :data:`~overproj_pipeline.core.metrics.METRICS` (a camera metric is NaN without a
+    camera) and the predicted pixels."""
     boxes, true = inputs["boxes_test"], inputs["proj_test"]
     width, height = int(m["width"]), int(m["height"])
     x, out, pred = predict(model, boxes, width, height, transform)
-    result = metrics.pixel_metrics(pred, true, width, height)
-    camera = m.get("camera")
-    result["MME"] = metrics.metric_error(pred, true, camera) if camera else float("nan")
-    result["MME_ref"] = metrics.metric_error_ref(out, inputs["Y_test"], x, camera) if camera else float("nan")
-    return result, pred
+    test = metrics.Predictions(pred, true, x, out, inputs["Y_test"], width, height, m.get("camera") or None)
+    return metrics.all_scores(test), pred
 
 
 def evaluate(
@@ -81,7 +79,7 @@ def evaluate(
                 f"the checkpoint of run {name} was trained for another spec, data or training "
                 f"code (run key {ckpt['run_key']}, now {key}); run {produced_by}"
             )
-        test = {f"test_{k}": float("nan") for k in SCORES}
+        test = {f"test_{k}": float("nan") for k in metrics.score_names()}
         if ckpt["status"] == "ok":
             model = model_from_weights(ckpt["settings"], ckpt["state_dict"])
             result, pred = scores(model, inputs[part], m, bool(r["transform"]))

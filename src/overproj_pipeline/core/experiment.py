@@ -14,9 +14,10 @@ from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
 import pandas as pd
-from pydantic import Field, create_model, model_validator
+from pydantic import AfterValidator, Field, create_model, model_validator
 from pydantic_core import PydanticCustomError
 
+from overproj_pipeline.core import metrics as metric_registry
 from overproj_pipeline.core.config import ConfigError, Float, Int, Mode, Strict, validate
 from overproj_pipeline.core.models import ARCHITECTURES
 from overproj_pipeline.core.training.schedules import SCHEDULERS
@@ -24,6 +25,21 @@ from overproj_pipeline.core.training.schedules import SCHEDULERS
 Arch = Literal[tuple(ARCHITECTURES)]  # type: ignore[valid-type]
 Loss = Literal["mse", "mhoe"]
 Scheduler = Literal[tuple(SCHEDULERS)]  # type: ignore[valid-type]
+
+
+def _one_of(known: Callable[[], tuple[str, ...]]):
+    """A metric name among ``known()``, read from the metric registry when a layout is checked."""
+
+    def check(name: str) -> str:
+        if name not in known():
+            raise ValueError(f"must be one of {', '.join(map(repr, known()))}")
+        return name
+
+    return Annotated[str, AfterValidator(check)]
+
+
+MetricName = _one_of(metric_registry.score_names)
+FigureMetric = _one_of(metric_registry.figure_metrics)
 
 
 class Augment(Strict):
@@ -129,7 +145,7 @@ class TableLayout(Strict):
     average: list[str] = ["seed"]
     row: str = "set"
     col: str = "arch"
-    metrics: list[Literal["acc", "ME", "MXE", "MME", "MME_ref"]] = ["acc", "ME", "MXE"]
+    metrics: list[MetricName] = Field(default_factory=lambda: list(metric_registry.default_metrics()))
 
     @model_validator(mode="after")
     def _known_axes(self):
@@ -159,7 +175,7 @@ class FigureLayout(Strict):
     kind: Literal["ct_difference"]
     title: str
     by: PairAxis | None = None
-    metric: Literal["acc", "ME", "MXE"] = "acc"
+    metric: FigureMetric = "acc"
     where: dict[str, Any] = {}
 
     @model_validator(mode="after")

@@ -1,6 +1,16 @@
-"""Evaluation metrics of the paper: accuracy, mean / max pixel error and mean metric error."""
+"""Evaluation metrics of the paper: accuracy, mean / max pixel error and mean metric error.
+
+:data:`METRICS` defines each test metric once (name, how it is computed, its direction, decimals and label, and
+whether figures and tables use it by default); the run scores, the experiment schema's metric names, the tables'
+decimals and the figures' labels all read it. Adding a metric is one :class:`Metric` in :data:`METRICS`
+(docs/experiments.md, "Adding a metric").
+"""
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -90,3 +100,120 @@ def metric_error_ref(
     true_px = reference_lookup_pixels(true_targets, model_inputs, width, height)
     diff = reference_ground_map(camera_cfg, pred_px) - reference_ground_map(camera_cfg, true_px)
     return float(np.linalg.norm(diff, axis=1).mean())
+
+
+@dataclass(frozen=True)
+class Predictions:
+    """What a test metric is computed from: the predicted and true projection pixels ``[n, 2]``, the model's
+    normalised inputs, outputs and targets, the image size and the set's camera (``None``: no camera)."""
+
+    pred: np.ndarray
+    true: np.ndarray
+    inputs: np.ndarray
+    outputs: np.ndarray
+    targets: np.ndarray
+    width: int
+    height: int
+    camera: dict | None
+
+    @cached_property
+    def errors(self) -> np.ndarray:
+        return pixel_errors(self.pred, self.true)
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One test metric, logged as ``test_<name>``.
+
+    ``needs_camera``: NaN on a set without a camera; ``figure``: a ``ct_difference`` figure may plot it;
+    ``default``: in a grid table whose layout gives no ``metrics``; ``close``: a cell is "close to the paper" within
+    this |ours − paper| (the tables count such cells; ``None``: not counted).
+    """
+
+    name: str
+    compute: Callable[[Predictions], float]
+    higher_is_better: bool
+    decimals: int
+    label: str
+    needs_camera: bool = False
+    figure: bool = False
+    default: bool = False
+    close: float | None = None
+
+
+METRICS: dict[str, Metric] = {
+    m.name: m
+    for m in (
+        Metric(
+            "acc",
+            lambda p: float(np.mean(p.errors <= ACC_SHARE * diagonal(p.width, p.height))),
+            higher_is_better=True,
+            decimals=3,
+            label="test accuracy",
+            figure=True,
+            default=True,
+            close=0.03,
+        ),
+        Metric(
+            "ME",
+            lambda p: float(p.errors.mean()),
+            higher_is_better=False,
+            decimals=2,
+            label="test mean pixel error (px)",
+            figure=True,
+            default=True,
+        ),
+        Metric(
+            "MXE",
+            lambda p: float(p.errors.max()),
+            higher_is_better=False,
+            decimals=2,
+            label="test max pixel error (px)",
+            figure=True,
+            default=True,
+        ),
+        Metric(
+            "MME",
+            lambda p: metric_error(p.pred, p.true, p.camera),
+            higher_is_better=False,
+            decimals=2,
+            label="test metric error (m)",
+            needs_camera=True,
+        ),
+        Metric(
+            "MME_ref",
+            lambda p: metric_error_ref(p.outputs, p.targets, p.inputs, p.camera),
+            higher_is_better=False,
+            decimals=2,
+            label="test metric error as the reference trainer computes it (m)",
+            needs_camera=True,
+        ),
+    )
+}
+
+
+def metric(name: str) -> Metric:
+    """The metric ``name`` of :data:`METRICS`; an unknown name is an error listing the known ones."""
+    if name not in METRICS:
+        raise KeyError(f"unknown metric {name!r}; metrics: {', '.join(METRICS)}")
+    return METRICS[name]
+
+
+def score_names() -> tuple[str, ...]:
+    """Every metric's name, in :data:`METRICS`' order."""
+    return tuple(METRICS)
+
+
+def figure_metrics() -> tuple[str, ...]:
+    """The metrics a figure may plot."""
+    return tuple(m.name for m in METRICS.values() if m.figure)
+
+
+def default_metrics() -> tuple[str, ...]:
+    """The metrics of a grid table whose layout names none."""
+    return tuple(m.name for m in METRICS.values() if m.default)
+
+
+def all_scores(p: Predictions) -> dict[str, float]:
+    """``{name: value}`` of every metric on ``p`` (NaN for a camera metric when ``p`` has no camera)."""
+    return {m.name: m.compute(p) if p.camera or not m.needs_camera else float("nan") for m in METRICS.values()}

@@ -37,7 +37,6 @@ log = logging.getLogger(__name__)
 # Bump when the numbers a run produces change for the same spec and data (trainer, losses, preprocessing):
 # every run key changes, so no run trained by older code is reused.
 TRAINING_VERSION = 1
-SCORES = ("acc", "ME", "MXE", "MME", "MME_ref")
 TRAIN_SCORES = ("best_epoch", "best_val_acc", "best_val_loss", "train_seconds")
 WAIT_POLL_S = 5.0  # how often (seconds) train() looks whether the runs that other processes train have finished
 ARRAYS = ("X_train", "Y_train", "X_val", "Y_val", "X_test", "Y_test", "boxes_test", "proj_test", "sample_test")

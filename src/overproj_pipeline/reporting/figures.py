@@ -12,6 +12,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from overproj_pipeline.core.experiment import AXIS_NAMES
+from overproj_pipeline.core.metrics import figure_metrics, metric as metric_spec
 
 log = logging.getLogger(__name__)
 
@@ -26,7 +27,6 @@ AXIS_LABELS = {
     "dropout": "dropout p",
     "seed": "seed",
 }
-METRIC_LABELS = {"acc": "test accuracy", "ME": "test mean pixel error (px)", "MXE": "test max pixel error (px)"}
 _FLAGS = {
     True: True,
     "True": True,
@@ -102,6 +102,8 @@ def ct_difference_plot(
     with the points overlaid and a dashed zero line; a BGR uint8 image."""
     if by is not None and by not in diffs.columns:
         raise ValueError(f"figure {title!r}: no axis {by!r} in the differences; axes: {', '.join(PAIR_AXES)}")
+    if metric not in figure_metrics():
+        raise ValueError(f"figure {title!r}: metric {metric!r} is not plotted; figure metrics: {figure_metrics()}")
     import matplotlib
 
     with matplotlib.rc_context(matplotlib.rcParamsDefault):  # not a style another library set (optuna: ggplot)
@@ -109,7 +111,7 @@ def ct_difference_plot(
 
 
 def _ct_difference_plot(diffs: pd.DataFrame, by: str | None, title: str, metric: str, dpi: int) -> np.ndarray:
-    groups = box_groups(diffs, by)
+    groups, label = box_groups(diffs, by), metric_spec(metric).label
     width = max(6.0, 1.2 * len(groups) + 2.4)  # inches
     fig = Figure(figsize=(width, 4.6), dpi=dpi)
     canvas = FigureCanvasAgg(fig)
@@ -128,9 +130,9 @@ def _ct_difference_plot(diffs: pd.DataFrame, by: str | None, title: str, metric:
     for i, (_, values) in enumerate(groups, 1):
         x = i + jitter.uniform(-0.12, 0.12, len(values))
         ax.scatter(x, values, s=14, color="tab:blue", alpha=0.6, edgecolors="none", zorder=3)
-    ax.set_ylabel(f"{METRIC_LABELS[metric]} with CT − without CT")
+    ax.set_ylabel(f"{label} with CT − without CT")
     ax.set_xlabel(AXIS_LABELS.get(by, by) if by else "pairs of runs with the same axes and epochs")
-    title = title or f"Effect of the coordinate transform on {METRIC_LABELS[metric]}"
+    title = title or f"Effect of the coordinate transform on {label}"
     ax.set_title(textwrap.fill(title, int(width * 11)), fontsize=10)
     ax.grid(axis="y", alpha=0.3)
     return bgr_image(fig, canvas)

@@ -7,8 +7,8 @@ import re
 import numpy as np
 import pandas as pd
 
-METRICS = ("acc", "ME", "MXE")
-DECIMALS = {"acc": 3, "ME": 2, "MXE": 2, "MME": 2, "MME_ref": 2}
+from overproj_pipeline.core.metrics import default_metrics, metric
+
 _SIGNED_ZERO = re.compile(r"(?<![\w.])[-+\u2212](0\.0+)(?![\d])")
 
 
@@ -145,8 +145,10 @@ def check_averaging(results: pd.DataFrame, keep: list[str], averaged: list[str],
         )
 
 
-def aggregate(results: pd.DataFrame, by: list[str], metrics=METRICS) -> pd.DataFrame:
-    """Mean, std and count over seeds (and any other axis not in ``by``) of the ok runs' test metrics."""
+def aggregate(results: pd.DataFrame, by: list[str], metrics=None) -> pd.DataFrame:
+    """Mean, std and count over seeds (and any other axis not in ``by``) of the ok runs' test ``metrics`` (by
+    default the registry's default metrics)."""
+    metrics = default_metrics() if metrics is None else metrics
     ok = results[results["status"] == "ok"]
     cols = {f"test_{m}": m for m in metrics}
     agg = ok.groupby(by, sort=False)[list(cols)].agg(["mean", "std", "count"])
@@ -159,7 +161,7 @@ def grid_table(
     paper: dict | PaperCells,
     row: str = "set",
     col: str = "arch",
-    metrics=METRICS,
+    metrics=None,
     missing_sets: dict[str, str] | None = None,
 ) -> pd.DataFrame:
     """Long table: one line per (row, col, metric) with ours (mean, std, n), the paper's value and the difference.
@@ -170,6 +172,7 @@ def grid_table(
     """
     if not isinstance(paper, PaperCells):
         paper = PaperCells({"table": paper}, "table" if paper else None, row, col)
+    metrics = default_metrics() if metrics is None else metrics
     agg = aggregate(results, [row, col], metrics)
     lines = []
     for r in agg.itertuples(index=False):
@@ -270,22 +273,19 @@ def _cell(value, std, ref, decimals: int, note: str = "") -> str:
 def grid_markdown(table: pd.DataFrame, title: str, row: str = "set", col: str = "arch") -> str:
     """One Markdown table per metric: rows x columns, cells ``ours ± std (paper, diff)``."""
     parts = [f"## {title}", "", "Cells: ours (± std over seeds when several) (paper, ours − paper)."]
-    for metric, group in table.groupby("metric", sort=False):
-        decimals = DECIMALS.get(metric, 3)
+    for name, group in table.groupby("metric", sort=False):
+        decimals = metric(name).decimals
         notes = group["note"] if "note" in group.columns else [""] * len(group)
         group = group.assign(
             cell=[_cell(r.ours, r.ours_std, r.paper, decimals, n) for r, n in zip(group.itertuples(), notes)]
         )
         wide = group.pivot(index=row, columns=col, values="cell")
         wide = wide.reindex(index=list(dict.fromkeys(group[row])), columns=list(dict.fromkeys(group[col])))
-        parts += ["", f"### {metric}", "", wide.fillna("").to_markdown(disable_numparse=True)]
-        summary = gap_summary(group, row, col, decimals, CLOSE.get(metric))
+        parts += ["", f"### {name}", "", wide.fillna("").to_markdown(disable_numparse=True)]
+        summary = gap_summary(group, row, col, decimals, metric(name).close)
         if summary:
             parts += ["", summary]
     return "\n".join(parts) + "\n"
-
-
-CLOSE = {"acc": 0.03}  # "close to the paper": |ours - paper| at most this (test accuracy)
 
 
 def gap_summary(group: pd.DataFrame, row: str, col: str, decimals: int, close: float | None = None) -> str:
@@ -314,11 +314,13 @@ def best_arch_markdown(table: pd.DataFrame, title: str) -> str:
             "best arch (paper)": (
                 f"{r['arch']} ({r['paper_arch']})" if r["paper_arch"] == r["paper_arch"] else r["arch"]
             ),
-            "ME px": _cell(r["ME"], r["ME_std"], r["paper_ME"], 2),
+            "ME px": _cell(r["ME"], r["ME_std"], r["paper_ME"], metric("ME").decimals),
         }
         for m in shown:
             row[columns[m]] = (
-                _cell(r[m], r[f"{m}_std"], r["paper_MME"], 2) if r.get("camera", True) else "n/a (no camera)"
+                _cell(r[m], r[f"{m}_std"], r["paper_MME"], metric(m).decimals)
+                if r.get("camera", True)
+                else "n/a (no camera)"
             )
         rows.append(row)
     notes = [

@@ -22,7 +22,8 @@ import numpy as np
 import pandas as pd
 
 from overproj_pipeline.core.experiment import PARAM_FIELDS
-from overproj_pipeline.core.runs import SCORES, TRAIN_SCORES
+from overproj_pipeline.core.metrics import score_names
+from overproj_pipeline.core.runs import TRAIN_SCORES
 
 log = logging.getLogger(__name__)
 
@@ -132,7 +133,7 @@ def child_runs(experiment_id: str, experiment: str, with_profile: bool = False) 
                 "experiment": experiment,
                 **{f: _param(f, params.get(f)) for f in PARAM_FIELDS},
             }
-            row.update({f"test_{k}": values.get(f"test_{k}", np.nan) for k in SCORES})
+            row.update({f"test_{k}": values.get(f"test_{k}", np.nan) for k in score_names()})
             row.update({k: values.get(k, np.nan) for k in (*TRAIN_SCORES, *SIZES)})
             row.update(
                 {
