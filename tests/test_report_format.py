@@ -8,7 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from overproj_pipeline.reporting import beyond, conclusions, layouts, paper_report, profiles, table12, tables
+from overproj_pipeline.reporting import beyond, conclusions, layouts, profiles, table12, tables
+from overproj_pipeline.reporting.sections import experiments as experiment_sections, header, sets_and_presets
 from overproj_pipeline.tracking import store
 
 PAPER = {"table4_main_both_dev_with_ct": {"OSI/Set01": {"XS": {"acc": 0.5}}}}
@@ -78,7 +79,7 @@ def test_embedded_and_other_tables_print_no_negative_zero():
     }
     assert "| 0.000 | [0.000, +0.020] | 0.00 |" in beyond.ct_markdown(ct)
     assert beyond._f(-0.0001) == "0.000"
-    assert paper_report._beside(-0.0, None) == "0" and paper_report._beside(-0.0, 0.0) == "0"
+    assert sets_and_presets.beside(-0.0, None) == "0" and sets_and_presets.beside(-0.0, 0.0) == "0"
     assert table12._num(-0.0) == "0"
     assert (
         tables.unsigned_zeros("| -0.000 | [-0.00, +0.000] | −0.0 | -0.001 | a-0.0 |")
@@ -199,7 +200,7 @@ def test_the_hint_for_missing_runs_names_the_profile_shown():
         profiles.train_command("train", own, "quick", 2000)
         == "kedro run --pipelines=train --env quick --params train.epochs=2"
     )
-    _, _, md = paper_report.experiment_section(
+    _, _, md = experiment_sections.experiment_section(
         "train", {"epochs": 5000, "grid": {"set": ["Set01", "Set02"], "arch": ["XS"]}}, chosen, {}, [], "base"
     )
     assert "1 of 2 runs of the grid found in MLflow (`tags.experiment = 'train'`): quick profile, 2000 epochs" in md
@@ -213,7 +214,7 @@ def test_profiles_and_commands_from_tags():
     for typed in ("kedro run --env quick", "kedro run --env=quick", "kedro run -e quick"):
         assert store.command_with_env(typed, "quick") == typed
     assert store.command_with_env("kedro run", "base") == "kedro run"
-    assert paper_report.report_command(None, "ci") == "kedro run --pipelines=report --env ci"
+    assert header.report_command(None, "ci") == "kedro run --pipelines=report --env ci"
     assert profiles.label("quick", np.int64(500)) == "quick profile, 500 epochs"
     assert profiles.label("results/x", 5000, committed=True) == "committed results (results/x), 5000 epochs"
 

@@ -13,3 +13,7 @@ report:
                                # most runs), or an env: base, quick, ci ...
   epochs: null                 # only the runs of these epochs (null: any; auto prefers the grid's own)
   beyond: true                 # after Table 4: the newest `beyond` run's tables and plot (rows beyond the paper)
+  # the report's sections in order, each a module of src/overproj_pipeline/reporting/sections/ (its `build`):
+  # first_experiment is the first of `experiments` (train: Tables 4 and 5), beyond extends it, experiments the rest
+  sections: [header, sets_and_presets, first_experiment, beyond, experiments, sweep_and_throughput, conclusions,
+             qualitative]
