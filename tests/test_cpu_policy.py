@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from overproj_pipeline.core import cpu
-from overproj_pipeline.core.training.bench_utils import TrainingTiming, benchmark_training, synthetic_set
 from overproj_pipeline.core.training.stacked import RunConfig, StackedTrainer, train_stack
+from overproj_pipeline.tools.bench_training import TrainingTiming, benchmark_training, synthetic_set
 
 HP = {"batch_size": 16, "lr": 5.81e-3, "scheduler": "one_cycle", "eps": 1.43e-10, "weight_decay": 1.52e-5}
 

@@ -9,7 +9,6 @@ import torch
 
 from overproj_pipeline.core import cpu
 from overproj_pipeline.core.training import RunConfig, StackedTrainer, adamw, stacked, train_stack
-from overproj_pipeline.core.training.bench_utils import benchmark_training, lean_training, synthetic_set
 from overproj_pipeline.core.training.stacked import (
     STACK_BYTES_OPTION,
     max_runs_per_stack,
@@ -17,6 +16,7 @@ from overproj_pipeline.core.training.stacked import (
     stack_chunks,
     train_part,
 )
+from overproj_pipeline.tools.bench_training import benchmark_training, lean_training, synthetic_set
 
 
 # ---- the code the optimised path replaced, kept here as the reference ------------------------------------------

@@ -18,6 +18,7 @@ import torch
 
 import overproj_pipeline  # noqa: F401  (first: sets the CPU policy before torch loads)
 from overproj_pipeline.core.config import ConfigError
+from overproj_pipeline.core.presets import presets
 from overproj_pipeline.core.training import RunConfig, StackedTrainer
 from overproj_pipeline.tuning import (
     settings as sweep_settings,
@@ -330,16 +331,16 @@ def test_best_hyperparameters_table3_and_plots():
 
 def test_presets_come_from_the_paper_or_the_latest_sweep():
     paper = {"M": {"lr": 1e-3}}
-    assert sweep.presets("paper", paper, {"v/best": lambda: {}}) == (paper, "paper")
+    assert presets("paper", paper, {"v/best": lambda: {}}) == (paper, "paper")
     versions = {
         "2026-01-02T00.00.00.000Z/best_hyperparameters": lambda: {"hyperparameters": {"M": {"lr": 2e-3}}},
         "2026-01-01T00.00.00.000Z/best_hyperparameters": lambda: {"hyperparameters": {"M": {"lr": 9e-3}}},
     }
-    assert sweep.presets("sweep", paper, versions) == ({"M": {"lr": 2e-3}}, "sweep 2026-01-02T00.00.00.000Z")
+    assert presets("sweep", paper, versions) == ({"M": {"lr": 2e-3}}, "sweep 2026-01-02T00.00.00.000Z")
     with pytest.raises(ConfigError, match="no sweep has finished: run `kedro run --pipelines=sweep`"):
-        sweep.presets("sweep", paper, {})
+        presets("sweep", paper, {})
     with pytest.raises(ConfigError, match="hyperparameter_source must be 'paper' or 'sweep', got 'table3'"):
-        sweep.presets("table3", paper, versions)
+        presets("table3", paper, versions)
 
 
 # --- a killed worker --------------------------------------------------------------------------------------------

@@ -14,8 +14,8 @@ import pytest
 
 from overproj_pipeline.core.processes import process_alive, process_start
 from overproj_pipeline.core.training import workers
-from overproj_pipeline.core.training.bench_utils import synthetic_set
 from overproj_pipeline.core.training.stacked import RunConfig
+from overproj_pipeline.tools.bench_training import synthetic_set
 from tests.helpers.servers import subprocess_env
 
 pytestmark = [pytest.mark.slow, pytest.mark.process]
@@ -25,7 +25,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.process]
 # first training array is pickled as a call that writes the file and then gives the array.
 PARENT = r"""
 import operator, sys
-from overproj_pipeline.core.training.bench_utils import synthetic_set
+from overproj_pipeline.tools.bench_training import synthetic_set
 from overproj_pipeline.core.training.stacked import RunConfig, train_stack
 
 MARK = "import os; open(os.path.join(%r, str(os.getpid())), 'w').close()" % sys.argv[1]

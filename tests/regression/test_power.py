@@ -13,15 +13,17 @@ import pytest
 from overproj_pipeline.tools import bench, power, readme_sections
 from tests.helpers import ROOT
 
+HERE = Path(__file__).parent  # the committed probe set and baseline
+
 
 @pytest.fixture(scope="module")
 def baseline() -> dict:
-    return json.loads(power.BASELINE.read_text())
+    return json.loads((HERE / "power_baseline.json").read_text())
 
 
 @pytest.mark.slow
 def test_the_probes_on_this_machine_match_the_committed_baseline(baseline):
-    now = power.run_probes()
+    now = power.run_probes(power.read_probe_data(HERE / "probe_data.csv"))
     verdict = power.compare(baseline, now)
     assert not verdict["caught"], "regression check with power failed:\n" + "\n".join(verdict["failures"])
     assert set(now["stats"]) == set(baseline["stats"])  # every probe of the baseline still exists
@@ -51,7 +53,7 @@ def test_compare_is_exact_on_the_same_fingerprint_and_uses_the_thresholds_elsewh
 @pytest.mark.slow
 def test_an_injected_learning_rate_change_is_caught_in_process(baseline, monkeypatch):
     params = bench.project_parameters(None)
-    data = power.read_probe_data()
+    data = power.read_probe_data(HERE / "probe_data.csv")
     only_xs = [s for s in power._probe_specs(params) if s["name"] == "XS"]
     monkeypatch.setattr(power, "_probe_specs", lambda p: only_xs)
     plain = power.training_probes(params, data)
@@ -107,3 +109,11 @@ def test_docs_regression_section_is_generated_from_power_csv():
     text = path.read_text()
     assert readme_sections.render_sections(text, ROOT, Path("docs/regression.md")) == text
     assert "<!-- results:regression_power -->" in text
+
+
+def test_the_tool_reads_the_paths_it_is_given(tmp_path):
+    missing = tmp_path / "no_probe_data.csv"
+    with pytest.raises(FileNotFoundError, match=f"{missing}: no probe data"):
+        power.main(["check", "--data", str(missing), "--baseline", str(HERE / "power_baseline.json")])
+    with pytest.raises(FileNotFoundError, match="no_baseline.json"):
+        power.main(["check", "--baseline", str(tmp_path / "no_baseline.json")])

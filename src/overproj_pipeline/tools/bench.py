@@ -94,8 +94,8 @@ def bench_train(
     from overproj_pipeline.core.models import ARCHITECTURES
     from overproj_pipeline.core.preprocess import model_arrays
     from overproj_pipeline.core.simulation import simulate_set
-    from overproj_pipeline.core.training.bench_utils import benchmark_training, lean_training
     from overproj_pipeline.core.training.stacked import max_runs_per_stack, run_working_set_bytes
+    from overproj_pipeline.tools.bench_training import benchmark_training, lean_training
 
     params = project_parameters(env)
     hp = hyperparameters(params, arch)

@@ -4,8 +4,8 @@ The ``ci`` profile's metrics come from hundreds of epochs, after which other CPU
 machine whose fingerprint differs from the baseline's they can only be compared with wide tolerances. The probes
 here keep the signal and drop that noise:
 
-- **identical data everywhere**: a small committed set (``tests/regression/probe_data.csv``: 298 train, 300 val,
-  300 test poses of Set01 both_dev), so no CPU-dependent simulation feeds the training probes;
+- **identical data everywhere**: a small committed set (``--data``, by default ``tests/regression/probe_data.csv``:
+  298 train, 300 val, 300 test poses of Set01 both_dev), so no CPU-dependent simulation feeds the training probes;
 - **short, paired training**: each preset (read from the project's parameters, so a changed preset is a changed
   probe) trains :data:`EPOCHS` epochs with the seeds :data:`SEEDS`; the same seed on the same data diverges only at
   rounding level across kernels in so few epochs, while a changed learning rate, batch size, scheduler, dropout or
@@ -22,8 +22,9 @@ here keep the signal and drop that noise:
 deviation over the seeds must stay below its threshold, :data:`SAFETY` times the largest deviation measured under
 the calibration kernels (:data:`CALIBRATION`), at least the floor of its kind. ``python -m
 overproj_pipeline.tools.power measure`` reruns the whole measurement: the baseline, the calibration, the injected
-changes (:data:`CHANGES`) and the controls (:data:`CONTROLS`), each in a process of its own, and writes
-``tests/regression/power_baseline.json`` and ``results/regression/power.csv``.
+changes (:data:`CHANGES`) and the controls (:data:`CONTROLS`), each in a process of its own, and writes the baseline
+(``--baseline``, by default ``tests/regression/power_baseline.json``) and the table (``--csv``, by default
+``results/regression/power.csv``). Every path is an argument, relative to the working folder (the project's root).
 """
 
 from __future__ import annotations
@@ -43,10 +44,10 @@ import pandas as pd
 
 from overproj_pipeline.tools import bench, regression
 
-ROOT = bench.ROOT
-PROBE_DATA = ROOT / "tests/regression/probe_data.csv"
-BASELINE = ROOT / "tests/regression/power_baseline.json"
-POWER_CSV = ROOT / "results/regression/power.csv"
+# where the committed files live, relative to the project's root: the command line's defaults
+PROBE_DATA = Path("tests/regression/probe_data.csv")
+BASELINE = Path("tests/regression/power_baseline.json")
+POWER_CSV = Path("results/regression/power.csv")
 SEEDS = (0, 1, 2, 3)
 EPOCHS = 20
 LOSS_EPOCHS = (5, 10, 20)
@@ -198,10 +199,10 @@ def simulator_probes(params: dict) -> dict[str, list[float]]:
     return stats
 
 
-def run_probes(params: dict | None = None, data: pd.DataFrame | None = None) -> dict:
-    """Every probe on this machine: ``{"stats": {name: [values]}, "violations": [...], "fingerprint": ...}``."""
+def run_probes(data: pd.DataFrame, params: dict | None = None) -> dict:
+    """Every probe on this machine, on the probe ``data`` (:func:`read_probe_data`): ``{"stats": {name: [values]},
+    "violations": [...], "fingerprint": ...}``."""
     params = params or bench.project_parameters(None)
-    data = read_probe_data() if data is None else data
     start = time.perf_counter()
     stats = {**training_probes(params, data), **simulator_probes(params)}
     violations = checkpoint_violations(params, data)
@@ -213,7 +214,12 @@ def run_probes(params: dict | None = None, data: pd.DataFrame | None = None) -> 
     }
 
 
-def read_probe_data(path: Path = PROBE_DATA) -> pd.DataFrame:
+def read_probe_data(path: Path) -> pd.DataFrame:
+    """The probe set at ``path`` (``make-data`` writes it); a missing file is an error naming it."""
+    if not Path(path).is_file():
+        raise FileNotFoundError(
+            f"{path}: no probe data (write it with `python -m overproj_pipeline.tools.power make-data`)"
+        )
     return pd.read_csv(path)
 
 
@@ -353,8 +359,9 @@ CHANGES: dict[str, tuple[Callable[..., None] | None, Callable[[dict], None] | No
 }
 
 
-def probe_main(change: str | None, out: Path) -> None:
-    """One probe run in this process, with ``change`` applied (a key of :data:`CHANGES`); writes ``out``."""
+def probe_main(change: str | None, out: Path, data: Path) -> None:
+    """One probe run in this process on the probe set at ``data``, with ``change`` applied (a key of
+    :data:`CHANGES`); writes ``out``."""
     params = bench.project_parameters(None)
     if change:
         code, config = CHANGES[change]
@@ -362,13 +369,13 @@ def probe_main(change: str | None, out: Path) -> None:
             code()
         if config:
             config(params)
-    result = run_probes(params)
+    result = run_probes(read_probe_data(data), params)
     out.write_text(json.dumps(result))
 
 
-def _run(change: str | None, env: dict, tmp: Path, tag: str) -> dict:
+def _run(change: str | None, env: dict, tmp: Path, tag: str, data: Path) -> dict:
     out = tmp / f"{tag}.json"
-    command = [sys.executable, "-m", "overproj_pipeline.tools.power", "probe", "--out", str(out)]
+    command = [sys.executable, "-m", "overproj_pipeline.tools.power", "probe", "--out", str(out), "--data", str(data)]
     if change:
         command += ["--change", change]
     clean = {k: v for k, v in os.environ.items() if k not in regression.NUMERIC_ENV}
@@ -378,9 +385,10 @@ def _run(change: str | None, env: dict, tmp: Path, tag: str) -> dict:
     return json.loads(out.read_text())
 
 
-def measure(jobs: int = 2) -> pd.DataFrame:
-    """The whole measurement: baseline, calibration, every change (same machine and the stand-in) and control,
-    ``jobs`` probe processes at a time; writes :data:`BASELINE` and :data:`POWER_CSV`."""
+def measure(data: Path, baseline_path: Path, csv_path: Path, jobs: int = 2) -> pd.DataFrame:
+    """The whole measurement on the probe set at ``data``: baseline, calibration, every change (same machine and the
+    stand-in) and control, ``jobs`` probe processes at a time; writes ``baseline_path`` and ``csv_path``."""
+    data = Path(data).resolve()  # the probe processes may start elsewhere
     from concurrent.futures import ThreadPoolExecutor
 
     runs = {"baseline": (None, {})}
@@ -390,7 +398,7 @@ def measure(jobs: int = 2) -> pd.DataFrame:
     runs |= {f"control{i}": (None, env) for i, env in enumerate(CONTROLS.values())}
     started = time.time()
     with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(jobs) as pool:
-        futures = {tag: pool.submit(_run, change, env, Path(tmp), tag) for tag, (change, env) in runs.items()}
+        futures = {tag: pool.submit(_run, change, env, Path(tmp), tag, data) for tag, (change, env) in runs.items()}
         done = {tag: f.result() for tag, f in futures.items()}
     baseline = done["baseline"]
     baseline["thresholds"] = thresholds(baseline, [done[f"cal-{name}"] for name in CALIBRATION])
@@ -408,10 +416,10 @@ def measure(jobs: int = 2) -> pd.DataFrame:
         "stand_in": STAND_IN,
         "date": time.strftime("%Y-%m-%d", time.gmtime()),
     }
-    BASELINE.write_text(json.dumps(baseline, indent=1) + "\n")
+    Path(baseline_path).write_text(json.dumps(baseline, indent=1) + "\n")
     table = pd.DataFrame(rows)
-    POWER_CSV.parent.mkdir(parents=True, exist_ok=True)
-    table.to_csv(POWER_CSV, index=False)
+    Path(csv_path).parent.mkdir(parents=True, exist_ok=True)
+    table.to_csv(csv_path, index=False)
     return table
 
 
@@ -432,21 +440,26 @@ def main(argv=None) -> None:
     sub = parser.add_subparsers(dest="command", required=True)
     meas = sub.add_parser("measure", help="rerun the whole power measurement; writes the baseline and power.csv")
     meas.add_argument("--jobs", type=int, default=2, help="probe processes at a time")
+    meas.add_argument("--csv", type=Path, default=POWER_CSV, help=f"the table to write (default {POWER_CSV})")
     probe = sub.add_parser("probe", help="run the probes once here (optionally with one injected change)")
     probe.add_argument("--out", type=Path, required=True)
     probe.add_argument("--change", choices=list(CHANGES), default=None)
-    sub.add_parser("make-data", help=f"write {PROBE_DATA.relative_to(ROOT)} from the simulator")
-    sub.add_parser("check", help="compare this machine's probes with the committed baseline")
+    make = sub.add_parser("make-data", help="write the probe set from the simulator")
+    check = sub.add_parser("check", help="compare this machine's probes with the committed baseline")
+    for command in (meas, probe, make, check):
+        command.add_argument("--data", type=Path, default=PROBE_DATA, help=f"the probe set (default {PROBE_DATA})")
+    for command in (meas, check):
+        command.add_argument("--baseline", type=Path, default=BASELINE, help=f"the baseline (default {BASELINE})")
     args = parser.parse_args(argv)
     if args.command == "measure":
-        print(measure(args.jobs).to_markdown(index=False))
+        print(measure(args.data, args.baseline, args.csv, args.jobs).to_markdown(index=False))
     elif args.command == "probe":
-        probe_main(args.change, args.out)
+        probe_main(args.change, args.out, args.data)
     elif args.command == "make-data":
-        make_probe_data(bench.project_parameters(None)).to_csv(PROBE_DATA, index=False, float_format="%.17g")
-        print(PROBE_DATA)
+        make_probe_data(bench.project_parameters(None)).to_csv(args.data, index=False, float_format="%.17g")
+        print(args.data)
     else:
-        verdict = compare(json.loads(BASELINE.read_text()), run_probes())
+        verdict = compare(json.loads(args.baseline.read_text()), run_probes(read_probe_data(args.data)))
         print("\n".join(verdict["failures"]) or f"no regression ({'exact' if verdict['exact'] else 'thresholds'})")
         raise SystemExit(1 if verdict["caught"] else 0)
 

@@ -22,7 +22,7 @@ from typing import Protocol
 import numpy as np
 
 from overproj_pipeline.core import metrics
-from overproj_pipeline.core.config import ConfigError, validate
+from overproj_pipeline.core.config import validate
 from overproj_pipeline.core.experiment import Hyperparameters
 from overproj_pipeline.core.models import ARCHITECTURES
 from overproj_pipeline.tuning.settings import STACKED, Sweep, budget, distributions, study_arch_loss
@@ -364,21 +364,3 @@ def best_hyperparameters(study, cfg: Sweep | None = None) -> dict | None:
     params = dict(best.params)
     params["batch_size"] = int(params["batch_size"])
     return validate(Hyperparameters, params, f"study {study.study_name}").model_dump()
-
-
-def presets(source: str, paper: dict, sweep_versions: Mapping[str, object]) -> tuple[dict, str]:
-    """The presets a run grid uses, and where they come from: ``paper`` (Table 3) or ``sweep`` (the latest
-    version of the sweep's best hyperparameters, ``{version: loader}`` as the catalog loads them)."""
-    if source == "paper":
-        return paper, "paper"
-    if source != "sweep":
-        raise ConfigError(f"hyperparameter_source must be 'paper' or 'sweep', got {source!r}")
-    if not sweep_versions:
-        raise ConfigError(
-            "hyperparameter_source is 'sweep' but no sweep has finished: run "
-            "`kedro run --pipelines=sweep` first (or set hyperparameter_source: paper)"
-        )
-    version = max(sweep_versions)
-    loaded = sweep_versions[version]
-    best = loaded() if callable(loaded) else loaded
-    return dict(best["hyperparameters"]), f"sweep {version.split('/')[0]}"

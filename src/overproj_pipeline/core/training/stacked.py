@@ -78,7 +78,7 @@ class RunResult:
 
 
 @contextmanager
-def _num_threads(n: int | None):
+def torch_threads(n: int | None):
     """Temporarily run torch's intra-op pool with n threads (None: leave as is)."""
     old = torch.get_num_threads()
     if n is None or n == old:
@@ -309,7 +309,7 @@ class StackedTrainer:
 
     def train_steps(self, n_steps: int) -> None:
         """Take exactly ``n_steps`` optimizer steps per live run (no validation); for tests/benchmarks."""
-        with _num_threads(self.num_threads):
+        with torch_threads(self.num_threads):
             while (self.alive & (self.steps_done < n_steps)).any():
                 self.train_epoch(step_limit=n_steps)
 
@@ -348,7 +348,7 @@ class StackedTrainer:
     def fit_epoch(self) -> np.ndarray:
         """Train one epoch, validate, and update the best checkpoints (under the trainer's thread count); returns
         this epoch's validation accuracy per run."""
-        with _num_threads(self.num_threads):
+        with torch_threads(self.num_threads):
             train_loss = self.train_epoch()
             val_loss, val_acc = self.validate()
             self.end_epoch(train_loss, val_loss, val_acc)
@@ -364,7 +364,7 @@ class StackedTrainer:
 
         ``on_epoch(trainer, val_acc)`` is called after every epoch (it may :meth:`prune` runs).
         """
-        with _num_threads(self.num_threads), tqdm(total=self.epochs, desc=desc, disable=not progress) as bar:
+        with torch_threads(self.num_threads), tqdm(total=self.epochs, desc=desc, disable=not progress) as bar:
             while self.epoch < self.epochs and self.alive.any():
                 val_acc = self.fit_epoch()
                 if on_epoch is not None:

@@ -11,11 +11,11 @@ import pandas as pd
 from overproj_pipeline.core import evaluation, inputs, runs
 from overproj_pipeline.core.config import Camera, ConfigError, Simulate, known_sets, validate
 from overproj_pipeline.core.experiment import DaskSettings, run_specs, validate_experiment
+from overproj_pipeline.core.presets import presets as presets_of
 from overproj_pipeline.fitting import synthetic
 from overproj_pipeline.framework import distributed
 from overproj_pipeline.reporting.layouts import make_figures, make_tables  # noqa: F401  (the table and figure nodes)
 from overproj_pipeline.tracking.mlflow_tracker import MlflowTracker
-from overproj_pipeline.tuning import sweep
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +43,7 @@ def build_run_specs(
                 specs["run_name"] = specs["run_name"] + f"-{source}"
             parts.append(specs)
         return pd.concat(parts, ignore_index=True)
-    presets, source = sweep.presets(hyperparameter_source, hyperparameters, sweep_best or {})
+    presets, source = presets_of(hyperparameter_source, hyperparameters, sweep_best or {})
     if source != "paper":
         log.info("%s: hyperparameters from %s (%s)", name, source, ", ".join(presets))
     try:

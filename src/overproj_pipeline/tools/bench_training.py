@@ -1,4 +1,5 @@
-"""Timing helpers for the stacked trainer (used by ``python -m overproj_pipeline.tools.bench train``)."""
+"""Timing helpers for the stacked trainer: a benchmark stack and the lean reference loop it is compared with
+(``python -m overproj_pipeline.tools.bench train``)."""
 
 from __future__ import annotations
 
@@ -8,12 +9,18 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..metrics import ACC_SHARE
-from ..models import ARCHITECTURES, OverProjNet
-from .adamw import BETA1, BETA2
-from .losses import LOSS_POWERS
-from .schedules import CYCLED_BETA1, one_cycle_beta1, step_lr
-from .stacked import RunConfig, StackedTrainer, _num_threads, max_runs_per_stack, stack_chunks
+from overproj_pipeline.core.metrics import ACC_SHARE
+from overproj_pipeline.core.models import ARCHITECTURES, OverProjNet
+from overproj_pipeline.core.training.adamw import BETA1, BETA2
+from overproj_pipeline.core.training.losses import LOSS_POWERS
+from overproj_pipeline.core.training.schedules import CYCLED_BETA1, one_cycle_beta1, step_lr
+from overproj_pipeline.core.training.stacked import (
+    RunConfig,
+    StackedTrainer,
+    max_runs_per_stack,
+    stack_chunks,
+    torch_threads,
+)
 
 
 def synthetic_set(n_train: int = 298, n_val: int = 747, seed: int = 0):
@@ -150,7 +157,7 @@ def lean_training(
     lrs = step_lr(hp["scheduler"], hp["lr"], t, total).tolist() if hp["scheduler"] != "reduce_on_plateau" else None
     beta1s = one_cycle_beta1(t, total).tolist() if hp["scheduler"] in CYCLED_BETA1 else [BETA1] * total
     setup, times = 0.0, [0.0] * epochs
-    with _num_threads(num_threads if num_threads is not None else 1), torch.no_grad():
+    with torch_threads(num_threads if num_threads is not None else 1), torch.no_grad():
         for seed in range(runs):
             start = time.perf_counter()
             with torch.random.fork_rng(devices=[]):
