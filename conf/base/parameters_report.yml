@@ -2,7 +2,7 @@
 # runs of whichever profile trained them (every title names the profile and epochs); `profile` picks whose, and the
 # grids are those of the report's own `--env`.
 report:
-  # the registry's experiments with report=True (src/overproj_pipeline/pipelines/experiments.py), train first;
+  # the registry's experiments with report=True (src/overproj_pipeline/pipelines/experiment_registry.py), train first;
   # a list narrows it, e.g. --params "report.experiments=[train,ablation_loss]"
   experiments: ${experiments:report}
   qualitative: true            # embed the newest `qualitative` run's frames (Figures 18 and 21)

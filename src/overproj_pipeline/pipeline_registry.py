@@ -1,4 +1,4 @@
-"""Project pipelines: the experiments of :mod:`overproj_pipeline.pipelines.experiments` and the folders under
+"""Project pipelines: the experiments of :mod:`overproj_pipeline.pipelines.experiment_registry` and the folders under
 ``pipelines/``."""
 
 from __future__ import annotations
@@ -9,11 +9,11 @@ from pathlib import Path
 from kedro.framework.project import find_pipelines
 from kedro.pipeline import Pipeline
 
-from overproj_pipeline.pipelines import experiments
-from overproj_pipeline.pipelines.experiment.pipeline import experiment_pipeline
+from overproj_pipeline.pipelines import experiment_registry as registry
+from overproj_pipeline.pipelines.generic_experiment.pipeline import experiment_pipeline
 
 FOLDERS = Path(__file__).parent / "pipelines"
-GENERIC = "experiment"  # the folder of the generic experiment pipeline, not a pipeline of its own
+GENERIC = "generic_experiment"  # the folder of the generic experiment pipeline, not a pipeline of its own
 
 
 def register_pipelines() -> dict[str, Pipeline]:
@@ -24,16 +24,16 @@ def register_pipelines() -> dict[str, Pipeline]:
     Kedro may ask for some pipelines only (``kedro run --pipelines=train``): ``find_pipelines`` then imports only
     those folders, and a registry pipeline with a folder that was not imported is left out, never half-built.
     """
-    registry = experiments.pipelines()
+    trained_by = registry.pipelines()
     with warnings.catch_warnings():
         # a registry pipeline without a folder, and the generic pipeline's folder, are not folder pipelines
-        for name in (*registry, GENERIC):
+        for name in (*trained_by, GENERIC):
             warnings.filterwarnings(
                 "ignore", message=rf".*'overproj_pipeline\.pipelines\.{name}' module", category=UserWarning
             )
         found = find_pipelines(raise_errors=False)
     found.pop(GENERIC, None)
-    for name, trained in registry.items():
+    for name, trained in trained_by.items():
         own = (FOLDERS / name).is_dir()
         if own and name not in found:
             continue  # not requested
@@ -50,4 +50,4 @@ def registered_names() -> list[str]:
     folders = [
         p.name for p in sorted(FOLDERS.iterdir()) if p.is_dir() and p.name != GENERIC and (p / "__init__.py").is_file()
     ]
-    return [*dict.fromkeys([*experiments.pipelines(), *folders]), "__default__"]
+    return [*dict.fromkeys([*registry.pipelines(), *folders]), "__default__"]

@@ -3,7 +3,7 @@
 from overproj_pipeline.framework.config_loader import ProjectConfigLoader as CONFIG_LOADER_CLASS  # noqa: F401
 from overproj_pipeline.framework.hooks import InterruptedRunsHook, StartChecksHook
 from overproj_pipeline.framework.run_tags import RunTagsHook, quiet_upstream
-from overproj_pipeline.pipelines import experiments
+from overproj_pipeline.pipelines import experiment_registry as registry
 
 quiet_upstream()  # upstream warnings and progress bars: see overproj_pipeline.framework.run_tags
 
@@ -14,6 +14,6 @@ CONFIG_LOADER_ARGS = {
     "default_run_env": "local",
     # An env (e.g. conf/quick) overrides single keys instead of whole top-level blocks.
     "merge_strategy": {"parameters": "soft"},
-    # ${experiments:report} (or :all, :paper) in parameter files: names from the registry, pipelines/experiments.py
-    "custom_resolvers": {"experiments": experiments.resolve},
+    # ${experiments:report} (or :all, :paper) in parameter files: names from the registry, pipelines/experiment_registry.py
+    "custom_resolvers": {"experiments": registry.resolve},
 }

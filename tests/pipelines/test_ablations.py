@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 from overproj_pipeline.core.experiment import run_specs, validate_experiment
-from overproj_pipeline.pipelines import experiments
+from overproj_pipeline.pipelines import experiment_registry as registry
 from overproj_pipeline.reporting.tables import PaperCells, paper_table
 from tests.helpers import ROOT
 from tests.helpers.pipelines import params_of, pipelines, run
@@ -40,10 +40,10 @@ STAGES = ("build_run_specs", "preprocess", "train", "evaluate", "figures", "repo
 
 
 def test_expected_values_name_registered_experiments():
-    assert set(GRID_RUNS) | set(QUICK_EPOCHS) <= set(experiments.names())
+    assert set(GRID_RUNS) | set(QUICK_EPOCHS) <= set(registry.names())
 
 
-@pytest.mark.parametrize("name", experiments.names())
+@pytest.mark.parametrize("name", registry.names())
 def test_grid_and_tables_are_valid(project, name):
     params = params_of(project)["parameters"]
     specs = run_specs(name, params[name], params["hyperparameters"], list(params["simulate"]["sets"]))
@@ -62,7 +62,7 @@ def test_grid_and_tables_are_valid(project, name):
 
 def test_every_experiment_is_on_its_registered_pipeline():
     found = pipelines()
-    for pipeline, names in experiments.pipelines().items():
+    for pipeline, names in registry.pipelines().items():
         nodes = {n.name for n in found[pipeline].nodes}
         assert {f"{name}.{stage}" for name in names for stage in STAGES} <= nodes, pipeline
         if names == (pipeline,):  # a pipeline of its own: the generic pipeline's six nodes, nothing else

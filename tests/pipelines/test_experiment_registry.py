@@ -1,4 +1,4 @@
-"""The experiment registry (src/overproj_pipeline/pipelines/experiments.py) and the facts of conf/*/globals.yml: every
+"""The experiment registry (src/overproj_pipeline/pipelines/experiment_registry.py) and the facts of conf/*/globals.yml: every
 list of experiments comes from the registry, every env follows the shared facts, and docs/experiments.md's worked
 example (one YAML block plus one registry line) makes a new ablation that trains."""
 
@@ -14,8 +14,8 @@ import pytest
 import yaml
 
 from overproj_pipeline.core.experiment import run_specs
-from overproj_pipeline.pipelines import experiments
-from overproj_pipeline.pipelines.experiment.nodes import effective_experiment
+from overproj_pipeline.pipelines import experiment_registry as registry
+from overproj_pipeline.pipelines.generic_experiment.nodes import effective_experiment
 from tests.helpers import ROOT
 from tests.helpers.pipelines import children, params_of, pipelines, run
 
@@ -45,8 +45,8 @@ def _runner(params: dict, name: str) -> str:
 def test_every_parameter_block_with_a_grid_is_a_registered_experiment():
     params = _params()
     blocks = {key for key, value in params.items() if isinstance(value, dict) and "grid" in value}
-    assert blocks == set(experiments.names())
-    assert len(set(experiments.names())) == len(experiments.EXPERIMENTS)
+    assert blocks == set(registry.names())
+    assert len(set(registry.names())) == len(registry.EXPERIMENTS)
 
 
 def test_the_report_the_fidelity_export_and_the_ci_profile_read_the_registry(monkeypatch):
@@ -56,25 +56,25 @@ def test_the_report_the_fidelity_export_and_the_ci_profile_read_the_registry(mon
     monkeypatch.setattr(ci_profile, "_seeded", lambda name, seed: {"seed": [seed]})  # not the ci params here
 
     for env in ENVS:
-        assert _params(env=env)["report"]["experiments"] == list(experiments.reported()), env
-    assert experiments.reported()[0] == "train"  # the report puts beyond's section after Table 4
-    assert fidelity_results.EXPERIMENTS == experiments.paper()
-    assert ci_profile.PIPELINES == ("simulate", "sweep", *experiments.pipelines(ci_only=True), "report")
-    assert "sweep_vs_paper" in experiments.pipelines() and "sweep_vs_paper" not in ci_profile.PIPELINES
-    assert set(ci_profile.seed_params(3)) == {*experiments.names(), "sweep"}
+        assert _params(env=env)["report"]["experiments"] == list(registry.reported()), env
+    assert registry.reported()[0] == "train"  # the report puts beyond's section after Table 4
+    assert fidelity_results.EXPERIMENTS == registry.paper()
+    assert ci_profile.PIPELINES == ("simulate", "sweep", *registry.pipelines(ci_only=True), "report")
+    assert "sweep_vs_paper" in registry.pipelines() and "sweep_vs_paper" not in ci_profile.PIPELINES
+    assert set(ci_profile.seed_params(3)) == {*registry.names(), "sweep"}
     assert _params(**{"report.experiments": ["train"]})["report"]["experiments"] == ["train"]
     with pytest.raises(ValueError, match=r"unknown selection 'ablations'"):
-        experiments.resolve("ablations")
+        registry.resolve("ablations")
 
 
 def test_the_dask_env_covers_every_experiment():
     for env in ENVS:
         params = _params(env=env)
-        assert {name: _runner(params, name) for name in experiments.names()} == dict.fromkeys(
-            experiments.names(), "dask" if env == "dask" else "local"
+        assert {name: _runner(params, name) for name in registry.names()} == dict.fromkeys(
+            registry.names(), "dask" if env == "dask" else "local"
         ), env
     one = _params(**{"train.runner": "dask"})  # an experiment's own setting wins
-    assert [n for n in experiments.names() if _runner(one, n) == "dask"] == ["train"]
+    assert [n for n in registry.names() if _runner(one, n) == "dask"] == ["train"]
     address = _params(env="dask", **{"beyond_recipe.dask.scheduler_address": "tcp://10.0.0.5:8786"})
     assert effective_experiment(address["beyond_recipe"], address["runner"], address["dask"])["dask"] == {
         "scheduler_address": "tcp://10.0.0.5:8786",
@@ -109,7 +109,7 @@ def test_an_env_overrides_the_shared_facts_not_copies_of_them(env):
         assert params[name]["grid"]["set"] == facts.get("sets", base["sets"])
     for path in sorted((ROOT / f"conf/{env}").glob("parameters*.yml")):
         for name, block in (yaml.safe_load(path.read_text()) or {}).items():
-            if name not in experiments.names():
+            if name not in registry.names():
                 continue
             grids = block.get("grid", {})
             assert "epochs" not in block or block["epochs"] != facts.get("epochs"), (
@@ -139,7 +139,7 @@ def _worked_example() -> tuple[str, str, str]:
     """docs/experiments.md's YAML block (its file name, its text) and its registry line."""
     blocks = re.findall(r"^```(yaml|python)\n(.*?)^```", DOC.read_text(), flags=re.S | re.M)
     yaml_text = next(text for kind, text in blocks if kind == "yaml" and text.startswith("# conf/base/parameters_"))
-    line = next(text for kind, text in blocks if kind == "python" and "Experiment(" in text)
+    line = next(text for kind, text in blocks if kind == "python" and "RegisteredExperiment(" in text)
     return yaml_text.splitlines()[0].removeprefix("# ").strip(), yaml_text, line
 
 
@@ -147,9 +147,9 @@ def _add_worked_example(project: Path, monkeypatch) -> str:
     """The worked example added to the project copy: the YAML file and the registry line; the experiment's name."""
     path, text, line = _worked_example()
     (project / path).write_text(text)
-    code = line.split("#")[0].strip().rstrip(",")  # Experiment("..."), without its comment
-    new = eval(code, {"Experiment": experiments.Experiment})  # the line of our own docs
-    monkeypatch.setattr(experiments, "EXPERIMENTS", (*experiments.EXPERIMENTS, new))
+    code = line.split("#")[0].strip().rstrip(",")  # RegisteredExperiment("..."), without its comment
+    new = eval(code, {"RegisteredExperiment": registry.RegisteredExperiment})  # the line of our own docs
+    monkeypatch.setattr(registry, "EXPERIMENTS", (*registry.EXPERIMENTS, new))
     return new.name
 
 
@@ -172,7 +172,7 @@ def test_the_worked_example_is_a_new_experiment_everywhere(conf_copy, monkeypatc
     params = _params(conf_copy)
     specs = run_specs(name, params[name], params["hyperparameters"], list(params["simulate"]["sets"]))
     assert len(specs) == 5 * 2 * 2 and set(specs["epochs"]) == {5000} and set(specs["mode"]) == {"both_dev"}
-    assert params["report"]["experiments"] == [*experiments.reported()] and params["report"]["experiments"][-1] == name
+    assert params["report"]["experiments"] == [*registry.reported()] and params["report"]["experiments"][-1] == name
     quick, ci, dask = (_params(conf_copy, env) for env in ("quick", "ci", "dask"))
     assert quick[name]["epochs"] == 2000 and ci[name]["epochs"] == 400
     assert ci[name]["grid"]["set"] == ["Set01", "Set03"]

@@ -17,14 +17,14 @@ from pathlib import Path
 
 import pandas as pd
 
-from overproj_pipeline.pipelines import experiments
+from overproj_pipeline.pipelines import experiment_registry as registry
 from overproj_pipeline.tools import regression
 from tests.helpers import ROOT
 
 BASELINE = ROOT / "tests/regression/baseline_metrics.json"
 ENV = "ci"
 # simulate and sweep first, every pipeline of the experiment registry (train, the ablations, beyond), the report last
-PIPELINES = ("simulate", "sweep", *experiments.pipelines(ci_only=True), "report")
+PIPELINES = ("simulate", "sweep", *registry.pipelines(ci_only=True), "report")
 
 
 def copy_project(folder: Path) -> Path:
@@ -73,7 +73,7 @@ def collect(project: Path) -> dict[str, float]:
 
 def seed_params(seed: int) -> dict:
     """Runtime parameters that train every experiment's runs and the sweep's trials with ``seed``."""
-    return {**{name: {"grid": _seeded(name, seed)} for name in experiments.names()}, "sweep": {"seed": seed}}
+    return {**{name: {"grid": _seeded(name, seed)} for name in registry.names()}, "sweep": {"seed": seed}}
 
 
 def _seeded(name: str, seed: int):

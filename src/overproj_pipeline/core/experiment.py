@@ -201,7 +201,7 @@ class DaskSettings(Strict):
     tls: dict[str, Any] | None = None  # {ca_file, cert, key}: checked by framework.distributed.tls_files
 
 
-class Experiment(Strict):
+class ExperimentParams(Strict):
     epochs: Annotated[Int, Field(ge=1, le=100000)]
     training_split: Literal["train", "train+unused"] = "train"
     augment: Augment | None = None  # synthetic training pairs from a camera fitted to the labels (the recipe)
@@ -221,7 +221,7 @@ class Experiment(Strict):
     presets: Annotated[list[Literal["paper", "sweep"]], Field(min_length=1)] | None = None
 
 
-def validate_experiment(name: str, experiment: dict) -> Experiment:
+def validate_experiment(name: str, experiment: dict) -> ExperimentParams:
     """Validate an experiment block; a single ``grid`` mapping is the one-element list of grids."""
     data = dict(experiment or {})
     _check_not_empty(name, data.get("grid"))
@@ -229,7 +229,7 @@ def validate_experiment(name: str, experiment: dict) -> Experiment:
     if single:
         data["grid"] = [data["grid"]]
     try:
-        return validate(Experiment, data, name)
+        return validate(ExperimentParams, data, name)
     except ConfigError as err:
         if not single:
             raise

@@ -22,12 +22,12 @@ from pathlib import Path
 import pandas as pd
 
 from overproj_pipeline.core.experiment import run_specs
-from overproj_pipeline.pipelines import experiments as registry
+from overproj_pipeline.pipelines import experiment_registry as registry
 from overproj_pipeline.tools import committed, regression, results_merge
 from overproj_pipeline.tools.committed import PAPER_FIDELITY as FOLDER, load as load  # load: re-exported
 from overproj_pipeline.tracking import store as mlflow_store
 
-EXPERIMENTS = registry.paper()  # the paper's grids, from the experiment registry (pipelines/experiments.py)
+EXPERIMENTS = registry.paper()  # the paper's grids, from the experiment registry (pipelines/experiment_registry.py)
 PROVENANCE = "provenance.json"
 _DROP = ("run_id", "reused_from", "reason", "model_run_id")  # store-specific ids: the run_key identifies a run
 

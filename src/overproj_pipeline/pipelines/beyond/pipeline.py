@@ -1,5 +1,5 @@
 """``beyond``: rows beyond the paper. The pipeline is three experiments on the generic pipeline, added by
-``pipeline_registry.py`` from the experiment registry (:mod:`overproj_pipeline.pipelines.experiments`:
+``pipeline_registry.py`` from the experiment registry (:mod:`overproj_pipeline.pipelines.experiment_registry`:
 ``beyond_seeds``: the Table 4 grid over seeds, with and without CT; ``beyond_recipe``: trained on the paper's labels
 plus synthetic pairs from a camera fitted to them; ``beyond_data_rich``: trained on every visible pose outside
 val/test), and the two nodes made here: the classical baselines (geometry oracle, fitted camera) and one summary

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from overproj_pipeline.core.config import ConfigError, known_sets
-from overproj_pipeline.pipelines.experiment import nodes as experiment_nodes
+from overproj_pipeline.pipelines.generic_experiment import nodes as experiment_nodes
 from overproj_pipeline.tuning import summary as sweep_report
 from overproj_pipeline.tuning.settings import validate_sweep
 from overproj_pipeline.tuning.storage import open_storage

@@ -1,8 +1,8 @@
 """The experiments of the project, listed once (docs/experiments.md).
 
 An experiment is a parameter block of ``conf/base/parameters_<pipeline>.yml`` (a grid plus table and figure layouts,
-:class:`overproj_pipeline.core.experiment.Experiment`) trained by the generic experiment pipeline
-(:func:`overproj_pipeline.pipelines.experiment.pipeline.experiment_pipeline`): its nodes are in the namespace
+:class:`overproj_pipeline.core.experiment.ExperimentParams`) trained by the generic experiment pipeline
+(:func:`overproj_pipeline.pipelines.generic_experiment.pipeline.experiment_pipeline`): its nodes are in the namespace
 ``<name>``, its datasets are ``<name>.run_specs`` ... ``<name>.figures`` and its MLflow child runs are tagged
 ``experiment=<name>``. Everything that lists experiments reads :data:`EXPERIMENTS`:
 
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 
 @dataclass(frozen=True)
-class Experiment:
+class RegisteredExperiment:
     """One experiment: its parameter block ``name``, the pipeline that trains it (default: a pipeline of its own,
     also called ``name``), whether the report shows its tables (``report``) and whether they are the paper's, with
     committed paper-fidelity results in results/paper_fidelity/ (``paper``), and whether the ci profile runs it
@@ -41,19 +41,19 @@ class Experiment:
         return self.pipeline or self.name
 
 
-EXPERIMENTS: tuple[Experiment, ...] = (
-    Experiment("train", paper=True),  # Tables 4 and 5
-    Experiment("ablation_deviations", paper=True),  # Table 6
-    Experiment("ablation_coord_transform", paper=True),  # Table 7, Figures 12-15
-    Experiment("ablation_loss", paper=True),  # Table 8
-    Experiment("ablation_regularization", paper=True),  # Tables 9 and 10
-    Experiment("ablation_perceptron", paper=True),  # Table 11
+EXPERIMENTS: tuple[RegisteredExperiment, ...] = (
+    RegisteredExperiment("train", paper=True),  # Tables 4 and 5
+    RegisteredExperiment("ablation_deviations", paper=True),  # Table 6
+    RegisteredExperiment("ablation_coord_transform", paper=True),  # Table 7, Figures 12-15
+    RegisteredExperiment("ablation_loss", paper=True),  # Table 8
+    RegisteredExperiment("ablation_regularization", paper=True),  # Tables 9 and 10
+    RegisteredExperiment("ablation_perceptron", paper=True),  # Table 11
     # beyond the paper: the beyond pipeline's three experiments (its own section of the report, after Table 4)
-    Experiment("beyond_seeds", pipeline="beyond", report=False),
-    Experiment("beyond_recipe", pipeline="beyond", report=False),
-    Experiment("beyond_data_rich", pipeline="beyond", report=False),
+    RegisteredExperiment("beyond_seeds", pipeline="beyond", report=False),
+    RegisteredExperiment("beyond_recipe", pipeline="beyond", report=False),
+    RegisteredExperiment("beyond_data_rich", pipeline="beyond", report=False),
     # the sweep's best against the paper's presets (shown in the report's sweep section; not in the ci profile)
-    Experiment("sweep_vs_paper", report=False, ci=False),
+    RegisteredExperiment("sweep_vs_paper", report=False, ci=False),
 )
 
 

@@ -6,7 +6,7 @@ table and figure layouts), with nodes in the namespace ``name`` (``train.preproc
 ``.models``, ``.predictions``, ``.results``, ``.tables`` and ``.figures`` (``conf/base/catalog.yml``). The graph
 does not depend on the parameters: which sets, runs, tables and figures exist is decided when the nodes run, so
 ``--env`` and ``--params`` apply as Kedro documents. Which experiments exist, and which pipeline trains each, is
-listed once in :mod:`overproj_pipeline.pipelines.experiments` (``pipeline_registry.py`` builds them from it).
+listed once in :mod:`overproj_pipeline.pipelines.experiment_registry` (``pipeline_registry.py`` builds them from it).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from functools import partial, update_wrapper
 
 from kedro.pipeline import Pipeline, node
 
-from overproj_pipeline.pipelines.experiment import nodes
+from overproj_pipeline.pipelines.generic_experiment import nodes
 
 
 def _named(func, **bound):
