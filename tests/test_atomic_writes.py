@@ -75,8 +75,8 @@ def test_a_failed_image_folder_write_keeps_the_old_folder(tmp_path, monkeypatch)
 
     from overproj_pipeline.framework.datasets import images
 
-    original = images._write_images
-    monkeypatch.setattr(images, "_write_images", one_image_then_fail)
+    original = images.write_images
+    monkeypatch.setattr(images, "write_images", one_image_then_fail)
     with pytest.raises(DatasetError, match="encoder crashed"):
         dataset.save({"c": white, "d": white})
     assert written == [["c.png"]]

@@ -111,7 +111,7 @@ def test_time_calls_times_each_call_after_the_warmup():
 @pytest.mark.slow
 def test_onnx_export_agrees_with_pytorch():
     (subject,) = subjects("M")
-    model = timing._model(subject)
+    model = timing.subject_model(subject)
     session = measure.ort_session(measure.onnx_bytes(model, 17), 1, tp_settings.Onnx())
     assert measure.check_onnx(model, session, subject["X_test"], 1e-5, "M") <= 1e-5
     runner = measure.Backends(subject, tp_settings.config({**TINY, "backends": ["onnxruntime_chunked"]}))

@@ -13,7 +13,7 @@ from overproj_pipeline.core import metrics
 from overproj_pipeline.core.inputs import meta, spec_part
 from overproj_pipeline.core.models import OverProjNet
 from overproj_pipeline.core.preprocess import BOX, decode_targets, encode_boxes
-from overproj_pipeline.core.runs import TRAIN_SCORES, MissingCheckpoint, _inputs, _load, run_key
+from overproj_pipeline.core.runs import TRAIN_SCORES, MissingCheckpoint, loaded, part_inputs, run_key
 from overproj_pipeline.core.tracker import NullTracker, Tracker
 
 
@@ -68,11 +68,11 @@ def evaluate(
     for r in specs.to_dict("records"):
         name, part = r["run_name"], spec_part(r)
         if part not in inputs:
-            inputs[part] = _inputs(model_inputs, part)
+            inputs[part] = part_inputs(model_inputs, part)
         m = meta(inputs[part])
         if name not in checkpoints:
             raise MissingCheckpoint(f"run {name} has no checkpoint; run {produced_by}")
-        ckpt = _load(checkpoints[name])
+        ckpt = loaded(checkpoints[name])
         key = run_key(r, m["digest"], training_split)
         if ckpt["run_key"] != key:
             raise MissingCheckpoint(

@@ -65,14 +65,14 @@ def run_key(spec: Mapping, digest: str, training_split: str) -> str:
 # --- train ------------------------------------------------------------------------------------------------------
 
 
-def _load(value):
+def loaded(value):
     return value() if callable(value) else value
 
 
-def _inputs(model_inputs: Mapping[str, object], part: str) -> dict[str, np.ndarray]:
+def part_inputs(model_inputs: Mapping[str, object], part: str) -> dict[str, np.ndarray]:
     if part not in model_inputs:
         raise DataError(f"no model inputs for {part}: run the preprocess step first (e.g. without --from-nodes)")
-    return _load(model_inputs[part])
+    return loaded(model_inputs[part])
 
 
 def _settings(spec, m: dict) -> dict:
@@ -137,7 +137,7 @@ def train(
     tracker = tracker or NullTracker()
     remove_stale_worker_folders()  # what the workers of a killed run left (also when this run starts none)
     records = specs.to_dict("records")
-    inputs = {part: _inputs(model_inputs, part) for part in dict.fromkeys(spec_part(r) for r in records)}
+    inputs = {part: part_inputs(model_inputs, part) for part in dict.fromkeys(spec_part(r) for r in records)}
     metas = {part: meta(a) for part, a in inputs.items()}
     for part, m in metas.items():
         if m["training_split"] != training_split:

@@ -60,7 +60,7 @@ def corner_offsets(obj: dict, rot_deg: np.ndarray):
     return ox, oz, np.array([-half_h, half_h])
 
 
-def _project_arrays(camera: Camera, obj: dict, x, y, z, rot_deg, chunk: int = CHUNK):
+def project_arrays(camera: Camera, obj: dict, x, y, z, rot_deg, chunk: int = CHUNK):
     """Noise-free box `[N, 4]` (x_l, y_t, x_r, y_b), target `[N, 2]` and validity `[N]`.
 
     Works through the poses in blocks of `chunk` to bound temporary memory.
@@ -74,7 +74,7 @@ def _project_arrays(camera: Camera, obj: dict, x, y, z, rot_deg, chunk: int = CH
 
 
 def _project_block(camera: Camera, obj: dict, x, y, z, rot_deg):
-    """`_project_arrays` for one block of poses.
+    """`project_arrays` for one block of poses.
 
     Homogeneous image coordinates are linear in the world point, so the 8
     corners and the target are the centre's image plus images of offsets:
@@ -105,7 +105,7 @@ def _project_block(camera: Camera, obj: dict, x, y, z, rot_deg):
     return box, pixels[:, 8, :], valid
 
 
-def _in_image(box: np.ndarray, proj: np.ndarray, width: int, height: int) -> np.ndarray:
+def in_image(box: np.ndarray, proj: np.ndarray, width: int, height: int) -> np.ndarray:
     """Box edges and target inside [0, W) x [0, H)."""
     xs = np.concatenate([box[:, [0, 2]], proj[:, :1]], axis=1)
     ys = np.concatenate([box[:, [1, 3]], proj[:, 1:]], axis=1)
@@ -122,9 +122,9 @@ def project_poses(camera: dict, obj: dict, poses: pd.DataFrame) -> pd.DataFrame:
     """
     cam = Camera.from_config(camera)
     cols = [poses[c].to_numpy(dtype=np.float64) for c in POSE_COLUMNS]
-    box, proj, valid = _project_arrays(cam, obj, *cols)
+    box, proj, valid = project_arrays(cam, obj, *cols)
     with np.errstate(invalid="ignore"):
-        visible = valid & _in_image(box, proj, cam.width, cam.height)
+        visible = valid & in_image(box, proj, cam.width, cam.height)
     out = pd.DataFrame(np.concatenate([box, proj], axis=1), columns=BOX + PROJ, index=poses.index)
     out["visible"] = visible
     return out
@@ -175,11 +175,11 @@ def simulate_set(set_cfg: dict, seed: int, modes=MODES) -> dict[str, pd.DataFram
     proj_noise = rng.normal(0.0, float(set_cfg["sigma"]["proj"]), size=(n, 2))
 
     cols = [poses[c].to_numpy() for c in POSE_COLUMNS]
-    box, proj, keep = _project_arrays(cam, obj, *cols)
+    box, proj, keep = project_arrays(cam, obj, *cols)
     for mode in modes:
         dbox, dproj = _mode_noise(mode, box_noise, proj_noise)
         with np.errstate(invalid="ignore"):
-            keep &= _in_image(
+            keep &= in_image(
                 box if dbox is None else box + dbox, proj if dproj is None else proj + dproj, cam.width, cam.height
             )
 

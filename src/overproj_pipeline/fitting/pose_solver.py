@@ -14,8 +14,8 @@ import pandas as pd
 from overproj_pipeline.core.geometry import Camera, distort, project, undistort
 from overproj_pipeline.core.preprocess import BOX, PROJ
 from overproj_pipeline.core.simulation import (
-    _project_arrays,  # the simulator's own box model, without its DataFrame wrapping
     corner_offsets,
+    project_arrays,  # the simulator's own box model, without its DataFrame wrapping
 )
 
 CAMERA_KEYS = ("hfov_deg", "width", "height", "k1", "k2", "position", "roll_deg", "pitch_deg", "yaw_deg")
@@ -86,7 +86,7 @@ def render(camera: dict, obj: dict, poses: np.ndarray) -> tuple[np.ndarray, np.n
     """Noise-free boxes `[n, 4]` and projections `[n, 2]` of poses `[n, 4]`, by the simulator's own model
     (`camera`: see :func:`as_camera`)."""
     poses = np.asarray(poses, dtype=np.float64)
-    box, proj, _ = _project_arrays(as_camera(camera), obj, *poses.T)
+    box, proj, _ = project_arrays(as_camera(camera), obj, *poses.T)
     return box, proj
 
 

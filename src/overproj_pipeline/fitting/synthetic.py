@@ -19,7 +19,7 @@ import pandas as pd
 
 from overproj_pipeline.core.experiment import Augment
 from overproj_pipeline.core.preprocess import BOX, PROJ, image_size
-from overproj_pipeline.core.simulation import _in_image
+from overproj_pipeline.core.simulation import in_image
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +63,7 @@ def synthetic_pairs(train: pd.DataFrame, width: int, height: int, cfg: Augment) 
         box, proj = render(camera, obj, np.c_[xyz, yaw])
         box = box + rng.normal(size=box.shape) * sigma
         with np.errstate(invalid="ignore"):
-            keep = np.isfinite(box).all(axis=1) & np.isfinite(proj).all(axis=1) & _in_image(box, proj, width, height)
+            keep = np.isfinite(box).all(axis=1) & np.isfinite(proj).all(axis=1) & in_image(box, proj, width, height)
         keep &= (box[:, 2] > box[:, 0]) & (box[:, 3] > box[:, 1])
         out.append(np.c_[box[keep], proj[keep]][:need])
         need -= len(out[-1])

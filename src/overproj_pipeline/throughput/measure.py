@@ -31,7 +31,7 @@ import torch
 from overproj_pipeline.core import cpu
 from overproj_pipeline.throughput.served import serve_rows
 from overproj_pipeline.throughput.settings import CUDA_BACKENDS, OPT_LEVELS, Onnx, Throughput
-from overproj_pipeline.throughput.timing import _model, cell, select, time_calls  # noqa: F401
+from overproj_pipeline.throughput.timing import cell, select, subject_model, time_calls  # noqa: F401
 
 log = logging.getLogger(__name__)
 
@@ -84,7 +84,7 @@ class Backends:
 
     def __init__(self, subject: dict, cfg: Throughput):
         self.cfg, self.arch = cfg, subject["arch"]
-        self.model = _model(subject)
+        self.model = subject_model(subject)
         self._compiled: dict[str, Any] = {}
         self._sessions: dict[int, Any] = {}
         self._compile_s: dict[tuple, float] = {}

@@ -21,7 +21,7 @@ import numpy as np
 from overproj_pipeline.core.evaluation import predict_pixels
 from overproj_pipeline.core.preprocess import BOX
 from overproj_pipeline.throughput.settings import SERVE, Throughput
-from overproj_pipeline.throughput.timing import _model, cell, time_calls
+from overproj_pipeline.throughput.timing import cell, subject_model, time_calls
 
 log = logging.getLogger(__name__)
 
@@ -136,7 +136,7 @@ def serve_rows(subject: dict, cfg: Throughput) -> list[dict]:
             boxes = np.resize(subject["boxes_test"], (size, 4))
             ms, predictions = request_latencies(port, boxes, cfg.warmup, cfg.serve.requests)
             served = np.array([[p["proj_x"], p["proj_y"]] for p in predictions])
-            expected = predict_pixels(_model(subject), boxes, s["width"], s["height"], s["transform"])
+            expected = predict_pixels(subject_model(subject), boxes, s["width"], s["height"], s["transform"])
             diff = float(np.abs(served - expected).max())
             if not diff <= 1e-3:
                 raise ValueError(

@@ -92,7 +92,7 @@ def _param(value: Any) -> str:
     return str(value).lower() if isinstance(value, bool) else str(value)
 
 
-def _model(subject: dict) -> torch.nn.Module:
+def subject_model(subject: dict) -> torch.nn.Module:
     model = model_from_weights(subject["settings"], subject["state_dict"]).float()
     for p in model.parameters():
         p.requires_grad_(False)

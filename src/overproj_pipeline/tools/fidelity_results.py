@@ -42,12 +42,12 @@ def copy_store(db: Path, folder: Path) -> Path:
     return target
 
 
-def _source_commit(db: Path) -> str:
+def source_commit(db: Path) -> str:
     done = subprocess.run(["git", "-C", str(db.parent), "rev-parse", "HEAD"], capture_output=True, text=True)
     return done.stdout.strip() if done.returncode == 0 else "unknown"
 
 
-def _open_copy(db: Path, tmp: str) -> str:
+def open_copy(db: Path, tmp: str) -> str:
     """Point MLflow at a copy of the store ``db`` in ``tmp``; the id of its ``overproj_pipeline`` experiment."""
     import mlflow
 
@@ -58,11 +58,11 @@ def _open_copy(db: Path, tmp: str) -> str:
     return found.experiment_id
 
 
-def _utc(ms: float) -> str:
+def utc_now(ms: float) -> str:
     return datetime.fromtimestamp(ms / 1000, UTC).strftime("%Y-%m-%d %H:%M UTC")
 
 
-def _machine() -> dict:
+def machine() -> dict:
     """The exporting machine, as the provenance records it (no path, no host name)."""
     fp = regression.fingerprint()
     return {"cpu_model": fp.get("cpu_model"), "cpu_flags": fp.get("cpu_flags"), "torch": fp.get("torch")}
@@ -72,15 +72,15 @@ def _write_provenance(folder: Path, db: Path, **fields) -> None:
     """``provenance.json`` of a table export: its checkout's commit, ``fields``, when and on what machine it was
     exported (the store is named by ``fields``' ids, never by its path)."""
     provenance = {
-        "source_commit": _source_commit(db),
+        "source_commit": source_commit(db),
         **fields,
-        "exported": _utc(datetime.now(UTC).timestamp() * 1000),
+        "exported": utc_now(datetime.now(UTC).timestamp() * 1000),
         "exported_on": regression.fingerprint(),
     }
-    _write_atomic(folder / PROVENANCE, json.dumps(provenance, indent=1) + "\n")
+    write_atomic(folder / PROVENANCE, json.dumps(provenance, indent=1) + "\n")
 
 
-def _write_atomic(path: Path, text: str) -> None:
+def write_atomic(path: Path, text: str) -> None:
     partial = path.with_name(f".{path.name}.partial")
     partial.write_text(text)
     os.replace(partial, path)
@@ -115,7 +115,7 @@ def export(parameters: dict, db: Path, folder: Path, experiments=EXPERIMENTS) ->
     committed = {n: t for n, t in load(folder).items() if n in experiments}
     exported, grids, hosts, times = {}, {}, set(), []
     with tempfile.TemporaryDirectory() as tmp:
-        experiment_id = _open_copy(db, tmp)
+        experiment_id = open_copy(db, tmp)
         client = mlflow.MlflowClient()
         for name in experiments:
             grids[name] = run_specs(name, parameters[name], parameters["hyperparameters"], known)
@@ -143,16 +143,16 @@ def export(parameters: dict, db: Path, folder: Path, experiments=EXPERIMENTS) ->
         missing[name] = [r for r in order if r not in set(merged["run_name"])]
     tables = results_merge.fill_metadata(tables)
     for name, table in tables.items():
-        _write_atomic(folder / f"{name}.csv", table.to_csv(index=False))
+        write_atomic(folder / f"{name}.csv", table.to_csv(index=False))
     path = folder / PROVENANCE
     previous = json.loads(path.read_text()) if path.is_file() else {}
     source = {
         "store_id": results_merge.store_id(exported),
-        "source_commit": _source_commit(db),
-        "runs_started": [_utc(min(times)), _utc(max(times))],
+        "source_commit": source_commit(db),
+        "runs_started": [utc_now(min(times)), utc_now(max(times))],
         "hosts": sorted(hosts),
-        **_machine(),
-        "exported": _utc(datetime.now(UTC).timestamp() * 1000),
+        **machine(),
+        "exported": utc_now(datetime.now(UTC).timestamp() * 1000),
         "added": {n: r for n, r in added.items() if r},
     }
     provenance = {
@@ -162,7 +162,7 @@ def export(parameters: dict, db: Path, folder: Path, experiments=EXPERIMENTS) ->
         "exported": source["exported"],
         "exported_on": regression.fingerprint(),
     }
-    _write_atomic(path, json.dumps(provenance, indent=1) + "\n")
+    write_atomic(path, json.dumps(provenance, indent=1) + "\n")
     return tables
 
 
@@ -174,7 +174,7 @@ def export_tables(db: Path, folder: Path, pipeline: str = "beyond", artifact: st
     import mlflow
 
     with tempfile.TemporaryDirectory() as tmp:
-        experiment_id = _open_copy(db, tmp)
+        experiment_id = open_copy(db, tmp)
         tables, run_id = mlflow_store.pipeline_tables(experiment_id, pipeline, artifact)
         images, _ = mlflow_store.pipeline_images(experiment_id, pipeline, artifact)
         if not tables:
@@ -193,7 +193,7 @@ def export_tables(db: Path, folder: Path, pipeline: str = "beyond", artifact: st
         db,
         pipeline=pipeline,
         run_id=run_id,
-        run_started=_utc(run.info.start_time),
+        run_started=utc_now(run.info.start_time),
         host=run.data.tags.get("host", "unknown"),
         files=sorted(written),
     )

@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from overproj_pipeline.tools import committed
-from overproj_pipeline.tools.fidelity_results import _machine, _open_copy, _source_commit, _utc, _write_atomic
+from overproj_pipeline.tools.fidelity_results import machine, open_copy, source_commit, utc_now, write_atomic
 
 DROP = ("run_id", "reused_from", "reason", "model_run_id")  # store-specific ids: the run_key identifies a run
 
@@ -37,7 +37,7 @@ def export(db: Path, folder: Path, note: str | None = None) -> list[str]:
     from overproj_pipeline.tracking import store
 
     with tempfile.TemporaryDirectory() as tmp:
-        experiment_id = _open_copy(db, tmp)
+        experiment_id = open_copy(db, tmp)
         tables, sweep_run = store.pipeline_tables(experiment_id, "sweep", "tables")
         texts, _ = store.pipeline_texts(experiment_id, "sweep", "tables")
         trials, _ = store.pipeline_tables(experiment_id, "sweep", "sweep")
@@ -64,21 +64,21 @@ def export(db: Path, folder: Path, note: str | None = None) -> list[str]:
             cv2.imwrite(str(new / "figures" / f"{name}.png"), image)
         studies = tables["studies"]
         provenance = {
-            "source_commit": _source_commit(db),
-            "sweep_run": {"started": _utc(sweep_info.info.start_time), "ended": _utc(sweep_info.info.end_time)},
+            "source_commit": source_commit(db),
+            "sweep_run": {"started": utc_now(sweep_info.info.start_time), "ended": utc_now(sweep_info.info.end_time)},
             "sweep_vs_paper_run": {
-                "started": _utc(paired_info.info.start_time),
-                "ended": _utc(paired_info.info.end_time),
+                "started": utc_now(paired_info.info.start_time),
+                "ended": utc_now(paired_info.info.end_time),
             },
             "budget": {
                 r["study"]: {k: _native(r[k]) for k in ("epochs", "n_trials", "parallel_trials", "pruner") if k in r}
                 for r in studies.to_dict("records")
             },
-            **_machine(),
-            "exported": _utc(time.time() * 1000),
+            **machine(),
+            "exported": utc_now(time.time() * 1000),
             **({"note": note} if note else {}),
         }
-        _write_atomic(new / "provenance.json", json.dumps(provenance, indent=1, default=str) + "\n")
+        write_atomic(new / "provenance.json", json.dumps(provenance, indent=1, default=str) + "\n")
         written = sorted(p.relative_to(new).as_posix() for p in new.rglob("*") if p.is_file())
         folder.parent.mkdir(parents=True, exist_ok=True)
         old = folder.with_name(f".{folder.name}.old")

@@ -68,7 +68,7 @@ def open_runs(specs: pd.DataFrame, extra_tags: dict | list[dict] | None = None) 
     import mlflow
 
     client, parent = MlflowClient(), mlflow.active_run()
-    experiment_id = _experiment_id()
+    experiment_id = active_experiment_id()
     ids = []
     records = specs.to_dict("records")
     per_run = extra_tags if isinstance(extra_tags, list) else [extra_tags or {}] * len(records)
@@ -129,13 +129,14 @@ def _default_experiment() -> str:
     return mlflow.get_experiment_by_name("Default").experiment_id
 
 
-def _experiment_id() -> str:
+def active_experiment_id() -> str:
     """The active (parent) run's experiment, else MLflow's current experiment."""
     import mlflow
 
     parent = mlflow.active_run()
     if parent:
         return parent.info.experiment_id
+    # MLflow has no public getter of the experiment that set_experiment / MLFLOW_EXPERIMENT_* made current
     experiment = mlflow.tracking.fluent._get_experiment_id()
     return experiment or _default_experiment()
 
@@ -238,6 +239,7 @@ def _dataset_inputs(item: dict) -> list:
         name=item["name"],
         digest=item["digest"],
     )
+    # MlflowClient.log_inputs takes entities; only the fluent mlflow.log_input (active run alone) converts for us
     return [
         DatasetInput(dataset=dataset._to_mlflow_entity(), tags=[InputTag(key="mlflow.data.context", value="training")])
     ]
@@ -303,7 +305,7 @@ class MlflowTracker:
 
     def find_finished(self, run_key):
         runs = self.client.search_runs(
-            [_experiment_id()],
+            [active_experiment_id()],
             f"tags.run_key = '{run_key}' and attributes.status = 'FINISHED'",
             order_by=["attributes.start_time DESC"],
             max_results=100,
@@ -313,7 +315,7 @@ class MlflowTracker:
 
     def find_running(self, run_key, before=None):
         runs = self.client.search_runs(
-            [_experiment_id()], f"tags.run_key = '{run_key}' and attributes.status = 'RUNNING'", max_results=1000
+            [active_experiment_id()], f"tags.run_key = '{run_key}' and attributes.status = 'RUNNING'", max_results=1000
         )
         if before is not None:
             mine = self.client.get_run(before).info
@@ -368,7 +370,7 @@ def log_result_runs(records: list[dict]) -> list[str]:
     import mlflow
 
     client, parent = MlflowClient(), mlflow.active_run()
-    experiment_id, now, ids = _experiment_id(), int(time.time() * 1000), []
+    experiment_id, now, ids = active_experiment_id(), int(time.time() * 1000), []
     for rec in records:
         run_id = _create_child(client, experiment_id, parent, rec["name"], {k: str(v) for k, v in rec["tags"].items()})
         client.log_batch(

@@ -92,7 +92,7 @@ def open_study(storage, cfg: Sweep, key: str, digest: str, sampler=None, pruner=
     return study
 
 
-def _owner() -> dict:
+def process_owner() -> dict:
     from overproj_pipeline.core.processes import process_start
 
     return {
@@ -113,13 +113,19 @@ def _is_stale(trial, grace_seconds: float, now: float) -> bool:
     return now - (beat if isinstance(beat, (int, float)) else started) > grace_seconds
 
 
+def trial_id(storage, study, number: int) -> int:
+    """The storage's id of the trial ``number`` of ``study``, through the storage's public API (a trial keeps its id
+    private; the storage's per-trial calls take it)."""
+    return storage.get_trial_id_from_study_id_trial_number(storage.get_study_id_from_name(study.study_name), number)
+
+
 def fail_and_retry(study, storage, trial, reason: str, max_retries: int) -> bool:
     """Fail a RUNNING trial (marked ``stale``: it does not count against the budget) and queue its parameters
     again unless it was retried ``max_retries`` times; False if another worker finished it first."""
     from optuna.trial import TrialState
 
     try:
-        storage.set_trial_user_attr(trial._trial_id, "stale", reason)
+        storage.set_trial_user_attr(trial_id(storage, study, trial.number), "stale", reason)
         study.tell(trial.number, state=TrialState.FAIL)
     except (RuntimeError, ValueError):  # already finished (by its worker or another one)
         return False

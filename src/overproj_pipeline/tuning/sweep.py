@@ -27,7 +27,6 @@ from overproj_pipeline.core.experiment import Hyperparameters
 from overproj_pipeline.core.models import ARCHITECTURES
 from overproj_pipeline.tuning.settings import STACKED, Sweep, budget, distributions, study_arch_loss
 from overproj_pipeline.tuning.storage import (
-    _owner,
     counted_trials,
     fail_and_retry,
     fail_stale_trials,
@@ -35,7 +34,9 @@ from overproj_pipeline.tuning.storage import (
     make_sampler,
     open_storage,
     open_study,
+    process_owner,
     study_name,
+    trial_id,
     used_budget,
 )
 
@@ -118,9 +119,17 @@ class _Round:
         for k, trial in enumerate(self.trials):
             if not self.told[k]:
                 fail_and_retry(
-                    self.study, self.storage, self.storage.get_trial(trial._trial_id), reason, self.cfg.max_retries
+                    self.study,
+                    self.storage,
+                    self.storage.get_trial(trial_id(self.storage, self.study, trial.number)),
+                    reason,
+                    self.cfg.max_retries,
                 )
-                self.tracker.close(self.run_ids[k], self.study.study_name, self.storage.get_trial(trial._trial_id))
+                self.tracker.close(
+                    self.run_ids[k],
+                    self.study.study_name,
+                    self.storage.get_trial(trial_id(self.storage, self.study, trial.number)),
+                )
 
 
 def _trainer(key: str, params: Mapping, seeds_and_params: list[tuple[int, Mapping]], data, cfg: Sweep):
@@ -186,7 +195,7 @@ def confirm_best(study, storage, cfg: Sweep, key: str, data: Mapping[str, np.nda
     if not seeds:
         return
     while True:
-        study = _reload(study)
+        study = _reload(study, storage)
         if _others_running(study, storage, cfg):  # the top trials are known once every trial has finished
             time.sleep(WAIT_POLL_S)
             continue
@@ -198,7 +207,7 @@ def confirm_best(study, storage, cfg: Sweep, key: str, data: Mapping[str, np.nda
             time.sleep(WAIT_POLL_S)
             continue
         trial = free[0]
-        study.set_user_attr(f"confirm_claim_{trial.number}", {**_owner(), "time": time.time()})
+        study.set_user_attr(f"confirm_claim_{trial.number}", {**process_owner(), "time": time.time()})
         _confirm_trial(study, cfg, key, trial, seeds, data)
 
 
@@ -212,13 +221,13 @@ def _others_running(study, storage, cfg: Sweep) -> bool:
     if not study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         return False
     fail_stale_trials(study, storage, cfg)
-    return bool(_reload(study).get_trials(deepcopy=False, states=(TrialState.RUNNING,)))
+    return bool(_reload(study, storage).get_trials(deepcopy=False, states=(TrialState.RUNNING,)))
 
 
-def _reload(study):
+def _reload(study, storage):
     import optuna
 
-    return optuna.load_study(study_name=study.study_name, storage=study._storage)
+    return optuna.load_study(study_name=study.study_name, storage=storage)
 
 
 def _claimed_by_other(study, trial, cfg: Sweep) -> bool:
@@ -227,7 +236,7 @@ def _claimed_by_other(study, trial, cfg: Sweep) -> bool:
     claim = study.user_attrs.get(f"confirm_claim_{trial.number}")
     if not claim:
         return False
-    me = _owner()
+    me = process_owner()
     if all(claim.get(k) == me[k] for k in me):
         return False  # this process's own claim (an earlier attempt that raised)
     if claim.get("worker_host") == me["worker_host"]:
@@ -274,7 +283,7 @@ def ask_round(study, cfg: Sweep, space: dict, key: str) -> list:
         if used_budget(study) >= n_trials:
             break
         trial = study.ask(space)
-        for attr, value in {**_owner(), "heartbeat": time.time(), "worker": cfg.worker}.items():
+        for attr, value in {**process_owner(), "heartbeat": time.time(), "worker": cfg.worker}.items():
             trial.set_user_attr(attr, value)
         if trial.number not in sorted(counted_trials(study))[:n_trials]:  # another worker took the last one
             trial.set_user_attr("surplus", f"asked beyond the budget of {n_trials}")
@@ -338,9 +347,9 @@ def run_study(
 def run_studies(cfg: Sweep, model_inputs: Mapping[str, object], tracker: TrialTracker | None = None) -> list[dict]:
     """Every study of the sweep on the model inputs of ``cfg.set`` / ``cfg.mode`` (train and val only)."""
     from overproj_pipeline.core.inputs import meta, part_key
-    from overproj_pipeline.core.runs import _inputs
+    from overproj_pipeline.core.runs import part_inputs
 
-    part = _inputs(model_inputs, part_key(cfg.set, cfg.mode, cfg.transform))
+    part = part_inputs(model_inputs, part_key(cfg.set, cfg.mode, cfg.transform))
     data = {k: part[k] for k in ("X_train", "Y_train", "X_val", "Y_val")}
     digest = meta(part)["digest"]
     storage = open_storage(cfg.storage)

@@ -20,7 +20,7 @@ class MlflowTrialTracker:
         import mlflow
 
         from overproj_pipeline.core.processes import process_tags
-        from overproj_pipeline.tracking.mlflow_tracker import Param, _experiment_id
+        from overproj_pipeline.tracking.mlflow_tracker import Param, active_experiment_id
 
         arch, loss = study_arch_loss(key)
         tags = {
@@ -36,7 +36,7 @@ class MlflowTrialTracker:
         parent = mlflow.active_run()
         if parent:
             tags["mlflow.parentRunId"] = parent.info.run_id
-        run = self.client.create_run(_experiment_id(), tags=tags)
+        run = self.client.create_run(active_experiment_id(), tags=tags)
         self.client.log_batch(run.info.run_id, params=[Param(k, str(v)) for k, v in trial.params.items()])
         return run.info.run_id
 

@@ -11,7 +11,7 @@ from kedro.io import AbstractDataset, DatasetError
 
 from overproj_pipeline.core.preprocess import SPLITS
 from overproj_pipeline.framework.datasets.files import CAMERA
-from overproj_pipeline.framework.datasets.simulated import LazyParts, _digest
+from overproj_pipeline.framework.datasets.simulated import LazyParts, content_digest
 
 
 def _missing_annotations(folder: Path) -> DatasetError:
@@ -59,7 +59,7 @@ def _annotation_part(folder: Path) -> dict[str, Any]:
         "camera": camera,
         "record": record,
         "source": str(folder),
-        "digest": _digest(*[(folder / n).read_bytes() for n in names], *extra),
+        "digest": content_digest(*[(folder / n).read_bytes() for n in names], *extra),
     }
 
 

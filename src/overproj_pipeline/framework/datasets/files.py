@@ -25,7 +25,7 @@ from overproj_pipeline.core.processes import pid_alive
 
 log = logging.getLogger(__name__)
 
-_TEMP_NAME = re.compile(r"^\.(?P<target>.+)\.(?P<pid>\d+)\.[0-9a-f]{8}\.(?P<kind>partial|old)$")
+TEMP_NAME = re.compile(r"^\.(?P<target>.+)\.(?P<pid>\d+)\.[0-9a-f]{8}\.(?P<kind>partial|old)$")
 MANIFEST = "manifest.json"
 CHECKPOINT_ARTIFACT = "checkpoint/checkpoint.pt"  # where a trained run keeps its checkpoint (tracking.mlflow_tracker)
 CAMERA = "camera.json"
@@ -53,7 +53,7 @@ def remove_stale_partials(root: str | Path) -> list[Path]:
         return found
     for dirpath, dirnames, filenames in os.walk(root):
         for name in [*dirnames, *filenames]:
-            match = _TEMP_NAME.match(name)
+            match = TEMP_NAME.match(name)
             if match is None or pid_alive(int(match["pid"])):
                 continue
             path, target = Path(dirpath) / name, Path(dirpath) / match["target"]
@@ -64,7 +64,7 @@ def remove_stale_partials(root: str | Path) -> list[Path]:
                 _remove(path)
                 log.info("removed %s, left by an interrupted run", path)
             found.append(path)
-        dirnames[:] = [d for d in dirnames if not _TEMP_NAME.match(d)]
+        dirnames[:] = [d for d in dirnames if not TEMP_NAME.match(d)]
     return found
 
 
@@ -113,7 +113,7 @@ def _last_written(folder: Path) -> Path | None:
     return max(files, key=lambda p: p.stat().st_mtime_ns, default=None)
 
 
-def _write_folder(path: Path, write) -> None:
+def write_folder(path: Path, write) -> None:
     """Build a folder with ``write(tmp)`` under a temporary name, then swap it in whole."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = _temp_path(path)
@@ -131,7 +131,7 @@ def _write_folder(path: Path, write) -> None:
         raise
 
 
-def _missing(path: Path, metadata: dict | None) -> DatasetError:
+def missing_error(path: Path, metadata: dict | None) -> DatasetError:
     command = (metadata or {}).get("produced_by")
     hint = f"run `{command}`" if command else "run the pipeline that produces it first"
     return DatasetError(f"{path} does not exist; {hint}")
@@ -150,7 +150,7 @@ class _AtomicFileDataset(AbstractDataset):
     def load(self) -> Any:
         path = Path(self._filepath)
         if not path.exists():
-            raise _missing(path, self.metadata)
+            raise missing_error(path, self.metadata)
         return self._read(path)
 
     def save(self, data: Any) -> None:

@@ -9,21 +9,21 @@ import cv2
 import numpy as np
 from kedro.io import AbstractDataset, DatasetError
 
-from overproj_pipeline.framework.datasets.files import _missing, _write_folder
+from overproj_pipeline.framework.datasets.files import missing_error, write_folder
 
 
-def _write_images(folder: Path, images: dict[str, np.ndarray]) -> None:
+def write_images(folder: Path, images: dict[str, np.ndarray]) -> None:
     folder.mkdir(exist_ok=True)
     for name, image in images.items():
         if not cv2.imwrite(str(folder / f"{name}.png"), image):
             raise DatasetError(f"could not encode image {name!r} for {folder}")
 
 
-def _read_images(folder: Path) -> dict[str, np.ndarray]:
+def read_images(folder: Path) -> dict[str, np.ndarray]:
     return {p.stem: cv2.imread(str(p)) for p in sorted(folder.glob("*.png"))}
 
 
-def _log_artifacts(folder: Path, artifact_path: str | None) -> None:
+def log_artifacts(folder: Path, artifact_path: str | None) -> None:
     import mlflow
 
     if artifact_path is not None and folder.is_dir() and mlflow.active_run() is not None:
@@ -44,12 +44,12 @@ class ImageFolderDataset(AbstractDataset):
 
     def load(self) -> dict[str, np.ndarray]:
         if not self._path.is_dir():
-            raise _missing(self._path, self.metadata)
-        return _read_images(self._path)
+            raise missing_error(self._path, self.metadata)
+        return read_images(self._path)
 
     def save(self, data: dict[str, np.ndarray]) -> None:
-        _write_folder(self._path, lambda tmp: _write_images(tmp, data))
-        _log_artifacts(self._path, self._artifact_path)
+        write_folder(self._path, lambda tmp: write_images(tmp, data))
+        log_artifacts(self._path, self._artifact_path)
 
     def _exists(self) -> bool:
         return self._path.is_dir()

@@ -8,8 +8,8 @@ from typing import Any
 import pandas as pd
 from kedro.io import AbstractDataset, DatasetError
 
-from overproj_pipeline.framework.datasets.files import CSVDataset, TextDataset, _missing, _write_folder
-from overproj_pipeline.framework.datasets.images import _read_images, _write_images
+from overproj_pipeline.framework.datasets.files import CSVDataset, TextDataset, missing_error, write_folder
+from overproj_pipeline.framework.datasets.images import read_images, write_images
 
 
 class ReportTablesDataset(AbstractDataset):
@@ -38,7 +38,7 @@ class ReportTablesDataset(AbstractDataset):
 
     def load(self) -> dict[str, tuple[pd.DataFrame, str]]:
         if not self._path.is_dir():
-            raise _missing(self._path, self.metadata)
+            raise missing_error(self._path, self.metadata)
         return {p.stem: (pd.read_csv(p), p.with_suffix(".md").read_text()) for p in sorted(self._path.glob("*.csv"))}
 
     def _exists(self) -> bool:
@@ -68,9 +68,9 @@ class ReportDataset(AbstractDataset):
             (tmp / "tables").mkdir()
             for name, table in data["tables"].items():
                 table.to_csv(tmp / "tables" / f"{name}.csv", index=False)
-            _write_images(tmp / "figures", data["figures"])
+            write_images(tmp / "figures", data["figures"])
 
-        _write_folder(self._folder, write)
+        write_folder(self._folder, write)
         TextDataset(str(self._md)).save(data["markdown"])
         if mlflow.active_run() is not None:
             mlflow.log_artifact(str(self._md))
@@ -80,9 +80,9 @@ class ReportDataset(AbstractDataset):
 
     def load(self) -> dict[str, Any]:
         if not self._md.is_file():
-            raise _missing(self._md, self.metadata)
+            raise missing_error(self._md, self.metadata)
         tables = {p.stem: pd.read_csv(p) for p in sorted((self._folder / "tables").glob("*.csv"))}
-        return {"markdown": self._md.read_text(), "tables": tables, "figures": _read_images(self._folder / "figures")}
+        return {"markdown": self._md.read_text(), "tables": tables, "figures": read_images(self._folder / "figures")}
 
     def _exists(self) -> bool:
         return self._md.is_file()

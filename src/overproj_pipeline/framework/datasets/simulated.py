@@ -14,8 +14,8 @@ import numpy as np
 import pandas as pd
 from kedro.io import AbstractDataset, DatasetError
 
-from overproj_pipeline.framework.datasets.files import _TEMP_NAME, CAMERA, MANIFEST, _missing, _write_folder
-from overproj_pipeline.framework.datasets.images import _log_artifacts
+from overproj_pipeline.framework.datasets.files import CAMERA, MANIFEST, TEMP_NAME, missing_error, write_folder
+from overproj_pipeline.framework.datasets.images import log_artifacts
 
 
 def _sha256(data: bytes) -> str:
@@ -73,8 +73,8 @@ class SimulatedSetDataset(AbstractDataset):
         }
 
     def save(self, data: dict[str, Any]) -> None:
-        _write_folder(self._path, lambda tmp: self._write(tmp, data))
-        _log_artifacts(self._path / "previews", self._artifact_path)
+        write_folder(self._path, lambda tmp: self._write(tmp, data))
+        log_artifacts(self._path / "previews", self._artifact_path)
         _log_set_summary(self._path.name, data)
 
     def _write(self, folder: Path, data: dict[str, Any]) -> None:
@@ -123,7 +123,7 @@ def read_manifest(folder: Path, metadata: dict | None = None, wanted: str = "") 
     """
     path = folder / MANIFEST
     if not folder.is_dir():
-        raise _missing(folder / wanted, metadata)
+        raise missing_error(folder / wanted, metadata)
     try:
         return json.loads(path.read_text())
     except FileNotFoundError:
@@ -139,7 +139,7 @@ def verified_bytes(folder: Path, rel: str, metadata: dict | None, manifest: dict
     """The content of ``folder/rel`` if its sha256 is the one ``manifest`` records, else a clear error."""
     path = folder / rel
     if not path.is_file():
-        raise _missing(path, metadata)
+        raise missing_error(path, metadata)
     content = path.read_bytes()
     if manifest.get("files", {}).get(rel) != _sha256(content):
         raise DatasetError(
@@ -169,7 +169,7 @@ class _SimulatedPart(AbstractDataset):
     def _files(self, wanted: str) -> dict[str, bytes]:
         files = verified_set(self._path, self.metadata, wanted)[1]
         if not any(rel.startswith(f"{self._mode}/") for rel in files):
-            raise _missing(self._path / wanted, self.metadata)
+            raise missing_error(self._path / wanted, self.metadata)
         return files
 
     def save(self, data) -> None:
@@ -205,7 +205,7 @@ class SimulatedCoordinatesDataset(_SimulatedPart):
 # --- datasets of the staged experiment pipeline ----------------------------------------------------------------
 
 
-def _digest(*parts: bytes | str) -> str:
+def content_digest(*parts: bytes | str) -> str:
     """A content hash (32 hex characters, the length MLflow keeps for a dataset digest)."""
     h = hashlib.sha256()
     for part in parts:
@@ -236,13 +236,13 @@ def _simulated_part(folder: Path, mode: str, metadata: dict | None) -> dict[str,
     manifest, files = verified_set(folder, metadata, f"{mode}/poses.parquet")
     rel = f"{mode}/poses.parquet"
     if rel not in files:
-        raise _missing(folder / rel, metadata)
+        raise missing_error(folder / rel, metadata)
     record = json.loads(files[CAMERA])
     return {
         "table": pd.read_parquet(io.BytesIO(files[rel])),
         "camera": record.get("camera"),
         "record": record,
-        "digest": _digest(manifest["files"][rel], manifest["files"][CAMERA]),
+        "digest": content_digest(manifest["files"][rel], manifest["files"][CAMERA]),
         "source": str(folder / rel),
     }
 
@@ -272,7 +272,7 @@ class SimulatedSetsDataset(AbstractDataset):
 
     def load(self) -> LazyParts:
         loaders = {}
-        for folder in sorted(p for p in self._path.glob("*") if p.is_dir() and not _TEMP_NAME.match(p.name)):
+        for folder in sorted(p for p in self._path.glob("*") if p.is_dir() and not TEMP_NAME.match(p.name)):
             try:
                 modes = read_manifest(folder).get("modes", [])
             except DatasetError:
@@ -290,7 +290,7 @@ class SimulatedSetsDataset(AbstractDataset):
             read_manifest(folder, meta, f"{mode}/poses.parquet")
         except DatasetError as err:
             return err
-        return _missing(folder / mode / "poses.parquet", meta)
+        return missing_error(folder / mode / "poses.parquet", meta)
 
     def _exists(self) -> bool:
         return self._path.is_dir()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from overproj_pipeline.reporting import paper_report
 from overproj_pipeline.tracking import store
-from overproj_pipeline.tracking.mlflow_tracker import _experiment_id
+from overproj_pipeline.tracking.mlflow_tracker import active_experiment_id
 
 
 def build_report(parameters: dict, paper_tables: dict) -> dict:
@@ -12,4 +12,4 @@ def build_report(parameters: dict, paper_tables: dict) -> dict:
 
     This report's profile (its ``--env``) and command line are read from the ``kedro run``'s parent run."""
     profile, command = store.active_run_context()
-    return paper_report.build_report(parameters, paper_tables, _experiment_id(), profile, command)
+    return paper_report.build_report(parameters, paper_tables, active_experiment_id(), profile, command)
