@@ -16,6 +16,7 @@ import yaml
 from overproj_pipeline.core.experiment import run_specs
 from overproj_pipeline.pipelines import experiment_registry as registry
 from overproj_pipeline.pipelines.generic_experiment.nodes import effective_experiment
+from overproj_pipeline.tools import regression
 from tests.helpers import ROOT
 from tests.helpers.pipelines import children, params_of, pipelines, run
 
@@ -56,7 +57,9 @@ def test_the_report_the_fidelity_export_and_the_ci_profile_read_the_registry(mon
     monkeypatch.setattr(ci_profile, "_seeded", lambda name, seed: {"seed": [seed]})  # not the ci params here
 
     for env in ENVS:
-        assert _params(env=env)["report"]["experiments"] == list(registry.reported()), env
+        expected = registry.ci_reported() if env == "ci" else registry.reported()
+        assert _params(env=env)["report"]["experiments"] == list(expected), env
+    assert registry.ci_reported() == registry.reported()  # today the ci profile reports every reported experiment
     assert registry.reported()[0] == "train"  # the report puts beyond's section after Table 4
     assert fidelity_results.EXPERIMENTS == registry.paper()
     assert ci_profile.PIPELINES == ("simulate", "sweep", *registry.pipelines(ci_only=True), "report")
@@ -177,6 +180,10 @@ def test_the_worked_example_is_a_new_experiment_everywhere(conf_copy, monkeypatc
     assert quick[name]["epochs"] == 2000 and ci[name]["epochs"] == 400
     assert ci[name]["grid"]["set"] == ["Set01", "Set03"]
     assert _runner(dask, name) == "dask" and _runner(params, name) == "local"
+    # the ci profile neither trains nor reports it, so its regression baseline stays green (docs/experiments.md)
+    assert name not in registry.pipelines(ci_only=True) and name not in ci["report"]["experiments"]
+    assert ci["report"]["experiments"] == list(registry.reported())[:-1]
+    assert not [t for t in regression.expected_report_tables(ci) if t.startswith(f"{name}.")]
 
 
 @pytest.mark.slow

@@ -28,13 +28,14 @@ class RegisteredExperiment:
     """One experiment: its parameter block ``name``, the pipeline that trains it (default: a pipeline of its own,
     also called ``name``), whether the report shows its tables (``report``) and whether they are the paper's, with
     committed paper-fidelity results in results/paper_fidelity/ (``paper``), and whether the ci profile runs it
-    (``ci``)."""
+    (``ci``: the profile's regression baseline holds its metrics; a new experiment stays out of it until its
+    metrics are added, docs/experiments.md)."""
 
     name: str
     pipeline: str | None = None
     report: bool = True
     paper: bool = False
-    ci: bool = True  # whether the ci profile (tests/regression) runs it
+    ci: bool = False  # whether the ci profile (tests/regression) runs it and reports it
 
     @property
     def pipeline_name(self) -> str:
@@ -42,18 +43,18 @@ class RegisteredExperiment:
 
 
 EXPERIMENTS: tuple[RegisteredExperiment, ...] = (
-    RegisteredExperiment("train", paper=True),  # Tables 4 and 5
-    RegisteredExperiment("ablation_deviations", paper=True),  # Table 6
-    RegisteredExperiment("ablation_coord_transform", paper=True),  # Table 7, Figures 12-15
-    RegisteredExperiment("ablation_loss", paper=True),  # Table 8
-    RegisteredExperiment("ablation_regularization", paper=True),  # Tables 9 and 10
-    RegisteredExperiment("ablation_perceptron", paper=True),  # Table 11
+    RegisteredExperiment("train", paper=True, ci=True),  # Tables 4 and 5
+    RegisteredExperiment("ablation_deviations", paper=True, ci=True),  # Table 6
+    RegisteredExperiment("ablation_coord_transform", paper=True, ci=True),  # Table 7, Figures 12-15
+    RegisteredExperiment("ablation_loss", paper=True, ci=True),  # Table 8
+    RegisteredExperiment("ablation_regularization", paper=True, ci=True),  # Tables 9 and 10
+    RegisteredExperiment("ablation_perceptron", paper=True, ci=True),  # Table 11
     # beyond the paper: the beyond pipeline's three experiments (its own section of the report, after Table 4)
-    RegisteredExperiment("beyond_seeds", pipeline="beyond", report=False),
-    RegisteredExperiment("beyond_recipe", pipeline="beyond", report=False),
-    RegisteredExperiment("beyond_data_rich", pipeline="beyond", report=False),
+    RegisteredExperiment("beyond_seeds", pipeline="beyond", report=False, ci=True),
+    RegisteredExperiment("beyond_recipe", pipeline="beyond", report=False, ci=True),
+    RegisteredExperiment("beyond_data_rich", pipeline="beyond", report=False, ci=True),
     # the sweep's best against the paper's presets (shown in the report's sweep section; not in the ci profile)
-    RegisteredExperiment("sweep_vs_paper", report=False, ci=False),
+    RegisteredExperiment("sweep_vs_paper", report=False),
 )
 
 
@@ -78,16 +79,21 @@ def reported() -> tuple[str, ...]:
     return tuple(e.name for e in EXPERIMENTS if e.report)
 
 
+def ci_reported() -> tuple[str, ...]:
+    """The experiments of the ci profile's report: those it reports and the profile runs."""
+    return tuple(e.name for e in EXPERIMENTS if e.report and e.ci)
+
+
 def paper() -> tuple[str, ...]:
     """The experiments of the paper's tables, exported to results/paper_fidelity/ (the fidelity export)."""
     return tuple(e.name for e in EXPERIMENTS if e.paper)
 
 
-SELECTIONS = {"all": names, "report": reported, "paper": paper}
+SELECTIONS = {"all": names, "report": reported, "ci_report": ci_reported, "paper": paper}
 
 
 def resolve(selection: str = "all") -> list[str]:
-    """The OmegaConf resolver ``${experiments:<selection>}`` (``all``, ``report`` or ``paper``): a list of names."""
+    """The OmegaConf resolver ``${experiments:<selection>}`` (``all``, ``report``, ``ci_report`` or ``paper``): a list of names."""
     if selection not in SELECTIONS:
         raise ValueError(
             f"${{experiments:{selection}}}: unknown selection {selection!r}; one of {', '.join(SELECTIONS)}"
