@@ -42,7 +42,6 @@ log = logging.getLogger(__name__)
 # Bump when the numbers a run produces change for the same spec and data (trainer, losses, preprocessing):
 # every run key changes, so no run trained by older code is reused.
 TRAINING_VERSION = 1
-SCORES = ("acc", "ME", "MXE", "MME", "MME_ref")
 TRAIN_SCORES = ("best_epoch", "best_val_acc", "best_val_loss", "train_seconds")
 WAIT_POLL_S = 5.0  # how often (seconds) train() looks whether the runs that other processes train have finished
 CHECKPOINT_TAG = "checkpoint_sha256"  # the MLflow tag of a run: the sha256 of its checkpoint file (checkpoint_bytes)
@@ -74,14 +73,14 @@ def run_key(spec: Mapping, digest: str, training_split: str) -> str:
 # --- train ------------------------------------------------------------------------------------------------------
 
 
-def _load(value):
+def loaded(value):
     return value() if callable(value) else value
 
 
-def _inputs(model_inputs: Mapping[str, object], part: str) -> dict[str, np.ndarray]:
+def part_inputs(model_inputs: Mapping[str, object], part: str) -> dict[str, np.ndarray]:
     if part not in model_inputs:
         raise DataError(f"no model inputs for {part}: run the preprocess step first (e.g. without --from-nodes)")
-    return _load(model_inputs[part])
+    return loaded(model_inputs[part])
 
 
 def _settings(spec, m: dict) -> dict:
@@ -156,7 +155,7 @@ def train(
     tracker = tracker or NullTracker()
     remove_stale_worker_folders()  # what the workers of a killed run left (also when this run starts none)
     records = specs.to_dict("records")
-    inputs = {part: _inputs(model_inputs, part) for part in dict.fromkeys(spec_part(r) for r in records)}
+    inputs = {part: part_inputs(model_inputs, part) for part in dict.fromkeys(spec_part(r) for r in records)}
     metas = {part: {**meta(a), "input_sha256": arrays_digest(a)} for part, a in inputs.items()}
     for part, m in metas.items():
         if m["training_split"] != training_split:

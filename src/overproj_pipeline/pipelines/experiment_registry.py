@@ -1,8 +1,8 @@
 """The experiments of the project, listed once (docs/experiments.md).
 
 An experiment is a parameter block of ``conf/base/parameters_<pipeline>.yml`` (a grid plus table and figure layouts,
-:class:`overproj_pipeline.core.experiment.Experiment`) trained by the generic experiment pipeline
-(:func:`overproj_pipeline.pipelines.experiment.pipeline.experiment_pipeline`): its nodes are in the namespace
+:class:`overproj_pipeline.core.experiment.ExperimentParams`) trained by the generic experiment pipeline
+(:func:`overproj_pipeline.pipelines.generic_experiment.pipeline.experiment_pipeline`): its nodes are in the namespace
 ``<name>``, its datasets are ``<name>.run_specs`` ... ``<name>.figures`` and its MLflow child runs are tagged
 ``experiment=<name>``. Everything that lists experiments reads :data:`EXPERIMENTS`:
 
@@ -24,40 +24,41 @@ from dataclasses import dataclass
 
 
 @dataclass(frozen=True)
-class Experiment:
+class RegisteredExperiment:
     """One experiment: its parameter block ``name``, the pipeline that trains it (default: a pipeline of its own,
     also called ``name``), whether the report shows its tables (``report``) and whether they are the paper's, with
     committed paper-fidelity results in results/paper_fidelity/ (``paper``), and whether the ci profile runs it
-    (``ci``)."""
+    (``ci``: the profile's regression baseline holds its metrics; a new experiment stays out of it until its
+    metrics are added, docs/experiments.md)."""
 
     name: str
     pipeline: str | None = None
     report: bool = True
     paper: bool = False
-    ci: bool = True  # whether the ci profile (tests/regression) runs it
+    ci: bool = False  # whether the ci profile (tests/regression) runs it and reports it
 
     @property
     def pipeline_name(self) -> str:
         return self.pipeline or self.name
 
 
-EXPERIMENTS: tuple[Experiment, ...] = (
-    Experiment("train", paper=True),  # Tables 4 and 5
-    Experiment("ablation_deviations", paper=True),  # Table 6
-    Experiment("ablation_coord_transform", paper=True),  # Table 7, Figures 12-15
-    Experiment("ablation_loss", paper=True),  # Table 8
-    Experiment("ablation_regularization", paper=True),  # Tables 9 and 10
-    Experiment("ablation_perceptron", paper=True),  # Table 11
+EXPERIMENTS: tuple[RegisteredExperiment, ...] = (
+    RegisteredExperiment("train", paper=True, ci=True),  # Tables 4 and 5
+    RegisteredExperiment("ablation_deviations", paper=True, ci=True),  # Table 6
+    RegisteredExperiment("ablation_coord_transform", paper=True, ci=True),  # Table 7, Figures 12-15
+    RegisteredExperiment("ablation_loss", paper=True, ci=True),  # Table 8
+    RegisteredExperiment("ablation_regularization", paper=True, ci=True),  # Tables 9 and 10
+    RegisteredExperiment("ablation_perceptron", paper=True, ci=True),  # Table 11
     # beyond the paper: the beyond pipeline's three experiments (its own section of the report, after Table 4)
-    Experiment("beyond_seeds", pipeline="beyond", report=False),
-    Experiment("beyond_recipe", pipeline="beyond", report=False),
-    Experiment("beyond_data_rich", pipeline="beyond", report=False),
-    # danger zones over every deviation mode (results/zones/; not in the report's tables nor the ci profile)
-    Experiment("zones_grid", report=False, ci=False),
+    RegisteredExperiment("beyond_seeds", pipeline="beyond", report=False, ci=True),
+    RegisteredExperiment("beyond_recipe", pipeline="beyond", report=False, ci=True),
+    RegisteredExperiment("beyond_data_rich", pipeline="beyond", report=False, ci=True),
     # the sweep's best against the paper's presets (shown in the report's sweep section; not in the ci profile)
-    Experiment("sweep_vs_paper", report=False, ci=False),
+    RegisteredExperiment("sweep_vs_paper", report=False),
+    # danger zones over every deviation mode (results/zones/; not in the report's tables nor the ci profile)
+    RegisteredExperiment("zones_grid", report=False),
     # your own camera's annotation sets (docs/own_camera.md): apart from the paper's grids, not in the report
-    Experiment("own_camera", report=False, ci=False),
+    RegisteredExperiment("own_camera", report=False),
 )
 
 
@@ -82,16 +83,21 @@ def reported() -> tuple[str, ...]:
     return tuple(e.name for e in EXPERIMENTS if e.report)
 
 
+def ci_reported() -> tuple[str, ...]:
+    """The experiments of the ci profile's report: those it reports and the profile runs."""
+    return tuple(e.name for e in EXPERIMENTS if e.report and e.ci)
+
+
 def paper() -> tuple[str, ...]:
     """The experiments of the paper's tables, exported to results/paper_fidelity/ (the fidelity export)."""
     return tuple(e.name for e in EXPERIMENTS if e.paper)
 
 
-SELECTIONS = {"all": names, "report": reported, "paper": paper}
+SELECTIONS = {"all": names, "report": reported, "ci_report": ci_reported, "paper": paper}
 
 
 def resolve(selection: str = "all") -> list[str]:
-    """The OmegaConf resolver ``${experiments:<selection>}`` (``all``, ``report`` or ``paper``): a list of names."""
+    """The OmegaConf resolver ``${experiments:<selection>}`` (``all``, ``report``, ``ci_report`` or ``paper``): a list of names."""
     if selection not in SELECTIONS:
         raise ValueError(
             f"${{experiments:{selection}}}: unknown selection {selection!r}; one of {', '.join(SELECTIONS)}"
