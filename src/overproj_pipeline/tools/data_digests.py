@@ -64,7 +64,7 @@ def simulated_digests(root: Path = Path("."), sets: list[str] | None = None) -> 
         for name, data in simulate_sets(cfg).items():
             folder = Path(tmp) / name
             folder.mkdir()
-            SimulatedSetDataset(str(folder))._write(folder, data)
+            SimulatedSetDataset(str(folder)).write_files(folder, data)
             files = json.loads((folder / "manifest.json").read_text())["files"]
             files = {rel: sha for rel, sha in files.items() if not rel.startswith("previews/")}
             out[name] = {"files": files, "digest": set_digest(files)}
@@ -106,10 +106,10 @@ UNKEYED = {
 
 def part_digests(sets: dict[str, dict]) -> dict[str, str]:
     """``{set/mode: digest}`` as a run key takes it (framework.datasets.simulated: the poses' and camera's sha256)."""
-    from overproj_pipeline.framework.datasets.simulated import _digest
+    from overproj_pipeline.framework.datasets.simulated import content_digest
 
     return {
-        f"{name}/{mode}": _digest(record["files"][f"{mode}/poses.parquet"], record["files"]["camera.json"])
+        f"{name}/{mode}": content_digest(record["files"][f"{mode}/poses.parquet"], record["files"]["camera.json"])
         for name, record in sets.items()
         for mode in MODES
         if f"{mode}/poses.parquet" in record["files"]

@@ -22,7 +22,7 @@ from typing import Protocol
 import numpy as np
 
 from overproj_pipeline.core import metrics
-from overproj_pipeline.core.config import ConfigError, validate
+from overproj_pipeline.core.config import validate
 from overproj_pipeline.core.experiment import STACKED_HYPERPARAMETERS, Hyperparameters
 from overproj_pipeline.core.models import ARCHITECTURES
 from overproj_pipeline.tuning.settings import Sweep, budget, distributions, study_arch_loss

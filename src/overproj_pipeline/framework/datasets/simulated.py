@@ -73,11 +73,12 @@ class SimulatedSetDataset(AbstractDataset):
         }
 
     def save(self, data: dict[str, Any]) -> None:
-        write_folder(self._path, lambda tmp: self._write(tmp, data))
+        write_folder(self._path, lambda tmp: self.write_files(tmp, data))
         log_artifacts(self._path / "previews", self._artifact_path)
         _log_set_summary(self._path.name, data)
 
-    def _write(self, folder: Path, data: dict[str, Any]) -> None:
+    def write_files(self, folder: Path, data: dict[str, Any]) -> None:
+        """Write the set's files and manifest into ``folder`` (an existing, empty folder)."""
         camera = json.dumps(data["camera"], indent=1, sort_keys=True, allow_nan=False).encode()
         files = {CAMERA: camera}
         for mode, table in data["poses"].items():
