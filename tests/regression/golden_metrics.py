@@ -29,9 +29,7 @@ def compute(case: dict) -> dict:
     x, out, y = (np.asarray(case[k]) for k in ("inputs", "pred_targets", "true_targets"))
     signed = metrics.signed_errors(pred, true)
     return {
-        **metrics.pixel_metrics(pred, true, width, height),
-        "MME": metrics.metric_error(pred, true, camera),
-        "MME_ref": metrics.metric_error_ref(out, y, x, camera),
+        **metrics.all_scores(metrics.Predictions(pred, true, x, out, y, width, height, camera)),
         "signed_x": signed[0],
         "signed_y": signed[1],
         "error_px": metrics.pixel_errors(pred, true).tolist(),

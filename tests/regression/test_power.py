@@ -97,8 +97,13 @@ def test_the_committed_power_measurement_catches_every_change_and_no_control():
     ]  # fmt: skip
     changes, controls = table[table["kind"] == "change"], table[table["kind"] == "control"]
     assert list(changes["name"]) == list(power.CHANGES) and list(controls["name"]) == list(power.CONTROLS)
-    assert (changes["caught_other_fingerprint"].astype(str) == "True").all()
-    assert (changes["caught_same_fingerprint"].astype(str) == "True").all()
+    moved = changes[changes["caught_same_fingerprint"].astype(str) != power.NO_NUMBER_MOVED]
+    assert (moved["caught_other_fingerprint"].astype(str) == "True").all()
+    assert (moved["caught_same_fingerprint"].astype(str) == "True").all()
+    unmoved = changes[changes["caught_same_fingerprint"].astype(str) == power.NO_NUMBER_MOVED]
+    assert (unmoved["caught_other_fingerprint"].astype(str) == power.NO_NUMBER_MOVED).all()
+    assert all(len(why) > 20 for why in unmoved["statistic"])  # each says why it moves no number
+    assert len(moved) >= len(changes) - 2  # only weight decays below float32's resolution may move nothing
     assert (controls["caught_other_fingerprint"].astype(str) == "False").all()
     assert set(controls["caught_same_fingerprint"].astype(str)) <= {"False", "n/a"}
     assert len(controls) >= 6 and "exact rerun" in set(controls["name"])

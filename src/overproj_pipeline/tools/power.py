@@ -37,6 +37,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -179,13 +180,14 @@ def training_probes(params: dict, data: pd.DataFrame) -> dict[str, list[float]]:
         errors = [p[2] - arrays["proj_test"] for p in predicted]
         outputs = [p[1] for p in predicted]
         true, (w, h) = arrays["proj_test"], (arrays["width"], arrays["height"])
-        scores = [metrics.pixel_metrics(e + true, true, w, h) for e in errors]
-        for m in ("acc", "ME", "MXE"):
-            stats[f"{name}/test_{m}"] = [s[m] for s in scores]
-        stats[f"{name}/test_MME"] = [metrics.metric_error(e + true, true, arrays["camera"]) for e in errors]
-        stats[f"{name}/test_MME_ref"] = [
-            metrics.metric_error_ref(out, arrays["Y_test"], arrays["X_test"], arrays["camera"]) for out in outputs
+        scores = [  # every reported metric, as the pipeline computes it (core.metrics.METRICS)
+            metrics.all_scores(
+                metrics.Predictions(e + true, true, arrays["X_test"], out, arrays["Y_test"], w, h, arrays["camera"])
+            )
+            for e, out in zip(errors, outputs)
         ]
+        for m in scores[0]:
+            stats[f"{name}/test_{m}"] = [s[m] for s in scores]
         signed = [metrics.signed_errors(e + true, true) for e in errors]
         stats[f"{name}/signed_x"] = [s[0] for s in signed]
         stats[f"{name}/signed_y"] = [s[1] for s in signed]
@@ -359,14 +361,11 @@ def _metric_change(name: str):
     from overproj_pipeline.core import metrics
 
     def pixel(key, fn):
-        def make(original):
-            def patched(pred, true, width, height):
-                out = original(pred, true, width, height)
-                return {**out, key: float(fn(metrics.pixel_errors(pred, true)))}
+        def patch(put=setattr):
+            changed = replace(metrics.METRICS[key], compute=lambda p: float(fn(p.errors)))
+            put(metrics, "METRICS", {**metrics.METRICS, key: changed})
 
-            return patched
-
-        return lambda put=setattr: _wrap(metrics, "pixel_metrics", make, put)
+        return patch
 
     def no_distortion(original):
         return lambda pred, true, camera_cfg: original(pred, true, {**camera_cfg, "k1": 0.0, "k2": 0.0})
