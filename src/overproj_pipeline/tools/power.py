@@ -470,8 +470,24 @@ def probe_main(change: str | None, out: Path, data: Path) -> None:
 
 
 def _run(change: str | None, env: dict, tmp: Path, tag: str, data: Path) -> dict:
+    """One probe process (``change`` under ``env``); a finished result of the same change and environment already in
+    ``tmp`` (a ``--work`` folder of an interrupted measurement) is read instead."""
     out = tmp / f"{tag}.json"
-    command = [sys.executable, "-m", "overproj_pipeline.tools.power", "probe", "--out", str(out), "--data", str(data)]
+    if out.is_file():
+        kept = json.loads(out.read_text())
+        if kept.get("run") == {"change": change, "env": env}:
+            return kept
+    partial = out.with_suffix(".partial")
+    command = [
+        sys.executable,
+        "-m",
+        "overproj_pipeline.tools.power",
+        "probe",
+        "--out",
+        str(partial),
+        "--data",
+        str(data),
+    ]
     if change:
         command += ["--change", change]
     from overproj_pipeline.core import numerics
@@ -481,12 +497,16 @@ def _run(change: str | None, env: dict, tmp: Path, tag: str, data: Path) -> dict
     done = subprocess.run(command, env={**clean, **env}, capture_output=True, text=True)
     if done.returncode != 0:
         raise RuntimeError(f"probe run {tag} failed:\n{done.stderr[-4000:]}")
-    return json.loads(out.read_text())
+    result = json.loads(partial.read_text()) | {"run": {"change": change, "env": env}}
+    partial.write_text(json.dumps(result))
+    partial.replace(out)
+    return result
 
 
-def measure(data: Path, baseline_path: Path, csv_path: Path, jobs: int = 2) -> pd.DataFrame:
+def measure(data: Path, baseline_path: Path, csv_path: Path, jobs: int = 2, work: Path | None = None) -> pd.DataFrame:
     """The whole measurement on the probe set at ``data``: baseline, calibration, every change (same machine and the
-    stand-in) and control, ``jobs`` probe processes at a time; writes ``baseline_path`` and ``csv_path``."""
+    stand-in) and control, ``jobs`` probe processes at a time; writes ``baseline_path`` and ``csv_path``. With
+    ``work``, each probe's result is kept there and a rerun after an interruption reuses the finished ones."""
     data = Path(data).resolve()  # the probe processes may start elsewhere
     from concurrent.futures import ThreadPoolExecutor
 
@@ -497,8 +517,11 @@ def measure(data: Path, baseline_path: Path, csv_path: Path, jobs: int = 2) -> p
     runs |= {f"control{i}": (None, env) for i, env in enumerate(CONTROLS.values())}
     started = time.time()
     with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(jobs) as pool:
-        futures = {tag: pool.submit(_run, change, env, Path(tmp), tag, data) for tag, (change, env) in runs.items()}
+        folder = Path(work) if work else Path(tmp)
+        folder.mkdir(parents=True, exist_ok=True)
+        futures = {tag: pool.submit(_run, change, env, folder, tag, data) for tag, (change, env) in runs.items()}
         done = {tag: f.result() for tag, f in futures.items()}
+    done = {tag: {k: v for k, v in r.items() if k != "run"} for tag, r in done.items()}
     baseline = done["baseline"]
     baseline["thresholds"] = thresholds(baseline, [done[f"cal-{name}"] for name in CALIBRATION])
     baseline |= {"calibration": CALIBRATION, "safety": SAFETY, "floors": FLOORS}
@@ -545,6 +568,7 @@ def main(argv=None) -> None:
     sub = parser.add_subparsers(dest="command", required=True)
     meas = sub.add_parser("measure", help="rerun the whole power measurement; writes the baseline and power.csv")
     meas.add_argument("--jobs", type=int, default=2, help="probe processes at a time")
+    meas.add_argument("--work", type=Path, default=None, help="keep each probe's result here (a rerun resumes)")
     meas.add_argument("--csv", type=Path, default=POWER_CSV, help=f"the table to write (default {POWER_CSV})")
     probe = sub.add_parser("probe", help="run the probes once here (optionally with one injected change)")
     probe.add_argument("--out", type=Path, required=True)
@@ -557,7 +581,7 @@ def main(argv=None) -> None:
         command.add_argument("--baseline", type=Path, default=BASELINE, help=f"the baseline (default {BASELINE})")
     args = parser.parse_args(argv)
     if args.command == "measure":
-        print(measure(args.data, args.baseline, args.csv, args.jobs).to_markdown(index=False))
+        print(measure(args.data, args.baseline, args.csv, args.jobs, args.work).to_markdown(index=False))
     elif args.command == "probe":
         probe_main(args.change, args.out, args.data)
     elif args.command == "make-data":
