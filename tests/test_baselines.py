@@ -28,6 +28,9 @@ from overproj_pipeline.fitting.pose_solver import EXACT_PX2, SELECT_TIE_PX2, inv
 from tests.helpers import ROOT
 from tests.helpers.small_set import SMALL_SET
 
+# one worker runs this module, so that its module fixtures are built once (pytest-xdist --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("baselines")
+
 SET = copy.deepcopy(SMALL_SET)
 SET["split"] = {"train": 0.1, "val": 0.05, "test": 0.2}
 W, H = SET["camera"]["width"], SET["camera"]["height"]

@@ -22,6 +22,9 @@ from overproj_pipeline.framework import distributed
 from overproj_pipeline.tracking.mlflow_tracker import MlflowTracker
 from tests.helpers.small_set import SMALL_SET
 
+# one worker runs this module, so that its module fixtures are built once (pytest-xdist --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("distributed_grid")
+
 PRESETS = {
     "XS": {
         "batch_size": 16,

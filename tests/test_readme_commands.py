@@ -27,6 +27,9 @@ from packaging.requirements import Requirement
 
 from tests.helpers.servers import free_port as _free_port, server as _server, stop as _stop, subprocess_env as _env
 
+# one worker runs this module, so that its module fixtures are built once (pytest-xdist --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("readme_project")
+
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]  # every file whose bash blocks are tested
 SMALL_TRAIN = "train.epochs=2,train.grid.set=[Set02],train.grid.arch=[XS]"

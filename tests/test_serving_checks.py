@@ -24,6 +24,9 @@ from overproj_pipeline.tracking import serving
 from tests.helpers import ROOT
 from tests.helpers.servers import free_port, server
 
+# one worker runs this module, so that its module fixtures are built once (pytest-xdist --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("serving_model")
+
 SETTINGS = {"hidden": [8], "batch_norm": False, "dropout": 0.0, "width": 1280, "height": 720, "transform": True}
 BOXES = pd.DataFrame([[100, 50, 200, 150], [600, 300, 700, 500], [10, 10, 20, 700]], columns=BOX)
 

@@ -18,6 +18,9 @@ from tests.helpers import ROOT
 from tests.helpers.pipelines import params_of
 from tests.regression.ci_profile import BASELINE, ENV, collect, copy_project, run_profile
 
+# one worker runs this module, so that its module fixtures are built once (pytest-xdist --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("ci_profile")
+
 REGENERATE = "python -m tests.regression.ci_profile --update"
 PART = ["simulate", "train"]  # the part of the profile the two direction tests rerun
 
