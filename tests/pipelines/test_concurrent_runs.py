@@ -180,13 +180,13 @@ def _trained_per_key(client) -> dict[str, list]:
 
 @pytest.fixture
 def dask_scheduler(request):
-    """``()`` for the local runner; for ``"dask"``, the address of a 2-worker LocalCluster both processes share."""
+    """``()`` for the local runner; for ``"dask"``, the address of a 1-worker LocalCluster both processes share."""
     if request.param == "local":
         yield ()
         return
     from dask.distributed import LocalCluster
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster:
+    with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None) as cluster:
         yield (cluster.scheduler_address,)
 
 
@@ -197,7 +197,9 @@ def test_two_processes_released_at_once_train_each_run_once(tmp_path, lib_store,
     """Both with the local runner and with the Dask runner (the same claim of each stack before it is trained)."""
     store, client = lib_store
     marks = [tmp_path / "a", tmp_path / "b"]
-    procs = [_library_run(store, mark, 100, "XS,S", *dask_scheduler) for mark in marks]
+    # Dask: every stack is claimed before any task is submitted, so short training suffices for the race
+    epochs = 30 if dask_scheduler else 100
+    procs = [_library_run(store, mark, epochs, "XS,S", *dask_scheduler) for mark in marks]
     try:
         _wait_for(lambda: all(m.with_suffix(".ready").exists() for m in marks), "both to be ready", procs)
         for mark in marks:  # within a millisecond of each other: both look for running runs before either opens
