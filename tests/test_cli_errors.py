@@ -202,7 +202,7 @@ def test_a_damaged_checkpoint_is_fetched_again_from_mlflow_or_names_the_fix(proj
 
     # one bit flipped in its weights: it no longer matches its sha256, and evaluate fetches it again from MLflow
     flip_bit(checkpoint, "data/0", byte=3)
-    done = _kedro(project, *train, "--from-nodes=train.evaluate")
+    done = _kedro(project, *train, "--from-nodes=train.evaluate", COLUMNS="400")  # log lines unwrapped
     _ok(done)
     assert f"{checkpoint.name} was corrupt" in " ".join((done.stdout + done.stderr).split())
     assert checkpoint.read_bytes() == intact

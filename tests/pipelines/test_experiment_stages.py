@@ -198,6 +198,7 @@ def test_rerun_reuses_finished_runs_and_resumes_after_an_interrupt(simulated, co
     # mlruns/ deleted, mlflow.db kept: a warning with the count and the cause, before anything trains again
     shutil.rmtree(project / "mlruns")
     counting["calls"].clear()
+    caplog.clear()
     with caplog.at_level(logging.INFO, logger="overproj_pipeline"):
         run(project, "train", _params())
     assert counting["calls"] == [2, 2]
