@@ -112,7 +112,9 @@ class _Split:
             if not all(type(v) is float or type(v) is int for v in values):
                 return False
             x_l, y_t, x_r, y_b, px, py = values
-            if px == -1:
+            if px == -1:  # unlabelled: its y is still checked
+                if not math.isfinite(py):
+                    return False
                 rows.append(None)
                 continue
             inside = x_l >= 0 and x_r < width and y_t >= 0 and y_b < height and 0 <= px < width and 0 <= py < height
