@@ -161,3 +161,22 @@ def test_a_finished_run_is_found_by_its_key_and_reuse_records_are_not(store):
     run = store.get_run(record)
     assert run.info.status == "FINISHED" and run.data.tags["reused_from"] == first
     assert run.inputs.dataset_inputs[0].dataset.digest == "d" * 32
+
+
+def test_a_checkpoint_artifact_that_does_not_match_its_runs_sha256_is_not_reused(store, tmp_path, caplog):
+    import hashlib
+
+    from overproj_pipeline.core import runs
+
+    content = runs.checkpoint_bytes({"run_key": "k", "state_dict": {}})
+    exp = store.get_experiment_by_name("t").experiment_id
+    run_id = store.create_run(exp, tags={runs.CHECKPOINT_TAG: hashlib.sha256(content).hexdigest()}).info.run_id
+    path = tmp_path / "checkpoint.pt"
+    path.write_bytes(content)
+    store.log_artifact(run_id, str(path), "checkpoint")
+    tracker = tracking.MlflowTracker()
+    assert tracker.load_checkpoint(run_id) == content
+    assert tracking.fetch_checkpoint(hashlib.sha256(content).hexdigest()) == (content, run_id)
+    store.set_tag(run_id, runs.CHECKPOINT_TAG, "0" * 64)  # what the run recorded is not what its artifact holds
+    assert tracker.load_checkpoint(run_id) is None
+    assert f"the checkpoint artifact of MLflow run {run_id} is corrupt" in caplog.text
