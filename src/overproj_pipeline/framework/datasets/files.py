@@ -310,10 +310,15 @@ class TorchDataset(_DigestedDataset):
     train step reuses that finished run by its run key, or trains it again) writes the file again.
     """
 
-    def _digest(self, data: Any) -> str:
-        from overproj_pipeline.core.runs import checkpoint_bytes, checkpoint_digest
+    def save(self, data: Any) -> None:
+        from overproj_pipeline.core.runs import checkpoint_bytes
 
-        return checkpoint_digest(checkpoint_bytes(data))
+        super().save(checkpoint_bytes(data))  # serialised once: the file's bytes and its digest's
+
+    def _digest(self, content: bytes) -> str:
+        from overproj_pipeline.core.runs import checkpoint_digest
+
+        return checkpoint_digest(content)
 
     def _read(self, path: Path) -> Any:
         from overproj_pipeline.core.runs import checkpoint_digest, checkpoint_from_bytes
@@ -370,7 +375,5 @@ class TorchDataset(_DigestedDataset):
             f"(model_run_id: see results.csv) to {path}"
         )
 
-    def _write(self, data: Any, path: Path) -> None:
-        from overproj_pipeline.core.runs import checkpoint_bytes
-
-        path.write_bytes(checkpoint_bytes(data))
+    def _write(self, content: bytes, path: Path) -> None:
+        path.write_bytes(content)
