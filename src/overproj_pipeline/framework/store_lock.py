@@ -63,7 +63,7 @@ class StoreLock:
                     handle.close()
                     return False
                 if not waited:
-                    log.info("waiting for another process (pid file %s) to set up the MLflow store %s", path, store)
+                    log.info("waiting for another run that sets up the MLflow store %s (lock %s)", store, path)
                     waited = True
                 time.sleep(0.05)
         handle.seek(0)
