@@ -192,7 +192,9 @@ def test_an_mlflow_store_that_cannot_grow_is_named(project, empty_mlflow_store):
 
 @pytest.mark.slow
 @pytest.mark.process
-def test_a_damaged_checkpoint_is_fetched_again_from_mlflow_or_names_the_fix(project):
+def test_a_damaged_checkpoint_is_fetched_again_from_mlflow(project):
+    """The probe of issue 30: one bit flipped in a checkpoint's weights, then ``--from-nodes=train.evaluate``. Where
+    MLflow has no intact copy, the error (file, both digests, the fix) is tested in test_experiment_stages.py."""
     _ok(_kedro(project, *SIMULATE_SET02))
     train = ["--pipelines=train", "--env", "quick", "--params", SMALL_TRAIN]
     _ok(_kedro(project, *train))
@@ -211,17 +213,3 @@ def test_a_damaged_checkpoint_is_fetched_again_from_mlflow_or_names_the_fix(proj
         trained["run_id"], "test_acc"
     )
     assert [m.value for m in history] == [acc.iloc[0]] * 2  # the intact weights' score, twice
-
-    # truncated, and written before digests were kept (no sidecar): the error says how to get it back
-    checkpoint.with_name(checkpoint.name + ".sha256").unlink()
-    checkpoint.write_bytes(intact[:200])
-    message = _short_error(_kedro(project, *train, "--from-nodes=train.evaluate"))
-    assert f"data/06_models/train/{checkpoint.name} cannot be read" in message
-    assert "`kedro run --pipelines=train` (no --from-nodes, reuse on) fetches it again from MLflow" in message
-
-    _ok(_kedro(project, *train))  # what the message says: the train step reuses the run and fetches its artifact
-    restored = torch.load(checkpoint, weights_only=True)
-    assert restored["reused_from"] == trained["run_id"]  # not trained again
-    weights = trained["state_dict"]
-    assert restored["state_dict"].keys() == weights.keys()
-    assert all(torch.equal(restored["state_dict"][k], weights[k]) for k in weights)
