@@ -28,6 +28,7 @@ GRID_RUNS = {
     "beyond_seeds": 5 * 4 * 2 * 5,
     "beyond_recipe": 5 * 5,
     "beyond_data_rich": 5 * 4,
+    "zones_grid": 5 * 4 * 5,
 }
 QUICK_EPOCHS = {
     "ablation_deviations": 500,
