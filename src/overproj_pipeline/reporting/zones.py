@@ -56,7 +56,7 @@ def zone_frame(
     legend = (
         "box (green), true projection (red x), prediction (blue dot), zones: "
         + ", ".join(f"{v * 100:g} %" for v in levels)
-        + f" (yellow, orange); below: {zoom}x crops"
+        + " (yellow, orange); below: each sample enlarged (x: its scale)"
     )
     cv2.putText(band, legend, (12, 58), cv2.FONT_HERSHEY_SIMPLEX, 0.6, TEXT, 1, cv2.LINE_AA)
     return np.vstack([*rows, band])

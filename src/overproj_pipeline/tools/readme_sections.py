@@ -415,10 +415,11 @@ def zones_coverage(tables: dict, paper: dict) -> str:
             )
         rows.append(row)
     outside = t[~t["in_interval"].astype(bool)]
+    below = outside[outside["coverage"] < outside["binom_lo"]]
     listed = "; ".join(
         f"{r['arch']}-{r['set']}-{r['mode']} at {_pct(r['level'])} %: {_pct(r['coverage'])} % "
         f"(interval {_pct(r['binom_lo'])}–{_pct(r['binom_hi'])})"
-        for r in outside.to_dict("records")
+        for r in below.to_dict("records")
     )
     top = t[t["level"] == max(levels)]
     alarm = (
@@ -458,9 +459,12 @@ def zones_coverage(tables: dict, paper: dict) -> str:
         "same coverage on validation."
     )
     cells = (
-        f"Cells outside their interval ({len(outside)} of {len(t)}): {listed}."
-        if len(outside)
-        else (f"All {len(t)} cells lie inside their interval.")
+        f"{len(outside)} of {len(t)} cells lie outside their interval: {len(outside) - len(below)} above it "
+        f"(more covered than the level), {len(below)} below it"
+        + (f" ({listed})." if len(below) else ".")
+        + " The interval is that of the test draw alone. The architectures of one set and mode share one validation "
+        "and one test split, so their coverages move together, and the calibration draw adds its own spread (split "
+        "conformal guarantees at least the level on average over calibration draws, not for each one)."
     )
     alarm_text = (
         f"The alarm rule at {_pct(max(levels))} %, mean over the architectures on all four modes: workers sampled "

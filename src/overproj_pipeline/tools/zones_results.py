@@ -109,7 +109,9 @@ def figure(project: Path, table: pd.DataFrame, experiment: str = EXPERIMENT) -> 
     return zone_frame(camera, picks, calibration["levels"], title)
 
 
-def export(project: Path, root: Path, profile: str, commit: str, experiment: str = EXPERIMENT) -> list[Path]:
+def export(
+    project: Path, root: Path, profile: str, commit: str, experiment: str = EXPERIMENT, note: str = ""
+) -> list[Path]:
     """Write ``root/results/zones/{coverage.csv,provenance.json,frame.png}`` from ``experiment``'s outputs in
     ``project``; the paths written."""
     out = project / "data/07_model_output" / experiment
@@ -118,7 +120,7 @@ def export(project: Path, root: Path, profile: str, commit: str, experiment: str
     folder = root / committed.ZONES
     folder.mkdir(parents=True, exist_ok=True)
     paths = [folder / "coverage.csv", folder / "provenance.json", folder / "frame.png"]
-    record = provenance(project, table, results, profile, commit, experiment)
+    record = {**provenance(project, table, results, profile, commit, experiment), **({"note": note} if note else {})}
     image = figure(project, table, experiment)
     _write(paths[0], lambda p: table.to_csv(p, index=False))
     _write(paths[1], lambda p: p.write_text(json.dumps(record, indent=1) + "\n"))
@@ -133,10 +135,11 @@ def main(argv=None) -> None:
     ex.add_argument("--project", type=Path, default=Path("."))
     ex.add_argument("--profile", required=True, help="the profile of the run (quick, or base for the paper's)")
     ex.add_argument("--commit", default=None, help="the code's commit (default: this checkout's HEAD)")
+    ex.add_argument("--note", default="", help="a line on how the runs were made, kept in provenance.json")
     ex.add_argument("--experiment", default=EXPERIMENT, help=f"the experiment whose zones to export ({EXPERIMENT})")
     args = parser.parse_args(argv)
     commit = args.commit or subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    for path in export(args.project.resolve(), Path("."), args.profile, commit, args.experiment):
+    for path in export(args.project.resolve(), Path("."), args.profile, commit, args.experiment, args.note):
         print(f"wrote {path}")
 
 
