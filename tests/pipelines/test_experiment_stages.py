@@ -272,11 +272,11 @@ def test_the_graph_is_static_and_has_no_dotted_names_outside_namespaces(project)
         "train.build_run_specs",
         "train.preprocess",
         "train.train",
-        "train.calibrate",
         "train.evaluate",
+        "train.calibrate",
         "train.figures",
-        "train.register",
         "train.report",
+        "train.register",
         "train.zones",
     ]
     assert train.inputs() >= {"simulated_sets", "annotations", "paper_tables"}

@@ -145,10 +145,14 @@ def evaluate(
     )
 
 
-def calibrate_zones(specs: pd.DataFrame, model_inputs: Mapping, checkpoints: Mapping, settings: dict) -> dict:
-    """``{run name: zone calibration}`` of every trained run, from its validation split only (``zones``)."""
+def calibrate_zones(
+    specs: pd.DataFrame, results: pd.DataFrame, model_inputs: Mapping, checkpoints: Mapping, settings: dict
+) -> dict:
+    """``{run name: zone calibration}`` of every run that evaluate scored (``status`` ok in ``results``), from its
+    validation split only (``zones``)."""
     cfg = validate(zones.ZoneSettings, dict(settings or {}), "zones")
-    return zones.calibrate_runs(specs, model_inputs, checkpoints, cfg.levels, cfg.bins)
+    scored = set(results.loc[results["status"] == "ok", "run_name"])
+    return zones.calibrate_runs(specs[specs["run_name"].isin(scored)], model_inputs, checkpoints, cfg.levels, cfg.bins)
 
 
 def measure_zones(

@@ -85,6 +85,7 @@ def experiment_pipeline(name: str) -> Pipeline:
             nodes.calibrate_zones,
             {
                 "specs": f"{name}.run_specs",
+                "results": f"{name}.results",
                 "model_inputs": f"{name}.model_inputs",
                 "checkpoints": f"{name}.models",
                 "settings": "params:zones",
