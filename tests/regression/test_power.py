@@ -102,8 +102,10 @@ def test_the_committed_power_measurement_catches_every_change_and_no_control():
     assert (moved["caught_same_fingerprint"].astype(str) == "True").all()
     unmoved = changes[changes["caught_same_fingerprint"].astype(str) == power.NO_NUMBER_MOVED]
     assert (unmoved["caught_other_fingerprint"].astype(str) == power.NO_NUMBER_MOVED).all()
-    assert all(len(why) > 20 for why in unmoved["statistic"])  # each says why it moves no number
-    assert len(moved) >= len(changes) - 2  # only weight decays below float32's resolution may move nothing
+    # only a weight decay whose decoupled factor 1 - lr*wd is 1.0 in float32 may move nothing, and its row says so
+    assert all(name.endswith("weight decay x 1.1") for name in unmoved["name"])
+    assert all("1.0 in float32" in why for why in unmoved["statistic"])
+    assert len(moved) >= len(changes) - len(power.PRESETS)
     assert (controls["caught_other_fingerprint"].astype(str) == "False").all()
     assert set(controls["caught_same_fingerprint"].astype(str)) <= {"False", "n/a"}
     assert len(controls) >= 6 and "exact rerun" in set(controls["name"])

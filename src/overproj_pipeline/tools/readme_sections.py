@@ -380,12 +380,15 @@ def regression_power(tables: dict, paper: dict) -> str:
     """The power table of the regression check: each injected change and control, caught or not."""
     table = tables["power"].fillna({"caught_same_fingerprint": "n/a"})  # read_csv takes "n/a" for missing
     changes, controls = table[table["kind"] == "change"], table[table["kind"] == "control"]
-    caught = int((changes["caught_other_fingerprint"].astype(str) == "True").sum())
+    other = changes["caught_other_fingerprint"].astype(str)
+    caught, unmoved = int((other == "True").sum()), int((other == "no number moved").sum())
     alarms = int((controls["caught_other_fingerprint"].astype(str) == "True").sum())
     text = (
-        f"{caught} of {len(changes)} injected changes caught on another fingerprint (stand-in: MKL_CBWR=COMPATIBLE "
-        f"and ATEN_CPU_CAPABILITY=default), {alarms} false alarms in {len(controls)} controls. statistic: the "
-        "probe statistic nearest (or furthest past) its threshold, as its largest deviation over the seeds."
+        f"{caught} of the {len(changes) - unmoved} injected changes that move a number caught on another fingerprint "
+        "(stand-in: portable numerics with numpy at X86_V2, OpenBLAS Prescott, MKL_ENABLE_INSTRUCTIONS=SSE4_2 and "
+        f"glibc's AVX2/FMA variants masked); {unmoved} changes move no number (the row says why); {alarms} false "
+        f"alarms in {len(controls)} controls. statistic: the probe statistic nearest (or furthest past) its "
+        "threshold, as its largest deviation over the seeds (threshold 1e-12: exact in portable numerics)."
     )
     return "\n" + _wrap(text) + "\n" + _md(table.astype(str)) + "\n"
 
