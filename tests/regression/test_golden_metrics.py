@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from overproj_pipeline.core import metrics
-from tests.regression.golden_metrics import GOLDEN, compute
+from tests.helpers.golden_metrics import GOLDEN, compute
 
 REPORTED = {"acc", "ME", "MXE", "MME", "MME_ref", "signed_x", "signed_y", "error_px"}
 

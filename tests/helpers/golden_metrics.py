@@ -1,6 +1,6 @@
 """Golden metrics: small committed predictions and targets, and every reported metric computed from them.
 
-``python -m tests.regression.golden_metrics --write`` regenerates ``golden_metrics.json`` from two simulated sets
+``python -m tests.helpers.golden_metrics --write`` regenerates ``golden_metrics.json`` from two simulated sets
 (Set01: 1280 x 720, k1 only; Set02: 1920 x 1080, k1 and k2), 60 test samples each, with predictions at seeded
 offsets from the truth that straddle the accuracy threshold. Only a deliberate change to a metric's definition
 should regenerate it; ``tests/regression/test_golden_metrics.py`` recomputes every value and compares exactly.
@@ -17,7 +17,7 @@ import numpy as np
 from overproj_pipeline.core import metrics
 from overproj_pipeline.core.preprocess import BOX, PROJ, encode_boxes, encode_targets
 
-GOLDEN = Path(__file__).with_name("golden_metrics.json")
+GOLDEN = Path(__file__).resolve().parents[1] / "regression/golden_metrics.json"
 SETS = ("Set01", "Set02")
 SAMPLES = 60
 
