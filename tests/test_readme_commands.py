@@ -63,6 +63,9 @@ COVERED_BY = {
     "python -m overproj_pipeline.tools.bench simulate": "test_bench_simulate",
     "python -m overproj_pipeline.tools.bench train --arch M --runs 40 --epochs 20": "test_bench_train",
     "python -m overproj_pipeline.tools.bench train --arch XL --runs 4 --epochs 10 --busy 1": "test_bench_train_busy",
+    "python -m overproj_pipeline.tools.bench numerics --archs XS M XL --runs 4 --epochs 10 --repeats 3": (
+        "test_bench_numerics"
+    ),
     "python -m overproj_pipeline.tools.fidelity_results readme": "test_fidelity_results_readme",
     # docs/distributed.md: a certificate authority and a certificate, then a TLS scheduler, workers and a run on them
     "mkdir -p conf/local/tls": "test_dask_scheduler_and_workers_train_a_grid",
@@ -456,6 +459,17 @@ def test_bench_train(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.process
+@pytest.mark.slow
+@pytest.mark.process
+def test_bench_numerics(tmp_path):
+    """Native against portable numerics, each in its own process: one line per architecture with both times."""
+    command = [sys.executable, "-m", "overproj_pipeline.tools.bench", "numerics", "--archs", "XS"]
+    out = _run([*command, "--runs", "1", "--epochs", "1", "--repeats", "1"], tmp_path).strip().splitlines()
+    (line,) = [x for x in out if x.startswith("XS:")]
+    native, portable = (float(x) for x in re.findall(r"(?:native|portable) ([0-9.]+)", line))
+    assert native > 0 and portable > 0 and f"x{portable / native:.2f}" in line, line
+
+
 def test_bench_train_busy(tmp_path):
     out = (
         _run(
