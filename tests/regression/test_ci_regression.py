@@ -14,7 +14,7 @@ import pytest
 
 from overproj_pipeline.core import numerics
 from overproj_pipeline.core.training import adamw
-from overproj_pipeline.tools import regression
+from overproj_pipeline.tools import power, regression
 from tests.helpers import ROOT
 from tests.helpers.pipelines import params_of
 from tests.regression.ci_profile import BASELINE, ENV, collect, copy_project, run_profile
@@ -83,23 +83,27 @@ def test_a_learning_rate_times_1_1_is_a_regression(ci_run, tmp_path, monkeypatch
     assert "train/M-Set01-both_dev-s0/test_acc" in regression.table(differences)
 
 
+def _part_elsewhere(tmp_path, env: dict) -> dict:
+    """The profile's :data:`PART` run in a process of its own with ``env``: its metrics and fingerprint."""
+    out = tmp_path / "metrics.json"
+    subprocess.run(
+        [sys.executable, "-m", "tests.regression.ci_profile", "--out", str(out), "--pipelines", *PART],
+        cwd=ROOT,
+        env=env | {"PYTHONPATH": f"{ROOT / 'src'}{os.pathsep}{ROOT}"},
+        check=True,
+        capture_output=True,
+    )
+    return json.loads(out.read_text())
+
+
 @pytest.mark.slow
 @pytest.mark.process
 def test_native_numerics_on_other_kernels_stay_within_the_tolerances(ci_run, tmp_path):
     """The tolerance path, kept for native runs: native numerics with MKL_CBWR=COMPATIBLE (MKL's code path of
     another CPU) move some numbers against the portable profile; the fingerprint differs, so the comparison takes
     the baseline's tolerances, and the metrics stay inside them."""
-    out = tmp_path / "metrics.json"
     env = {k: v for k, v in os.environ.items() if k not in numerics.PORTABLE_ENV}
-    env |= {"MKL_CBWR": "COMPATIBLE", "OVERPROJ_NUMERICS": "native", "PYTHONPATH": f"{ROOT / 'src'}{os.pathsep}{ROOT}"}
-    subprocess.run(
-        [sys.executable, "-m", "tests.regression.ci_profile", "--out", str(out), "--pipelines", *PART],
-        cwd=ROOT,
-        env=env,
-        check=True,
-        capture_output=True,
-    )
-    other = json.loads(out.read_text())
+    other = _part_elsewhere(tmp_path, env | {"MKL_CBWR": "COMPATIBLE", "OVERPROJ_NUMERICS": "native"})
     assert other["fingerprint"]["env"] == {"MKL_CBWR": "COMPATIBLE"} and other["fingerprint"]["numerics"] == "native"
     reference = {
         **regression.read_baseline(BASELINE),
@@ -111,29 +115,11 @@ def test_native_numerics_on_other_kernels_stay_within_the_tolerances(ci_run, tmp
     assert mode == "tolerance" and differences == [], regression.table(differences)
 
 
-# Settings that change which machine code numpy, OpenBLAS, MKL and glibc run here: the nearest this machine comes to
-# another x86-64 CPU. Portable numerics must not see them.
-OTHER_MACHINE = {
-    "NPY_DISABLE_CPU_FEATURES": "X86_V3",
-    "OPENBLAS_CORETYPE": "Prescott",
-    "MKL_ENABLE_INSTRUCTIONS": "SSE4_2",
-    "GLIBC_TUNABLES": "glibc.cpu.hwcaps=-AVX2,-FMA,-AVX",
-}
-
-
 @pytest.mark.slow
 @pytest.mark.process
 def test_portable_numerics_are_exact_under_other_kernels(ci_run, tmp_path):
-    out = tmp_path / "metrics.json"
-    env = {**os.environ, **OTHER_MACHINE, "PYTHONPATH": f"{ROOT / 'src'}{os.pathsep}{ROOT}"}
-    subprocess.run(
-        [sys.executable, "-m", "tests.regression.ci_profile", "--out", str(out), "--pipelines", *PART],
-        cwd=ROOT,
-        env=env,
-        check=True,
-        capture_output=True,
-    )
-    other = json.loads(out.read_text())
+    # the power check's stand-in for another x86-64 CPU: what this machine can change of numpy, OpenBLAS, MKL and glibc
+    other = _part_elsewhere(tmp_path, {**os.environ, **power.STAND_IN})
     assert (
         other["fingerprint"]["numerics"] == "portable"
         and other["fingerprint"]["env"] != regression.fingerprint()["env"]
