@@ -53,6 +53,22 @@ def test_portable_is_in_place_before_torch_loads():
     assert native.stdout.split()[0] != "DEFAULT" or "avx2" not in open("/proc/cpuinfo").read()
 
 
+def test_portable_processes_compile_into_a_cache_of_their_own(tmp_path):
+    """Inductor's cache key leaves out the CPU capability: a portable process that hits a natively compiled graph
+    fails to build it (seen in CI), so portable and native compile into different caches."""
+    code = "import overproj_pipeline, torch._inductor.config as c; from torch._inductor.runtime.cache_dir_utils "
+    code += "import cache_dir; print(cache_dir())"
+    clean = {k: v for k, v in os.environ.items() if k not in {*numerics.PORTABLE_ENV, numerics.VAR}}
+    clean.pop(numerics.INDUCTOR_CACHE_VAR, None)
+    dirs = {
+        mode: subprocess.run(
+            [sys.executable, "-c", code], env={**clean, numerics.VAR: mode}, capture_output=True, text=True
+        ).stdout.strip()
+        for mode in numerics.CHOICES
+    }
+    assert dirs["portable"] == numerics.portable_inductor_cache() and dirs["native"] != dirs["portable"], dirs
+
+
 def test_the_start_check_refuses_a_setting_that_came_too_late(monkeypatch):
     assert numerics.current() == "portable"  # the suite's (tests/conftest.py)
     check_numerics({"numerics": "native"})  # $OVERPROJ_NUMERICS=portable wins over the parameter

@@ -104,3 +104,29 @@ def test_the_store_id_names_the_runs_not_the_path():
     a = {"train": pd.DataFrame([row("A"), row("B")])}
     b = {"train": pd.DataFrame([row("B"), row("A")])}
     assert rm.store_id(a) == rm.store_id(b) and rm.store_id(a) != rm.store_id({"train": pd.DataFrame([row("A")])})
+
+
+def test_a_row_made_on_other_data_gives_way_only_to_one_made_on_the_canonical_data():
+    committed = pd.DataFrame([row("A", acc=0.5), row("B", acc=0.6), row("C", acc=0.7)])
+    exported = pd.DataFrame([row("A", acc=0.8), row("B", acc=0.9)])
+    # A and B were made on other data; the export's B was too, so only A is replaced; C was not exported
+    base, replaced = rm.replace_stale(committed, exported, stale={"A", "B", "C"}, exported_stale={"B"})
+    assert replaced == ["A"] and list(base["run_name"]) == ["B", "C"]
+    merged, added = rm.merge(base, exported, ["A", "B", "C"])
+    assert merged.set_index("run_name")["test_acc"].to_dict() == {"A": 0.8, "B": 0.6, "C": 0.7} and added == ["A"]
+    assert rm.replace_stale(committed, exported.iloc[0:0], {"A"}, set()) == (committed, [])
+
+
+def test_the_rows_on_other_data_are_told_by_their_run_keys():
+    from overproj_pipeline.tools import committed as results, fidelity_results
+    from tests.helpers import ROOT
+
+    parts = fidelity_results._canonical_parts(ROOT)
+    table = results.load(ROOT / results.PAPER_FIDELITY)["ablation_coord_transform"]
+    stale = fidelity_results._stale(table, parts)
+    fresh = table[~table["run_name"].isin(stale)]
+    assert len(fresh) and fidelity_results._stale(fresh, parts) == set()  # Set02 and XL: canonical, whatever else
+    wrong = fresh.assign(run_key="0" * 32)
+    assert fidelity_results._stale(wrong, parts) == set(fresh["run_name"])
+    assert fidelity_results._stale(wrong.assign(set="MyCam"), parts) == set()  # an annotation set has no digest here
+    assert fidelity_results._stale(wrong, {}) == set()

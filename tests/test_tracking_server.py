@@ -4,9 +4,11 @@ and tables there as with the local runner into the embedded SQLite file."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import mlflow
@@ -14,7 +16,9 @@ import pandas as pd
 import pytest
 
 from overproj_pipeline.core.coords_json import to_coordinates
+from overproj_pipeline.core.runs import CHECKPOINT_TAG
 from overproj_pipeline.core.simulation import simulate_set
+from overproj_pipeline.tracking.mlflow_tracker import CHECKPOINT_ARTIFACT
 from tests.helpers.pipelines import make_catalog, pipelines
 from tests.helpers.servers import free_port as _free_port, server as _server
 from tests.helpers.small_set import SMALL_SET
@@ -34,6 +38,8 @@ PROCESS_TAGS = {
     "mlflow.source.type",
     "mlflow.source.git.commit",
 }
+# The checkpoint holds its run's id, so its sha256 is the store's own: checked against the artifact in each store.
+STORE_TAGS = {CHECKPOINT_TAG}
 
 
 def _annotation_set(project: Path) -> None:
@@ -64,6 +70,15 @@ def _artifacts(client, run_id: str, path: str | None = None) -> list[str]:
     return sorted(out)
 
 
+def _checkpoint_matches(uri: str, run) -> bool:
+    """Whether the run's checkpoint_sha256 tag is the sha256 of its checkpoint artifact in that store."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = mlflow.artifacts.download_artifacts(
+            run_id=run.info.run_id, artifact_path=CHECKPOINT_ARTIFACT, dst_path=tmp, tracking_uri=uri
+        )
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest() == run.data.tags[CHECKPOINT_TAG]
+
+
 def _record(uri: str, parent_id: str) -> dict:
     """What a parent run holds: its artefacts, and per child run (by name) params, tags, metrics and artefacts."""
     client = mlflow.MlflowClient(tracking_uri=uri)
@@ -76,12 +91,23 @@ def _record(uri: str, parent_id: str) -> dict:
             "status": run.info.status,
             "params": run.data.params,
             "metrics": metrics,
-            "tags": {k: v for k, v in run.data.tags.items() if k not in PROCESS_TAGS},
+            "tags": {k: v for k, v in run.data.tags.items() if k not in PROCESS_TAGS | STORE_TAGS},
+            "checkpoint_tag_is_its_artifact": _checkpoint_matches(uri, run),
             "artifacts": _artifacts(client, run.info.run_id),
             "history": [m.value for m in client.get_metric_history(run.info.run_id, "history_val_acc")],
         }
     table = mlflow.artifacts.load_text(f"{parent.info.artifact_uri}/tables/table4.md")
     return {"parent": _artifacts(client, parent_id), "runs": runs, "table4": table, "n": len(children)}
+
+
+def _differences(remote: dict, local: dict, where: str = "") -> list[str]:
+    """The paths at which two records differ, with both values (a readable failure message)."""
+    if isinstance(remote, dict) and isinstance(local, dict):
+        out = []
+        for key in sorted(set(remote) | set(local), key=str):
+            out += _differences(remote.get(key, "<missing>"), local.get(key, "<missing>"), f"{where}/{key}")
+        return out
+    return [] if remote == local else [f"{where}: server {remote!r:.200} != local {local!r:.200}"]
 
 
 @pytest.mark.slow
@@ -122,7 +148,8 @@ def test_runs_models_and_tables_land_on_a_tracking_server_as_in_the_local_store(
     finally:
         mlflow.set_tracking_uri(previous)
     assert remote["n"] == local["n"] == 2
-    assert remote == local
+    assert all(r["checkpoint_tag_is_its_artifact"] for record in (remote, local) for r in record["runs"].values())
+    assert remote == local, _differences(remote, local)
     assert {r["status"] for r in remote["runs"].values()} == {"FINISHED"}
     assert (
         "tables/table4.md" in remote["parent"]

@@ -10,6 +10,7 @@ own_camera:
   progress: true
   history_stride: 10
   reuse: true
+  champions: true               # each annotation set's best run with its danger zones: models:/overproj-<set>@champion
   grid:
     set: [MyCam]
     arch: [XS, S, M, L, XL]

@@ -22,7 +22,7 @@ from tests.helpers.pipelines import children, params_of, pipelines, run
 
 DOC = ROOT / "docs/experiments.md"
 ENVS = (None, "quick", "ci", "dask")
-STAGES = ("build_run_specs", "preprocess", "train", "evaluate", "figures", "report")
+STAGES = ("build_run_specs", "preprocess", "train", "evaluate", "calibrate", "zones", "register", "figures", "report")
 
 
 def _params(project: Path = ROOT, env: str | None = None, **runtime) -> dict:

@@ -32,6 +32,9 @@ PORTABLE_ENV = {
 }
 
 
+INDUCTOR_CACHE_VAR = "TORCHINDUCTOR_CACHE_DIR"
+
+
 class NumericsError(ValueError):
     """A numerics setting that is unknown or came too late (after torch loaded)."""
 
@@ -93,7 +96,18 @@ def apply(numerics: str) -> None:
                 f"with {VAR}=portable, not from code that runs after torch was imported"
             )
         os.environ.update(PORTABLE_ENV)
+        os.environ.setdefault(INDUCTOR_CACHE_VAR, portable_inductor_cache())
     os.environ[VAR] = numerics
+
+
+def portable_inductor_cache() -> str:
+    """A torch.compile cache of portable processes' own: Inductor's cache key leaves out ``ATEN_CPU_CAPABILITY``, so
+    a portable process that hits a graph compiled natively gets C++ for vector kernels it builds without, which
+    does not compile."""
+    import getpass
+    import tempfile
+
+    return os.path.join(tempfile.gettempdir(), f"torchinductor_{getpass.getuser()}_portable")
 
 
 def apply_startup() -> None:
@@ -125,6 +139,7 @@ def verify_torch() -> None:
     torch.set_num_threads(1)
 
 
-def key_part() -> dict:
-    """What a run key adds for these numerics: nothing for ``native`` (keys made before the setting stay valid)."""
-    return {"numerics": "portable"} if current() == "portable" else {}
+def key_part(mode: str | None = None) -> dict:
+    """What a run key adds for ``mode`` (default: this process's numerics): nothing for ``native`` (keys made before
+    the setting stay valid)."""
+    return {"numerics": "portable"} if (mode or current()) == "portable" else {}

@@ -57,15 +57,16 @@ def _native(value):
     return value.item() if isinstance(value, np.generic) else value
 
 
-def run_key(spec: Mapping, digest: str, training_split: str) -> str:
-    """What decides a run's result: its axes, hyperparameters and epochs, its data's hash, the training split and
-    :data:`TRAINING_VERSION`, hashed (32 hex characters)."""
+def run_key(spec: Mapping, digest: str, training_split: str, numerics_mode: str | None = None) -> str:
+    """What decides a run's result: its axes, hyperparameters and epochs, its data's hash, the training split,
+    :data:`TRAINING_VERSION` and the numerics (``numerics_mode``, default this process's), hashed (32 hex
+    characters)."""
     payload = {
         "spec": {f: _native(spec[f]) for f in PARAM_FIELDS},
         "data": digest,
         "training_split": training_split,
         "training_version": TRAINING_VERSION,
-        **numerics.key_part(),  # a portable run's key says so; a native one's is as it was before the setting
+        **numerics.key_part(numerics_mode),  # a portable run's key says so; a native one's is as it was before the setting
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:32]
 

@@ -117,8 +117,10 @@ def part_digests(sets: dict[str, dict]) -> dict[str, str]:
 
 
 def rows_on_other_data(table, parts: dict[str, str]) -> list[str]:
-    """Run names of a committed results table whose run key is not the one of its spec on the canonical data."""
+    """Run names of a committed results table whose run key is not the one of its spec on the canonical data (with
+    native or portable numerics, whichever this process runs)."""
     from overproj_pipeline.core.experiment import PARAM_FIELDS
+    from overproj_pipeline.core.numerics import CHOICES
     from overproj_pipeline.core.runs import run_key
 
     other = []
@@ -126,7 +128,8 @@ def rows_on_other_data(table, parts: dict[str, str]) -> list[str]:
         spec = {f: row[f] for f in PARAM_FIELDS}
         spec |= {f: bool(spec[f]) for f in ("transform", "batch_norm")}
         spec |= {f: int(spec[f]) for f in ("seed", "batch_size", "epochs")}
-        if run_key(spec, parts.get(f"{row['set']}/{row['mode']}", ""), "train") != row["run_key"]:
+        digest = parts.get(f"{row['set']}/{row['mode']}", "")
+        if row["run_key"] not in {run_key(spec, digest, "train", mode) for mode in CHOICES}:
             other.append(str(row["run_name"]))
     return other
 

@@ -23,7 +23,7 @@ import pandas as pd
 
 from overproj_pipeline.core.experiment import run_specs
 from overproj_pipeline.pipelines import experiment_registry as registry
-from overproj_pipeline.tools import committed, regression, results_merge
+from overproj_pipeline.tools import committed, data_digests, regression, results_merge
 from overproj_pipeline.tools.committed import PAPER_FIDELITY as FOLDER, load as load  # load: re-exported
 from overproj_pipeline.tracking import store as mlflow_store
 
@@ -99,6 +99,20 @@ def _sources(previous: dict) -> list[dict]:
     return [legacy]
 
 
+def _canonical_parts(root: Path) -> dict[str, str]:
+    """``{set/mode: digest}`` of the canonical data committed under ``root`` (none where it has no digests)."""
+    path = root / data_digests.DIGESTS
+    return data_digests.part_digests(json.loads(path.read_text())["sets"]) if path.is_file() else {}
+
+
+def _stale(table: pd.DataFrame | None, parts: dict[str, str]) -> set[str]:
+    """Run names of ``table``'s rows of simulated sets whose run key is not their spec's on the canonical data."""
+    if table is None or table.empty or "run_key" not in table.columns:
+        return set()
+    simulated = table[[f"{row_set}/{mode}" in parts for row_set, mode in zip(table["set"], table["mode"])]]
+    return set(data_digests.rows_on_other_data(simulated, parts))
+
+
 def export(parameters: dict, db: Path, folder: Path, experiments=EXPERIMENTS) -> dict[str, pd.DataFrame]:
     """Merge the grids' runs found in the store ``db`` into ``<folder>/<experiment>.csv`` and ``provenance.json``;
     returns the tables.
@@ -127,10 +141,17 @@ def export(parameters: dict, db: Path, folder: Path, experiments=EXPERIMENTS) ->
             exported[name] = results.drop(columns=[c for c in _DROP if c in results.columns])
     if not times:
         raise ValueError(f"{db}: none of the runs of {', '.join(experiments)} is in the store")
-    tables, added, missing = {}, {}, {}
+    tables, added, missing, replaced = {}, {}, {}, {}
+    parts = _canonical_parts(folder.parents[1])  # folder: <root>/results/<name>
     for name in experiments:
         order = list(grids[name]["run_name"])
-        merged, new = results_merge.merge(committed.get(name), exported[name], order)
+        base, replaced[name] = results_merge.replace_stale(
+            committed.get(name),
+            exported[name],
+            _stale(committed.get(name), parts),
+            _stale(exported[name], parts),
+        )
+        merged, new = results_merge.merge(base, exported[name], order)
         absent = grids[name][~grids[name]["run_name"].isin(merged["run_name"])]
         others = {n: t for n, t in {**committed, **tables}.items() if n != name and len(t)}
         if len(absent) and others:
@@ -154,6 +175,7 @@ def export(parameters: dict, db: Path, folder: Path, experiments=EXPERIMENTS) ->
         **machine(),
         "exported": utc_now(datetime.now(UTC).timestamp() * 1000),
         "added": {n: r for n, r in added.items() if r},
+        "replaced_rows_on_other_data": {n: r for n, r in replaced.items() if r},
     }
     provenance = {
         "sources": [*_sources(previous), source],

@@ -47,6 +47,19 @@ def merge(committed: pd.DataFrame | None, exported: pd.DataFrame, order: list[st
     return merged, list(added["run_name"])
 
 
+def replace_stale(
+    committed: pd.DataFrame | None, exported: pd.DataFrame, stale: set[str], exported_stale: set[str]
+) -> tuple[pd.DataFrame | None, list[str]]:
+    """(committed rows to merge into, run names to be replaced): a committed row made on other data (its run name in
+    ``stale``) gives way to the exported row of the same run name if that one was made on the canonical data (its
+    name not in ``exported_stale``). Any other committed row stays, so an export never loses a run."""
+    if committed is None or exported.empty:
+        return committed, []
+    fresh = set(exported["run_name"]) - exported_stale
+    replaced = [n for n in committed["run_name"] if n in stale and n in fresh]
+    return committed[~committed["run_name"].isin(replaced)].reset_index(drop=True), replaced
+
+
 def reuse_rows(name: str, missing: pd.DataFrame, others: dict[str, pd.DataFrame]) -> tuple[pd.DataFrame, list[str]]:
     """(rows, run names found): for each missing spec of experiment ``name``, the row of the same spec (every
     :data:`PARAM_FIELDS` value equal) committed for another experiment, relabelled as ``name``'s."""
