@@ -53,6 +53,8 @@ EXPERIMENTS: tuple[RegisteredExperiment, ...] = (
     RegisteredExperiment("beyond_seeds", pipeline="beyond", report=False, ci=True),
     RegisteredExperiment("beyond_recipe", pipeline="beyond", report=False, ci=True),
     RegisteredExperiment("beyond_data_rich", pipeline="beyond", report=False, ci=True),
+    # more seeds of the fidelity cells outside ±.03 (tools/fidelity_seeds.py writes its grid; not in the report)
+    RegisteredExperiment("fidelity_seeds", report=False),
     # the sweep's best against the paper's presets (shown in the report's sweep section; not in the ci profile)
     RegisteredExperiment("sweep_vs_paper", report=False),
     # danger zones over every deviation mode (results/zones/; not in the report's tables nor the ci profile)

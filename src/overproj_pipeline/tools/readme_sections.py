@@ -220,6 +220,47 @@ def tables6_7_xl(tables: dict, paper: dict) -> str:
     return "\n" + _md(pd.DataFrame(rows)) + "\n\n" + _wrap(text)
 
 
+def fidelity_seeds(tables: dict, paper: dict) -> str:
+    """The cells of Tables 4, 6 and 7 outside ``WITHIN`` of the paper with their seeds (seed_cells.csv): first the
+    cells whose paper value lies outside the range of our seeds (the real differences), then those it explains."""
+    cells = tables.get("seed_cells")
+    if cells is None or cells.empty:
+        return "\nNo cell lies outside ±" + f"{WITHIN} of the paper.\n"
+
+    def rows(frame):
+        return _md(
+            pd.DataFrame(
+                {
+                    "table": frame["table"],
+                    "set": frame["set"],
+                    "mode": frame["mode"],
+                    "arch": frame["arch"],
+                    "CT": ["with" if t else "without" for t in frame["transform"]],
+                    "seeds": frame["seeds"],
+                    "seed 0": [_acc(v) for v in frame["seed0"]],
+                    "mean ± std": [
+                        f"{_acc(m)} ± {s:.3f}" if s == s else _acc(m) for m, s in zip(frame["mean"], frame["std"])
+                    ],
+                    "range": [f"{_acc(lo)}–{_acc(hi)}" for lo, hi in zip(frame["min"], frame["max"])],
+                    "paper": [_acc(v) for v in frame["paper"]],
+                }
+            )
+        )
+
+    real, explained = cells[~cells["paper_in_range"]], cells[cells["paper_in_range"]]
+    one = cells[cells["seeds"] == 1]
+    text = (
+        f"{len(cells)} cells lie outside ±{WITHIN} of the paper with seed 0. With their seeds, the paper's value lies "
+        f"inside the range of ours for {len(explained)} (seed noise) and outside it for {len(real)}"
+        + (f", {len(one)} of which have seed 0 only (their seeds were not run)" if len(one) else "")
+        + ". The cells whose paper value lies outside our seed range:"
+    )
+    out = "\n" + _wrap(text) + "\n" + rows(real) + "\n"
+    if len(explained):
+        out += "\n" + _wrap("The cells that the seeds explain:") + "\n" + rows(explained) + "\n"
+    return out
+
+
 FIGURE_SOURCES = {committed.FIGURES: "ablation_coord_transform"}  # folder -> experiment whose figures it holds
 
 
@@ -497,6 +538,7 @@ SECTIONS = {  # name -> (results folder, renderer)
     "paper_fidelity_tables6_7": (committed.PAPER_FIDELITY, tables6_7),
     "paper_fidelity_tables6_7_xl": (committed.PAPER_FIDELITY, tables6_7_xl),
     "paper_fidelity_figures": (committed.PAPER_FIDELITY, paper_fidelity_figures),
+    "paper_fidelity_seeds": (committed.PAPER_FIDELITY, fidelity_seeds),
     "beyond_limit": (committed.BEYOND, beyond_limit),
     "sweep_table3": (committed.SWEEP, sweep_table3),
     "sweep_vs_paper": (committed.SWEEP, sweep_vs_paper_section),
