@@ -66,7 +66,7 @@ def run_key(spec: Mapping, digest: str, training_split: str, numerics_mode: str 
         "data": digest,
         "training_split": training_split,
         "training_version": TRAINING_VERSION,
-        **numerics.key_part(numerics_mode),  # a portable run's key says so; a native one's is as it was before the setting
+        **numerics.key_part(numerics_mode),  # portable says so; a native key is as it was before the setting
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:32]
 
