@@ -380,6 +380,9 @@ def _hp(name: str, value) -> str:
     return f"{float(value):.2e}"
 
 
+SWEEP_EXTRA = ("M/mhoe", "linear")  # the studies beyond the paper's Table 3 that conf/base/parameters_sweep.yml sets
+
+
 def sweep_table3(tables: dict, paper: dict) -> str:
     """Our Table 3 (each study's chosen trial) beside the paper's, with each study's budget and trial counts."""
     ref = paper.get("table3_hyperparameters", {})
@@ -398,6 +401,15 @@ def sweep_table3(tables: dict, paper: dict) -> str:
             f"{_acc(r['best_value'])} ({_acc(r['best_mean_value'])}, {int(r['best_seeds'])})"
         )
         rows.append(row)
+    done = set(tables["studies"]["study"])
+    for study in [*(a for a in ARCHS if a in ref), *SWEEP_EXTRA]:  # the sweep config's other studies, not yet run
+        if study in done:
+            continue
+        theirs = ref.get(study, {})
+        row = {"study": study}
+        for k, label in HP.items():
+            row[label] = f"not run ({_hp(k, theirs.get(names.get(k, k)))})" if theirs else "not run"
+        rows.append(row | {"trials (complete / pruned / failed)": "not run", "best val acc (mean over seeds)": "–"})
     first = tables["studies"].iloc[0]
     text = (
         f"Each study: {int(first['n_trials'])} trials ({int(first['parallel_trials'])} per round) of "
@@ -414,7 +426,19 @@ def sweep_vs_paper_section(tables: dict, paper: dict) -> str:
     from overproj_pipeline.reporting import sweep_vs_paper
 
     text = sweep_vs_paper.markdown(tables["sweep_vs_paper"], "sweep_vs_paper")
-    return "\n" + text.split("\n", 2)[2]  # without its heading: the document has its own
+    compared = set(tables["sweep_vs_paper"]["arch"])
+    missing = [a for a in ARCHS if a not in compared]
+    note = (
+        _wrap(
+            f"Not run: {', '.join(missing)}. It compares a study's choice, and the study of {', '.join(missing)} "
+            "has not been run (Table 3 above)."
+        )
+        if missing
+        else ""
+    )
+    return (
+        "\n" + text.split("\n", 2)[2] + ("\n" + note if note else "")
+    )  # without its heading: the document has its own
 
 
 def regression_power(tables: dict, paper: dict) -> str:
