@@ -52,8 +52,10 @@ def test_the_grid_trains_seeds_1_4_for_xs_l_and_1_2_for_xl_of_each_cell_outside(
     got = specs.groupby(["arch", "mode", "transform"])["seed"].apply(sorted).to_dict()
     assert got == {(a, m, t): fs.SEEDS[a] for _, m, t, _, _ in fs.TABLES for a in ("XS", "XL")}
     assert len(block["tables"]) == len(fs.TABLES)  # Tables 4, 6a-c and one per mode of 7, each one mode and transform
-    only = yaml.safe_load(fs.parameters_text(out, archs=["XS"]))[fs.EXPERIMENT]["grid"]
-    assert {g["arch"][0] for g in only} == {"XS"} and len(only) == len(fs.TABLES)
+    only = yaml.safe_load(fs.parameters_text(out, archs=["XS"]))[fs.EXPERIMENT]
+    assert {g["arch"][0] for g in only["grid"]} == {"XS"} and len(only["grid"]) == len(fs.TABLES)
+    one = yaml.safe_load(fs.parameters_text(out[out["mode"] == "no_dev"], archs=["XS"]))[fs.EXPERIMENT]
+    assert list(one["tables"]) == ["table6c", "table7_no_dev"]  # a table only where the grid has runs
 
 
 def test_a_cell_is_explained_by_its_seeds_when_the_paper_lies_in_their_range():

@@ -73,7 +73,9 @@ def outside(table: pd.DataFrame, within: float = WITHIN) -> pd.DataFrame:
 
 
 def parameters_text(out: pd.DataFrame, archs: list[str] | None = None) -> str:
-    """``conf/base/parameters_fidelity_seeds.yml``: the experiment training more seeds of the cells ``out``."""
+    """``conf/base/parameters_fidelity_seeds.yml``: the experiment training more seeds of the cells ``out`` (those of
+    ``archs`` only, if given)."""
+    out = out if archs is None else out[out["arch"].isin(archs)]
     grid = [  # an axis at its default (mode both_dev, with CT) is left out, as in every grid of conf/base
         {"set": [r.set]}
         | ({"mode": [r.mode]} if r.mode != "both_dev" else {})
@@ -81,7 +83,6 @@ def parameters_text(out: pd.DataFrame, archs: list[str] | None = None) -> str:
         | ({"transform": [False]} if not r.transform else {})
         | {"seed": SEEDS[r.arch]}
         for r in out.itertuples(index=False)
-        if archs is None or r.arch in archs
     ]
     tables = {}
     for table, mode, transform, _, path in TABLES:
