@@ -12,18 +12,9 @@ from overproj_pipeline.core.geometry import (
     rotation,
     undistort,
 )
+from tests.helpers.small_set import CAMERA
 
-SET01_CAMERA = {
-    "hfov_deg": 60.0,
-    "width": 1280,
-    "height": 720,
-    "k1": -0.05,
-    "k2": 0.0,
-    "position": [-5.0, -8.0, 0.0],
-    "roll_deg": 0.0,
-    "pitch_deg": -10.0,
-    "yaw_deg": -15.0,
-}
+SET01_CAMERA = dict(CAMERA)  # Set01's (tests/helpers/small_set.py)
 SET02_CAMERA = dict(SET01_CAMERA, hfov_deg=120.0, width=1920, height=1080, k2=0.01)
 SET03_CAMERA = dict(SET01_CAMERA, position=[10.0, -12.0, 0.0], roll_deg=5.0, pitch_deg=-15.0, yaw_deg=20.0)
 

@@ -10,20 +10,10 @@ from overproj_pipeline.core import metrics
 from overproj_pipeline.core.geometry import Camera, distort, project
 from overproj_pipeline.core.preprocess import decode_targets, encode_boxes, encode_targets, model_arrays
 from overproj_pipeline.reporting import tables as report
+from tests.helpers.small_set import CAMERA
 
 BOXES = np.array([[100.0, 50.0, 200.0, 150.0], [640.0, 300.0, 700.0, 420.0]])
 PROJ = np.array([[160.0, 400.0], [671.0, 600.0]])
-CAMERA = {
-    "hfov_deg": 60.0,
-    "width": 1280,
-    "height": 720,
-    "k1": -0.05,
-    "k2": 0.0,
-    "position": [-5.0, -8.0, 0.0],
-    "roll_deg": 0.0,
-    "pitch_deg": -10.0,
-    "yaw_deg": -15.0,
-}
 
 
 def test_transform_inputs_and_targets():

@@ -8,18 +8,8 @@ import pandas as pd
 from overproj_pipeline.core.geometry import Camera, distort, project
 from overproj_pipeline.core.simulation import project_poses
 from overproj_pipeline.reporting.render import prism_corners, render_frame
+from tests.helpers.small_set import CAMERA
 
-CAMERA = {
-    "hfov_deg": 60.0,
-    "width": 1280,
-    "height": 720,
-    "k1": -0.05,
-    "k2": 0.0,
-    "position": [-5.0, -8.0, 0.0],
-    "roll_deg": 0.0,
-    "pitch_deg": -10.0,
-    "yaw_deg": -15.0,
-}
 OBJ = {"width": 2.0, "height": 2.5, "length": 1.0}
 
 
