@@ -19,120 +19,127 @@ from kedro.pipeline import Pipeline, node
 
 from overproj_pipeline.pipelines.generic_experiment import nodes
 
+EXPERIMENT = "params:<experiment>"  # the experiment's parameter block
+# (node name, function, whether it takes the experiment's name, inputs, outputs): a dataset written ".x" is the
+# experiment's own ``<name>.x``; every other name is shared by all experiments
+STAGES = (
+    (
+        "build_run_specs",
+        nodes.build_run_specs,
+        True,
+        {
+            "experiment": EXPERIMENT,
+            "hyperparameters": "params:hyperparameters",
+            "simulate": "params:simulate",
+            "annotation_sets": "params:annotation_sets",
+            "hyperparameter_source": "params:hyperparameter_source",
+            "sweep_best": "sweep_best_hyperparameters",
+        },
+        ".run_specs",
+    ),
+    (
+        "preprocess",
+        nodes.preprocess,
+        True,
+        {
+            "specs": ".run_specs",
+            "experiment": EXPERIMENT,
+            "simulate": "params:simulate",
+            "annotation_sets": "params:annotation_sets",
+            "simulated_sets": "simulated_sets",
+            "annotations": "annotations",
+        },
+        ".model_inputs",
+    ),
+    (
+        "train",
+        nodes.train,
+        True,
+        {
+            "specs": ".run_specs",
+            "model_inputs": ".model_inputs",
+            "experiment": EXPERIMENT,
+            "reuse": "params:reuse",
+            "runner": "params:runner",
+            "dask": "params:dask",
+        },
+        ".models",
+    ),
+    (
+        "evaluate",
+        nodes.evaluate,
+        True,
+        {"specs": ".run_specs", "model_inputs": ".model_inputs", "checkpoints": ".models", "experiment": EXPERIMENT},
+        [".predictions", ".results"],
+    ),
+    (
+        "calibrate",
+        nodes.calibrate_zones,
+        False,
+        {
+            "specs": ".run_specs",
+            "results": ".results",
+            "model_inputs": ".model_inputs",
+            "checkpoints": ".models",
+            "settings": "params:zones",
+        },
+        ".calibration",
+    ),
+    (
+        "zones",
+        nodes.measure_zones,
+        False,
+        {
+            "specs": ".run_specs",
+            "calibration": ".calibration",
+            "predictions": ".predictions",
+            "model_inputs": ".model_inputs",
+            "settings": "params:zones",
+        },
+        ".zones",
+    ),
+    (
+        "register",
+        nodes.register_champions,
+        True,
+        {
+            "results": ".results",
+            "calibration": ".calibration",
+            "checkpoints": ".models",
+            "predictions": ".predictions",
+            "experiment": EXPERIMENT,
+        },
+        ".champions",
+    ),
+    (
+        "report",
+        nodes.make_tables,
+        True,
+        {"results": ".results", "paper_tables": "paper_tables", "experiment": EXPERIMENT},
+        ".tables",
+    ),
+    ("figures", nodes.make_figures, True, {"results": ".results", "experiment": EXPERIMENT}, ".figures"),
+)
 
-def _named(func, **bound):
-    return update_wrapper(partial(func, **bound), func)
+
+def _dataset(name: str, ref: str) -> str:
+    """``ref`` of a stage for experiment ``name``: its own dataset, its parameter block, or a shared name."""
+    if ref == EXPERIMENT:
+        return f"params:{name}"
+    return f"{name}{ref}" if ref.startswith(".") else ref
 
 
 def experiment_pipeline(name: str) -> Pipeline:
-    p = f"params:{name}"
-    steps = [
-        node(
-            _named(nodes.build_run_specs, name=name),
-            {
-                "experiment": p,
-                "hyperparameters": "params:hyperparameters",
-                "simulate": "params:simulate",
-                "annotation_sets": "params:annotation_sets",
-                "hyperparameter_source": "params:hyperparameter_source",
-                "sweep_best": "sweep_best_hyperparameters",
-            },
-            f"{name}.run_specs",
-            name="build_run_specs",
-            namespace=name,
-        ),
-        node(
-            _named(nodes.preprocess, name=name),
-            {
-                "specs": f"{name}.run_specs",
-                "experiment": p,
-                "simulate": "params:simulate",
-                "annotation_sets": "params:annotation_sets",
-                "simulated_sets": "simulated_sets",
-                "annotations": "annotations",
-            },
-            f"{name}.model_inputs",
-            name="preprocess",
-            namespace=name,
-        ),
-        node(
-            _named(nodes.train, name=name),
-            {
-                "specs": f"{name}.run_specs",
-                "model_inputs": f"{name}.model_inputs",
-                "experiment": p,
-                "reuse": "params:reuse",
-                "runner": "params:runner",
-                "dask": "params:dask",
-            },
-            f"{name}.models",
-            name="train",
-            namespace=name,
-        ),
-        node(
-            _named(nodes.evaluate, name=name),
-            {
-                "specs": f"{name}.run_specs",
-                "model_inputs": f"{name}.model_inputs",
-                "checkpoints": f"{name}.models",
-                "experiment": p,
-            },
-            [f"{name}.predictions", f"{name}.results"],
-            name="evaluate",
-            namespace=name,
-        ),
-        node(
-            nodes.calibrate_zones,
-            {
-                "specs": f"{name}.run_specs",
-                "results": f"{name}.results",
-                "model_inputs": f"{name}.model_inputs",
-                "checkpoints": f"{name}.models",
-                "settings": "params:zones",
-            },
-            f"{name}.calibration",
-            name="calibrate",
-            namespace=name,
-        ),
-        node(
-            nodes.measure_zones,
-            {
-                "specs": f"{name}.run_specs",
-                "calibration": f"{name}.calibration",
-                "predictions": f"{name}.predictions",
-                "model_inputs": f"{name}.model_inputs",
-                "settings": "params:zones",
-            },
-            f"{name}.zones",
-            name="zones",
-            namespace=name,
-        ),
-        node(
-            _named(nodes.register_champions, name=name),
-            {
-                "results": f"{name}.results",
-                "calibration": f"{name}.calibration",
-                "checkpoints": f"{name}.models",
-                "predictions": f"{name}.predictions",
-                "experiment": p,
-            },
-            f"{name}.champions",
-            name="register",
-            namespace=name,
-        ),
-        node(
-            _named(nodes.make_tables, name=name),
-            {"results": f"{name}.results", "paper_tables": "paper_tables", "experiment": p},
-            f"{name}.tables",
-            name="report",
-            namespace=name,
-        ),
-        node(
-            _named(nodes.make_figures, name=name),
-            {"results": f"{name}.results", "experiment": p},
-            f"{name}.figures",
-            name="figures",
-            namespace=name,
-        ),
-    ]
+    steps = []
+    for stage, func, takes_name, inputs, outputs in STAGES:
+        outs = [_dataset(name, o) for o in outputs] if isinstance(outputs, list) else _dataset(name, outputs)
+        steps.append(
+            node(
+                update_wrapper(partial(func, name=name), func) if takes_name else func,
+                {arg: _dataset(name, ref) for arg, ref in inputs.items()},
+                outs,
+                name=stage,
+                namespace=name,
+            )
+        )
     return Pipeline(steps, tags=name)
