@@ -16,6 +16,9 @@ BEYOND = Path("results/beyond")  # the tables and the limit plot of the newest `
 REGRESSION = Path("results/regression")  # power.csv of the regression check (tools/power.py)
 SWEEP = Path("results/sweep")  # the newest `sweep` and `sweep_vs_paper` runs (tools/sweep_results.py)
 ZONES = Path("results/zones")  # the danger zones of the zones_grid runs (tools/zones_results.py): coverage.csv
+SEED_CELLS = (
+    PAPER_FIDELITY / "seeds"
+)  # seed_cells.csv: the cells outside ±.03 with their seeds (tools/fidelity_seeds.py)
 FIGURES = PAPER_FIDELITY / "figures"  # Figures 12-15 drawn from the committed ablation_coord_transform.csv
 
 

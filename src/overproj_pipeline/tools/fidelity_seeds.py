@@ -10,7 +10,7 @@ seed noise when it lies inside the range of our seeds.
   committed results; ``--check`` only says whether it is up to date.
 - ``kedro run --pipelines=fidelity_seeds`` trains them; ``fidelity_results export --store <mlflow.db>
   --experiments fidelity_seeds`` commits their rows as ``results/paper_fidelity/fidelity_seeds.csv``.
-- ``python -m overproj_pipeline.tools.fidelity_seeds cells`` writes ``results/paper_fidelity/seed_cells.csv``: per
+- ``python -m overproj_pipeline.tools.fidelity_seeds cells`` writes ``results/paper_fidelity/seeds/seed_cells.csv``: per
   cell, the seeds, their mean, std and range, and whether the paper's value lies inside the range.
 """
 
@@ -30,7 +30,7 @@ WITHIN = 0.03  # "close to the paper": |ours - paper| in test accuracy (as tools
 SEEDS = {"XS": [1, 2, 3, 4], "S": [1, 2, 3, 4], "M": [1, 2, 3, 4], "L": [1, 2, 3, 4], "XL": [1, 2]}
 EXPERIMENT = "fidelity_seeds"
 PARAMETERS = Path(f"conf/base/parameters_{EXPERIMENT}.yml")
-CELLS = committed.PAPER_FIDELITY / "seed_cells.csv"
+CELLS = committed.SEED_CELLS / "seed_cells.csv"
 PAPER_TABLES = Path("data/01_raw/paper_tables.json")
 TABLES = (  # (table, mode, transform, committed experiment, path of the paper's table in paper_tables.json)
     ("4", "both_dev", True, "train", ("table4_main_both_dev_with_ct",)),
@@ -152,6 +152,7 @@ def main(argv: list[str] | None = None) -> int:
         same = path.is_file() and path.read_text() == text
         print(f"{path}: {'up to date' if same else f'differs from what results/ produces: run {args.command}'}")
         return 0 if same else 1
+    path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_name(f".{path.name}.partial")
     partial.write_text(text)
     partial.replace(path)

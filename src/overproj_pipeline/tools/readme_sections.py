@@ -562,7 +562,7 @@ SECTIONS = {  # name -> (results folder, renderer)
     "paper_fidelity_tables6_7": (committed.PAPER_FIDELITY, tables6_7),
     "paper_fidelity_tables6_7_xl": (committed.PAPER_FIDELITY, tables6_7_xl),
     "paper_fidelity_figures": (committed.PAPER_FIDELITY, paper_fidelity_figures),
-    "paper_fidelity_seeds": (committed.PAPER_FIDELITY, fidelity_seeds),
+    "paper_fidelity_seeds": (committed.SEED_CELLS, fidelity_seeds),
     "beyond_limit": (committed.BEYOND, beyond_limit),
     "sweep_table3": (committed.SWEEP, sweep_table3),
     "sweep_vs_paper": (committed.SWEEP, sweep_vs_paper_section),
