@@ -142,7 +142,7 @@ def annotate_provenance(root: Path = Path(".")) -> dict[str, dict]:
     sets = committed(root)["sets"]
     parts = part_digests(sets)
     out = {}
-    for prov in sorted((Path(root) / "results").glob("*/provenance.json")):
+    for prov in sorted((Path(root) / "results").rglob("provenance.json")):
         folder = prov.parent
         record = {
             "data_digests": {name: v["digest"] for name, v in sorted(sets.items())},

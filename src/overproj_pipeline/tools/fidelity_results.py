@@ -142,7 +142,7 @@ def export(parameters: dict, db: Path, folder: Path, experiments=EXPERIMENTS) ->
     if not times:
         raise ValueError(f"{db}: none of the runs of {', '.join(experiments)} is in the store")
     tables, added, missing, replaced = {}, {}, {}, {}
-    parts = _canonical_parts(folder.parents[1])  # folder: <root>/results/<name>
+    parts = _canonical_parts(next((p for p in folder.parents if (p / data_digests.DIGESTS).is_file()), folder))
     for name in experiments:
         order = list(grids[name]["run_name"])
         base, replaced[name] = results_merge.replace_stale(
@@ -232,6 +232,12 @@ def main(argv=None) -> None:
     ex = sub.add_parser("export", help="export the runs of conf/base's grids from an MLflow SQLite store")
     ex.add_argument("--store", type=Path, required=True, help="the mlflow.db of the paper-fidelity checkout")
     ex.add_argument("--experiments", nargs="+", default=list(EXPERIMENTS))
+    ex.add_argument(
+        "--folder",
+        type=Path,
+        default=FOLDER,
+        help=f"where under the project to write (default {FOLDER}; the fidelity_seeds runs: {committed.SEED_CELLS})",
+    )
     et = sub.add_parser("export-tables", help="export the newest run's tables and figures of a pipeline (beyond)")
     et.add_argument("--store", type=Path, required=True, help="the mlflow.db of the paper-fidelity checkout")
     et.add_argument("--pipeline", default="beyond")
@@ -241,8 +247,9 @@ def main(argv=None) -> None:
         p.add_argument("--root", type=Path, default=Path.cwd(), help="the project folder (default: here)")
     args = parser.parse_args(argv)
     if args.command == "export":
-        tables = export(committed.parameters(args.root), args.store, args.root / FOLDER, args.experiments)
-        print("\n".join(f"{args.root / FOLDER / name}.csv: {len(t)} runs" for name, t in tables.items()))
+        folder = args.root / args.folder
+        tables = export(committed.parameters(args.root), args.store, folder, args.experiments)
+        print("\n".join(f"{folder / name}.csv: {len(t)} runs" for name, t in tables.items()))
         return
     if args.command == "export-tables":
         folder = args.root / "results" / args.pipeline

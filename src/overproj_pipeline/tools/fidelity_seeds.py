@@ -9,7 +9,8 @@ seed noise when it lies inside the range of our seeds.
   (the experiment: one grid entry per cell outside, and a table per deviation mode and transform) from the
   committed results; ``--check`` only says whether it is up to date.
 - ``kedro run --pipelines=fidelity_seeds`` trains them; ``fidelity_results export --store <mlflow.db>
-  --experiments fidelity_seeds`` commits their rows as ``results/paper_fidelity/fidelity_seeds.csv``.
+  --experiments fidelity_seeds --folder results/paper_fidelity/seeds`` commits their rows as
+  ``results/paper_fidelity/seeds/fidelity_seeds.csv``.
 - ``python -m overproj_pipeline.tools.fidelity_seeds cells`` writes ``results/paper_fidelity/seeds/seed_cells.csv``: per
   cell, the seeds, their mean, std and range, and whether the paper's value lies inside the range.
 """
@@ -131,7 +132,8 @@ def seed_cells(tables: dict[str, pd.DataFrame], paper: dict) -> pd.DataFrame:
 
 
 def _load(root: Path) -> tuple[dict[str, pd.DataFrame], dict]:
-    return committed.load(root / committed.PAPER_FIDELITY), json.loads((root / PAPER_TABLES).read_text())
+    tables = committed.load(root / committed.PAPER_FIDELITY) | committed.load(root / committed.SEED_CELLS)
+    return tables, json.loads((root / PAPER_TABLES).read_text())
 
 
 def main(argv: list[str] | None = None) -> int:
