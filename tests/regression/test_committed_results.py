@@ -28,9 +28,11 @@ def test_generated_sections_equal_what_the_committed_results_produce():
 @pytest.mark.slow
 def test_a_hand_edited_number_is_regenerated(tmp_path):
     text = DOCUMENT.read_text()
-    cell = "| Set01 | .882 (.891) |"
+    train = pd.read_csv(ROOT / committed.PAPER_FIDELITY / "train.csv").set_index("run_name")
+    ours = f"{train.loc['XS-Set01-both_dev-s0', 'test_acc']:.3f}".replace("0.", ".", 1)
+    cell = f"| Set01 | {ours} (.891) |"  # Table 4's XS cell of Set01 (the paper's .891)
     assert cell in text
-    edited = text.replace(cell, "| Set01 | .890 (.891) |")
+    edited = text.replace(cell, f"| Set01 | {'.999' if ours != '.999' else '.998'} (.891) |")
     assert readme_sections.render_sections(edited, ROOT) == text
     (tmp_path / "docs").mkdir()
     for name in ("results", "data", "conf"):
