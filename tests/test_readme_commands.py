@@ -597,7 +597,11 @@ def test_fidelity_results_readme(tmp_path):
     shutil.copy(ROOT / "data/01_raw/paper_tables.json", tmp_path / "data/01_raw/paper_tables.json")
     text = (ROOT / "docs/results.md").read_text()
     (tmp_path / "docs").mkdir()
-    (tmp_path / "docs/results.md").write_text(text.replace("| Set01 | .882 (.891) |", "| Set01 | .900 (.891) |"))
+    train = pd.read_csv(ROOT / "results/paper_fidelity/train.csv").set_index("run_name")
+    cell = f"| Set01 | {train.loc['XS-Set01-both_dev-s0', 'test_acc']:.3f} (.891) |".replace("0.", ".", 1)
+    assert cell in text  # Table 4's XS cell of Set01, edited by hand below
+    edited = cell.replace(cell[10:14], ".999" if cell[10:14] != ".999" else ".998")
+    (tmp_path / "docs/results.md").write_text(text.replace(cell, edited))
     shutil.copy(ROOT / "docs/regression.md", tmp_path / "docs/regression.md")  # its power table is generated too
     command = [sys.executable, "-m", "overproj_pipeline.tools.fidelity_results", "readme"]
     stale = subprocess.run([*command, "--check"], cwd=tmp_path, env=_env(), capture_output=True, text=True)
