@@ -13,18 +13,9 @@ from crepes import ConformalRegressor
 from overproj_pipeline.core import zones
 from overproj_pipeline.core.config import ConfigError, validate
 from overproj_pipeline.core.models import OverProjNet
+from tests.helpers.small_set import CAMERA as SET01_CAMERA
 
-CAMERA = {
-    "hfov_deg": 85.0,
-    "width": 1280,
-    "height": 720,
-    "k1": -0.05,
-    "k2": 0.0,
-    "position": [-5.0, -8.0, 0.0],
-    "roll_deg": 0.0,
-    "pitch_deg": -30.0,
-    "yaw_deg": 0.0,
-}
+CAMERA = dict(SET01_CAMERA, hfov_deg=85.0, pitch_deg=-30.0, yaw_deg=0.0)  # a wider view, looking down more
 
 
 @pytest.mark.parametrize("level", [0.5, 0.9, 0.95, 0.99])
