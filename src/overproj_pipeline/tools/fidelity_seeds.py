@@ -26,13 +26,12 @@ import pandas as pd
 import yaml
 
 from overproj_pipeline.tools import committed
+from overproj_pipeline.tools.readme_sections import PAPER_TABLES, WITHIN  # the results page's tolerance and paper
 
-WITHIN = 0.03  # "close to the paper": |ours - paper| in test accuracy (as tools/readme_sections.py)
 SEEDS = {"XS": [1, 2, 3, 4], "S": [1, 2, 3, 4], "M": [1, 2, 3, 4], "L": [1, 2, 3, 4], "XL": [1, 2]}
 EXPERIMENT = "fidelity_seeds"
 PARAMETERS = Path(f"conf/base/parameters_{EXPERIMENT}.yml")
 CELLS = committed.SEED_CELLS / "seed_cells.csv"
-PAPER_TABLES = Path("data/01_raw/paper_tables.json")
 TABLES = (  # (table, mode, transform, committed experiment, path of the paper's table in paper_tables.json)
     ("4", "both_dev", True, "train", ("table4_main_both_dev_with_ct",)),
     ("6a", "proj_dev", True, "ablation_deviations", ("table6a_no_bbox_dev_with_ct",)),
