@@ -335,3 +335,50 @@ def test_a_run_no_longer_trained_elsewhere_is_trained_here(monkeypatch, caplog):
     plain = runs.train(specs, inputs)  # the same numbers as a run that never waited
     for name, c in out.items():
         assert all(torch.equal(c["state_dict"][k], v) for k, v in plain[name]["state_dict"].items())
+
+
+class _FinishesBetweenLooks(_Elsewhere):
+    """A tracker whose every run key another process trains (for the first ``running`` looks for a running run, then
+    no longer running) and finishes just after this process's ``flip_at``-th look for a finished run, before its next
+    look for a running one."""
+
+    def __init__(self, done: bytes, running: int, flip_at: int):
+        super().__init__(polls=running, done=done)
+        self.flip_at, self.finished_looks, self.finished = flip_at, {}, set()
+
+    def find_running(self, run_key, before=None):
+        if before is not None or run_key in self.finished:
+            return None
+        self.looks[run_key] = self.looks.get(run_key, 0) + 1
+        return "other-run" if self.looks[run_key] <= self.polls else None
+
+    def find_finished(self, run_key):
+        if run_key in self.finished:
+            return "other-run"
+        self.finished_looks[run_key] = self.finished_looks.get(run_key, 0) + 1
+        if self.finished_looks[run_key] == self.flip_at:
+            self.finished.add(run_key)  # it finishes now, just after this look
+        return None
+
+
+@pytest.mark.parametrize(
+    "running, flip_at, where",
+    [(0, 2, "when the stack is claimed"), (1, 2, "while it is waited for")],
+    ids=["at_the_claim", "while_waiting"],
+)
+def test_a_run_finished_between_the_two_looks_is_reused_not_trained_again(monkeypatch, caplog, running, flip_at, where):
+    """Not running any more is not gone: a run that its trainer finished between this process's look for a finished
+    run and its look for a running one is reused, at the claim of its stack (else it is trained twice) and while it
+    is waited for (else it is wrongly said to be no longer trained)."""
+    from overproj_pipeline.core import runs
+
+    monkeypatch.setattr(runs, "WAIT_POLL_S", 0.01)
+    specs, inputs = _small_grid()
+    content = runs.checkpoint_bytes(next(iter(runs.train(specs, inputs).values())))
+    tracker = _FinishesBetweenLooks(content, running, flip_at)
+    with caplog.at_level("INFO", logger=runs.__name__):
+        out = runs.train(specs, inputs, tracker)
+    assert tracker.finished_looks == {k: flip_at for k in tracker.finished_looks}, where
+    assert tracker.opened == 0 and tracker.reuses == ["other-run", "other-run"], where
+    assert all(c["reused_from"] == "other-run" for c in out.values())
+    assert "is no longer being trained by another process" not in caplog.text, where

@@ -239,6 +239,10 @@ def _sort_out(
         other = tracker.find_running(key)
         if other:
             elsewhere[r["run_name"]] = (r, other)
+            continue
+        ckpt = _reused(r, key, tracker, inputs, metas)  # its trainer may have finished it between the two looks
+        if ckpt is not None:
+            reused[r["run_name"]] = ckpt
         else:
             todo.append(r)
     return todo, elsewhere
@@ -271,7 +275,10 @@ def _await_others(
                 del waiting[name]
                 continue
             now = tracker.find_running(keys[name])
-            if now is None:
+            if now is None and (ckpt := _reused(r, keys[name], tracker, inputs, metas)) is not None:
+                reused[name] = ckpt  # it finished between the two looks: not running, but not gone
+                del waiting[name]
+            elif now is None:
                 log.warning(
                     "%s: run key %s is no longer being trained by another process (run %s ended unfinished "
                     "or its process is gone): training it here",
