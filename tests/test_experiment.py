@@ -55,6 +55,25 @@ def test_list_of_grids_is_a_union():
     assert lin["scheduler"] == "time_based_decay" and lin["batch_size"] == 16
 
 
+def test_an_annotation_sets_runs_have_no_mode_in_their_names_and_refuse_one():
+    """An annotation set has no deviation modes: its run names leave the mode out (its key keeps the default), and a
+    grid that gives it modes is refused, naming the grid and the set."""
+    known = [*SETS, "MyCam"]
+    specs = run_specs(
+        "exp", {"epochs": 1, "grid": {"set": ["Set01", "MyCam"], "arch": ["XS"]}}, PRESETS, known, ["MyCam"]
+    )
+    assert list(specs["run_name"]) == ["XS-Set01-both_dev-s0", "XS-MyCam-s0"] and set(specs["mode"]) == {"both_dev"}
+    plain = run_specs("exp", {"epochs": 1, "grid": {"set": ["MyCam"], "arch": ["XS"]}}, PRESETS, known)
+    assert list(plain["run_name"]) == ["XS-MyCam-both_dev-s0"]  # the same spec, named as a simulated set's
+    assert specs.drop(columns="run_name").iloc[[1]].reset_index(drop=True).equals(plain.drop(columns="run_name"))
+    grid = [
+        {"set": ["Set01"], "arch": ["XS"], "mode": ["no_dev"]},
+        {"set": ["MyCam"], "arch": ["XS"], "mode": ["no_dev"]},
+    ]
+    with pytest.raises(ConfigError, match=r"exp\.grid\.1\.mode is \['no_dev'\], but MyCam is an annotation set"):
+        run_specs("exp", {"epochs": 1, "grid": grid}, PRESETS, known, ["MyCam"])
+
+
 @pytest.mark.parametrize(
     "experiment, message",
     [

@@ -697,6 +697,7 @@ def test_own_camera_walkthrough(trained, tmp_path):
     _run([*train[:-1], train[-1].strip('"') + ",own_camera.grid.arch=[XS],own_camera.epochs=2"], project)
     (row,) = _results(project, "own_camera")
     assert (row["set"], row["arch"], row["status"]) == ("MyCam", "XS", "ok")
+    assert row["run_name"] == "XS-MyCam-s0"  # an annotation set has no deviation modes: none in its run names
     # apart from the paper's grids: no output of `train`, no child run tagged experiment=train, titles without modes
     assert not [p for p in project.glob("data/*/train") if any(p.iterdir())]
     client = mlflow.MlflowClient(f"sqlite:///{project}/mlflow.db")
@@ -713,6 +714,8 @@ def test_own_camera_walkthrough(trained, tmp_path):
         mlflow.set_tracking_uri(previous)
     tables = " ".join(p.read_text() for p in (project / "data/08_reporting/own_camera").glob("*.md"))
     assert "annotation set" in tables and "both_dev" not in tables, tables
+    # the sweep's values are labelled as that sweep's: its set and its (small) budget
+    assert "hyperparameters from sweep " in tables and " on MyCam, 2 trials of 15 epochs)" in tables, tables
     swept = json.loads(best.read_text())["hyperparameters"]["XS"]
     specs = pd.read_csv(project / "data/05_model_input/own_camera/run_specs.csv")
     assert specs.loc[0, "lr"] == pytest.approx(swept["lr"])  # the sweep's values, not Table 3's

@@ -343,6 +343,37 @@ def test_presets_come_from_the_paper_or_the_latest_sweep():
         presets("table3", paper, versions)
 
 
+def test_a_grid_takes_the_latest_sweep_made_for_its_sets_not_another_sets():
+    """The own camera's sweep (newer) serves its grids only; the paper's Set01 sweep serves every simulated set; a
+    grid no sweep was made for is refused, naming the sweeps found. The label names the set and the budget."""
+
+    def record(lr, swept, trials=16, epochs=50):
+        return lambda: {
+            "hyperparameters": {"M": {"lr": lr}},
+            "sweep": {"set": swept, "n_trials": trials, "epochs": epochs},
+        }
+
+    versions = {
+        "2026-01-01T00.00.00.000Z/best_hyperparameters": record(1e-3, "Set01", 96, 5000),
+        "2026-01-02T00.00.00.000Z/best_hyperparameters": record(2e-3, "MyCam"),
+    }
+    mine = ["MyCam"]
+    assert presets("sweep", {}, versions, ["Set02", "Set03"], mine) == (
+        {"M": {"lr": 1e-3}},
+        "sweep 2026-01-01T00.00.00.000Z on Set01, 96 trials of 5000 epochs",
+    )
+    assert presets("sweep", {}, versions, ["MyCam"], mine) == (
+        {"M": {"lr": 2e-3}},
+        "sweep 2026-01-02T00.00.00.000Z on MyCam, 16 trials of 50 epochs",
+    )
+    with pytest.raises(
+        ConfigError,
+        match=r"no sweep was made for OtherCam: the sweeps found are 2026-01-02.* on MyCam; "
+        r"2026-01-01.* on Set01\. Run `kedro run --pipelines=sweep",
+    ):
+        presets("sweep", {}, versions, ["OtherCam"], [*mine, "OtherCam"])
+
+
 # --- a killed worker --------------------------------------------------------------------------------------------
 
 WORKER = """

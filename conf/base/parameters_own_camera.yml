@@ -2,7 +2,8 @@
 # data/0*/own_camera/, its MLflow child runs are tagged experiment=own_camera, and the report leaves it out. Name
 # your set on the command line: --params "annotation_sets=[MyCam],own_camera.grid.set=[MyCam]" (MyCam below is the
 # docs' example: a set that is not in annotation_sets is refused, naming the known sets). An annotation set has no
-# deviation modes: leave `mode` at its default.
+# deviation modes: leave `mode` at its default (its run names leave it out, e.g. XS-MyCam-s0; a grid giving it
+# modes is refused).
 own_camera:
   epochs: ${globals:epochs}
   training_split: train

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import itertools
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
@@ -105,6 +105,8 @@ AXES: tuple[Axis, ...] = (
 )
 AXIS_NAMES = [a.name for a in AXES]
 NAME_ORDER = ["arch", "set", "mode", "transform", "loss", "batch_norm", "dropout", "seed"]  # the UI truncates names
+# What an annotation set's runs have for mode (no deviation modes; their names leave it out).
+MODE_DEFAULT = next(a.default for a in AXES if a.name == "mode")
 # The one definition of which hyperparameters the runs of one stack share (the trainer steps them together; the
 # others, lr, eps and weight decay, are per run): the grid's stacks (STACK_KEYS) and the sweep's trial groups.
 STACKED_HYPERPARAMETERS = ("batch_size", "scheduler")
@@ -122,11 +124,13 @@ Axes = create_model(
 )
 
 
-def run_name(spec) -> str:
-    """``<arch>-<set>-<mode>[-noCT][-<loss>][-bn][-do<p>]-s<seed>`` from a spec row (mapping or named tuple)."""
+def run_name(spec, annotated: bool = False) -> str:
+    """``<arch>-<set>-<mode>[-noCT][-<loss>][-bn][-do<p>]-s<seed>`` from a spec row (mapping or named tuple); for
+    a set of annotations (``annotated``), which has no deviation modes, without ``-<mode>``."""
     get = spec.get if isinstance(spec, dict) else lambda k: getattr(spec, k)
     labels = {a.name: a.label for a in AXES}
-    return "-".join(part for part in (labels[n](get(n)) for n in NAME_ORDER) if part)
+    names = [n for n in NAME_ORDER if not (annotated and n == "mode")]
+    return "-".join(part for part in (labels[n](get(n)) for n in names) if part)
 
 
 class TableLayout(Strict):
@@ -267,8 +271,12 @@ def preset(presets: dict[str, Hyperparameters], arch: str, loss: str) -> Hyperpa
     return presets.get(f"{arch}/{loss}") or presets[arch]
 
 
-def run_specs(name: str, experiment: dict, presets: dict, known_sets: list[str]) -> pd.DataFrame:
-    """Validate an experiment and expand its grid into one row per run (errors name the YAML path)."""
+def run_specs(
+    name: str, experiment: dict, presets: dict, known_sets: list[str], annotation_sets: Collection[str] = ()
+) -> pd.DataFrame:
+    """Validate an experiment and expand its grid into one row per run (errors name the YAML path). The sets of
+    ``annotation_sets`` (of ``known_sets``) are annotated boxes, not simulated: they have no deviation modes, so their
+    runs keep the mode axis's default (its value in the run key) and their names leave it out."""
     exp = validate_experiment(name, experiment)
     hps = {key: validate(Hyperparameters, value, f"hyperparameters.{key}") for key, value in (presets or {}).items()}
     rows = []
@@ -285,13 +293,21 @@ def run_specs(name: str, experiment: dict, presets: dict, known_sets: list[str])
                         f"(add hyperparameters.{arch} or hyperparameters.{arch}/{loss})"
                     )
         fields = axes.model_dump()
+        annotated = [s for s in axes.set if s in annotation_sets]
+        if annotated and fields["mode"] != [MODE_DEFAULT]:
+            raise ConfigError(
+                f"{where}.mode is {fields['mode']}, but {', '.join(annotated)} "
+                f"{'is an annotation set' if len(annotated) == 1 else 'are annotation sets'}, which "
+                f"{'has' if len(annotated) == 1 else 'have'} no deviation modes: remove mode from this grid (or give "
+                f"the annotation sets a grid entry of their own without it)"
+            )
         for combo in itertools.product(*fields.values()):
             spec = dict(zip(fields, combo))
             hp = preset(hps, spec["arch"], spec["loss"]).model_dump()
             hp.update({k: v for k, v in exp.overrides.model_dump().items() if v is not None})
             rows.append({"experiment": name, **spec, **hp, "epochs": exp.epochs})
     specs = pd.DataFrame(rows).drop_duplicates(ignore_index=True)
-    specs.insert(0, "run_name", [run_name(r) for r in specs.itertuples()])
+    specs.insert(0, "run_name", [run_name(r, r.set in annotation_sets) for r in specs.itertuples()])
     return specs
 
 

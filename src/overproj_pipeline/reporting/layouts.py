@@ -20,9 +20,13 @@ log = logging.getLogger(__name__)
 
 
 def _titled(layout, results: pd.DataFrame) -> dict:
-    """The layout (a dict) with :func:`~overproj_pipeline.reporting.profiles.run_label` in its title."""
+    """The layout (a dict) with :func:`~overproj_pipeline.reporting.profiles.run_label` in its title, and the sweep
+    whose values the runs used (column ``presets``: its version, set and budget) where they did not use the paper's."""
     spec = layout.model_dump()
     where = profiles.run_label(results)
+    swept = results["presets"].dropna().unique() if "presets" in results.columns else []
+    if len(swept):
+        where = "; ".join([*([where] if where else []), f"hyperparameters from {' and '.join(map(str, swept))}"])
     if where:
         spec["title"] = f"{spec['title']} ({where})"
     return spec

@@ -37,7 +37,8 @@ def context(
     """What the sections read: the runs found in MLflow (or ``report.results_folder``) for each experiment's grid."""
     cfg = parameters["report"]
     wanted, epochs = profiles.options(cfg)
-    known = known_sets(parameters["simulate"], list(parameters.get("annotation_sets") or []))
+    annotated = list(parameters.get("annotation_sets") or [])
+    known = known_sets(parameters["simulate"], annotated)
     choices: dict[str, profiles.Choice] = {}
     # a grid cell is matched on its axes and presets, not its epochs (a profile's), so every profile's runs are found;
     # with swept hyperparameters (held under data/, not in MLflow) on its axes alone
@@ -47,7 +48,7 @@ def context(
     for name in cfg["experiments"]:
         if name not in parameters:
             raise KeyError(f"report.experiments names {name!r}, which has no parameter block")
-        specs = run_specs(name, parameters[name], parameters["hyperparameters"], known)
+        specs = run_specs(name, parameters[name], parameters["hyperparameters"], known, annotated)
         if name in committed:
             found = mlflow_store.profiles_for_specs(
                 specs, committed[name].assign(evaluated=True), fields, cfg["results_folder"]

@@ -132,7 +132,9 @@ def export(parameters: dict, db: Path, folder: Path, experiments=EXPERIMENTS) ->
         experiment_id = open_copy(db, tmp)
         client = mlflow.MlflowClient()
         for name in experiments:
-            grids[name] = run_specs(name, parameters[name], parameters["hyperparameters"], known)
+            grids[name] = run_specs(
+                name, parameters[name], parameters["hyperparameters"], known, parameters.get("annotation_sets") or ()
+            )
             results, _ = mlflow_store.results_for_specs(grids[name], mlflow_store.child_runs(experiment_id, name))
             for run_id in results.get("run_id", []):
                 run = client.get_run(run_id)

@@ -261,7 +261,13 @@ def expected_report_tables(parameters: dict) -> list[str]:
     known = list(parameters["simulate"]["sets"]) + list(parameters.get("annotation_sets") or [])
     names = ["table1", "table2", "table3", "conclusions"]
     for experiment in parameters["report"]["experiments"]:
-        specs = run_specs(experiment, parameters[experiment], parameters["hyperparameters"], known)
+        specs = run_specs(
+            experiment,
+            parameters[experiment],
+            parameters["hyperparameters"],
+            known,
+            parameters.get("annotation_sets") or (),
+        )
         for table, layout in validate_experiment(experiment, parameters[experiment]).tables.items():
             try:
                 select_runs(specs, layout.where, table)

@@ -40,16 +40,23 @@ def build_run_specs(
         parts, single = [], {**experiment, "presets": None}
         for source in exp.presets:
             specs = build_run_specs(name, single, hyperparameters, simulate, annotation_sets, source, sweep_best)
+            specs = specs.drop(columns="presets", errors="ignore")  # the column `hyperparameters` says which
             specs.insert(1, "hyperparameters", source)
             if source != "paper":
                 specs["run_name"] = specs["run_name"] + f"-{source}"
             parts.append(specs)
         return pd.concat(parts, ignore_index=True)
-    presets, source = presets_of(hyperparameter_source, hyperparameters, sweep_best or {})
+    grid_sets = sorted({s for axes in exp.grid for s in axes.set})
+    presets, source = presets_of(
+        hyperparameter_source, hyperparameters, sweep_best or {}, grid_sets, annotation_sets or ()
+    )
     if source != "paper":
         log.info("%s: hyperparameters from %s (%s)", name, source, ", ".join(presets))
     try:
-        return run_specs(name, experiment, presets, known_sets(simulate, annotation_sets))
+        specs = run_specs(name, experiment, presets, known_sets(simulate, annotation_sets), annotation_sets or ())
+        if source != "paper" and hyperparameter_source != "paper" and not exp.presets:
+            specs["presets"] = source  # which sweep's values, its set and budget: shown in the tables' titles
+        return specs
     except ConfigError as err:
         if source == "paper":
             raise
