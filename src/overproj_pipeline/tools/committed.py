@@ -16,6 +16,7 @@ BEYOND = Path("results/beyond")  # the tables and the limit plot of the newest `
 REGRESSION = Path("results/regression")  # power.csv of the regression check (tools/power.py)
 SWEEP = Path("results/sweep")  # the newest `sweep` and `sweep_vs_paper` runs (tools/sweep_results.py)
 ZONES = Path("results/zones")  # the danger zones of the zones_grid runs (tools/zones_results.py): coverage.csv
+ZONES_PAPER_EPOCHS = ZONES / "paper_epochs"  # the same at the paper's 5000 epochs (XS-L, and XL where trained)
 SEED_CELLS = (
     PAPER_FIDELITY / "seeds"
 )  # seed_cells.csv: the cells outside ±.03 with their seeds (tools/fidelity_seeds.py)

@@ -110,14 +110,20 @@ def figure(project: Path, table: pd.DataFrame, experiment: str = EXPERIMENT) -> 
 
 
 def export(
-    project: Path, root: Path, profile: str, commit: str, experiment: str = EXPERIMENT, note: str = ""
+    project: Path,
+    root: Path,
+    profile: str,
+    commit: str,
+    experiment: str = EXPERIMENT,
+    note: str = "",
+    folder: Path = committed.ZONES,
 ) -> list[Path]:
-    """Write ``root/results/zones/{coverage.csv,provenance.json,frame.png}`` from ``experiment``'s outputs in
-    ``project``; the paths written."""
+    """Write ``root/<folder>/{coverage.csv,provenance.json,frame.png}`` (``results/zones/``; the paper's epochs in
+    ``results/zones/paper_epochs/``) from ``experiment``'s outputs in ``project``; the paths written."""
     out = project / "data/07_model_output" / experiment
     table = pd.read_csv(out / "zones.csv")
     results = pd.read_csv(out / "results.csv")
-    folder = root / committed.ZONES
+    folder = root / folder
     folder.mkdir(parents=True, exist_ok=True)
     paths = [folder / "coverage.csv", folder / "provenance.json", folder / "frame.png"]
     record = {**provenance(project, table, results, profile, commit, experiment), **({"note": note} if note else {})}
@@ -137,9 +143,16 @@ def main(argv=None) -> None:
     ex.add_argument("--commit", default=None, help="the code's commit (default: this checkout's HEAD)")
     ex.add_argument("--note", default="", help="a line on how the runs were made, kept in provenance.json")
     ex.add_argument("--experiment", default=EXPERIMENT, help=f"the experiment whose zones to export ({EXPERIMENT})")
+    ex.add_argument(
+        "--folder",
+        type=Path,
+        default=committed.ZONES,
+        help=f"where under the project root ({committed.ZONES}; {committed.ZONES_PAPER_EPOCHS} for 5000 epochs)",
+    )
     args = parser.parse_args(argv)
     commit = args.commit or subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    for path in export(args.project.resolve(), Path("."), args.profile, commit, args.experiment, args.note):
+    project = args.project.resolve()
+    for path in export(project, Path("."), args.profile, commit, args.experiment, args.note, args.folder):
         print(f"wrote {path}")
 
 
