@@ -568,6 +568,7 @@ SECTIONS = {  # name -> (results folder, renderer)
     "sweep_vs_paper": (committed.SWEEP, sweep_vs_paper_section),
     "regression_power": (committed.REGRESSION, regression_power),
     "zones_coverage": (committed.ZONES, zones_coverage),
+    "zones_coverage_paper_epochs": (committed.ZONES_PAPER_EPOCHS, zones_coverage),
 }
 # the documents with generated sections, and the sections each holds (every section is in one document)
 DOCUMENTS = {
