@@ -151,7 +151,8 @@ sweep.best_hyperparameters:
   versioned: true
 
 # The same versions read lazily ({<version>/best_hyperparameters: loader}, {} before any sweep) by every
-# experiment's build_run_specs; used when hyperparameter_source is `sweep` (the latest version made for the grid's sets).
+# experiment's build_run_specs; used when hyperparameter_source is `sweep` (the latest version made for the
+# grid's sets).
 sweep_best_hyperparameters:
   type: overproj_pipeline.framework.datasets.PartitionsDataset
   path: data/06_models/sweep/best_hyperparameters.json
