@@ -51,26 +51,30 @@ def test_merging_a_committed_study_again_gives_the_committed_files(root):
 
 def test_a_new_study_joins_the_committed_ones_and_replaces_itself_when_merged_again(root):
     folder, studies, trials, runs, table3 = _committed(root)
-    new = studies[studies["study"] == "M"].assign(study="M/mhoe", study_name="M/mhoe", best_lr=1.234e-3)
-    new_trials = trials[trials["study"] == "M"].assign(study="M/mhoe")
-    new_runs = runs[runs["arch"] == "M"].assign(loss="mhoe", test_acc=lambda f: f["test_acc"] - 0.01)
+    new = studies[studies["study"] == "S"].assign(study="S/mhoe", study_name="S/mhoe", best_lr=1.234e-3)
+    new_trials = trials[trials["study"] == "S"].assign(study="S/mhoe")
+    new_runs = runs[(runs["arch"] == "S") & (runs["loss"] == "mse")].assign(
+        loss="mhoe", test_acc=lambda f: f["test_acc"] - 0.01
+    )
     for _ in range(2):  # merged twice: the second replaces the first
         written = sweep_results.merge_into(folder, new, table3, new_trials, {}, new_runs, {"note": "a test"})
     merged = pd.read_csv(folder / "studies.csv")
-    assert list(merged["study"]) == [*studies["study"], "M/mhoe"]
+    assert list(merged["study"]) == [*studies["study"], "S/mhoe"]
     assert merged.iloc[: len(studies)].equals(studies)
     assert len(pd.read_csv(folder / "trials.csv")) == len(trials) + len(new_trials)
     text = (folder / "table3.md").read_text()
-    assert "| | XS | S | M | L | M/mhoe |" in text and "| 1.23e-03 |" in text
+    assert "| | " + " | ".join([*studies["study"], "S/mhoe"]) + " |" in text and " 1.23e-03 |" in text
     assert text.splitlines()[-1] == table3.splitlines()[-1]  # the committed sweep's settings line
     table = pd.read_csv(folder / "sweep_vs_paper.csv")
     assert table.to_csv(index=False) == sweep_vs_paper.paired_table(
         pd.read_csv(folder / "sweep_vs_paper_runs.csv")
     ).to_csv(index=False)
-    assert set(table["arch"]) == {*studies["study"], "M/mhoe"} and "sweep_vs_paper.csv" in written
+    assert set(table["arch"]) == {*studies["study"], "S/mhoe"} and "sweep_vs_paper.csv" in written
     provenance = json.loads((folder / "provenance.json").read_text())
-    assert [m["studies"] for m in provenance["merged"]] == [["M/mhoe"], ["M/mhoe"]]
-    assert provenance["budget"]["M/mhoe"] == provenance["budget"]["M"]
+    before = json.loads((ROOT / committed.SWEEP / "provenance.json").read_text()).get("merged", [])
+    assert provenance["merged"][: len(before)] == before  # the committed merges are kept
+    assert [m["studies"] for m in provenance["merged"][len(before) :]] == [["S/mhoe"], ["S/mhoe"]]
+    assert provenance["budget"]["S/mhoe"] == provenance["budget"]["S"]
 
 
 def test_a_sweep_made_with_other_settings_is_refused(root):

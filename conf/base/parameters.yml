@@ -14,8 +14,8 @@ hyperparameters:
   M/mhoe: {batch_size: 8, lr: 4.51e-4, scheduler: one_cycle_momentum, eps: 3.07e-11, weight_decay: 1.58e-6}
 
 # Where train and every ablation take their hyperparameters: `paper` (the presets above) or `sweep` (the latest
-# version of the best hyperparameters that `kedro run --pipelines=sweep` wrote, one preset per study; a grid that
-# needs a preset the sweep has not run is an error). The run keys follow the values: a switch retrains, not reuses.
+# version of the best hyperparameters that `kedro run --pipelines=sweep` wrote for the grid's sets, one preset per
+# study; a grid that needs a preset the sweep has not run is an error). The run keys follow the values: a switch retrains, not reuses.
 hyperparameter_source: paper
 
 # Sets read from the public JSON format in data/01_raw/annotations/<name>/coordinates_{train,val,test}.json

@@ -154,9 +154,10 @@ def test_the_committed_sweep_results_follow_from_their_runs():
     assert sweep_vs_paper.paired_table(runs).to_csv(index=False) == table.to_csv(index=False)
     assert set(runs["epochs"]) == {5000} and (table["n_seeds"] == 3).all()  # the paper's epochs, three seeds
     studies = pd.read_csv(folder / "studies.csv")
-    assert list(studies["study"]) == list(dict.fromkeys(table["arch"]))  # every swept study is compared
+    assert sorted(studies["study"]) == sorted(dict.fromkeys(table["arch"]))  # every swept study is compared
     swept = runs[runs["hyperparameters"] == "sweep"]
+    study = [sweep_vs_paper.study_key(a, lo) for a, lo in zip(swept["arch"], swept["loss"])]
     for row in studies.to_dict("records"):  # the sweep's runs trained the study's chosen trial
-        assert set(swept.loc[swept["arch"] == row["study"], "lr"]) == {row["best_lr"]}
+        assert set(swept.loc[[s == row["study"] for s in study], "lr"]) == {row["best_lr"]}, row["study"]
     provenance = json.loads((folder / "provenance.json").read_text())
     assert provenance["source_commit"] and set(provenance["budget"]) == set(studies["study"])
