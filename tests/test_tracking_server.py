@@ -152,8 +152,7 @@ def test_runs_models_and_tables_land_on_a_tracking_server_as_in_the_local_store(
     assert remote == local, _differences(remote, local)
     assert {r["status"] for r in remote["runs"].values()} == {"FINISHED"}
     assert (
-        "tables/table4.md" in remote["parent"]
-        and "checkpoint/checkpoint.pt" in remote["runs"]["XS-A-both_dev-s0"]["artifacts"]
+        "tables/table4.md" in remote["parent"] and "checkpoint/checkpoint.pt" in remote["runs"]["XS-A-s0"]["artifacts"]
     )
     stored = {p.relative_to(server_dir / "artifacts").parts[-1] for p in (server_dir / "artifacts").rglob("*")}
     assert {"table4.md", "checkpoint.pt", "MLmodel"} <= stored  # in the server's artefact folder, not here
