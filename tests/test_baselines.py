@@ -192,6 +192,22 @@ def _argmin_jumps(a: dict, b: dict) -> int:
     return int(np.sum(np.abs(pa - pb).max(axis=1) > 1e-3))
 
 
+def test_a_camera_entry_is_built_once_and_shared_read_only():
+    from overproj_pipeline.core.geometry import Camera
+    from overproj_pipeline.fitting.pose_solver import as_camera
+
+    cfg = copy.deepcopy(SET["camera"])
+    cam = as_camera(cfg)
+    assert as_camera(copy.deepcopy(cfg)) is cam and as_camera(cam) is cam
+    built = Camera.from_config(cfg)
+    assert all(getattr(cam, k).tobytes() == getattr(built, k).tobytes() for k in ("K", "R", "C", "P", "P_inv"))
+    with pytest.raises(ValueError, match="read-only"):
+        cam.R[0, 0] = 2.0
+    assert as_camera({**cfg, "yaw_deg": cfg["yaw_deg"] + 1e-9}) is not cam
+    signed = [as_camera({**cfg, "roll_deg": r}) for r in (0.0, -0.0)]
+    assert signed[0] is not signed[1]  # -0.0 is a value of its own, as in the array path
+
+
 def test_tied_starts_are_chosen_by_a_fixed_order_not_by_their_rounding():
     cost = np.array([[3e-26, 1e-27, 8e-26], [4.0, 4.0 + 2e-7, 3.9], [1.0, 1.0 - 1e-9, 1.0 + 1e-9]]).T  # [start, box]
     assert pick_start(cost).tolist() == [1, 2, 1]  # the middle start first among ties; a real difference counts

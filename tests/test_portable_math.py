@@ -37,6 +37,35 @@ def test_fma_is_rounded_once_like_exact_arithmetic():
     assert not np.array_equal(a * b + c, want)
 
 
+def test_a_few_values_give_the_same_bits_as_the_array_path():
+    """fma computes up to SCALAR_FMA_MAX values one by one in Python: the same operations, so the same bits as the
+    array path, for hard triples and for inputs outside its guarantee (non-finite, huge, subnormal)."""
+    a, b, c = _hard_triples(4000, np.random.default_rng(11))
+    odd = [np.inf, -np.inf, np.nan, 0.0, -0.0, 1e308, -1e308, 5e-324, 2.0**-1060, 1e200]
+    rng = np.random.default_rng(12)
+    a, b, c = (
+        np.concatenate([v, rng.choice(odd, 600), rng.choice(odd, 600) * rng.standard_normal(600)]) for v in (a, b, c)
+    )
+    rows = np.stack([a, b, c], axis=1)
+    array_path = portable.fma(a, b, c)
+    assert len(a) > portable.SCALAR_FMA_MAX
+    for size in (1, 3, portable.SCALAR_FMA_MAX):
+        for start in range(0, len(a) - size, size):
+            x, y, z = rows[start : start + size].T
+            got = portable.fma(x, y, z)
+            assert got.tobytes() == array_path[start : start + size].tobytes(), (start, rows[start : start + size])
+    # and the exact value where the guarantee holds; the last triples round a tie the right way only through the
+    # rounding to odd: a * b = 2**-53 + 2**-106 - 2**-158 beside c = 1 (scaled and signed)
+    scale = np.ldexp(1.0, np.arange(-30, 30))[:, None] * [1.0, -1.0]
+    ties = np.stack(np.broadcast_arrays(1 + 2.0**-52, 2.0**-53 * (1 - 2.0**-53) * scale, scale), -1).reshape(-1, 3)
+    for x, y, z in [*rows[:3000].tolist(), *ties.tolist()]:
+        assert portable.fma(x, y, z) == _exact_fma(x, y, z), (x, y, z)
+    assert portable.fma(*ties.T).tobytes() == np.array([_exact_fma(*t) for t in ties.tolist()]).tobytes()
+    scalar = portable.fma(2.0, 3.0, np.float64(1.0))
+    assert isinstance(scalar, np.float64) and scalar == 7.0  # 0-d in, a numpy scalar out, as numpy's own operators
+    assert portable.fma(np.ones((2, 1)), np.ones(3), 0.5).shape == (2, 3)
+
+
 def test_matmul_is_the_fixed_fused_order():
     rng = np.random.default_rng(3)
     a, b = rng.standard_normal((500, 3)) * 100, rng.standard_normal((3, 4))
@@ -50,6 +79,28 @@ def test_matmul_is_the_fixed_fused_order():
     assert portable.matmul(a[None], b).shape == (1, 500, 4)
     with pytest.raises(ValueError, match="do not chain"):
         portable.matmul(a, b.T)
+
+
+def test_small_matmuls_and_inv3_in_python_floats_give_the_array_paths_bits():
+    """matmul of 3 x 3 operands and inv3 compute in Python floats: the bits of the array path, which a batch of
+    many rows (or matrices) takes."""
+    rng = np.random.default_rng(5)
+    a, b = _hard_triples(300, rng)[0].reshape(100, 3), rng.standard_normal((3, 3))
+    assert a.size > portable.SCALAR_MATMUL_MAX
+    batch = portable.matmul(a, b)
+    for i in range(0, 99, 3):
+        assert portable.matmul(a[i : i + 3], b).tobytes() == batch[i : i + 3].tobytes()
+        assert portable.matmul(a[i], b).tobytes() == batch[i].tobytes()
+    m = rng.standard_normal((200, 3, 3)) * 10.0 ** rng.integers(-3, 4, (200, 1, 1))
+    cof = np.empty_like(m)
+    for i in range(3):
+        for j in range(3):
+            r, c = [k for k in range(3) if k != i], [k for k in range(3) if k != j]
+            minor = portable.fma(m[:, r[0], c[0]], m[:, r[1], c[1]], -(m[:, r[0], c[1]] * m[:, r[1], c[0]]))
+            cof[:, i, j] = minor if (i + j) % 2 == 0 else -minor
+    det = portable.fma(m[:, 0, 2], cof[:, 0, 2], portable.fma(m[:, 0, 1], cof[:, 0, 1], m[:, 0, 0] * cof[:, 0, 0]))
+    want = np.transpose(cof, (0, 2, 1)) / det[:, None, None]
+    assert b"".join(portable.inv3(x).tobytes() for x in m) == want.tobytes()
 
 
 def test_inv3_inverts_and_refuses_singular_matrices():

@@ -21,9 +21,11 @@ on every x86-64 CPU that runs the same glibc (its FMA and non-FMA variants agree
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 
+_DOUBLE, _INT64 = struct.Struct("<d"), struct.Struct("<q")  # a float64 and its bits (the lowest: its last)
 _SPLITTER = 134217729.0  # 2**27 + 1: Veltkamp's split of a float64 into two 26-bit halves
 
 
@@ -54,12 +56,43 @@ def _sum_round_to_odd(a, b):
     return np.where((e != 0) & even, np.nextafter(s, toward), s)
 
 
+def _fma_scalar(a: float, b: float, c: float) -> float:
+    """:func:`fma` of three Python floats: the same operations in the same order (a float's ``* + -`` are the same
+    IEEE 754 operations as numpy's), without numpy's per-call cost on a few values."""
+    ph, pl = _two_prod(a, b)
+    th, tl = _two_sum(c, ph)
+    s, e = _two_sum(tl, pl)
+    if e != 0 and not _INT64.unpack(_DOUBLE.pack(s))[0] & 1:  # rounded to odd, as _sum_round_to_odd
+        s = math.nextafter(s, math.inf if e > 0 else -math.inf)
+    return th + s
+
+
+SCALAR_FMA_MAX = 16  # up to this many values, :func:`fma` computes value by value in Python (measured faster)
+
+
 def fma(a, b, c) -> np.ndarray:
     """a * b + c rounded once, as a hardware fused multiply-add gives it (no overflow or underflow assumed)."""
     a, b, c = (np.asarray(v, dtype=np.float64) for v in (a, b, c))
+    if a.size <= SCALAR_FMA_MAX and b.size <= SCALAR_FMA_MAX and c.size <= SCALAR_FMA_MAX:
+        a, b, c = np.broadcast_arrays(a, b, c)
+        if a.size <= SCALAR_FMA_MAX:
+            values = zip(a.ravel().tolist(), b.ravel().tolist(), c.ravel().tolist(), strict=True)
+            out = np.array([_fma_scalar(*v) for v in values], dtype=np.float64).reshape(a.shape)
+            return out[()] if out.ndim == 0 else out
     ph, pl = _two_prod(a, b)
     th, tl = _two_sum(c, ph)
     return th + _sum_round_to_odd(tl, pl)
+
+
+SCALAR_MATMUL_MAX = 27  # operands up to this size (3 x 3 and smaller) are multiplied in Python floats
+
+
+def _dot(row: list[float], col: list[float]) -> float:
+    """One entry of :func:`matmul`, in its order: ``fma(r[k-1], c[k-1], ... fma(r1, c1, r0 * c0))``."""
+    out = row[0] * col[0]
+    for x, y in zip(row[1:], col[1:], strict=True):
+        out = _fma_scalar(x, y, out)
+    return out
 
 
 def matmul(a, b) -> np.ndarray:
@@ -67,6 +100,10 @@ def matmul(a, b) -> np.ndarray:
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     if b.ndim != 2 or a.shape[-1] != b.shape[0]:
         raise ValueError(f"matmul: shapes {a.shape} and {b.shape} do not chain")
+    if a.size <= SCALAR_MATMUL_MAX and b.size <= SCALAR_MATMUL_MAX and b.shape[0] > 0:
+        columns = b.T.tolist()
+        out = [_dot(row, col) for row in a.reshape(-1, b.shape[0]).tolist() for col in columns]
+        return np.array(out, dtype=np.float64).reshape(a.shape[:-1] + b.shape[1:])
     out = a[..., :1] * b[0]
     for k in range(1, b.shape[0]):
         out = fma(a[..., k : k + 1], b[k], out)
@@ -78,13 +115,14 @@ def inv3(m) -> np.ndarray:
     m = np.asarray(m, dtype=np.float64)
     if m.shape != (3, 3):
         raise ValueError(f"inv3 expects a 3x3 matrix, got {m.shape}")
-    cof = np.empty((3, 3))
+    v, cof = m.tolist(), [[0.0] * 3 for _ in range(3)]
     for i in range(3):
         for j in range(3):
             r, c = [k for k in range(3) if k != i], [k for k in range(3) if k != j]
-            minor = fma(m[r[0], c[0]], m[r[1], c[1]], -(m[r[0], c[1]] * m[r[1], c[0]]))
-            cof[i, j] = minor if (i + j) % 2 == 0 else -minor
-    det = float(matmul(m[0], cof[0][:, None])[0])
+            minor = _fma_scalar(v[r[0]][c[0]], v[r[1]][c[1]], -(v[r[0]][c[1]] * v[r[1]][c[0]]))
+            cof[i][j] = minor if (i + j) % 2 == 0 else -minor
+    det = _dot(v[0], cof[0])
+    cof = np.array(cof, dtype=np.float64)
     if det == 0.0 or not math.isfinite(det):
         raise ValueError("inv3: the matrix is singular")
     return cof.T / det

@@ -6,6 +6,8 @@ Shared by the geometry oracle and the fitted-camera baseline (:mod:`overproj_pip
 
 from __future__ import annotations
 
+import functools
+import json
 from collections.abc import Mapping
 
 import numpy as np
@@ -78,8 +80,25 @@ def check_table(table: pd.DataFrame, name: str, columns=BOX + PROJ) -> None:
 
 
 def as_camera(camera) -> Camera:
-    """`camera` (a camera.json entry, or a :class:`Camera` built from one, which repeated renders reuse)."""
-    return camera if isinstance(camera, Camera) else Camera.from_config(camera)
+    """`camera` (a camera.json entry, or a :class:`Camera` built from one, which repeated renders reuse).
+
+    Entries are built once per distinct value (:func:`_camera_of`): a least-squares fit renders the same camera
+    many times (its Jacobian perturbs poses and the object's size as well), and a portable camera costs ~3 ms."""
+    if isinstance(camera, Camera):
+        return camera
+    try:
+        key = json.dumps(camera, sort_keys=True)  # floats as repr: exact, -0.0 kept apart from 0.0
+    except TypeError:  # values JSON cannot write (numpy arrays): built each time
+        return Camera.from_config(camera)
+    return _camera_of(key)
+
+
+@functools.lru_cache(maxsize=64)
+def _camera_of(key: str) -> Camera:
+    camera = Camera.from_config(json.loads(key))
+    for array in (camera.K, camera.R, camera.C, camera.P, camera.P_inv):
+        array.flags.writeable = False  # shared by every caller of the same entry
+    return camera
 
 
 def render(camera: dict, obj: dict, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
