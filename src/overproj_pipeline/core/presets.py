@@ -37,13 +37,13 @@ def presets(
         loaded = sweep_versions[version]
         best = loaded() if callable(loaded) else loaded
         sweep = best.get("sweep") or {}
-        swept = sweep.get("set")
+        swept, name = sweep.get("set"), version.split("/")[0]  # a versioned dataset's folder: <timestamp>/<file>
         if sets is None or _serves(swept, sets, annotation_sets):
-            label = f"sweep {version.split('/')[0]}"
+            label = f"sweep {name}"
             if swept:
                 label += f" on {swept}, {sweep.get('n_trials')} trials of {sweep.get('epochs')} epochs"
             return dict(best["hyperparameters"]), label
-        swept_on.append(f"{version.split('/')[0]} on {swept}")
+        swept_on.append(f"{name} on {swept}")
     wanted = ", ".join(sets)
     raise ConfigError(
         f"hyperparameter_source is 'sweep' but no sweep was made for {wanted}: the sweeps found are "
