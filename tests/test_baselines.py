@@ -23,7 +23,7 @@ from overproj_pipeline.fitting.baselines import (
     oracle_predictions,
     oracle_solution,
 )
-from overproj_pipeline.fitting.camera_fit import GAUGE_HEIGHT, fit_camera
+from overproj_pipeline.fitting.camera_fit import GAUGE_HEIGHT, fit_camera, forget_fits
 from overproj_pipeline.fitting.pose_solver import EXACT_PX2, SELECT_TIE_PX2, invert_boxes, pick_start
 from tests.helpers import ROOT
 from tests.helpers.small_set import SMALL_SET
@@ -120,7 +120,35 @@ def test_predictions_table_and_scores(frames):
 
 @pytest.mark.slow
 def test_fit_is_deterministic_for_a_seed(frames, fitted_no_dev):
+    forget_fits()  # fit again, not the copy kept in memory
     assert fit_camera(_split(frames["no_dev"], "train"), W, H, seed=0) == fitted_no_dev
+
+
+def test_the_same_pairs_get_the_kept_fit_and_other_pairs_a_new_one(frames, fitted_no_dev, monkeypatch):
+    from overproj_pipeline.fitting import camera_fit
+
+    train = _split(frames["no_dev"], "train")
+    fit_camera(train, W, H, seed=0)  # kept (whatever test fitted it last)
+
+    def refit(*args):
+        raise AssertionError("fitted again")
+
+    monkeypatch.setattr(camera_fit, "_fit", refit)
+    again = fit_camera(train.copy(), W, H, seed=0)
+    assert again == fitted_no_dev and again is not fit_camera(train, W, H, seed=0)  # a copy each time
+    again["camera"]["hfov_deg"] = 1.0
+    assert fit_camera(train, W, H, seed=0) == fitted_no_dev  # a caller's edit does not reach the kept fit
+    moved = {column: train.copy() for column in ("x_l", "proj_y")}  # a box and a projection, by one ulp
+    for column, table in moved.items():
+        table.iloc[0, table.columns.get_loc(column)] = np.nextafter(table[column].iloc[0], np.inf)
+    for other in (*moved.values(), train.iloc[1:]):
+        with pytest.raises(AssertionError, match="fitted again"):
+            fit_camera(other, W, H, seed=0)
+    for size in ((W + 1, H), (W, H + 1)):
+        with pytest.raises(AssertionError, match="fitted again"):
+            fit_camera(train, *size, seed=0)
+    with pytest.raises(AssertionError, match="fitted again"):
+        fit_camera(train, W, H, seed=1)
 
 
 def _bad(table, column, row, value):

@@ -17,27 +17,11 @@ from tests.helpers.small_set import SMALL_SET
 SET = copy.deepcopy(SMALL_SET)
 SET["split"] = {"train": 0.05, "val": 0.05, "test": 0.2}  # about 75 labels: a camera fit takes seconds
 W, H = SET["camera"]["width"], SET["camera"]["height"]
-_FITS: dict = {}  # one real camera fit per training table for the whole module
 
 
 @pytest.fixture(scope="module")
 def frames():
     return simulate_set(SET, seed=0, modes=("no_dev", "both_dev"))
-
-
-@pytest.fixture(autouse=True)
-def fit_once(monkeypatch):
-    from overproj_pipeline.fitting import camera_fit
-
-    real = camera_fit.fit_camera
-
-    def cached(train, width, height, seed=0):
-        key = (tuple(train.index), float(train["x_l"].sum()), seed)
-        if key not in _FITS:
-            _FITS[key] = real(train, width, height, seed=seed)
-        return _FITS[key]
-
-    monkeypatch.setattr(camera_fit, "fit_camera", cached)
 
 
 def _train(table):

@@ -10,6 +10,10 @@ predicted pixels do not depend on it.
 
 from __future__ import annotations
 
+import copy
+import hashlib
+from collections import OrderedDict
+
 import numpy as np
 import pandas as pd
 
@@ -44,6 +48,8 @@ RESTART_ROUNDS = 2  # per-sample restarts, each followed by a joint fit at the s
 MAX_ITER = 200  # Levenberg-Marquardt iterations per joint fit
 GLOBAL_STEP = 1e-6  # forward-difference step of the globals
 JOINT_TIE = 1e-6  # joint fits whose costs differ by less than this share are equal (the first start is kept)
+FITS_KEPT = 16  # fits kept in memory: a beyond run fits each set's training pairs twice (baseline and recipe)
+_FITS: OrderedDict[str, dict] = OrderedDict()
 
 
 def camera_dict(g: np.ndarray, width: int, height: int) -> dict:
@@ -215,12 +221,32 @@ def fit_camera(train: pd.DataFrame, width: int, height: int, seed: int = 0) -> d
     Returns `camera` and `object` (dicts as in camera.json, in the gauge of the module docstring),
     `yaw_range` (of the fitted training yaws, see YAW_IQR_WIDEN) and `residual`: RMS and max residual of
     boxes and projections (px), the cost, the last fit's iterations, how many poses the restarts improved
-    and the winning start's HFOV.
+    and the winning start's HFOV. The last FITS_KEPT fits are kept in memory: the same pairs, image size and seed
+    get a copy of theirs (:func:`forget_fits` empties them).
     """
     check_table(train, "train split")
     if len(train) < 3:
         raise ValueError(f"train split: {len(train)} rows; the camera fit needs at least 3 labelled boxes")
     boxes, proj = train[BOX].to_numpy(np.float64), train[PROJ].to_numpy(np.float64)
+    key = hashlib.sha256(repr((boxes.shape, int(width), int(height), int(seed))).encode())
+    key.update(boxes.tobytes())
+    key.update(proj.tobytes())
+    key = key.hexdigest()
+    fit = _FITS.get(key)
+    if fit is None:  # the fit is a function of these values alone: the same pairs give the same fit
+        fit = _FITS[key] = _fit(boxes, proj, width, height, seed)
+    _FITS.move_to_end(key)
+    while len(_FITS) > FITS_KEPT:
+        _FITS.popitem(last=False)
+    return copy.deepcopy(fit)
+
+
+def forget_fits() -> None:
+    """Empty the fits :func:`fit_camera` keeps, so that the next call fits again."""
+    _FITS.clear()
+
+
+def _fit(boxes: np.ndarray, proj: np.ndarray, width: int, height: int, seed: int) -> dict:
     rng = np.random.default_rng(seed)
     fits = [
         _joint_fit(*_start_globals(hfov, boxes, proj, width, height), boxes, proj, width, height, shared_yaw=True)
