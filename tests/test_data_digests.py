@@ -31,3 +31,17 @@ def test_a_changed_file_is_named():
         f"Set03/proj_dev/poses.parquet: committed {record['Set03']['files']['proj_dev/poses.parquet']}, "
         f"simulated {'0' * 64}"
     ]
+
+
+def test_an_exports_own_digests_are_checked_against_the_canonical_data(tmp_path):
+    from tests.helpers import ROOT
+
+    (tmp_path / "results/zones").mkdir(parents=True)
+    (tmp_path / data_digests.DIGESTS).write_bytes((ROOT / data_digests.DIGESTS).read_bytes())
+    parts = data_digests.part_digests(data_digests.committed(tmp_path)["sets"])
+    own = {"Set01/no_dev": parts["Set01/no_dev"], "Set02/both_dev": "0" * 32}
+    (tmp_path / "results/zones/provenance.json").write_text(json.dumps({"data_digest": own}))
+    record = data_digests.annotate_provenance(tmp_path)["results/zones"]
+    assert record["parts_on_other_data"] == ["Set02/both_dev"]
+    written = json.loads((tmp_path / "results/zones/provenance.json").read_text())
+    assert written["data"]["parts_on_other_data"] == ["Set02/both_dev"] and written["data_digest"] == own

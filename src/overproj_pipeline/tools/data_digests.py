@@ -160,6 +160,9 @@ def annotate_provenance(root: Path = Path(".")) -> dict[str, dict]:
         if rel in UNKEYED:
             record["files_without_run_keys"] = UNKEYED[rel]
         data = json.loads(prov.read_text())
+        own = data.get("data_digest")  # an export that records the digest of each (set, mode) its runs read
+        if isinstance(own, dict):
+            record["parts_on_other_data"] = sorted(k for k, v in own.items() if parts.get(k) != v)
         data["data"] = record
         prov.write_text(json.dumps(data, indent=1) + "\n")
         out[rel] = record
@@ -221,6 +224,8 @@ def main(argv: list[str] | None = None) -> int:
                 k: f"{len(v)} other, {record['rows_on_canonical_data'][k]} canonical"
                 for k, v in record["rows_on_other_data"].items()
             }
+            if "parts_on_other_data" in record:
+                counts["(set, mode) digests on other data"] = record["parts_on_other_data"]
             print(folder, counts)
         return 0
     actual = simulated_digests(args.root)
