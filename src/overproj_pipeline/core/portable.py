@@ -74,8 +74,8 @@ def fma(a, b, c) -> np.ndarray:
     """a * b + c rounded once, as a hardware fused multiply-add gives it (no overflow or underflow assumed)."""
     a, b, c = (np.asarray(v, dtype=np.float64) for v in (a, b, c))
     if a.size <= SCALAR_FMA_MAX and b.size <= SCALAR_FMA_MAX and c.size <= SCALAR_FMA_MAX:
-        a, b, c = np.broadcast_arrays(a, b, c)
-        if a.size <= SCALAR_FMA_MAX:
+        a, b, c = np.broadcast_arrays(a, b, c)  # one call (cheaper than three broadcast_to), only on small inputs
+        if a.size <= SCALAR_FMA_MAX:  # broadcast, they may have grown past the limit
             values = zip(a.ravel().tolist(), b.ravel().tolist(), c.ravel().tolist(), strict=True)
             out = np.array([_fma_scalar(*v) for v in values], dtype=np.float64).reshape(a.shape)
             return out[()] if out.ndim == 0 else out
