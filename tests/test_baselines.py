@@ -236,6 +236,31 @@ def test_a_camera_entry_is_built_once_and_shared_read_only():
     assert signed[0] is not signed[1]  # -0.0 is a value of its own, as in the array path
 
 
+@pytest.mark.parametrize("tau", [0.0, 1.0, 0.1])
+def test_many_renders_in_one_have_the_bits_of_each_render_alone(tau):
+    """The camera fit's Jacobian renders every perturbed (camera, object, poses) triple in one call: each block of
+    rows must equal rendering it alone, bit for bit (a changed order of operations moves the fitted camera)."""
+    from overproj_pipeline.fitting.pose_solver import render, render_smooth
+    from overproj_pipeline.fitting.render_many import render_many
+
+    rng = np.random.default_rng(7)
+    cams = [
+        {**SET["camera"], "hfov_deg": 60 + 20 * rng.random(), "k1": -0.2 * rng.random(), "roll_deg": rng.normal()}
+        for _ in range(4)
+    ]
+    objs = [{k: v * (1 + rng.random()) for k, v in SET["object"].items()} for _ in cams]
+    for n in (1, 2, 40):
+        poses = np.stack(
+            [[rng.uniform(-5, 5, n), -rng.uniform(0.5, 3, n), rng.uniform(8, 30, n), rng.uniform(-90, 90, n)]] * 4
+        ).transpose(0, 2, 1) + rng.normal(0, 0.3, (4, n, 4))
+        box, proj = render_many(cams, objs, poses, tau)
+        for i, (cam, obj) in enumerate(zip(cams, objs, strict=True)):
+            one = render_smooth(cam, obj, poses[i], tau) if tau > 0 else render(cam, obj, poses[i])
+            assert box[i].tobytes() == one[0].tobytes() and proj[i].tobytes() == one[1].tobytes(), (n, i)
+    with pytest.raises(ValueError, match="one image size"):
+        render_many([cams[0], {**cams[1], "width": 10}], objs[:2], poses[:2], tau)
+
+
 def test_tied_starts_are_chosen_by_a_fixed_order_not_by_their_rounding():
     cost = np.array([[3e-26, 1e-27, 8e-26], [4.0, 4.0 + 2e-7, 3.9], [1.0, 1.0 - 1e-9, 1.0 + 1e-9]]).T  # [start, box]
     assert pick_start(cost).tolist() == [1, 2, 1]  # the middle start first among ties; a real difference counts

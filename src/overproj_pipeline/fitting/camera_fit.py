@@ -31,6 +31,7 @@ from .pose_solver import (
     render,
     render_smooth,
 )
+from .render_many import render_many
 
 GAUGE_HEIGHT = 10.0  # metres: the camera height that sets the fit's unit of length
 START_HFOV_DEG = (50.0, 80.0, 110.0)  # generic starting cameras, roll 0, k1 0
@@ -107,7 +108,8 @@ def _start_globals(hfov_deg: float, boxes: np.ndarray, proj: np.ndarray, width: 
 def _joint_lm(residual, g, poses, lower, upper, max_iter: int = MAX_ITER, tol: float = 1e-10):
     """Levenberg-Marquardt over globals `g [G]` and per-sample parameters `poses [n, k]` (kept in the bounds).
 
-    `residual(g, poses)` gives `[n, m]`; each sample's residuals depend on the globals and its own row only,
+    `residual(g, poses)` gives `[n, m]`, and `residual.many(gs [B, G], poses [B, n, k])` the same of B pairs at
+    once `[B, n, m]` (its bits equal B single calls'); each sample's residuals depend on the globals and its own row only,
     so the normal equations are solved through the Schur complement of their block-diagonal part (a G x G
     system per step). Jacobians are forward differences: G + k residual evaluations per iteration.
     Returns (g, poses, residuals, iterations).
@@ -118,10 +120,12 @@ def _joint_lm(residual, g, poses, lower, upper, max_iter: int = MAX_ITER, tol: f
     cost, lam, it = float(np.sum(r * r)), 1e-3, 0
     eye_g, eye_p = np.eye(n_global), np.eye(k)
     for it in range(1, max_iter + 1):  # noqa: B007 (returned: the iterations taken)
-        Jg = np.stack([(residual(g + GLOBAL_STEP * e, poses) - r) / GLOBAL_STEP for e in eye_g], axis=-1)
-        Jp = np.stack(
-            [(residual(g, poses + POSE_STEP[j] * e) - r) / POSE_STEP[j] for j, e in enumerate(eye_p)], axis=-1
+        shifted = residual.many(  # every forward difference's residuals in one render
+            np.stack([g + GLOBAL_STEP * e for e in eye_g] + [g] * k),
+            np.stack([poses] * n_global + [poses + POSE_STEP[j] * e for j, e in enumerate(eye_p)]),
         )
+        Jg = np.stack([(shifted[i] - r) / GLOBAL_STEP for i in range(n_global)], axis=-1)
+        Jp = np.stack([(shifted[n_global + j] - r) / POSE_STEP[j] for j in range(k)], axis=-1)
         A_gg, A_gp = np.einsum("nmi,nmj->ij", Jg, Jg), np.einsum("nmi,nmj->nij", Jg, Jp)
         A_pp = np.einsum("nmi,nmj->nij", Jp, Jp)
         b_g, b_p = np.einsum("nmi,nm->i", Jg, r), np.einsum("nmi,nm->ni", Jp, r)
@@ -160,6 +164,17 @@ def _render_residual(boxes, proj, width, height, shared_yaw: bool, tau: float = 
         r = np.concatenate([box - boxes, target - proj], axis=1)
         return np.nan_to_num(r, nan=1e4, posinf=1e4, neginf=-1e4)
 
+    def many(gs, poses):
+        if shared_yaw:
+            poses = np.concatenate(
+                [poses, np.broadcast_to(gs[:, None, N_GLOBAL : N_GLOBAL + 1], poses.shape[:2] + (1,))], axis=2
+            )
+        cams, objs = [camera_dict(g, width, height) for g in gs], [object_dict(g) for g in gs]
+        box, target = render_many(cams, objs, poses, tau)
+        r = np.concatenate([box - boxes, target - proj], axis=2)
+        return np.nan_to_num(r, nan=1e4, posinf=1e4, neginf=-1e4)
+
+    residual.many = many
     return residual
 
 

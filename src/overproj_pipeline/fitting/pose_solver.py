@@ -135,8 +135,13 @@ def render_smooth(camera: dict, obj: dict, poses: np.ndarray, tau: float) -> tup
     settles there; the smooth edge has a gradient everywhere (for fitting; it is at most ~1.4 tau px wider).
     """
     pixels = corner_pixels(camera, obj, poses)
+    return smooth_box(pixels, tau), pixels[:, 8]
+
+
+def smooth_box(pixels: np.ndarray, tau: float) -> np.ndarray:
+    """The smooth box `[n, 4]` (each edge a smooth maximum of scale `tau` px) of corner pixels `[n, 9, 2]`."""
     px, py = pixels[..., 0], pixels[..., 1]
-    box = np.stack(
+    return np.stack(
         [
             -_soft_max(-px[:, :8], tau),
             -_soft_max(-py[:, :4], tau),
@@ -145,7 +150,6 @@ def render_smooth(camera: dict, obj: dict, poses: np.ndarray, tau: float) -> tup
         ],
         axis=1,
     )
-    return box, pixels[:, 8]
 
 
 def _edge_corners(pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -287,7 +291,8 @@ def batched_lm(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Minimise `|residual(p, rows)|^2` independently for every row of `p0 [n, 4]` within the bounds.
 
-    `residual(p [k, 4], rows [k])` gives the residuals `[k, m]` of those rows. Jacobians are forward
+    `residual(p [k, 4], rows [k])` gives the residuals `[k, m]` of those rows, each row's from that row alone (rows
+    may repeat). Jacobians are forward
     differences (backward at an upper bound); steps are clipped into `[lower, upper]` (each `[n, 4]`).
     Returns (parameters, costs).
     """
@@ -303,11 +308,16 @@ def batched_lm(
             break
         pi, ri = p[idx], r[idx]
         J = np.empty(ri.shape + (4,))
+        steps, shifted = [], []
         for j in range(4):
             h = np.where(pi[:, j] + POSE_STEP[j] <= upper[idx, j], POSE_STEP[j], -POSE_STEP[j])
-            shifted = pi.copy()
-            shifted[:, j] += h
-            J[..., j] = (residual(shifted, idx) - ri) / h[:, None]
+            steps.append(h)
+            shifted.append(pi.copy())
+            shifted[-1][:, j] += h
+        # the four differences in one call: a row's residuals depend on that row alone
+        moved = residual(np.concatenate(shifted), np.tile(idx, 4)).reshape((4,) + ri.shape)
+        for j, h in enumerate(steps):
+            J[..., j] = (moved[j] - ri) / h[:, None]
         J = np.nan_to_num(J, nan=0.0, posinf=0.0, neginf=0.0)
         A = np.einsum("kmi,kmj->kij", J, J)
         g = np.einsum("kmi,km->ki", J, ri)
