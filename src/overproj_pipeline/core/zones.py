@@ -21,7 +21,6 @@ import numpy as np
 import pandas as pd
 import torch
 from pydantic import Field
-from scipy.stats import binom
 
 from overproj_pipeline.core.config import Float, Int, Strict
 from overproj_pipeline.core.evaluation import model_from_weights
@@ -131,6 +130,8 @@ def level_label(level: float) -> str:
 def binomial_interval(n: int, level: float) -> tuple[float, float]:
     """The central 95 % interval of the coverage of ``n`` test samples that each fall in their zone with
     probability ``level``."""
+    from scipy.stats import binom  # here, not at the top: scipy.stats takes seconds to import in every kedro run
+
     lo, hi = binom.ppf([0.025, 0.975], n, level)
     return float(lo / n), float(hi / n)
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 ALL_SETS = "all sets"
 SET01_MARGIN = 0.005  # the swept set: the sweep may be this much below the preset and still meet the goal
@@ -38,6 +37,8 @@ def _row(study: str, set_name: str, paper: pd.Series, sweep: pd.Series, goal: fl
     a, b = paper.loc[seeds].to_numpy(float), sweep.loc[seeds].to_numpy(float)
     d = b - a
     n = len(d)
+    from scipy import stats  # here: scipy.stats takes seconds to import
+
     half = stats.t.ppf(0.975, n - 1) * d.std(ddof=1) / np.sqrt(n) if n > 1 else np.nan
     diff = d.mean() if n else np.nan
     return {
