@@ -108,10 +108,10 @@ def _start_globals(hfov_deg: float, boxes: np.ndarray, proj: np.ndarray, width: 
 def _joint_lm(residual, g, poses, lower, upper, max_iter: int = MAX_ITER, tol: float = 1e-10):
     """Levenberg-Marquardt over globals `g [G]` and per-sample parameters `poses [n, k]` (kept in the bounds).
 
-    `residual(g, poses)` gives `[n, m]`, and `residual.many(gs [B, G], poses [B, n, k])` the same of B pairs at
-    once `[B, n, m]` (its bits equal B single calls'); each sample's residuals depend on the globals and its own row only,
-    so the normal equations are solved through the Schur complement of their block-diagonal part (a G x G
-    system per step). Jacobians are forward differences: G + k residual evaluations per iteration.
+    `residual(g, poses)` gives `[n, m]`, and `residual.many(gs [B, G], poses [B, n, k])` those of B pairs at once,
+    `[B, n, m]`, with the bits of B single calls. Each sample's residuals depend on the globals and its own row
+    only, so the normal equations are solved through the Schur complement of their block-diagonal part (a G x G
+    system per step). Jacobians are forward differences: the G + k shifted residuals of an iteration in one call.
     Returns (g, poses, residuals, iterations).
     """
     g, poses = np.asarray(g, np.float64).copy(), np.clip(np.asarray(poses, np.float64), lower, upper)
