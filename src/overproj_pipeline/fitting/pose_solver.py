@@ -292,8 +292,8 @@ def batched_lm(
     """Minimise `|residual(p, rows)|^2` independently for every row of `p0 [n, 4]` within the bounds.
 
     `residual(p [k, 4], rows [k])` gives the residuals `[k, m]` of those rows, each row's from that row alone (rows
-    may repeat). Jacobians are forward
-    differences (backward at an upper bound); steps are clipped into `[lower, upper]` (each `[n, 4]`).
+    may repeat). Jacobians are forward differences (backward at an upper bound); steps are clipped into
+    `[lower, upper]` (each `[n, 4]`).
     Returns (parameters, costs).
     """
     p = np.clip(np.asarray(p0, dtype=np.float64), lower, upper)
