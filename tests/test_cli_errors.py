@@ -6,7 +6,6 @@ limit on a set being written, an MLflow store that cannot grow; and (issue 30) a
 from __future__ import annotations
 
 import resource
-import shutil
 import signal
 import subprocess
 import time
@@ -138,6 +137,7 @@ def test_unknown_top_level_parameters_are_errors_that_list_the_known_ones(projec
 
 @pytest.mark.slow
 @pytest.mark.process
+@pytest.mark.fresh_store
 def test_an_unknown_env_is_an_error_that_lists_the_envs_and_creates_nothing(project):
     before = sorted(p.name for p in project.iterdir())
     message = _short_error(_kedro(project, "--env", "doesnotexist"))
@@ -182,9 +182,9 @@ def test_a_file_size_limit_names_the_file_of_the_set_being_written(project):
 
 @pytest.mark.slow
 @pytest.mark.process
-def test_an_mlflow_store_that_cannot_grow_is_named(project, empty_mlflow_store):
-    store = project / "mlflow.db"  # where the project fixture's conf/local/mlflow.yml points
-    shutil.copy(empty_mlflow_store, store)
+def test_an_mlflow_store_that_cannot_grow_is_named(project):
+    store = project / "mlflow.db"  # the project fixture's empty store, where its conf/local/mlflow.yml points
+    assert store.exists()
     message = _short_error(_kedro(project, *SIMULATE_SET02, limit_bytes=store.stat().st_size))
     assert f"the MLflow store {store} could not be written (SQLite: " in message
     assert "disk is full, or a file size limit (`ulimit -f`)" in message

@@ -176,6 +176,26 @@ def test_settings_use_the_project_loader():
     assert settings.CONFIG_LOADER_CLASS is ProjectConfigLoader
 
 
+def test_the_parameter_files_are_read_once_per_loader_and_each_look_up_is_its_own_copy(tmp_path, monkeypatch):
+    from overproj_pipeline.framework.config_loader import OmegaConfigLoader
+
+    reads = []
+    original = OmegaConfigLoader._read_raw_config
+    monkeypatch.setattr(
+        OmegaConfigLoader, "_read_raw_config", lambda self, key: reads.append(key) or original(self, key)
+    )
+    loader = _loader(tmp_path, runtime={"train.grid.seed": [3]})
+    first = loader["parameters"]
+    first["train"]["grid"]["seed"].append(4)  # a caller that changes what it got changes no later look-up
+    first["train"]["epochs"] = 99
+    second = loader["parameters"]
+    assert second["train"]["grid"]["seed"] == [3] and second["train"]["epochs"] == 2
+    assert reads.count("parameters") == 1
+    (tmp_path / "conf/base/catalog.yml").write_text("a:\n  type: pandas.CSVDataset\n  filepath: a.csv\n")
+    loader["catalog"], loader["catalog"]  # other keys are read at each look-up, as Kedro does
+    assert reads.count("catalog") == 2
+
+
 def test_dotted_and_nested_runtime_params_both_apply(tmp_path):
     train = _loader(tmp_path, runtime={"train.grid.seed": [0, 1, 2], "train": {"grid": {"arch": ["XS"]}}})[
         "parameters"

@@ -118,6 +118,15 @@ def children(project: Path, parent_id: str | None = None):
     return runs if parent_id is None else runs[runs["tags.mlflow.parentRunId"] == parent_id]
 
 
+def parent_run_params(project: Path, name: str) -> dict[str, str]:
+    """The parameters of the one parent run named ``name`` in the project copy's store."""
+    client = mlflow.MlflowClient(_store(project))
+    experiment = client.get_experiment_by_name("overproj_pipeline").experiment_id
+    runs = client.search_runs([experiment], filter_string=f"attributes.run_name = '{name}'")
+    (run,) = [r for r in runs if "mlflow.parentRunId" not in r.data.tags]
+    return dict(run.data.params)
+
+
 def run_pipeline(project: Path, name: str, params: dict | None = None, env: str | None = None) -> None:
     """Run one pipeline of the project copy in a fresh KedroSession (with the project's hooks)."""
     from kedro.framework.session import KedroSession

@@ -27,6 +27,7 @@ PARAMS = "train.epochs=300,train.progress=false,train.grid.set=[Set01,Set02],tra
 
 @pytest.mark.slow
 @pytest.mark.process
+@pytest.mark.fresh_store
 def test_four_first_runs_of_one_grid_at_once_make_the_store_once_and_train_each_run_once(simulated):
     """A new project: no mlflow.db. The four runs make (and migrate) the store one at a time (its lock), then
     each run key is trained by one of them and reused by the other three."""

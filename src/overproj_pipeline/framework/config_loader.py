@@ -24,6 +24,7 @@ other grid that reads ``${globals:sets}`` took it too. The globals resolver now 
 
 from __future__ import annotations
 
+import copy
 from difflib import get_close_matches
 from typing import Any
 
@@ -40,6 +41,17 @@ class ProjectConfigLoader(OmegaConfigLoader):
 
     def __init__(self, conf_source: str, *args: Any, runtime_params: dict[str, Any] | None = None, **kwargs: Any):
         super().__init__(conf_source, *args, runtime_params=nest_dotted(runtime_params or {}), **kwargs)
+        self._parameters: dict[str, Any] | None = None
+
+    def __getitem__(self, key: str) -> Any:
+        # Kedro reads, merges and resolves the parameter files again at each look-up (about 1 s of OmegaConf for
+        # this project's files), and a `kedro run` looks them up twice: they are read once per loader, and each
+        # look-up gets its own copy, as a new read would give.
+        if key != "parameters" or key in self.data:
+            return super().__getitem__(key)
+        if self._parameters is None:
+            self._parameters = super().__getitem__(key)
+        return copy.deepcopy(self._parameters)
 
     def _get_globals_value(self, variable: str, *default: Any) -> Any:
         # Kedro returns the globals' own node, and OmegaConf merges an override of an interpolated key into the node
