@@ -50,7 +50,7 @@ COVERED_BY = {
     "setsid kedro viz run --no-browser --host 127.0.0.1 --port 4141 > viz.log 2>&1 &": "test_kedro_viz_serves_both_pipelines",
     "kill -- -$!": "test_kedro_viz_serves_both_pipelines",
     "kedro run --pipelines=train --env quick --params train.grid.seed=[0,1,2]": "test_params_list_of_seeds",
-    "mlflow ui --backend-store-uri sqlite:///mlflow.db": "test_mlflow_ui",
+    "mlflow ui --backend-store-uri sqlite:///mlflow.db --workers 1": "test_mlflow_ui",
     "MLFLOW_TRACKING_URI=sqlite:///mlflow.db mlflow runs list --experiment-id 1": "test_mlflow_runs_list",
     "mlflow models predict -m runs:/<model_run_id>/model -i boxes.csv -t csv --env-manager local": "test_mlflow_models_predict",
     "mlflow models serve -m runs:/<model_run_id>/model --env-manager local": "test_mlflow_models_serve",
@@ -314,7 +314,18 @@ def test_mlflow_models_serve(trained, tmp_path):
 def test_mlflow_ui(trained, tmp_path):
     port = _free_port()
     with _server(
-        ["mlflow", "ui", "--backend-store-uri", trained["uri"], "--host", "127.0.0.1", "--port", str(port)],
+        [
+            "mlflow",
+            "ui",
+            "--backend-store-uri",
+            trained["uri"],
+            "--workers",
+            "1",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+        ],
         trained["project"],
         f"http://127.0.0.1:{port}/health",
         tmp_path / "ui.log",

@@ -19,13 +19,11 @@ from typing import Annotated, Any
 
 import numpy as np
 import pandas as pd
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 from pydantic import Field
 
 from overproj_pipeline.core.config import Float, Int, Mode, Seed, Strict, validate
 from overproj_pipeline.reporting import seed_stats
-from overproj_pipeline.reporting.figures import bgr_image
+from overproj_pipeline.reporting.figures import bgr_image, new_figure
 from overproj_pipeline.reporting.tables import number, paper_key
 
 PAPER_TABLE4 = "table4_main_both_dev_with_ct"
@@ -333,8 +331,7 @@ def limit_plot(
     table: pd.DataFrame, title: str = "How close is OverProjNet to the limit? (test accuracy)", dpi: int = 110
 ) -> np.ndarray:
     """A grouped bar chart (BGR uint8 image) of :func:`limit_table`'s columns per set."""
-    fig = Figure(figsize=(9, 4.4), dpi=dpi)
-    canvas = FigureCanvasAgg(fig)
+    fig, canvas = new_figure((9, 4.4), dpi)
     ax = fig.add_subplot()
     n, width = len(COLUMNS), 0.8 / len(COLUMNS)
     x = np.arange(len(table))

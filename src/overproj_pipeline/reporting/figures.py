@@ -5,14 +5,17 @@ from __future__ import annotations
 
 import logging
 import textwrap
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from overproj_pipeline.core.experiment import AXIS_NAMES
 from overproj_pipeline.core.metrics import figure_metrics, metric as metric_spec
+
+if TYPE_CHECKING:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
 log = logging.getLogger(__name__)
 
@@ -87,6 +90,16 @@ def box_groups(diffs: pd.DataFrame, by: str | None) -> list[tuple[str, np.ndarra
     return [(str(v), diffs.loc[diffs[by] == v, "diff"].to_numpy()) for v in values]
 
 
+def new_figure(figsize: tuple[float, float], dpi: int) -> tuple[Figure, FigureCanvasAgg]:
+    """A matplotlib figure on its own Agg canvas (no pyplot state). matplotlib is imported here, when a figure is
+    drawn: every ``kedro run`` imports this module through the pipeline registry, and most draw nothing."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize, dpi=dpi)
+    return fig, FigureCanvasAgg(fig)
+
+
 def bgr_image(fig: Figure, canvas: FigureCanvasAgg) -> np.ndarray:
     """The drawn figure as a BGR uint8 image (tight layout)."""
     fig.tight_layout()
@@ -113,8 +126,7 @@ def ct_difference_plot(
 def _ct_difference_plot(diffs: pd.DataFrame, by: str | None, title: str, metric: str, dpi: int) -> np.ndarray:
     groups, label = box_groups(diffs, by), metric_spec(metric).label
     width = max(6.0, 1.2 * len(groups) + 2.4)  # inches
-    fig = Figure(figsize=(width, 4.6), dpi=dpi)
-    canvas = FigureCanvasAgg(fig)
+    fig, canvas = new_figure((width, 4.6), dpi)
     ax = fig.add_subplot()
     ax.axhline(0.0, color="0.45", linestyle="--", linewidth=1, zorder=1)
     ax.boxplot(
