@@ -7,27 +7,9 @@ import pytest
 
 from overproj_pipeline import settings
 from overproj_pipeline.framework.mlflow_params import BatchedParamsMlflowHook
-from tests.helpers.pipelines import params_of, parent_run_params, pipelines, run_pipeline
+from tests.helpers.pipelines import node_params, params_of, parent_run_params, pipelines, run_pipeline
 
 TINY = {"simulate": {"generate": ["Set01"], "preview_frames": 0, "sets": {"Set01": {"grid": {"z": {"count": 10}}}}}}
-
-
-def _flat(value, prefix: str) -> dict[str, str]:
-    if isinstance(value, dict):
-        return {k: v for key, item in value.items() for k, v in _flat(item, f"{prefix}.{key}").items()}
-    return {prefix: str(value)}
-
-
-def _node_params(name: str, parameters: dict) -> dict[str, str]:
-    """What each node of pipeline ``name`` takes as ``params:`` inputs, flattened with "." as kedro-mlflow logs it."""
-    expected = {}
-    for node in pipelines()[name].nodes:
-        for dataset in (d for d in node.inputs if d.startswith("params:")):
-            value = parameters
-            for part in dataset.removeprefix("params:").split("."):
-                value = value[part]
-            expected.update(_flat(value, dataset.removeprefix("params:")))
-    return expected
 
 
 def test_the_plugin_hook_is_replaced_by_the_batched_one_in_its_place():
@@ -52,7 +34,7 @@ def test_each_node_logs_its_new_parameters_in_one_call_and_the_parent_run_has_th
     monkeypatch.setattr(mlflow, "log_param", one)
     monkeypatch.setattr(mlflow, "log_params", batch)
     run_pipeline(project, "simulate", TINY)
-    expected = _node_params("simulate", params_of(project, TINY)["parameters"])
+    expected = node_params("simulate", params_of(project, TINY)["parameters"])
     assert len(expected) > 20  # the simulate blocks, flattened
     assert parent_run_params(project, "simulate") == expected
     assert calls["log_param"] == 0

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from overproj_pipeline.framework.run_tags import kedro_command, runner_name
+from tests.helpers.pipelines import node_params, params_of
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "src" / "overproj_pipeline"
@@ -152,3 +153,6 @@ def test_parent_run_tags_show_the_command_and_the_runner(project):
         "kedro run --pipelines=simulate --env quick --runner ThreadRunner --params 'simulate.generate=[Set02]'"
     )
     assert run.data.tags["runner"] == "ThreadRunner"
+    # each node's parameters, logged from the runner's threads in one call per node (framework/mlflow_params.py)
+    parameters = params_of(project, {"simulate": {"generate": ["Set02"]}}, env="quick")["parameters"]
+    assert run.data.params == node_params("simulate", parameters)

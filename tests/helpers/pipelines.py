@@ -118,6 +118,24 @@ def children(project: Path, parent_id: str | None = None):
     return runs if parent_id is None else runs[runs["tags.mlflow.parentRunId"] == parent_id]
 
 
+def _flat(value, prefix: str) -> dict[str, str]:
+    if isinstance(value, dict):
+        return {k: v for key, item in value.items() for k, v in _flat(item, f"{prefix}.{key}").items()}
+    return {prefix: str(value)}
+
+
+def node_params(name: str, parameters: dict) -> dict[str, str]:
+    """What each node of pipeline ``name`` takes as ``params:`` inputs, flattened with "." as kedro-mlflow logs it."""
+    expected = {}
+    for node in pipelines()[name].nodes:
+        for dataset in (d for d in node.inputs if d.startswith("params:")):
+            value = parameters
+            for part in dataset.removeprefix("params:").split("."):
+                value = value[part]
+            expected.update(_flat(value, dataset.removeprefix("params:")))
+    return expected
+
+
 def parent_run_params(project: Path, name: str) -> dict[str, str]:
     """The parameters of the one parent run named ``name`` in the project copy's store."""
     client = mlflow.MlflowClient(_store(project))

@@ -13,6 +13,7 @@ of ``HOOKS``, where Kedro registers the plugin's, so the hooks run in the same o
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 import mlflow
@@ -26,17 +27,16 @@ class BatchedParamsMlflowHook(MlflowHook):
 
     def __init__(self):
         super().__init__()
-        self._pending: dict[str, Any] | None = None
+        self._node = threading.local()  # .pending: the node's parameters (ThreadRunner runs nodes in threads)
         self._logged: dict[str, dict[str, str]] = {}  # run id -> the parameters logged to it, as MLflow stores them
 
     @hook_impl
     def before_node_run(self, node, catalog, inputs, is_async) -> None:
-        self._pending = {}
+        self._node.pending = pending = {}
         try:
             super().before_node_run(node=node, catalog=catalog, inputs=inputs, is_async=is_async)
-            pending = self._pending
         finally:
-            self._pending = None
+            self._node.pending = None
         if not pending or self.run_id is None:
             return
         logged = self._logged.setdefault(self.run_id, {})
@@ -48,7 +48,8 @@ class BatchedParamsMlflowHook(MlflowHook):
     # The plugin has no option to batch: its private ``_log_param`` is the one place that sees each key. A value
     # too long for MLflow still takes the plugin's path (its long_params_strategy: fail, tag or truncate).
     def _log_param(self, name: str, value: Any) -> None:
-        if self._pending is None or len(str(value)) > MAX_PARAM_VAL_LENGTH:
+        pending = getattr(self._node, "pending", None)
+        if pending is None or len(str(value)) > MAX_PARAM_VAL_LENGTH:
             return super()._log_param(name, value)
-        self._pending[name] = value
+        pending[name] = value
         return None
