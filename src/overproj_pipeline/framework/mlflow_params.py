@@ -27,7 +27,7 @@ class BatchedParamsMlflowHook(MlflowHook):
 
     def __init__(self):
         super().__init__()
-        self._node = threading.local()  # .pending: the node's parameters (ThreadRunner runs nodes in threads)
+        self._node = threading.local()  # .pending: the node's parameters as text (ThreadRunner: one per thread)
         self._logged: dict[str, dict[str, str]] = {}  # run id -> the parameters logged to it, as MLflow stores them
 
     @hook_impl
@@ -40,7 +40,7 @@ class BatchedParamsMlflowHook(MlflowHook):
         if not pending or self.run_id is None:
             return
         logged = self._logged.setdefault(self.run_id, {})
-        new = {k: str(v) for k, v in pending.items() if logged.get(k) != str(v)}
+        new = {k: v for k, v in pending.items() if logged.get(k) != v}
         if new:
             mlflow.log_params(new)
             logged.update(new)
@@ -48,8 +48,8 @@ class BatchedParamsMlflowHook(MlflowHook):
     # The plugin has no option to batch: its private ``_log_param`` is the one place that sees each key. A value
     # too long for MLflow still takes the plugin's path (its long_params_strategy: fail, tag or truncate).
     def _log_param(self, name: str, value: Any) -> None:
-        pending = getattr(self._node, "pending", None)
-        if pending is None or len(str(value)) > MAX_PARAM_VAL_LENGTH:
+        pending, text = getattr(self._node, "pending", None), str(value)  # the text MLflow stores
+        if pending is None or len(text) > MAX_PARAM_VAL_LENGTH:
             return super()._log_param(name, value)
-        pending[name] = value
+        pending[name] = text
         return None
