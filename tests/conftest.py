@@ -68,3 +68,10 @@ def empty_mlflow_store(tmp_path_factory) -> Path:
     db = tmp_path_factory.mktemp("empty_store") / "mlflow.db"
     mlflow.MlflowClient(tracking_uri=f"sqlite:///{db}").search_experiments()
     return db
+
+
+def pytest_unconfigure(config):
+    """Stop this process's zygote (tests/helpers/zygote.py), if a test started one."""
+    from tests.helpers import commands
+
+    commands.close()

@@ -5,8 +5,6 @@ limit on a set being written, an MLflow store that cannot grow; and (issue 30) a
 
 from __future__ import annotations
 
-import resource
-import signal
 import subprocess
 import time
 from pathlib import Path
@@ -21,6 +19,7 @@ from overproj_pipeline import cli
 from overproj_pipeline.core.config import ConfigError
 from overproj_pipeline.core.inputs import DataError
 from overproj_pipeline.framework.datasets import TorchDataset
+from tests.helpers import commands
 from tests.helpers.corrupt import flip_bit
 from tests.helpers.servers import free_port, subprocess_env
 
@@ -31,18 +30,10 @@ SIMULATE_SET02 = ["--pipelines=simulate", "--params", "simulate.generate=[Set02]
 def _kedro(
     project: Path, *args: str, limit_bytes: int | None = None, timeout: float = 400, **env: str
 ) -> subprocess.CompletedProcess:
-    def file_size_limit() -> None:  # `ulimit -f`: a write past it fails with EFBIG (SIGXFSZ ignored)
-        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
-
-    return subprocess.run(
-        ["kedro", "run", *args],
-        cwd=project,
-        env=subprocess_env(**env),
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        preexec_fn=file_size_limit if limit_bytes else None,
+    """``kedro run *args`` in ``project``; ``limit_bytes``: a file size limit (``ulimit -f``: a write past it fails
+    with EFBIG, SIGXFSZ ignored)."""
+    return commands.run(
+        ["kedro", "run", *args], cwd=project, env=subprocess_env(**env), timeout=timeout, limit_bytes=limit_bytes
     )
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import copy
 import os
 import re
-import subprocess
 import sys
 from pathlib import Path
 
@@ -17,6 +16,7 @@ import yaml
 
 from overproj_pipeline.core.config import ConfigError, Simulate, distortion_problem, validate
 from overproj_pipeline.core.experiment import validate_experiment
+from tests.helpers import commands
 
 ROOT = Path(__file__).resolve().parents[1]
 SIMULATE = yaml.safe_load((ROOT / "conf/base/parameters_simulate.yml").read_text())["simulate"]
@@ -325,7 +325,7 @@ def test_the_documented_list_command_trains_three_seeds(project):
             "train.grid.set=[Set02],train.grid.arch=[XS],train.epochs=1,train.progress=false",
         ],
     ):
-        done = subprocess.run(kedro + args, cwd=project, env=env, capture_output=True, text=True, timeout=600)
+        done = commands.run(kedro + args, cwd=project, env=env, timeout=600)
         assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     specs = pd.read_csv(project / "data/05_model_input/train/run_specs.csv")
     assert sorted(specs["seed"]) == [0, 1, 2] and set(specs["set"]) == {"Set02"} and set(specs["arch"]) == {"XS"}

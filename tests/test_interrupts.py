@@ -11,6 +11,7 @@ import mlflow
 import pytest
 
 from overproj_pipeline.framework.datasets import SimulatedSetDataset
+from tests.helpers import commands
 from tests.helpers.pipelines import run_pipeline
 
 TINY = {"simulate": {"generate": ["Set01"], "preview_frames": 1, "sets": {"Set01": {"grid": {"z": {"count": 10}}}}}}
@@ -24,7 +25,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.process]  # real kedro processes, ki
 def _kedro(project, *args) -> subprocess.Popen:
     env = {**os.environ, "KEDRO_DISABLE_TELEMETRY": "true", "OMP_NUM_THREADS": "1"}
     log = open(project / "kedro.log", "w")
-    return subprocess.Popen(["kedro", "run", *args], cwd=project, env=env, stdout=log, stderr=subprocess.STDOUT)
+    return commands.popen(["kedro", "run", *args], cwd=project, env=env, stdout=log, stderr=subprocess.STDOUT)
 
 
 def _wait_for(condition, proc, project, timeout=180.0, pause=0.01):

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from overproj_pipeline.framework.run_tags import kedro_command, runner_name
+from tests.helpers import commands
 from tests.helpers.pipelines import node_params, params_of
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -140,9 +141,7 @@ def test_parent_run_tags_show_the_command_and_the_runner(project):
         "--params",
         "simulate.generate=[Set02]",
     ]
-    done = subprocess.run(
-        command, cwd=project, env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True, timeout=400
-    )
+    done = commands.run(command, cwd=project, env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=400)
     assert done.returncode == 0, done.stderr[-3000:]
     client = MlflowClient(f"sqlite:///{project / 'mlflow.db'}")
     (run,) = client.search_runs(

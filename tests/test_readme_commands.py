@@ -27,6 +27,7 @@ import pytest
 from packaging.requirements import Requirement
 
 from overproj_pipeline.tracking import store as mlflow_store
+from tests.helpers import commands
 from tests.helpers.servers import free_port as _free_port, server as _server, stop as _stop, subprocess_env as _env
 
 # one worker runs this module, so that its module fixtures are built once (pytest-xdist --dist loadgroup)
@@ -153,7 +154,7 @@ def test_install_pins_match_the_environment():
 
 
 def _run(command: list[str], cwd: Path, timeout: float = 300, **env: str) -> str:
-    done = subprocess.run(command, cwd=cwd, env=_env(**env), capture_output=True, text=True, timeout=timeout)
+    done = commands.run(command, cwd=cwd, env=_env(**env), timeout=timeout)
     assert done.returncode == 0, f"{command} failed:\n{done.stdout[-2000:]}\n{done.stderr[-4000:]}"
     return done.stdout
 
@@ -615,7 +616,7 @@ def test_fidelity_results_readme(tmp_path):
     (tmp_path / "docs/results.md").write_text(text.replace(cell, edited))
     shutil.copy(ROOT / "docs/regression.md", tmp_path / "docs/regression.md")  # its power table is generated too
     command = [sys.executable, "-m", "overproj_pipeline.tools.fidelity_results", "readme"]
-    stale = subprocess.run([*command, "--check"], cwd=tmp_path, env=_env(), capture_output=True, text=True)
+    stale = commands.run([*command, "--check"], cwd=tmp_path, env=_env())
     assert stale.returncode != 0 and "docs/results.md differs" in stale.stderr
     out = _run(command, tmp_path)
     assert "generated sections updated" in out and (tmp_path / "docs/results.md").read_text() == text

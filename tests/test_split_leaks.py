@@ -6,13 +6,13 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
 from pathlib import Path
 
 import pytest
 
 from overproj_pipeline.core.coords_json import AnnotationError, read_coordinates, to_coordinates
 from overproj_pipeline.core.simulation import simulate_set
+from tests.helpers import commands
 from tests.helpers.servers import subprocess_env
 from tests.helpers.small_set import SMALL_SET
 
@@ -111,7 +111,7 @@ def test_kedro_run_train_refuses_a_leaking_set(project, empty_mlflow_store, imag
     frames = _write_set(project / "data/01_raw/annotations/Leak")
     key, frame = _copy_into_test(frames, image)
     _save(project / "data/01_raw/annotations/Leak", frames)
-    done = subprocess.run(
+    done = commands.run(
         [
             "kedro",
             "run",
@@ -121,8 +121,6 @@ def test_kedro_run_train_refuses_a_leaking_set(project, empty_mlflow_store, imag
         ],
         cwd=project,
         env=subprocess_env(COLUMNS="400"),
-        capture_output=True,
-        text=True,
         timeout=600,
     )
     out = " ".join((done.stdout + done.stderr).split())

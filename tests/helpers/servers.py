@@ -36,8 +36,10 @@ def free_port() -> int:
 @contextmanager
 def server(command: list[str], cwd: Path, url: str, log: Path, timeout: float = 180, **env: str):
     """Start a server, wait (bounded) until ``url`` answers 200, yield, then stop its whole process group."""
+    from tests.helpers import commands  # here: commands imports this module
+
     with open(log, "w") as out:
-        proc = subprocess.Popen(
+        proc = commands.popen(
             command, cwd=cwd, env=subprocess_env(**env), stdout=out, stderr=subprocess.STDOUT, start_new_session=True
         )
     try:

@@ -18,7 +18,7 @@ import pytest
 import torch
 
 from overproj_pipeline.core.tracker import NullTracker
-from tests.helpers import ROOT, pipelines as helpers
+from tests.helpers import ROOT, commands, pipelines as helpers
 from tests.helpers.servers import subprocess_env
 
 # 4 runs in 2 stacks (XS, S); enough epochs that a stack trains for longer than the two processes' start-ups differ
@@ -39,7 +39,7 @@ def test_four_first_runs_of_one_grid_at_once_make_the_store_once_and_train_each_
         for log in logs:
             with open(log, "w") as out:
                 procs.append(
-                    subprocess.Popen(
+                    commands.popen(
                         ["kedro", "run", "--pipelines=train", "--params", PARAMS],
                         cwd=project,
                         env=subprocess_env(COLUMNS="400"),

@@ -4,11 +4,11 @@
 from __future__ import annotations
 
 import shutil
-import subprocess
 
 import pytest
 
 from overproj_pipeline.throughput import timing
+from tests.helpers import commands
 from tests.helpers.pipelines import make_catalog
 from tests.helpers.servers import subprocess_env
 from tests.helpers.throughput import checkpoint, model_inputs
@@ -46,9 +46,7 @@ def test_kedro_run_throughput_stops_on_an_untrained_architecture(project, empty_
     catalog.save("train.models", {checkpoint("XS")["run_name"]: checkpoint("XS")})
     catalog.save("train.model_inputs", model_inputs())
     command = ["kedro", "run", "--pipelines=throughput", "--params", f"throughput.where.arch=[XS,L],{SMALL}"]
-    done = subprocess.run(
-        command, cwd=project, env=subprocess_env(COLUMNS="400"), capture_output=True, text=True, timeout=600
-    )
+    done = commands.run(command, cwd=project, env=subprocess_env(COLUMNS="400"), timeout=600)
     out = " ".join((done.stdout + done.stderr).split())
     assert done.returncode == 1 and "Traceback" not in out, out[-3000:]  # the project's short error (issue 30)
     assert done.stderr.rstrip().splitlines()[-1].startswith("(a project error; --traceback"), out[-3000:]
