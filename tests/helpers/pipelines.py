@@ -26,15 +26,46 @@ SIM = {
 EMPTY_STORE: Path | None = None
 
 
+# What the config loaders of this process resolved: (look-up key, env, runtime parameters, digest of conf/) -> the
+# config. Resolving the parameter and catalog files costs about 1 s of OmegaConf each, and the tests make hundreds
+# of catalogs of the same few conf/ folders.
+_RESOLVED: dict[tuple, object] = {}
+
+
 def params_of(project: Path, runtime_params: dict | None = None, env: str | None = None):
-    """The project's config loader (``loader["parameters"]``, ``loader["catalog"]``) for the project copy."""
-    from overproj_pipeline.framework.config_loader import ProjectConfigLoader
+    """The project's config loader (``loader["parameters"]``, ``loader["catalog"]``) for the project copy.
+
+    A look-up that a loader of this process made before, on a conf/ folder with the same files and contents, with
+    the same env and runtime parameters, gets a copy of what that one resolved (:func:`_shared_loader`)."""
     from overproj_pipeline.settings import CONFIG_LOADER_ARGS
 
-    loader = ProjectConfigLoader(
-        str(project / "conf"), env=env, runtime_params=runtime_params or {}, **CONFIG_LOADER_ARGS
-    )
-    return loader
+    return _shared_loader()(str(project / "conf"), env=env, runtime_params=runtime_params or {}, **CONFIG_LOADER_ARGS)
+
+
+def _shared_loader():
+    import copy
+    import hashlib
+
+    from overproj_pipeline.framework.config_loader import ProjectConfigLoader
+
+    class SharedLoader(ProjectConfigLoader):
+        """A :class:`ProjectConfigLoader` whose look-ups are kept in :data:`_RESOLVED`. A look-up that fails (a
+        config error) is not kept: it fails again."""
+
+        def __getitem__(self, key: str):
+            if key in self.data:  # set by hand on this loader
+                return super().__getitem__(key)
+            files = sorted(p for p in Path(self.conf_source).rglob("*") if p.is_file())
+            digest = hashlib.sha256()
+            for path in files:
+                digest.update(f"{path.relative_to(self.conf_source)}\0{path.stat().st_size}\0".encode())
+                digest.update(path.read_bytes())
+            cache_key = (key, self.env, repr(self.runtime_params), digest.hexdigest())
+            if cache_key not in _RESOLVED:
+                _RESOLVED[cache_key] = super().__getitem__(key)
+            return copy.deepcopy(_RESOLVED[cache_key])
+
+    return SharedLoader
 
 
 def make_catalog(project: Path, runtime_params: dict | None = None, env: str | None = None):
