@@ -32,3 +32,12 @@ def test_each_look_up_gets_its_own_copy_and_an_error_is_raised_again(project):
     for _ in range(2):
         with pytest.raises(ConfigError, match="trian"):
             params_of(project, {"trian": {"epochs": 3}})["parameters"]
+
+
+def test_a_shared_look_up_follows_the_experiment_registry(project, monkeypatch):
+    from overproj_pipeline.pipelines import experiment_registry as registry
+
+    before = params_of(project)["parameters"]["report"]["experiments"]
+    extra = registry.RegisteredExperiment("probe_experiment")
+    monkeypatch.setattr(registry, "EXPERIMENTS", (*registry.EXPERIMENTS, extra))
+    assert params_of(project)["parameters"]["report"]["experiments"] == [*before, "probe_experiment"]

@@ -26,8 +26,8 @@ SIM = {
 EMPTY_STORE: Path | None = None
 
 
-# What the config loaders of this process resolved: (look-up key, env, runtime parameters, digest of conf/) -> the
-# config. Resolving the parameter and catalog files costs about 1 s of OmegaConf each, and the tests make hundreds
+# What the config loaders of this process resolved: (look-up key, env, runtime parameters, digest of conf/, the
+# experiment registry) -> the config. Resolving the parameter and catalog files costs about 1 s of OmegaConf each, and the tests make hundreds
 # of catalogs of the same few conf/ folders.
 _RESOLVED: dict[tuple, object] = {}
 
@@ -47,6 +47,7 @@ def _shared_loader():
     import hashlib
 
     from overproj_pipeline.framework.config_loader import ProjectConfigLoader
+    from overproj_pipeline.pipelines import experiment_registry as registry
 
     class SharedLoader(ProjectConfigLoader):
         """A :class:`ProjectConfigLoader` whose look-ups are kept in :data:`_RESOLVED`. A look-up that fails (a
@@ -60,7 +61,8 @@ def _shared_loader():
             for path in files:
                 digest.update(f"{path.relative_to(self.conf_source)}\0{path.stat().st_size}\0".encode())
                 digest.update(path.read_bytes())
-            cache_key = (key, self.env, repr(self.runtime_params), digest.hexdigest())
+            # and what ${experiments:...} resolves from: the registry, which a test may extend
+            cache_key = (key, self.env, repr(self.runtime_params), digest.hexdigest(), repr(registry.EXPERIMENTS))
             if cache_key not in _RESOLVED:
                 _RESOLVED[cache_key] = super().__getitem__(key)
             return copy.deepcopy(_RESOLVED[cache_key])
