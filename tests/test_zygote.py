@@ -78,3 +78,21 @@ def test_a_command_whose_start_would_differ_is_started():
     assert not z.accepts([sys.executable, "-c", "pass"], env) and not z.accepts(["mlflow", "ui"], env)
     assert not z.accepts([sys.executable, "-m", "overproj_pipeline.tools.bench", "simulate"], env)  # no Kedro
     assert isinstance(commands.popen([sys.executable, "-c", "pass"], cwd=".", env=env), subprocess.Popen)
+
+
+def test_a_changed_environment_gets_a_zygote_of_its_own(tmp_path, monkeypatch, probe_forked):
+    """A variable set in this process after the zygote started (as a Kedro session sets MLflow's) gets a new
+    zygote, so that the commands started with the new environment are forked again; the old one ends when the
+    commands it forked have."""
+    first = commands.zygote()
+    with open(tmp_path / "out", "w") as out:
+        running = commands.popen([*PROBE, "60"], cwd=tmp_path, env=subprocess_env(), stdout=out)
+    monkeypatch.setenv("MLFLOW_DISABLE_TELEMETRY", "probe")
+    second = commands.zygote()
+    assert second is not first and second.accepts(["kedro", "run"], subprocess_env())
+    assert not first.accepts(["kedro", "run"], subprocess_env())
+    assert running.poll() is None and first.proc.poll() is None  # the old zygote stays while its command runs
+    running.kill()
+    assert running.wait(30) == -signal.SIGKILL
+    commands.zygote()
+    assert first.proc.poll() is not None  # and ends after

@@ -14,25 +14,43 @@ from pathlib import Path
 
 from tests.helpers import ROOT
 from tests.helpers.servers import subprocess_env
-from tests.helpers.zygote import Zygote
+from tests.helpers.zygote import CALL_TIME, Zygote
 
 SWITCH = "OVERPROJ_TEST_ZYGOTE"  # 0: start every command as a new process (to compare, or to rule the zygote out)
 _zygote: Zygote | None = None
+_retired: list[Zygote] = []  # zygotes of an earlier environment, kept while commands they forked still run
+_restarts = 0
+MAX_RESTARTS = 8  # a worker's environment changes a few times (MLflow's settings, set once); past this, start
+
+
+def _standard(env: dict[str, str]) -> dict[str, str]:
+    return {k: v for k, v in env.items() if k not in CALL_TIME}
 
 
 def zygote() -> Zygote:
-    """This process's zygote, started on first use with the environment of :func:`subprocess_env`."""
-    global _zygote
-    if _zygote is None or _zygote.proc.poll() is not None:
-        _zygote = Zygote(subprocess_env(), ROOT)
+    """This process's zygote, with the environment of :func:`subprocess_env`: started on first use, and again
+    when that environment has changed since (a session in this process sets MLflow's variables, for example), at
+    most :data:`MAX_RESTARTS` times."""
+    global _zygote, _restarts
+    env = subprocess_env()
+    for old in [z for z in _retired if not z.running()]:  # a retired zygote ends once its commands have
+        old.close()
+        _retired.remove(old)
+    stale = _zygote is not None and (_zygote.proc.poll() is not None or _standard(_zygote.env) != _standard(env))
+    if stale and _restarts < MAX_RESTARTS:
+        _retired.append(_zygote)
+        _zygote, _restarts = None, _restarts + 1
+    if _zygote is None:
+        _zygote = Zygote(env, ROOT)
     return _zygote
 
 
 def close() -> None:
     global _zygote
-    if _zygote is not None:
-        _zygote.close()
-        _zygote = None
+    for z in [*_retired, *([_zygote] if _zygote is not None else [])]:
+        z.close()
+    _retired.clear()
+    _zygote = None
 
 
 def popen(

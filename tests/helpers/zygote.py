@@ -248,6 +248,7 @@ class Zygote:
 
     def __init__(self, env: dict[str, str], cwd: Path):
         self.env = dict(env)
+        self.forked: list[ForkedProcess] = []
         folder = tempfile.mkdtemp(prefix="zygote-")
         self.path = os.path.join(folder, "socket")
         self.log = open(os.path.join(folder, "zygote.log"), "w+")
@@ -287,7 +288,14 @@ class Zygote:
         }
         socket.send_fds(conn, [json.dumps(request).encode()], fds)
         reply = conn.makefile("rb")
-        return ForkedProcess(list(argv), int(json.loads(reply.readline())["pid"]), conn, reply)
+        forked = ForkedProcess(list(argv), int(json.loads(reply.readline())["pid"]), conn, reply)
+        self.forked.append(forked)
+        return forked
+
+    def running(self) -> bool:
+        """Whether a command this zygote forked may still run (one nobody waited for counts as running)."""
+        self.forked = [f for f in self.forked if f.poll() is None]
+        return bool(self.forked) and self.proc.poll() is None
 
     def close(self) -> None:
         self.proc.kill()
