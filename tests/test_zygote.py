@@ -18,6 +18,12 @@ from tests.helpers.servers import subprocess_env
 PROBE = [sys.executable, "-m", "tests.helpers.zygote", "--probe"]
 
 
+@pytest.fixture(autouse=True)
+def _forking(monkeypatch):
+    """These tests are of the forking itself: on even where ``OVERPROJ_TEST_ZYGOTE=0`` turns it off for the rest."""
+    monkeypatch.delenv(commands.SWITCH, raising=False)
+
+
 @pytest.fixture
 def probe_forked(monkeypatch):
     """The probe module may be forked (only ``kedro`` and the project's tools may, otherwise)."""
