@@ -6,15 +6,14 @@ from __future__ import annotations
 
 import locale
 import os
-import resource
-import signal
 import subprocess
 import tempfile
+from functools import partial
 from pathlib import Path
 
 from tests.helpers import ROOT
 from tests.helpers.servers import subprocess_env
-from tests.helpers.zygote import CALL_TIME, Zygote
+from tests.helpers.zygote import CALL_TIME, Zygote, limit_file_size
 
 SWITCH = "OVERPROJ_TEST_ZYGOTE"  # 0: start every command as a new process (to compare, or to rule the zygote out)
 _zygote: Zygote | None = None
@@ -67,16 +66,12 @@ def popen(
     :class:`subprocess.Popen`. ``stdout``/``stderr``: an open file, ``subprocess.DEVNULL``, ``subprocess.STDOUT``
     (stderr only) or None (this process's); ``limit_bytes``: a file size limit (``ulimit -f``)."""
     args = [str(a) for a in args]
-    if os.environ.get(SWITCH) != "0" and zygote().accepts(args, env):
+    forker = zygote() if os.environ.get(SWITCH) != "0" else None
+    if forker is not None and forker.accepts(args, env):
         with open(os.devnull, "r+") as null:
             out = _fd(stdout, 1, null)
             err = out if stderr == subprocess.STDOUT else _fd(stderr, 2, null)
-            return zygote().start(args, cwd, env, [null.fileno(), out, err], start_new_session, limit_bytes)
-
-    def file_size_limit() -> None:
-        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
-
+            return forker.start(args, cwd, env, [null.fileno(), out, err], start_new_session, limit_bytes)
     return subprocess.Popen(
         args,
         cwd=cwd,
@@ -85,7 +80,7 @@ def popen(
         stdout=stdout,
         stderr=stderr,
         start_new_session=start_new_session,
-        preexec_fn=file_size_limit if limit_bytes is not None else None,
+        preexec_fn=partial(limit_file_size, limit_bytes) if limit_bytes is not None else None,
     )
 
 

@@ -6,6 +6,7 @@ the project copy (``project``, ``simulated``) are in tests/conftest.py and tests
 
 from __future__ import annotations
 
+import functools
 import shutil
 from contextlib import contextmanager
 from pathlib import Path
@@ -42,6 +43,7 @@ def params_of(project: Path, runtime_params: dict | None = None, env: str | None
     return _shared_loader()(str(project / "conf"), env=env, runtime_params=runtime_params or {}, **CONFIG_LOADER_ARGS)
 
 
+@functools.cache
 def _shared_loader():
     import copy
     import hashlib
@@ -56,16 +58,22 @@ def _shared_loader():
         def __getitem__(self, key: str):
             if key in self.data:  # set by hand on this loader
                 return super().__getitem__(key)
-            files = sorted(p for p in Path(self.conf_source).rglob("*") if p.is_file())
-            digest = hashlib.sha256()
-            for path in files:
-                digest.update(f"{path.relative_to(self.conf_source)}\0{path.stat().st_size}\0".encode())
-                digest.update(path.read_bytes())
             # and what ${experiments:...} resolves from: the registry, which a test may extend
-            cache_key = (key, self.env, repr(self.runtime_params), digest.hexdigest(), repr(registry.EXPERIMENTS))
+            cache_key = (key, self.env, repr(self.runtime_params), self._digest(), repr(registry.EXPERIMENTS))
             if cache_key not in _RESOLVED:
                 _RESOLVED[cache_key] = super().__getitem__(key)
             return copy.deepcopy(_RESOLVED[cache_key])
+
+        def _digest(self) -> str:
+            """The sha256 of conf/'s file names, sizes and bytes, read once per loader (a loader is made, looked up
+            and dropped; a later edit of the files comes with a new loader)."""
+            if getattr(self, "_conf_digest", None) is None:
+                digest = hashlib.sha256()
+                for path in sorted(p for p in Path(self.conf_source).rglob("*") if p.is_file()):
+                    digest.update(f"{path.relative_to(self.conf_source)}\0{path.stat().st_size}\0".encode())
+                    digest.update(path.read_bytes())
+                self._conf_digest = digest.hexdigest()
+            return self._conf_digest
 
     return SharedLoader
 

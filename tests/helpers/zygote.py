@@ -168,11 +168,8 @@ def _child(request: dict, fds: list[int], started: dict) -> None:
     for fd in fds:
         if fd > 2:
             os.close(fd)
-    if request["limit_bytes"] is not None:  # `ulimit -f`: a write past it fails with EFBIG
-        import resource
-
-        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-        resource.setrlimit(resource.RLIMIT_FSIZE, (request["limit_bytes"], request["limit_bytes"]))
+    if request["limit_bytes"] is not None:
+        limit_file_size(request["limit_bytes"])
     os.chdir(request["cwd"])
     env = {**os.environ, **{k: v for k, v in request["env"].items() if k in CALL_TIME}}
     for key in CALL_TIME - set(request["env"]):
@@ -222,6 +219,14 @@ def _decide_again() -> None:
 
     importlib.reload(log_output)
     project.LOGGING.__init__()
+
+
+def limit_file_size(limit_bytes: int) -> None:
+    """`ulimit -f` in this process: a write past ``limit_bytes`` fails with EFBIG (SIGXFSZ ignored)."""
+    import resource
+
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
 
 
 def _as_main(script: str) -> None:
