@@ -66,6 +66,32 @@ def test_a_few_values_give_the_same_bits_as_the_array_path():
     assert portable.fma(np.ones((2, 1)), np.ones(3), 0.5).shape == (2, 3)
 
 
+@pytest.mark.parametrize(
+    "shapes",
+    [
+        ((11, 2700, 1), (11, 1, 3), (11, 2700, 3)),  # a fit's renders: rows of B cameras, one column of a matmul
+        ((3, 1, 9000), (1, 4, 1), (9000,)),  # blocks split along two leading axes, operands broadcast on each
+        ((20000,), (), ()),
+    ],
+)
+def test_blocks_of_broadcast_operands_give_the_bits_of_the_whole_array(shapes):
+    """Past FMA_BLOCK values fma works block by block, in place: the bits of the whole-array composition of
+    _two_prod, _two_sum and _sum_round_to_odd, and the exact value, with non-finite values among them."""
+    rng = np.random.default_rng(5)
+    a, b, c = (rng.standard_normal(s) * 10.0 ** rng.integers(-8, 8, s) for s in shapes)
+    a.flat[::97], b.flat[5::89], c.flat[7::101] = np.inf, np.nan, -np.inf
+    with np.errstate(invalid="ignore"):
+        ph, pl = portable._two_prod(a, b)
+        th, tl = portable._two_sum(c, ph)
+        whole = th + portable._sum_round_to_odd(tl, pl)
+        got = portable.fma(a, b, c)
+    assert got.size > 2 * portable.FMA_BLOCK and got.shape == whole.shape
+    assert got.tobytes() == whole.tobytes()
+    finite = np.flatnonzero(np.isfinite(got))[:: max(1, got.size // 3000)]
+    x, y, z = (np.broadcast_to(v, got.shape).ravel()[finite] for v in (a, b, c))
+    assert got.ravel()[finite].tolist() == [_exact_fma(*t) for t in zip(x.tolist(), y.tolist(), z.tolist())]
+
+
 def test_matmul_is_the_fixed_fused_order():
     rng = np.random.default_rng(3)
     a, b = rng.standard_normal((500, 3)) * 100, rng.standard_normal((3, 4))

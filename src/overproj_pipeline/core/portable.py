@@ -50,7 +50,11 @@ def _two_prod(a, b):
 
 def _sum_round_to_odd(a, b):
     """a + b rounded to odd: exact if representable, else the neighbour whose last mantissa bit is 1."""
-    s, e = _two_sum(a, b)
+    return _to_odd(*_two_sum(a, b))
+
+
+def _to_odd(s, e):
+    """s rounded to odd by the sign of its error e: s where e is 0 or s's last bit is 1, else s's neighbour toward e."""
     even = (np.asarray(s, dtype=np.float64).view(np.int64) & 1) == 0
     toward = np.where(e > 0, np.inf, -np.inf)
     return np.where((e != 0) & even, np.nextafter(s, toward), s)
@@ -70,6 +74,9 @@ def _fma_scalar(a: float, b: float, c: float) -> float:
 SCALAR_FMA_MAX = 16  # up to this many values, :func:`fma` computes value by value in Python (measured faster)
 
 
+FMA_BLOCK = 8192  # values per block of :func:`fma`'s array path: its temporaries stay in the core's cache
+
+
 def fma(a, b, c) -> np.ndarray:
     """a * b + c rounded once, as a hardware fused multiply-add gives it (no overflow or underflow assumed)."""
     a, b, c = (np.asarray(v, dtype=np.float64) for v in (a, b, c))
@@ -79,9 +86,73 @@ def fma(a, b, c) -> np.ndarray:
             values = zip(a.ravel().tolist(), b.ravel().tolist(), c.ravel().tolist(), strict=True)
             out = np.array([_fma_scalar(*v) for v in values], dtype=np.float64).reshape(a.shape)
             return out[()] if out.ndim == 0 else out
-    ph, pl = _two_prod(a, b)
-    th, tl = _two_sum(c, ph)
-    return th + _sum_round_to_odd(tl, pl)
+    out = _fma_blocks(a, b, c, np.broadcast_shapes(a.shape, b.shape, c.shape))
+    return out[()] if out.ndim == 0 else out
+
+
+def _fma_blocks(a, b, c, shape: tuple) -> np.ndarray:
+    """:func:`fma` of broadcastable arrays, block by block along the leading axes (each value's operations are
+    those of the whole array: blocking changes where values are computed, not how)."""
+    size = math.prod(shape)
+    if len(shape) == 0 or size <= FMA_BLOCK:
+        return _fma_array(a, b, c, shape)
+    out, ndim, inner = np.empty(shape), len(shape), size // shape[0]
+
+    def part(v, index):  # an operand's share of rows `index` of the leading axis (broadcast ones whole)
+        return v if v.ndim < ndim or v.shape[0] == 1 else v[index]
+
+    if inner <= FMA_BLOCK:
+        rows = FMA_BLOCK // inner
+        for i in range(0, shape[0], rows):
+            index = slice(i, i + rows)
+            out[index] = _fma_array(*(part(v, index) for v in (a, b, c)), out[index].shape)
+        return out
+    for i in range(shape[0]):  # one leading index at a time, its block split further
+        one = [v if v.ndim < ndim else v[i if v.shape[0] != 1 else 0] for v in (a, b, c)]
+        out[i] = _fma_blocks(*one, shape[1:])
+    return out
+
+
+def _split(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Veltkamp's split of :func:`_two_prod`: (high, low) halves with high + low = a."""
+    t = _SPLITTER * a
+    high = t - (t - a)
+    return high, a - high
+
+
+def _fma_array(a, b, c, shape: tuple) -> np.ndarray:
+    """:func:`fma` of broadcastable arrays of the broadcast ``shape``: :func:`_two_prod`, :func:`_two_sum` and
+    :func:`_sum_round_to_odd`'s operations in their order, written into a few buffers in place."""
+    ah, al = _split(a)
+    bh, bl = _split(b)
+    p = np.broadcast_to(a * b, shape)
+    tmp = np.empty(shape)
+    pl = np.multiply(ah, bh, out=np.empty(shape))  # pl: ((ah * bh - p) + ah * bl + al * bh) + al * bl
+    pl -= p
+    pl += np.multiply(ah, bl, out=tmp)
+    pl += np.multiply(al, bh, out=tmp)
+    pl += np.multiply(al, bl, out=tmp)
+    th = np.add(c, p, out=np.empty(shape))  # th, tl: _two_sum(c, p)
+    bb = np.subtract(th, c, out=np.empty(shape))
+    tl = np.subtract(c, np.subtract(th, bb, out=tmp), out=tmp)
+    tl += np.subtract(p, bb, out=bb)
+    s = np.add(tl, pl, out=bb)  # s, e: _two_sum(tl, pl)
+    e = np.subtract(s, tl, out=np.empty(shape))
+    np.subtract(pl, e, out=pl)
+    np.subtract(tl, np.subtract(s, e, out=e), out=e)
+    e += pl
+    if not np.isfinite(s).all():  # an infinite or NaN value (a point behind the camera): _to_odd's own steps
+        th += _to_odd(s, e)
+        return th
+    # s rounded to odd (_to_odd): where e != 0 and s's last bit is 0, the neighbour toward e; s is then not 0 (a sum
+    # of two floats rounded to 0 is exact), so that neighbour's bits are s's plus 1 away from zero or minus 1 toward it
+    bits = s.view(np.int64)
+    step = np.equal(np.signbit(s), np.signbit(e)).view(np.int8).astype(np.int64)
+    step += step - 1
+    step *= ((bits & 1) == 0) & (e != 0)
+    bits += step
+    th += s
+    return th
 
 
 SCALAR_MATMUL_MAX = 27  # operands up to this size (3 x 3 and smaller) are multiplied in Python floats
