@@ -29,14 +29,21 @@ ENV = "ci"
 PIPELINES = ("simulate", "sweep", *registry.pipelines(ci_only=True), "report")
 
 
-def copy_project(folder: Path) -> Path:
-    """conf/ (without local/), pyproject.toml and the paper's tables in ``folder``, with its own MLflow store."""
+SIMULATED = Path("data/01_raw/OverheadSimIntenseye")  # what the profile's simulate writes (the catalog's path)
+
+
+def copy_project(folder: Path, simulated: Path | None = None) -> Path:
+    """conf/ (without local/), pyproject.toml and the paper's tables in ``folder``, with its own MLflow store; with
+    ``simulated`` (another copy of the project), that copy's simulated sets as well, so that the profile's later
+    pipelines run without simulating again (the sets are the same bits in any numerics: core/portable.py)."""
     shutil.copytree(ROOT / "conf", folder / "conf", ignore=shutil.ignore_patterns("local"))
     (folder / "conf/local").mkdir()
     (folder / "conf/local/mlflow.yml").write_text(f"server:\n  mlflow_tracking_uri: sqlite:///{folder / 'mlflow.db'}\n")
     shutil.copy(ROOT / "pyproject.toml", folder / "pyproject.toml")
     (folder / "data/01_raw").mkdir(parents=True)
     shutil.copy(ROOT / "data/01_raw/paper_tables.json", folder / "data/01_raw/paper_tables.json")
+    if simulated is not None:
+        shutil.copytree(simulated / SIMULATED, folder / SIMULATED)
     return folder
 
 
@@ -98,6 +105,12 @@ def main(argv=None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, help="write the metrics and fingerprint here")
     parser.add_argument("--pipelines", nargs="+", default=list(PIPELINES), help="a part of the profile, in order")
+    parser.add_argument(
+        "--simulated",
+        type=Path,
+        metavar="PROJECT",
+        help="take the simulated sets of this copy (the part without simulate)",
+    )
     args = parser.parse_args(argv)
     if args.measure:
         base = json.loads(BASELINE.read_text())["metrics"]
@@ -106,7 +119,8 @@ def main(argv=None) -> None:
         return
     with tempfile.TemporaryDirectory() as tmp:
         start = time.monotonic()
-        metrics = run_profile(copy_project(Path(tmp)), seed_params(args.seed) if args.seed else None, args.pipelines)
+        project = copy_project(Path(tmp), args.simulated)
+        metrics = run_profile(project, seed_params(args.seed) if args.seed else None, args.pipelines)
         seconds = time.monotonic() - start
     record = {"fingerprint": regression.fingerprint(), "metrics": metrics, "seconds": round(seconds, 1)}
     if args.out:

@@ -23,7 +23,9 @@ from tests.regression.ci_profile import BASELINE, ENV, collect, copy_project, ru
 pytestmark = pytest.mark.xdist_group("ci_profile")
 
 REGENERATE = "python -m tests.regression.ci_profile --update"
-PART = ["simulate", "train"]  # the part of the profile the two direction tests rerun
+PART = ["simulate", "train"]  # the part of the profile the tests under other kernels rerun
+# the direction tests rerun train on the profile's own simulated sets (what they change is not in simulate)
+TRAIN = ["train"]
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +77,7 @@ def _scaled_lr(original, factor):
 def test_a_learning_rate_times_1_1_is_a_regression(ci_run, tmp_path, monkeypatch):
     for cls in (adamw.VectorAdamW, adamw.FusedAdamW):
         monkeypatch.setattr(cls, "prepare_epoch", _scaled_lr(cls.prepare_epoch, 1.1))
-    changed = run_profile(copy_project(tmp_path), pipelines=PART)
+    changed = run_profile(copy_project(tmp_path, ci_run[0]), pipelines=TRAIN)
     reference = {"fingerprint": regression.fingerprint(), "tolerances": {}, "metrics": _part(ci_run[1])}
     mode, differences = regression.compare(reference, changed, regression.fingerprint())
     names = {d.metric for d in differences}
@@ -83,11 +85,13 @@ def test_a_learning_rate_times_1_1_is_a_regression(ci_run, tmp_path, monkeypatch
     assert "train/M-Set01-both_dev-s0/test_acc" in regression.table(differences)
 
 
-def _part_elsewhere(tmp_path, env: dict) -> dict:
-    """The profile's :data:`PART` run in a process of its own with ``env``: its metrics and fingerprint."""
+def _part_elsewhere(tmp_path, env: dict, simulated=None) -> dict:
+    """The profile's :data:`PART` run in a process of its own with ``env``: its metrics and fingerprint; with
+    ``simulated`` (a copy of the project), only its train, on that copy's simulated sets."""
     out = tmp_path / "metrics.json"
+    part = PART if simulated is None else [*TRAIN, "--simulated", str(simulated)]
     subprocess.run(
-        [sys.executable, "-m", "tests.regression.ci_profile", "--out", str(out), "--pipelines", *PART],
+        [sys.executable, "-m", "tests.regression.ci_profile", "--out", str(out), "--pipelines", *part],
         cwd=ROOT,
         env=env | {"PYTHONPATH": f"{ROOT / 'src'}{os.pathsep}{ROOT}"},
         check=True,
@@ -103,7 +107,8 @@ def test_native_numerics_on_other_kernels_stay_within_the_tolerances(ci_run, tmp
     another CPU) move some numbers against the portable profile; the fingerprint differs, so the comparison takes
     the baseline's tolerances, and the metrics stay inside them."""
     env = {k: v for k, v in os.environ.items() if k not in numerics.PORTABLE_ENV}
-    other = _part_elsewhere(tmp_path, env | {"MKL_CBWR": "COMPATIBLE", "OVERPROJ_NUMERICS": "native"})
+    native = env | {"MKL_CBWR": "COMPATIBLE", "OVERPROJ_NUMERICS": "native"}
+    other = _part_elsewhere(tmp_path, native, simulated=ci_run[0])  # simulate's numbers are numpy's: portable
     assert other["fingerprint"]["env"] == {"MKL_CBWR": "COMPATIBLE"} and other["fingerprint"]["numerics"] == "native"
     reference = {
         **regression.read_baseline(BASELINE),
@@ -137,7 +142,7 @@ def test_a_looser_accuracy_criterion_is_caught_on_another_machine(ci_run, tmp_pa
     from overproj_pipeline.core import metrics
 
     monkeypatch.setattr(metrics, "ACC_SHARE", metrics.ACC_SHARE * 1.1)
-    changed = run_profile(copy_project(tmp_path), pipelines=PART)
+    changed = run_profile(copy_project(tmp_path, ci_run[0]), pipelines=TRAIN)
     elsewhere = {**regression.fingerprint(), "cpu_model": "another CPU", "cpu_flags": ["avx512f"]}
     reference = {"fingerprint": elsewhere, "tolerances": {"test_acc": 0.1}, "metrics": _part(ci_run[1])}
     mode, differences = regression.compare(reference, changed, regression.fingerprint())
