@@ -39,12 +39,8 @@ def _two_sum(a, b):
 def _two_prod(a, b):
     """(p, e) with p = fl(a * b) and p + e = a * b exactly (Dekker), without a hardware FMA."""
     p = a * b
-    t = _SPLITTER * a
-    ah = t - (t - a)
-    al = a - ah
-    t = _SPLITTER * b
-    bh = t - (t - b)
-    bl = b - bh
+    ah, al = _split(a)
+    bh, bl = _split(b)
     return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
 
 
@@ -114,7 +110,7 @@ def _fma_blocks(a, b, c, shape: tuple) -> np.ndarray:
 
 
 def _split(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Veltkamp's split of :func:`_two_prod`: (high, low) halves with high + low = a."""
+    """Veltkamp's split (of :func:`_two_prod` and :func:`fma`'s array path): (high, low) halves, high + low = a."""
     t = _SPLITTER * a
     high = t - (t - a)
     return high, a - high
