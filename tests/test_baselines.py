@@ -1,11 +1,13 @@
 """Geometry oracle and fitted-camera baseline on a small simulated set."""
 
 import copy
+import hashlib
 import json
 import os
 import platform
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -313,7 +315,10 @@ def test_the_oracle_gives_the_same_predictions_on_other_cpu_kernels(ambiguous_bo
     np.save(tmp_path / "boxes.npy", boxes)
     cfg = json.dumps({"camera": AMBIGUOUS["camera"], "object": AMBIGUOUS["object"], "yaw": list(YAW)})
     here = invert_boxes(boxes, AMBIGUOUS["camera"], AMBIGUOUS["object"], YAW)["pred"]
-    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_CORETYPE", "NPY_DISABLE_CPU_FEATURES")}
+    from overproj_pipeline.core import numerics
+
+    # native numerics, where these settings take effect (portable ones pin numpy's and OpenBLAS's kernels)
+    env = {k: v for k, v in os.environ.items() if k not in numerics.PORTABLE_ENV} | {numerics.VAR: "native"}
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "src"), env.get("PYTHONPATH", "")])
     for i, setting in enumerate(_kernel_settings()):
         out = tmp_path / f"pred{i}.npy"
@@ -418,7 +423,10 @@ def test_a_committed_fitted_camera_row_reproduces_within_the_stated_tolerance(co
     committed = pd.read_csv(COMMITTED / "baselines.csv").set_index("run_name")
     rerun = json.loads((COMMITTED / "provenance.json").read_text())["baselines_rerun"]
     data = committed_sets["Set01/both_dev"]()
-    _, row = baseline_row("fitted_camera", "Set01", "both_dev", data["table"], data["record"])
+    # the seed the committed rows were fitted with: rows rerun before beyond.baselines.fit_seed was read (no
+    # fit_seed in their provenance) were fitted with the seed of the set's camera.json
+    seed = rerun.get("fit_seed", data["record"]["seed"])
+    _, row = baseline_row("fitted_camera", "Set01", "both_dev", data["table"], data["record"], seed)
     n_test = int((data["table"]["split"] == "test").sum())
     moved = abs(row["test_acc"] - committed.loc["fitted_camera-Set01-both_dev", "test_acc"]) * n_test
     same_kind = not regression.fingerprint_differences(rerun["exported_on"], regression.fingerprint())
@@ -484,3 +492,82 @@ def test_the_rerun_tool_merges_a_recipe_table_and_recomputes_the_gap_closed(tmp_
     assert json.loads((tmp_path / "provenance.json").read_text())["recipe_rerun"]["note"] == "a test"
     with pytest.raises(ValueError, match=r"recipe table: sets \['A'\]"):
         rerun_baselines.write_recipe(tmp_path, new.iloc[[1]], "one set missing")
+
+
+def test_the_beyond_node_fits_the_camera_with_the_configured_fit_seed(monkeypatch):
+    """``beyond.baselines.fit_seed`` reaches the camera fit (not the seed of the set's camera.json), and a row's
+    ``seconds`` counts the fit's own time where a kept fit is reused."""
+    from overproj_pipeline.fitting import baselines
+    from overproj_pipeline.pipelines.beyond import nodes
+
+    seeds = []
+
+    def fake_fit(train, width, height, seed=0):
+        seeds.append(seed)
+        return {"camera": SET["camera"], "object": SET["object"], "yaw_range": list(YAW)}, 1234.5
+
+    monkeypatch.setattr(baselines, "fit_camera_timed", fake_fit)
+    monkeypatch.setattr(nodes, "log_result_runs", lambda records: [])
+    table = simulate_set(SET, seed=0, modes=("both_dev",))["both_dev"]
+    sets = {"A/both_dev": lambda: {"table": table, "record": CAMERA_JSON}}
+    params = {"baselines": {"methods": ["fitted_camera"], "modes": ["both_dev"], "fit_seed": 7}}
+    _, rows = nodes.run_baselines(pd.DataFrame({"set": ["A"]}), sets, params, None)
+    assert seeds == [7] and CAMERA_JSON["seed"] != 7
+    assert rows["seconds"].item() > 1234.5
+
+
+def test_the_baseline_and_the_recipe_share_one_fit_of_a_sets_pairs():
+    """conf/base fits a set's camera once: the baseline's fit_seed is the recipe's augment.seed, and the recipe
+    trains on a mode the baselines fit (both fit the same training pairs)."""
+    import yaml
+
+    from overproj_pipeline.core.experiment import MODE_DEFAULT
+
+    params = yaml.safe_load((ROOT / "conf/base/parameters_beyond.yml").read_text())
+    assert params["beyond"]["baselines"]["fit_seed"] == params["beyond_recipe"]["augment"]["seed"]
+    recipe_modes = params["beyond_recipe"]["grid"].get("mode", [MODE_DEFAULT])
+    assert set(recipe_modes) <= set(params["beyond"]["baselines"]["modes"])
+
+
+_FIT = """
+import hashlib, json, sys
+import overproj_pipeline  # first: its numerics before numpy loads
+import pandas as pd
+from overproj_pipeline.fitting.camera_fit import fit_camera
+train = pd.read_parquet(sys.argv[1])
+print(hashlib.sha256(json.dumps(fit_camera(train, int(sys.argv[2]), int(sys.argv[3]), seed=0)).encode()).hexdigest())
+"""
+
+
+# Settings that make this machine pick other numpy and OpenBLAS kernels, as another x86-64 CPU with AVX2 and FMA would
+# (glibc's libm takes the same FMA variants on all of them, so its tunables stay)
+OTHER_AVX2_CPUS = [
+    {"NPY_DISABLE_CPU_FEATURES": "X86_V3", "OPENBLAS_CORETYPE": "SkylakeX", "MKL_ENABLE_INSTRUCTIONS": "SSE4_2"}
+]
+
+
+@pytest.mark.process
+@pytest.mark.skipif("avx2" not in Path("/proc/cpuinfo").read_text(), reason="portable pins kernels of AVX2 CPUs")
+def test_the_camera_fit_in_portable_numerics_is_the_same_under_other_cpu_kernels(tmp_path):
+    """The fit of 75 noisy pairs here (the suite runs portable) and in processes that ask for other numpy and
+    OpenBLAS kernels, as other AVX2 CPUs (an AVX-512 one among them) pick them: the same fit to the last bit. Before
+    portable numerics pinned numpy's dispatch and OpenBLAS's kernel, an AVX-512 machine's numpy kernels changed it
+    (and the ci profile's fitted-camera and recipe metrics with it)."""
+    from overproj_pipeline.core import numerics
+
+    small = copy.deepcopy(SET)
+    small["split"] = {"train": 0.05, "val": 0.05, "test": 0.2}
+    train = _split(simulate_set(small, seed=0, modes=("both_dev",))["both_dev"], "train")
+    train.to_parquet(tmp_path / "train.parquet")  # the same float64 bits in the other processes
+    here = hashlib.sha256(json.dumps(fit_camera(train, W, H, seed=0)).encode()).hexdigest()
+    env = {k: v for k, v in os.environ.items() if k not in numerics.PORTABLE_ENV}
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "src"), env.get("PYTHONPATH", "")])
+    for other in OTHER_AVX2_CPUS:
+        done = subprocess.run(
+            [sys.executable, "-c", _FIT, str(tmp_path / "train.parquet"), str(W), str(H)],
+            env={**env, **other, numerics.VAR: "portable"},
+            capture_output=True,
+            text=True,
+        )
+        assert done.returncode == 0, done.stderr[-3000:]
+        assert done.stdout.strip() == here, other

@@ -53,6 +53,40 @@ def test_portable_is_in_place_before_torch_loads():
     assert native.stdout.split()[0] != "DEFAULT" or "avx2" not in open("/proc/cpuinfo").read()
 
 
+NUMPY_TARGETS = (
+    "import overproj_pipeline, numpy; from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__; "
+    "print(sorted(t for t in __cpu_dispatch__ if __cpu_features__.get(t)))"
+)
+
+
+def test_portable_runs_numpy_at_its_baseline_whatever_the_cpu_offers():
+    """numpy's dispatched kernels above its baseline (AVX2, AVX-512) give other last bits (the camera fit moved on
+    an AVX-512 machine): a portable process has every dispatch target off, a value of the user's own included."""
+    clean = {k: v for k, v in os.environ.items() if k not in numerics.PORTABLE_ENV and k != numerics.VAR}
+    out = {}
+    for mode, extra in (("portable", {}), ("portable", {"NPY_DISABLE_CPU_FEATURES": ""}), ("native", {})):
+        done = subprocess.run(
+            [sys.executable, "-c", NUMPY_TARGETS], env={**clean, **extra, numerics.VAR: mode}, capture_output=True
+        )
+        assert done.returncode == 0, done.stderr[-2000:]
+        out.setdefault(mode, []).append(done.stdout.decode().strip())
+    assert out["portable"] == ["[]", "[]"], out
+    if "avx2" in open("/proc/cpuinfo").read():
+        assert "X86_V3" in out["native"][0]  # native numerics leave numpy's own choice
+
+
+def test_portable_chosen_after_numpy_loaded_is_refused():
+    clean = {k: v for k, v in os.environ.items() if k not in numerics.PORTABLE_ENV and k != numerics.VAR}
+    code = "import numpy, os; os.environ['OVERPROJ_NUMERICS'] = 'portable'; import overproj_pipeline"
+    done = subprocess.run([sys.executable, "-c", code], env=clean, capture_output=True, text=True)
+    assert done.returncode != 0 and "portable must be chosen before numpy loads" in done.stderr, done.stderr[-2000:]
+    code = "import numpy, os; os.environ.update({'OVERPROJ_NUMERICS': 'portable', **" + repr(numerics.PORTABLE_ENV)
+    code += "}); from overproj_pipeline.core import numerics; numerics.verify_numpy()"
+    done = subprocess.run([sys.executable, "-c", code], env=clean, capture_output=True, text=True)
+    if "avx2" in open("/proc/cpuinfo").read():  # numpy loaded first runs its AVX2 kernels: the start check says so
+        assert done.returncode != 0 and "numpy runs its X86_V3" in done.stderr, done.stderr[-2000:]
+
+
 def test_portable_processes_compile_into_a_cache_of_their_own(tmp_path):
     """Inductor's cache key leaves out the CPU capability: a portable process that hits a natively compiled graph
     fails to build it (seen in CI), so portable and native compile into different caches."""

@@ -52,4 +52,4 @@ beyond:
   baselines:
     methods: [oracle, fitted_camera]
     modes: [both_dev, no_dev, bbox_dev, proj_dev]
-    fit_seed: 0
+    fit_seed: 0                  # the camera fit's seed; as beyond_recipe's augment.seed, one fit per set serves both

@@ -15,13 +15,17 @@ import tempfile
 import time
 from pathlib import Path
 
-import pandas as pd
+# the ci env's numerics (conf/ci), applied when the package loads: before numpy (pandas) and torch load
+os.environ.setdefault("OVERPROJ_NUMERICS", "portable")
 
-os.environ.setdefault("OVERPROJ_NUMERICS", "portable")  # the ci env's numerics (conf/ci), applied before torch loads
+import overproj_pipeline  # noqa: E402, F401
+
+# isort: split
+import pandas as pd  # noqa: E402
 
 from overproj_pipeline.pipelines import experiment_registry as registry  # noqa: E402
-from overproj_pipeline.tools import regression
-from tests.helpers import ROOT
+from overproj_pipeline.tools import regression  # noqa: E402
+from tests.helpers import ROOT  # noqa: E402
 
 BASELINE = ROOT / "tests/regression/baseline_metrics.json"
 ENV = "ci"

@@ -109,7 +109,9 @@ def test_native_numerics_on_other_kernels_stay_within_the_tolerances(ci_run, tmp
     env = {k: v for k, v in os.environ.items() if k not in numerics.PORTABLE_ENV}
     native = env | {"MKL_CBWR": "COMPATIBLE", "OVERPROJ_NUMERICS": "native"}
     other = _part_elsewhere(tmp_path, native, simulated=ci_run[0])  # simulate's numbers are numpy's: portable
-    assert other["fingerprint"]["env"] == {"MKL_CBWR": "COMPATIBLE"} and other["fingerprint"]["numerics"] == "native"
+    ambient = {k: native[k] for k in regression.NUMERIC_ENV if k in native}  # what the machine sets (OPENBLAS_CORETYPE)
+    assert other["fingerprint"]["env"] == ambient and other["fingerprint"]["numerics"] == "native"
+    assert ambient["MKL_CBWR"] == "COMPATIBLE"
     reference = {
         **regression.read_baseline(BASELINE),
         "fingerprint": regression.fingerprint(),

@@ -5,11 +5,13 @@ torch picks its vector kernels by CPU (``ATEN_CPU_CAPABILITY``: AVX-512, AVX2 or
 code path (``MKL_CBWR``), oneDNN its instruction set, and each sums in an order that depends on its thread count, so
 a run trained natively on another CPU gives other last bits, which hundreds of epochs turn into other numbers.
 ``portable`` pins all of them (:data:`PORTABLE_ENV`): the default ATen build, MKL's conditional numerical
-reproducibility path, oneDNN at SSE4.1, one thread. It must be in place before torch loads, so it is chosen when the
-package is imported (:func:`apply_startup`): ``$OVERPROJ_NUMERICS``, else the top-level ``numerics`` key of the run's
-parameter files (``conf/base``, then the ``--env`` given on the command line). A portable run's key carries it
-(:func:`key_part`), and every MLflow run is tagged with it. numpy's part is CPU-independent already
-(:mod:`overproj_pipeline.core.portable`).
+reproducibility path, oneDNN at SSE4.1, one thread, and numpy at its x86-64-v2 baseline (``NPY_DISABLE_CPU_FEATURES``
+names every target numpy dispatches to above it: numpy's AVX-512 kernels of ``exp``, ``sin`` and the like give other
+last bits than its AVX2 ones, which moved the camera fit of the ``beyond`` baselines). It must be in place before torch
+and numpy load, so it is chosen when the package is imported (:func:`apply_startup`): ``$OVERPROJ_NUMERICS``, else the
+top-level ``numerics`` key of the run's parameter files (``conf/base``, then the ``--env`` given on the command line).
+A portable run's key carries it (:func:`key_part`), and every MLflow run is tagged with it. What the simulator
+computes is CPU-independent in either numerics (:mod:`overproj_pipeline.core.portable`).
 """
 
 from __future__ import annotations
@@ -29,7 +31,26 @@ PORTABLE_ENV = {
     "MKL_NUM_THREADS": "1",
     "OMP_NUM_THREADS": "1",
     "OVERPROJ_NUM_THREADS": "1",
+    # numpy 2.4's dispatch targets above its X86_V2 baseline (numpy.__config__ / __cpu_dispatch__); one it does not
+    # name is refused by verify_numpy
+    "NPY_DISABLE_CPU_FEATURES": "X86_V3 X86_V4 AVX512_ICL AVX512_SPR",
 }
+
+
+def _cpu_flags() -> set[str]:
+    try:
+        with open("/proc/cpuinfo") as info:
+            return set(next((line for line in info if line.startswith("flags")), ":").split(":", 1)[1].split())
+    except OSError:
+        return set()
+
+
+# numpy's BLAS and LAPACK (OpenBLAS) pick a kernel by CPU, and the camera fit of the beyond baselines moves with it:
+# on every CPU that can run it (AVX2 and FMA), portable numerics take OpenBLAS's Haswell kernel, what it picks itself
+# on the AVX2 machines that made the baselines. glibc's libm takes its FMA variants on all of those CPUs; without FMA
+# it takes others, and the fit differs in last bits (documented in docs/performance.md#portable-numerics).
+OPENBLAS_PIN = {"OPENBLAS_CORETYPE": "Haswell"} if {"avx2", "fma"} <= _cpu_flags() else {}
+PORTABLE_ENV |= OPENBLAS_PIN
 
 
 INDUCTOR_CACHE_VAR = "TORCHINDUCTOR_CACHE_DIR"
@@ -90,10 +111,11 @@ def apply(numerics: str) -> None:
     """Put ``numerics`` in this process's environment (inherited by its worker processes)."""
     _check(numerics, "numerics")
     if numerics == "portable":
-        if "torch" in sys.modules and current() != "portable":
+        loaded = [name for name in ("torch", "numpy") if name in sys.modules]
+        if loaded and current() != "portable":
             raise NumericsError(
-                "numerics: portable must be chosen before torch loads; set it in conf/<env>/parameters.yml or "
-                f"with {VAR}=portable, not from code that runs after torch was imported"
+                f"numerics: portable must be chosen before {' and '.join(loaded)} loads; set it in "
+                f"conf/<env>/parameters.yml or with {VAR}=portable, not from code that runs after it was imported"
             )
         os.environ.update(PORTABLE_ENV)
         os.environ.setdefault(INDUCTOR_CACHE_VAR, portable_inductor_cache())
@@ -123,6 +145,21 @@ def apply_startup() -> None:
 def current() -> str:
     """``portable`` if this process's environment holds every setting of :data:`PORTABLE_ENV`, else ``native``."""
     return "portable" if all(os.environ.get(k) == v for k, v in PORTABLE_ENV.items()) else "native"
+
+
+def verify_numpy() -> None:
+    """In a portable process, numpy must run its baseline kernels: every target it dispatches to is disabled (it
+    reads ``NPY_DISABLE_CPU_FEATURES`` once, when it loads)."""
+    if current() != "portable":
+        return
+    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+
+    enabled = [target for target in __cpu_dispatch__ if __cpu_features__.get(target)]
+    if enabled:
+        raise NumericsError(
+            f"numerics: portable, but numpy runs its {', '.join(enabled)} kernels: it loaded before the setting, or "
+            "this numpy dispatches to a target that PORTABLE_ENV's NPY_DISABLE_CPU_FEATURES does not name"
+        )
 
 
 def verify_torch() -> None:

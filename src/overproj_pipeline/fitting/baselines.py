@@ -24,7 +24,7 @@ import pandas as pd
 from overproj_pipeline.core.metrics import pixel_metrics
 from overproj_pipeline.core.preprocess import BOX, PROJ, diagonal
 
-from .camera_fit import fit_camera
+from .camera_fit import fit_camera_timed
 from .pose_solver import CAMERA_KEYS, OBJECT_KEYS, check_config, check_table, invert_boxes
 
 METHODS = ("oracle", "fitted_camera")
@@ -75,11 +75,13 @@ def _test_rows(table: pd.DataFrame) -> pd.DataFrame:
     return test
 
 
-def baseline_run(method: str, table: pd.DataFrame, camera_json: dict) -> tuple[pd.DataFrame, dict]:
+def baseline_run(method: str, table: pd.DataFrame, camera_json: dict, fit_seed: int = 0) -> tuple[pd.DataFrame, dict]:
     """(predictions, info) of a baseline on a set's pose table (one deviation mode, with `split`).
 
-    `camera_json` is the set's camera.json (`camera`, `object`, `grid.rot_deg`, `seed`). `info` holds the
-    yaw ambiguity (:func:`yaw_ambiguity`) and, for the fitted camera, the fit (:func:`camera_fit.fit_camera`).
+    `camera_json` is the set's camera.json (`camera`, `object`, `grid.rot_deg`). The fitted camera is fitted with
+    `fit_seed` (the ``beyond`` pipeline's ``beyond.baselines.fit_seed``; the recipe's ``augment.seed`` is the same
+    by default, so both use one fit of a set's pairs). `info` holds the yaw ambiguity (:func:`yaw_ambiguity`) and,
+    for the fitted camera, the fit (:func:`camera_fit.fit_camera`).
     """
     if method not in METHODS:
         raise ValueError(f"unknown baseline method {method!r}; expected one of {METHODS}")
@@ -98,7 +100,9 @@ def baseline_run(method: str, table: pd.DataFrame, camera_json: dict) -> tuple[p
         train = table[table["split"] == "train"]
         if train.empty:
             raise ValueError("table: no rows with split == 'train'; the fitted camera needs training pairs")
-        fit = fit_camera(train, width, height, seed=int(camera_json.get("seed", 0)))
+        start = time.perf_counter()
+        fit, info["fit_seconds"] = fit_camera_timed(train, width, height, seed=int(fit_seed))
+        info["fit_call_seconds"] = time.perf_counter() - start  # less than fit_seconds where a kept fit was reused
         camera, obj, yaw_range = fit["camera"], fit["object"], fit["yaw_range"]
         info["fit"] = fit
     solution = oracle_solution(test, camera, obj, yaw_range)
@@ -111,9 +115,9 @@ def baseline_run(method: str, table: pd.DataFrame, camera_json: dict) -> tuple[p
     return out[PREDICTION_COLUMNS], info
 
 
-def baseline_predictions(method: str, table: pd.DataFrame, camera_json: dict) -> pd.DataFrame:
+def baseline_predictions(method: str, table: pd.DataFrame, camera_json: dict, fit_seed: int = 0) -> pd.DataFrame:
     """Test-split predictions of `method` ("oracle" or "fitted_camera") with the models' prediction columns."""
-    return baseline_run(method, table, camera_json)[0]
+    return baseline_run(method, table, camera_json, fit_seed)[0]
 
 
 def baseline_scores(predictions: pd.DataFrame, width: int, height: int) -> dict:
@@ -127,15 +131,15 @@ def baseline_scores(predictions: pd.DataFrame, width: int, height: int) -> dict:
 
 
 def baseline_row(
-    method: str, set_name: str, mode: str, table: pd.DataFrame, camera_json: dict
+    method: str, set_name: str, mode: str, table: pd.DataFrame, camera_json: dict, fit_seed: int = 0
 ) -> tuple[pd.DataFrame, dict]:
     """(test predictions, the row of the ``beyond`` pipeline's baseline table) of `method` on one set and mode:
     ``run_name``, ``set``, ``mode``, ``method``, ``test_acc``, ``test_ME``, ``test_MXE``, ``width``, ``height``
-    and ``seconds`` (the wall time of the fit and the inversion)."""
+    and ``seconds`` (the wall time of the fit, counted also where a kept fit was reused, and the inversion)."""
     width, height = int(table["width"].iloc[0]), int(table["height"].iloc[0])
     start = time.perf_counter()
-    predictions = baseline_predictions(method, table, camera_json)
-    seconds = time.perf_counter() - start
+    predictions, info = baseline_run(method, table, camera_json, fit_seed)
+    seconds = time.perf_counter() - start + info.get("fit_seconds", 0.0) - info.get("fit_call_seconds", 0.0)
     scores = {f"test_{k}": v for k, v in baseline_scores(predictions, width, height).items()}
     row = {
         "run_name": f"{method}-{set_name}-{mode}",

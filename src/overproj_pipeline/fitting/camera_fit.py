@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import time
 from collections import OrderedDict
 
 import numpy as np
@@ -50,7 +51,7 @@ MAX_ITER = 200  # Levenberg-Marquardt iterations per joint fit
 GLOBAL_STEP = 1e-6  # forward-difference step of the globals
 JOINT_TIE = 1e-6  # joint fits whose costs differ by less than this share are equal (the first start is kept)
 FITS_KEPT = 16  # fits kept in memory: a beyond run fits each set's training pairs twice (baseline and recipe)
-_FITS: OrderedDict[str, dict] = OrderedDict()
+_FITS: OrderedDict[str, tuple[dict, float]] = OrderedDict()  # key -> (fit, seconds it took)
 
 
 def camera_dict(g: np.ndarray, width: int, height: int) -> dict:
@@ -237,8 +238,15 @@ def fit_camera(train: pd.DataFrame, width: int, height: int, seed: int = 0) -> d
     `yaw_range` (of the fitted training yaws, see YAW_IQR_WIDEN) and `residual`: RMS and max residual of
     boxes and projections (px), the cost, the last fit's iterations, how many poses the restarts improved
     and the winning start's HFOV. The last FITS_KEPT fits are kept in memory: the same pairs, image size and seed
-    get a copy of theirs (:func:`forget_fits` empties them).
+    get a copy of theirs (:func:`forget_fits` empties them); :func:`fit_camera_timed` also says how long the fit
+    took when it was made.
     """
+    return fit_camera_timed(train, width, height, seed)[0]
+
+
+def fit_camera_timed(train: pd.DataFrame, width: int, height: int, seed: int = 0) -> tuple[dict, float]:
+    """(:func:`fit_camera`'s fit, the wall seconds that fit took when it was computed, by this call or the earlier
+    one whose fit was kept)."""
     check_table(train, "train split")
     if len(train) < 3:
         raise ValueError(f"train split: {len(train)} rows; the camera fit needs at least 3 labelled boxes")
@@ -247,13 +255,15 @@ def fit_camera(train: pd.DataFrame, width: int, height: int, seed: int = 0) -> d
     key.update(boxes.tobytes())
     key.update(proj.tobytes())
     key = key.hexdigest()
-    fit = _FITS.get(key)
-    if fit is None:  # the fit is a function of these values alone: the same pairs give the same fit
-        fit = _FITS[key] = _fit(boxes, proj, width, height, seed)
+    kept = _FITS.get(key)
+    if kept is None:  # the fit is a function of these values alone: the same pairs give the same fit
+        start = time.perf_counter()
+        fit = _fit(boxes, proj, width, height, seed)
+        kept = _FITS[key] = (fit, time.perf_counter() - start)
     _FITS.move_to_end(key)
     while len(_FITS) > FITS_KEPT:
         _FITS.popitem(last=False)
-    return copy.deepcopy(fit)
+    return copy.deepcopy(kept[0]), kept[1]
 
 
 def forget_fits() -> None:

@@ -77,6 +77,7 @@ def check_numerics(params: dict) -> None:
             "--config or code that runs later"
         )
     numerics.verify_torch()
+    numerics.verify_numpy()
 
 
 def tracking_uri_source(conf: Path, envs: list[str]) -> tuple[str | None, Path | None]:

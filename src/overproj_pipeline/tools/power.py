@@ -63,7 +63,8 @@ KINDS |= {"test_MXE": "relative", "test_MME": "relative", "test_MME_ref": "relat
 KINDS |= {"bbox_sigma": "relative", "proj_sigma": "relative"}
 PORTABLE = {"OVERPROJ_NUMERICS": "portable"}  # the probes' numerics: the same numbers on every x86-64 CPU
 # "another machine" for the changes: the settings that change which machine code numpy, OpenBLAS, MKL and glibc run
-# here, in portable numerics (the ci profile's test uses the same ones)
+# here, in portable numerics (the ci profile's test uses the same ones). Portable numerics now pin numpy's dispatch
+# themselves (core/numerics.PORTABLE_ENV replaces this NPY_DISABLE_CPU_FEATURES), so numpy's part is the same here.
 STAND_IN = PORTABLE | {
     "NPY_DISABLE_CPU_FEATURES": "X86_V3",
     "OPENBLAS_CORETYPE": "Prescott",

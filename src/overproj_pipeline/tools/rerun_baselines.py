@@ -32,17 +32,28 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import pandas as pd
+import yaml
 
 from overproj_pipeline.fitting import baselines
 from overproj_pipeline.reporting.beyond import gap_closed
 
 DATA = Path("data/01_raw/OverheadSimIntenseye")
 RESULTS = Path("results/beyond")
+PARAMETERS = Path("conf/base/parameters_beyond.yml")
 LIMIT_MODE = "both_dev"  # the limit table's mode (conf/base/parameters_beyond.yml: beyond.mode)
 
 
-def recompute(rows: pd.DataFrame, data: Path) -> pd.DataFrame:
-    """The rows of `rows` (run_name, set, mode, method, ...) recomputed from the simulated sets under `data`."""
+def config_fit_seed(path: Path = PARAMETERS) -> int:
+    """``beyond.baselines.fit_seed`` of the project's parameters_beyond.yml (the seed the pipeline fits with)."""
+    value = (yaml.safe_load(path.read_text()) or {}).get("beyond", {}).get("baselines", {}).get("fit_seed", 0)
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"{path}: beyond.baselines.fit_seed is {value!r}; expected an integer >= 0")
+    return value
+
+
+def recompute(rows: pd.DataFrame, data: Path, fit_seed: int = 0) -> pd.DataFrame:
+    """The rows of `rows` (run_name, set, mode, method, ...) recomputed from the simulated sets under `data`, the
+    fitted camera fitted with `fit_seed`."""
     from overproj_pipeline.framework.datasets.simulated import SimulatedSetsDataset
 
     sets = SimulatedSetsDataset(str(data)).load()
@@ -50,7 +61,7 @@ def recompute(rows: pd.DataFrame, data: Path) -> pd.DataFrame:
     for key, part in rows.groupby(["set", "mode"], sort=False):
         loaded = sets[f"{key[0]}/{key[1]}"]()
         for method in part["method"]:
-            _, row = baselines.baseline_row(method, key[0], key[1], loaded["table"], loaded["record"])
+            _, row = baselines.baseline_row(method, key[0], key[1], loaded["table"], loaded["record"], fit_seed)
             print(f"{row['run_name']}: acc {row['test_acc']:.4f}, ME {row['test_ME']:.4f} px", flush=True)
             out.append(row)
     return pd.DataFrame(out)
@@ -134,14 +145,16 @@ def _record(folder: Path, key: str, entry: dict, source_commit: str | None = Non
     return entry
 
 
-def write(folder: Path, committed: pd.DataFrame, merged: pd.DataFrame, note: str) -> dict:
-    """Write ``baselines.csv``, the limit table and plot and the ``baselines_rerun`` provenance entry."""
+def write(folder: Path, committed: pd.DataFrame, merged: pd.DataFrame, note: str, fit_seed: int = 0) -> dict:
+    """Write ``baselines.csv``, the limit table and plot and the ``baselines_rerun`` provenance entry (with the
+    camera fit's seed, ``fit_seed``)."""
     merged.to_csv(folder / "baselines.csv", index=False)
     _write_limit(folder, limit_with(pd.read_csv(folder / "limit.csv"), merged))
     entry = {
         "files": ["baselines.csv", "limit.csv", "limit.png"],
         "command": "python -m overproj_pipeline.tools.rerun_baselines",
         "note": note,
+        "fit_seed": int(fit_seed),
         "changed": changes(committed, merged),
     }
     return _record(folder, "baselines_rerun", entry)
@@ -177,6 +190,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", type=Path, default=DATA, help="the simulated sets (the simulate pipeline's output)")
     parser.add_argument("--results", type=Path, default=RESULTS, help="the committed beyond results")
     parser.add_argument("--note", default="", help="why the rows were recomputed (kept in provenance.json)")
+    parser.add_argument(
+        "--fit-seed", type=int, help=f"the camera fit's seed (default: beyond.baselines.fit_seed of {PARAMETERS})"
+    )
     parser.add_argument("--rows", type=Path, help="merge these computed rows instead of recomputing them")
     parser.add_argument("--check", action="store_true", help="compare only; exit 1 if an accuracy differs")
     parser.add_argument("--out", type=Path, help="with --check: write the recomputed rows here")
@@ -188,7 +204,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.results}: recipe table replaced, {len(entry['changed'])} accuracies changed")
         return 0
     committed = pd.read_csv(args.results / "baselines.csv")
-    rows = pd.read_csv(args.rows) if args.rows else recompute(committed, args.data)
+    fit_seed = config_fit_seed() if args.fit_seed is None else args.fit_seed  # --rows: the seed they were made with
+    rows = pd.read_csv(args.rows) if args.rows else recompute(committed, args.data, fit_seed)
     if args.out:
         rows.to_csv(args.out, index=False)
     merged = merge(committed, rows)
@@ -197,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name}: acc {change['test_acc'][0]:.4f} -> {change['test_acc'][1]:.4f}")
     if args.check:
         return 1 if changed else 0
-    write(args.results, committed, merged, args.note)
+    write(args.results, committed, merged, args.note, fit_seed)
     print(f"{args.results}: {len(merged)} baseline rows recomputed, {len(changed)} accuracies changed")
     return 0
 

@@ -35,7 +35,9 @@ def run_baselines(
         for mode in cfg.baselines.modes:
             data = simulated_sets[f"{set_name}/{mode}"]()
             for method in cfg.baselines.methods:
-                p, row = baselines.baseline_row(method, set_name, mode, data["table"], data["record"])
+                p, row = baselines.baseline_row(
+                    method, set_name, mode, data["table"], data["record"], cfg.baselines.fit_seed
+                )
                 log.info(
                     "%s: test acc %.3f, ME %.2f px (%.1f s)",
                     row["run_name"],
