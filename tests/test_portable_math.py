@@ -39,7 +39,9 @@ def test_fma_is_rounded_once_like_exact_arithmetic():
 
 def test_a_few_values_give_the_same_bits_as_the_array_path():
     """fma computes up to SCALAR_FMA_MAX values one by one in Python: the same operations, so the same bits as the
-    array path, for hard triples and for inputs outside its guarantee (non-finite, huge, subnormal)."""
+    array path, for hard triples and for inputs outside its guarantee (non-finite, huge, subnormal). A NaN result is
+    the one NaN in both: the sign bit of a NaN that an operation makes is the kernel's choice (numpy's SSE loops and
+    Python's floats gave (1e308, -0.0, nan) NaNs of both signs on an AVX-512 machine)."""
     a, b, c = _hard_triples(4000, np.random.default_rng(11))
     odd = [np.inf, -np.inf, np.nan, 0.0, -0.0, 1e308, -1e308, 5e-324, 2.0**-1060, 1e200]
     rng = np.random.default_rng(12)
@@ -85,8 +87,10 @@ def test_blocks_of_broadcast_operands_give_the_bits_of_the_whole_array(shapes):
         th, tl = portable._two_sum(c, ph)
         whole = th + portable._sum_round_to_odd(tl, pl)
         got = portable.fma(a, b, c)
+    whole[np.isnan(whole)] = np.nan  # fma gives one NaN (a kernel's NaN sign bit is its own choice)
     assert got.size > 2 * portable.FMA_BLOCK and got.shape == whole.shape
     assert got.tobytes() == whole.tobytes()
+    assert {v.tobytes() for v in got[np.isnan(got)]} == {np.array(np.nan).tobytes()}
     finite = np.flatnonzero(np.isfinite(got))[:: max(1, got.size // 3000)]
     x, y, z = (np.broadcast_to(v, got.shape).ravel()[finite] for v in (a, b, c))
     assert got.ravel()[finite].tolist() == [_exact_fma(*t) for t in zip(x.tolist(), y.tolist(), z.tolist())]

@@ -64,7 +64,8 @@ def _fma_scalar(a: float, b: float, c: float) -> float:
     s, e = _two_sum(tl, pl)
     if e != 0 and not _INT64.unpack(_DOUBLE.pack(s))[0] & 1:  # rounded to odd, as _sum_round_to_odd
         s = math.nextafter(s, math.inf if e > 0 else -math.inf)
-    return th + s
+    out = th + s
+    return math.nan if out != out else out  # one NaN: its sign bit is the kernel's choice
 
 
 SCALAR_FMA_MAX = 16  # up to this many values, :func:`fma` computes value by value in Python (measured faster)
@@ -139,6 +140,7 @@ def _fma_array(a, b, c, shape: tuple) -> np.ndarray:
     e += pl
     if not np.isfinite(s).all():  # an infinite or NaN value (a point behind the camera): _to_odd's own steps
         th += _to_odd(s, e)
+        th[np.isnan(th)] = np.nan  # one NaN: the sign bit of a NaN a kernel makes is its own choice (SSE vs AVX)
         return th
     # s rounded to odd (_to_odd): where e != 0 and s's last bit is 0, the neighbour toward e; s is then not 0 (a sum
     # of two floats rounded to 0 is exact), so that neighbour's bits are s's plus 1 away from zero or minus 1 toward it

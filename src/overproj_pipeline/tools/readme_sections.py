@@ -428,14 +428,16 @@ def sweep_vs_paper_section(tables: dict, paper: dict) -> str:
     text = sweep_vs_paper.markdown(tables["sweep_vs_paper"], "sweep_vs_paper")
     compared = set(tables["sweep_vs_paper"]["arch"])
     missing = [a for a in ARCHS if a not in compared]
-    note = (
-        _wrap(
-            f"Not run: {', '.join(missing)}. It compares a study's choice, and the study of {', '.join(missing)} "
-            "has not been run (Table 3 above)."
-        )
-        if missing
-        else ""
-    )
+    swept = set(tables["studies"]["study"]) if "studies" in tables else set()
+    reasons = [
+        f"{', '.join(a for a in missing if a not in swept)}: it compares a study's choice, and that study has not "
+        "been run (Table 3 above)",
+        f"{', '.join(a for a in missing if a in swept)}: its study ran (Table 3 above), but the comparison's grid "
+        "(`conf/base/parameters_sweep_vs_paper.yml`) leaves it out; its runs (the five sets, three seeds, the preset "
+        "and the choice, at 5000 epochs) are the costliest of the grid ([the budget](#the-budget))",
+    ]
+    picked = [r for r, some in zip(reasons, (set(missing) - swept, set(missing) & swept), strict=True) if some]
+    note = _wrap("Not run: " + "; ".join(picked) + ".") if missing else ""
     return (
         "\n" + text.split("\n", 2)[2] + ("\n" + note if note else "")
     )  # without its heading: the document has its own
