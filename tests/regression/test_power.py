@@ -124,3 +124,17 @@ def test_the_tool_reads_the_paths_it_is_given(tmp_path):
         power.main(["check", "--data", str(missing), "--baseline", str(HERE / "power_baseline.json")])
     with pytest.raises(FileNotFoundError, match="no_baseline.json"):
         power.main(["check", "--baseline", str(tmp_path / "no_baseline.json")])
+
+
+@pytest.mark.slow  # Set01 simulated (a few seconds)
+def test_the_committed_probe_set_is_set01_of_the_canonical_data():
+    """The power results (results/regression/) train on the committed probe set: it is what make_probe_data takes
+    from Set01 both_dev as conf/base simulates it (the canonical data of results/data_digests.json), to the bit."""
+    from overproj_pipeline.tools import data_digests
+
+    made = power.make_probe_data(bench.project_parameters(None))
+    committed = power.read_probe_data(HERE / "probe_data.csv")
+    pd.testing.assert_frame_equal(made, committed, check_exact=True, check_dtype=False)
+    record = json.loads((ROOT / "results/regression/provenance.json").read_text())
+    assert record["data"]["data_digests"]["Set01"] == data_digests.committed(ROOT)["sets"]["Set01"]["digest"]
+    assert "results/regression" in data_digests.UNKEYED

@@ -97,6 +97,10 @@ UNKEYED = {
         "ct_paired.csv": "other (from the AVX-512 machine's runs of Tables 4 and 7)",
         "data_rich.csv": "other (the beyond run on the AVX-512 machine)",
     },
+    "results/regression": {
+        "power.csv": "canonical (the probes train on tests/regression/probe_data.csv: Set01 both_dev of the canonical "
+        "data, its train split and the first 300 val and test poses, as power.make_probe_data takes them)",
+    },
     "results/sweep": {
         "studies.csv": "canonical (the studies ran on the AMD machine)",
         "trials.csv": "canonical (the studies ran on the AMD machine)",
