@@ -3,7 +3,9 @@
 
 from __future__ import annotations
 
+import ast
 import json
+import os
 import shutil
 import sys
 import tempfile
@@ -49,6 +51,48 @@ def logged(tmp_path_factory, empty_mlflow_store) -> dict:
         serving.log_model(net, SETTINGS, BOXES.astype("float64"))
     champion = serving.register_champion(run.info.run_id, net, SETTINGS, BOXES.astype("float64"), ZONES, "Tiny")
     return {"folder": tmp, "uri": uri, "run_id": run.info.run_id, "champion": champion}
+
+
+def test_a_logged_model_carries_the_code_it_imports_and_no_more(logged):
+    """The model's code folder holds the package files of serving.SERVED_CODE, byte for byte, and the pipelines,
+    tools and reporting not; a loaded model imports nothing of the package outside them."""
+    import subprocess
+
+    folder = Path(
+        mlflow.artifacts.download_artifacts(
+            run_id=logged["run_id"],
+            artifact_path="model/code",
+            tracking_uri=logged["uri"],
+            dst_path=str(logged["folder"] / "dl"),
+        )
+    )
+    package = Path(serving.__file__).parent
+    carried = {p.relative_to(folder / "overproj_pipeline").as_posix() for p in folder.rglob("*.py")}
+    want = {
+        p.relative_to(package).as_posix()
+        for part in serving.SERVED_CODE
+        for p in ((package / part).rglob("*.py") if (package / part).is_dir() else [package / part])
+    }
+    assert carried == want and "pipelines/__init__.py" not in carried
+    assert all((folder / "overproj_pipeline" / f).read_bytes() == (package / f).read_bytes() for f in carried)
+    code = (
+        "import sys, mlflow, pandas as pd; m = mlflow.pyfunc.load_model(sys.argv[1]); "
+        "m.predict(pd.DataFrame([[600.0, 300.0, 660.0, 380.0]], columns=['x_l', 'y_t', 'x_r', 'y_b'])); "
+        "print(sorted(k for k in sys.modules if k.startswith('overproj_pipeline')))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code, f"runs:/{logged['run_id']}/model"],
+        env={**os.environ, "MLFLOW_TRACKING_URI": logged["uri"]},
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    imported = {
+        m.removeprefix("overproj_pipeline").lstrip(".").replace(".", "/")
+        for m in ast.literal_eval(done.stdout.strip().splitlines()[-1])
+    }
+    outside = [m for m in imported if m and not any(f.startswith(m) for f in carried)]
+    assert outside == [], outside
 
 
 @pytest.mark.slow

@@ -112,7 +112,9 @@ def _differences(remote: dict, local: dict, where: str = "") -> list[str]:
 
 @pytest.mark.slow
 @pytest.mark.process
-def test_runs_models_and_tables_land_on_a_tracking_server_as_in_the_local_store(project, tmp_path, monkeypatch):
+def test_runs_models_and_tables_land_on_a_tracking_server_as_in_the_local_store(
+    project, tmp_path, monkeypatch, empty_mlflow_store
+):
     _annotation_set(project)
     previous = mlflow.get_tracking_uri()
     try:
@@ -121,6 +123,7 @@ def test_runs_models_and_tables_land_on_a_tracking_server_as_in_the_local_store(
         shutil.rmtree(project / "data/06_models")  # nothing of the first run is read back
         port, server_dir = _free_port(), tmp_path / "server"
         server_dir.mkdir()
+        shutil.copy(empty_mlflow_store, server_dir / "server.db")  # the schema made once per session
         command = [
             sys.executable,
             "-m",

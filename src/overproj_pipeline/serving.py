@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import logging
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -128,6 +129,25 @@ def _label(label):
     return label.item() if isinstance(label, np.generic) else label
 
 
+# What a loaded model imports of the package (its pyfunc_model.py imports this module, which imports core/): the
+# model carries these, not the pipelines, tools and reporting (a quarter of the files to upload to a tracking server).
+SERVED_CODE = ("__init__.py", "serving.py", "core", "tracking/__init__.py", "tracking/pyfunc_model.py")
+
+
+def _served_code(folder: Path) -> Path:
+    """A copy of :data:`SERVED_CODE` of this package under ``folder/code/overproj_pipeline`` (its Python files)."""
+    package = Path(__file__).parent
+    out = folder / "code" / package.name
+    for part in SERVED_CODE:
+        source = package / part
+        files = sorted(source.rglob("*.py")) if source.is_dir() else [source]
+        for file in files:
+            target = out / file.relative_to(package)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(file, target)
+    return out
+
+
 def log_model(model: OverProjNet, settings: dict, example: pd.DataFrame, zones: dict | None = None, name="model"):
     """Log ``model`` to the active MLflow run as ``name`` (pyfunc, with signature and an input example), with its
     zone calibration (:func:`overproj_pipeline.core.zones.served_calibration`) where given; the model info."""
@@ -145,7 +165,7 @@ def log_model(model: OverProjNet, settings: dict, example: pd.DataFrame, zones: 
             artifacts=artifacts,
             signature=signature(zones["levels"] if zones else ()),
             input_example=example[BOX].astype("float64"),
-            code_paths=[str(Path(__file__).parent)],  # the model carries this package's code (overproj_pipeline/)
+            code_paths=[str(_served_code(Path(tmp)))],  # the model carries the package's code that it imports
             pip_requirements=[
                 f"torch=={torch.__version__.split('+')[0]}",
                 f"mlflow=={mlflow.__version__}",

@@ -53,17 +53,23 @@ def server(command: list[str], cwd: Path, url: str, log: Path, timeout: float = 
             except OSError:
                 pass
             assert time.monotonic() < deadline, f"{url} did not answer in {timeout} s:\n{log.read_text()[-4000:]}"
-            time.sleep(1)
+            time.sleep(POLL_S)
         yield
     finally:
         stop(proc)
 
 
-def stop(proc: subprocess.Popen) -> None:
-    """End a process started in its own session, and its children: SIGTERM, then SIGKILL after 20 s."""
+POLL_S = 0.2  # how often a starting server is asked whether it answers
+STOP_GRACE_S = 3.0  # how long a server may take to exit after SIGTERM before its group is killed
+
+
+def stop(proc: subprocess.Popen, grace: float = STOP_GRACE_S) -> None:
+    """End a process started in its own session, and its children: SIGTERM, then SIGKILL after ``grace`` seconds
+    (what a test reads of a server is read before it stops; an MLflow server with a client's keep-alive connection
+    open took 12 s to exit on SIGTERM)."""
     os.killpg(proc.pid, signal.SIGTERM)
     try:
-        proc.wait(timeout=20)
+        proc.wait(timeout=grace)
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=20)
