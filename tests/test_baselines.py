@@ -535,7 +535,7 @@ import overproj_pipeline  # first: its numerics before numpy loads
 import pandas as pd
 from overproj_pipeline.fitting.camera_fit import fit_camera
 train = pd.read_parquet(sys.argv[1])
-print(hashlib.sha256(json.dumps(fit_camera(train, int(sys.argv[2]), int(sys.argv[3]), seed=0)).encode()).hexdigest())
+print(hashlib.sha256(json.dumps(fit_camera(train, int(sys.argv[2]), int(sys.argv[3]), seed=3)).encode()).hexdigest())
 """
 
 
@@ -556,10 +556,14 @@ def test_the_camera_fit_in_portable_numerics_is_the_same_under_other_cpu_kernels
     from overproj_pipeline.core import numerics
 
     small = copy.deepcopy(SET)
-    small["split"] = {"train": 0.05, "val": 0.05, "test": 0.2}
+    small["split"] = {
+        "train": 0.05,
+        "val": 0.05,
+        "test": 0.2,
+    }  # the pairs and seed of the last-bit test: its fit is kept
     train = _split(simulate_set(small, seed=0, modes=("both_dev",))["both_dev"], "train")
     train.to_parquet(tmp_path / "train.parquet")  # the same float64 bits in the other processes
-    here = hashlib.sha256(json.dumps(fit_camera(train, W, H, seed=0)).encode()).hexdigest()
+    here = hashlib.sha256(json.dumps(fit_camera(train, W, H, seed=3)).encode()).hexdigest()
     env = {k: v for k, v in os.environ.items() if k not in numerics.PORTABLE_ENV}
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "src"), env.get("PYTHONPATH", "")])
     for other in OTHER_AVX2_CPUS:
