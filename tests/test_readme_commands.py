@@ -28,7 +28,13 @@ from packaging.requirements import Requirement
 
 from overproj_pipeline.tracking import store as mlflow_store
 from tests.helpers import commands
-from tests.helpers.servers import free_port as _free_port, server as _server, stop as _stop, subprocess_env as _env
+from tests.helpers.servers import (
+    POLL_S as _POLL_S,
+    free_port as _free_port,
+    server as _server,
+    stop as _stop,
+    subprocess_env as _env,
+)
 
 # one worker runs this module, so that its module fixtures are built once (pytest-xdist --dist loadgroup)
 pytestmark = pytest.mark.xdist_group("readme_project")
@@ -349,7 +355,7 @@ def _wait_for(url: str, pid: int, log: Path, timeout: float = 180) -> None:
         except OSError:
             pass
         assert time.monotonic() < deadline, f"{url} did not answer in {timeout} s:\n{log.read_text()[-4000:]}"
-        time.sleep(1)
+        time.sleep(_POLL_S)
 
 
 def _group_ended(pgid: int, timeout: float = 30) -> bool:
