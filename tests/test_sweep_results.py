@@ -69,7 +69,8 @@ def test_a_new_study_joins_the_committed_ones_and_replaces_itself_when_merged_ag
     assert table.to_csv(index=False) == sweep_vs_paper.paired_table(
         pd.read_csv(folder / "sweep_vs_paper_runs.csv")
     ).to_csv(index=False)
-    assert set(table["arch"]) == {*studies["study"], "S/mhoe"} and "sweep_vs_paper.csv" in written
+    compared = set(pd.read_csv(ROOT / committed.SWEEP / "sweep_vs_paper.csv")["arch"])  # XL's study is not
+    assert set(table["arch"]) == {*compared, "S/mhoe"} and "sweep_vs_paper.csv" in written
     provenance = json.loads((folder / "provenance.json").read_text())
     before = json.loads((ROOT / committed.SWEEP / "provenance.json").read_text()).get("merged", [])
     assert provenance["merged"][: len(before)] == before  # the committed merges are kept

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+import yaml
 
 from overproj_pipeline.tools import committed, fidelity_results, readme_sections
 from tests.helpers import ROOT
@@ -154,10 +155,15 @@ def test_the_committed_sweep_results_follow_from_their_runs():
     assert sweep_vs_paper.paired_table(runs).to_csv(index=False) == table.to_csv(index=False)
     assert set(runs["epochs"]) == {5000} and (table["n_seeds"] == 3).all()  # the paper's epochs, three seeds
     studies = pd.read_csv(folder / "studies.csv")
-    assert sorted(studies["study"]) == sorted(dict.fromkeys(table["arch"]))  # every swept study is compared
+    config = yaml.safe_load((ROOT / "conf/base/parameters_sweep_vs_paper.yml").read_text())["sweep_vs_paper"]
+    gridded = {
+        sweep_vs_paper.study_key(a, lo) for g in config["grid"] for a in g["arch"] for lo in g.get("loss", ["mse"])
+    }
+    compared = set(studies["study"]) & gridded  # every swept study that the comparison's grid names (not XL)
+    assert sorted(compared) == sorted(dict.fromkeys(table["arch"])) and "XL" in set(studies["study"]) - compared
     swept = runs[runs["hyperparameters"] == "sweep"]
     study = [sweep_vs_paper.study_key(a, lo) for a, lo in zip(swept["arch"], swept["loss"])]
-    for row in studies.to_dict("records"):  # the sweep's runs trained the study's chosen trial
+    for row in studies[studies["study"].isin(compared)].to_dict("records"):  # the sweep's runs: the chosen trial
         assert set(swept.loc[[s == row["study"] for s in study], "lr"]) == {row["best_lr"]}, row["study"]
     provenance = json.loads((folder / "provenance.json").read_text())
     assert provenance["source_commit"] and set(provenance["budget"]) == set(studies["study"])

@@ -102,8 +102,8 @@ UNKEYED = {
         "data, its train split and the first 300 val and test poses, as power.make_probe_data takes them)",
     },
     "results/sweep": {
-        "studies.csv": "canonical (the studies ran on the AMD machine)",
-        "trials.csv": "canonical (the studies ran on the AMD machine)",
+        "studies.csv": "canonical (XS-L, M/mhoe and linear ran on the AVX2 AMD machine, XL on the AVX-512 one)",
+        "trials.csv": "canonical (XS-L, M/mhoe and linear ran on the AVX2 AMD machine, XL on the AVX-512 one)",
     },
 }
 
