@@ -95,6 +95,27 @@ def test_a_logged_model_carries_the_code_it_imports_and_no_more(logged):
     assert outside == [], outside
 
 
+def _framework_file() -> str:
+    import overproj_pipeline.framework
+
+    return overproj_pipeline.framework.__file__
+
+
+def test_a_model_loaded_here_leaves_sys_path_to_the_installed_package(logged, monkeypatch):
+    """MLflow puts a loaded model's code folder (a partial copy of the package) first on sys.path; a worker
+    process started afterwards (Dask's, multiprocessing's spawn) inherits that path. The loaded model takes its
+    folder off again where the package came from elsewhere, so such a worker imports the whole installed package."""
+    import multiprocessing
+
+    monkeypatch.setattr(sys, "path", list(sys.path))
+    before = list(sys.path)
+    mlflow.pyfunc.load_model(f"runs:/{logged['run_id']}/model")
+    assert sys.path == before
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        child = pool.apply(_framework_file)
+    assert Path(child).parent.parent == Path(serving.__file__).parent
+
+
 @pytest.mark.slow
 def test_the_champion_returns_each_projection_and_its_zone(logged, model):
     """The registered model answers the plain model's projections plus one zone radius per level, by box height."""

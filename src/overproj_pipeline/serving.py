@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
@@ -74,6 +76,7 @@ class OverProjPyfunc(mlflow.pyfunc.PythonModel):
     """Loads the weights and the preprocessing settings saved beside them."""
 
     def load_context(self, context) -> None:
+        drop_shadowing_code_folders()
         self.settings = json.loads(Path(context.artifacts["settings"]).read_text())
         self.model = model_from_weights(self.settings, torch.load(context.artifacts["weights"], weights_only=True))
         zones = context.artifacts.get("zones")
@@ -95,6 +98,24 @@ class OverProjPyfunc(mlflow.pyfunc.PythonModel):
             for i, column in enumerate(zone_columns(self.zones["levels"])):
                 out[column] = r[:, i]
         return out
+
+
+def drop_shadowing_code_folders() -> None:
+    """Remove from ``sys.path`` the ``code`` folders of loaded models that hold another copy of this package.
+
+    MLflow puts a loaded model's ``code`` folder first on ``sys.path`` and leaves it there. Where the package was
+    imported from elsewhere (the installed project), that folder holds a partial copy of it (:data:`SERVED_CODE`)
+    that nothing in this process reads, but a process started later inherits the path (multiprocessing's spawn,
+    Dask's workers) and would import that copy, without the rest of the package (``No module named
+    'overproj_pipeline.framework'``). A process that imported the package from the model's folder keeps it."""
+    home = Path(__file__).resolve().parents[1]  # the folder this package was imported from
+
+    def shadows(entry: str) -> bool:
+        folder = Path(entry or os.getcwd()).resolve()
+        copy = folder / Path(__file__).parent.name / "__init__.py"
+        return folder != home and copy.is_file() and (folder.parent / "MLmodel").is_file()
+
+    sys.path[:] = [entry for entry in sys.path if not shadows(entry)]
 
 
 def boxes_from_input(model_input: pd.DataFrame, width: int, height: int) -> np.ndarray:
