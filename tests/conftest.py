@@ -34,6 +34,18 @@ def pytest_configure(config):
             os.environ["PYTEST_DEBUG_TEMPROOT"] = str(MEMORY_TEMP)
 
 
+def pytest_collection_modifyitems(config, items):
+    """The longest work first, so that the two xdist workers end together (longest-first scheduling): the modules
+    that one worker runs whole (``xdist_group``) with a slow test, then the other slow tests, then the rest; each in
+    collection order. Sent last, a 2-minute group left one worker running alone for that long."""
+
+    def rank(item) -> tuple[bool, bool]:
+        slow = item.get_closest_marker("slow") is not None
+        return (not (slow and item.get_closest_marker("xdist_group") is not None), not slow)
+
+    items.sort(key=rank)
+
+
 @pytest.fixture
 def project(tmp_path, monkeypatch, request) -> Path:
     """A copy of the project's conf/ and pyproject.toml in a temporary folder (own data/ and MLflow store).

@@ -358,14 +358,28 @@ COMMITTED = ROOT / "results/beyond"
 METRIC_TOL_PX = 1e-6  # ME and MXE (px) recomputed on another machine: see PRED_TOL_PX
 
 
+def _baselines_source(provenance: dict) -> dict:
+    """Where the committed baselines come from: the ``baselines_rerun`` entry of a later rerun
+    (``rerun_baselines``), else the export of the ``beyond`` run itself."""
+    return provenance.get("baselines_rerun", provenance)
+
+
+def _fit_seed(source: dict) -> int:
+    """The camera fit's seed of the committed rows: the rerun's, else the ``beyond`` run's (conf/base)."""
+    from tests.helpers.pipelines import params_of
+
+    return source.get("fit_seed", params_of(ROOT)["parameters"]["beyond"]["baselines"]["fit_seed"])
+
+
 def test_the_committed_baselines_cover_the_grid_and_say_where_they_come_from():
     rows = pd.read_csv(COMMITTED / "baselines.csv")
     assert rows["run_name"].is_unique and len(rows) == 5 * 4 * 2
     assert set(rows["mode"]) == {"no_dev", "bbox_dev", "proj_dev", "both_dev"} and set(rows["method"]) == set(METHODS)
     provenance = json.loads((COMMITTED / "provenance.json").read_text())
-    rerun = provenance["baselines_rerun"]
-    assert set(rerun["files"]) <= set(provenance["files"]) and len(rerun["source_commit"]) == 40
-    assert rerun["exported_on"]["cpu_model"] and "/" not in json.dumps({k: rerun[k] for k in ("note", "command")})
+    source = _baselines_source(provenance)
+    assert {"baselines.csv", "limit.csv"} <= set(source["files"]) <= set(provenance["files"])
+    assert len(source["source_commit"]) == 40 and source["exported_on"]["cpu_model"]
+    assert "/" not in json.dumps({k: source.get(k) for k in ("note", "command")})  # no local path
     limit = pd.read_csv(COMMITTED / "limit.csv").set_index("set")
     both = rows[rows["mode"] == "both_dev"].pivot(index="set", columns="method", values="test_acc")
     pd.testing.assert_frame_equal(limit[list(METHODS)], both[list(METHODS)], check_names=False)
@@ -421,12 +435,9 @@ def test_a_committed_fitted_camera_row_reproduces_within_the_stated_tolerance(co
     from overproj_pipeline.tools import regression
 
     committed = pd.read_csv(COMMITTED / "baselines.csv").set_index("run_name")
-    rerun = json.loads((COMMITTED / "provenance.json").read_text())["baselines_rerun"]
+    rerun = _baselines_source(json.loads((COMMITTED / "provenance.json").read_text()))
     data = committed_sets["Set01/both_dev"]()
-    # the seed the committed rows were fitted with: rows rerun before beyond.baselines.fit_seed was read (no
-    # fit_seed in their provenance) were fitted with the seed of the set's camera.json
-    seed = rerun.get("fit_seed", data["record"]["seed"])
-    _, row = baseline_row("fitted_camera", "Set01", "both_dev", data["table"], data["record"], seed)
+    _, row = baseline_row("fitted_camera", "Set01", "both_dev", data["table"], data["record"], _fit_seed(rerun))
     n_test = int((data["table"]["split"] == "test").sum())
     moved = abs(row["test_acc"] - committed.loc["fitted_camera-Set01-both_dev", "test_acc"]) * n_test
     same_kind = not regression.fingerprint_differences(rerun["exported_on"], regression.fingerprint())

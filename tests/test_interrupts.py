@@ -16,8 +16,9 @@ from tests.helpers.pipelines import run_pipeline
 
 TINY = {"simulate": {"generate": ["Set01"], "preview_frames": 1, "sets": {"Set01": {"grid": {"z": {"count": 10}}}}}}
 SET01 = "data/01_raw/OverheadSimIntenseye/Set01"
-# a slower simulate of Set01 with another seed; 100 previews keep the set's write going for a while
-SLOW = "simulate.generate=[Set01],simulate.seed=7,simulate.preview_frames=100"
+# a simulate of Set01 with another seed whose write lasts a while (100 previews), on the tiny grid: the partial set
+# appears as soon as the poses are made
+SLOW = "simulate.generate=[Set01],simulate.seed=7,simulate.preview_frames=100,simulate.sets.Set01.grid.z.count=10"
 
 pytestmark = [pytest.mark.slow, pytest.mark.process]  # real kedro processes, killed
 

@@ -625,8 +625,8 @@ def test_fidelity_results_readme(tmp_path):
     stale = commands.run([*command, "--check"], cwd=tmp_path, env=_env())
     assert stale.returncode != 0 and "docs/results.md differs" in stale.stderr
     out = _run(command, tmp_path)
+    # the rebuilt page is the committed one, which `--check` passes (tests/regression/test_committed_results.py)
     assert "generated sections updated" in out and (tmp_path / "docs/results.md").read_text() == text
-    assert "up to date" in _run([*command, "--check"], tmp_path)
 
 
 DASK_COMMANDS = ("mkdir", "openssl", "dask scheduler", "dask worker", "kedro run --pipelines=train --env dask")
