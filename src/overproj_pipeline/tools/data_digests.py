@@ -90,12 +90,8 @@ MODES = ("no_dev", "bbox_dev", "proj_dev", "both_dev")
 # committed files without run keys, and the data their rows came from (their provenance's sources say where they ran)
 UNKEYED = {
     "results/beyond": {
-        "baselines.csv": "canonical (rerun on the AMD machine, provenance baselines_rerun)",
-        "limit.csv": "mixed: ours_* and ensemble from runs on other data, recipe rerun on the canonical data",
-        "recipe.csv": "canonical (retrained on the AMD machine, provenance recipe_rerun)",
-        "seeds.csv": "other (the beyond run on the AVX-512 machine)",
-        "ct_paired.csv": "other (from the AVX-512 machine's runs of Tables 4 and 7)",
-        "data_rich.csv": "other (the beyond run on the AVX-512 machine)",
+        name: "canonical (the beyond run of 2026-12-24 at cd54ea6 on the AVX-512 AMD machine, native numerics)"
+        for name in ("baselines.csv", "limit.csv", "recipe.csv", "seeds.csv", "ct_paired.csv", "data_rich.csv")
     },
     "results/regression": {
         "power.csv": "canonical (the probes train on tests/regression/probe_data.csv: Set01 both_dev of the canonical "
