@@ -58,6 +58,7 @@ def test_a_logged_model_carries_the_code_it_imports_and_no_more(logged):
     tools and reporting not; a loaded model imports nothing of the package outside them."""
     import subprocess
 
+    mlflow.set_tracking_uri(logged["uri"])  # other tests of this module point MLflow at stores of their own
     folder = Path(
         mlflow.artifacts.download_artifacts(
             run_id=logged["run_id"],
@@ -107,6 +108,7 @@ def test_a_model_loaded_here_leaves_sys_path_to_the_installed_package(logged, mo
     folder off again where the package came from elsewhere, so such a worker imports the whole installed package."""
     import multiprocessing
 
+    mlflow.set_tracking_uri(logged["uri"])
     monkeypatch.setattr(sys, "path", list(sys.path))
     before = list(sys.path)
     mlflow.pyfunc.load_model(f"runs:/{logged['run_id']}/model")
