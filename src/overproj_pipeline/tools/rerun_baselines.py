@@ -32,23 +32,21 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import pandas as pd
-import yaml
 
 from overproj_pipeline.fitting import baselines
+from overproj_pipeline.reporting import beyond
 from overproj_pipeline.reporting.beyond import gap_closed
+from overproj_pipeline.tools import committed
 
 DATA = Path("data/01_raw/OverheadSimIntenseye")
 RESULTS = Path("results/beyond")
-PARAMETERS = Path("conf/base/parameters_beyond.yml")
 LIMIT_MODE = "both_dev"  # the limit table's mode (conf/base/parameters_beyond.yml: beyond.mode)
 
 
-def config_fit_seed(path: Path = PARAMETERS) -> int:
-    """``beyond.baselines.fit_seed`` of the project's parameters_beyond.yml (the seed the pipeline fits with)."""
-    value = (yaml.safe_load(path.read_text()) or {}).get("beyond", {}).get("baselines", {}).get("fit_seed", 0)
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise ValueError(f"{path}: beyond.baselines.fit_seed is {value!r}; expected an integer >= 0")
-    return value
+def config_fit_seed(root: Path = Path(".")) -> int:
+    """``beyond.baselines.fit_seed`` of the project's base parameters, checked as the ``beyond`` pipeline checks it
+    (the seed the pipeline fits with)."""
+    return beyond.config(committed.parameters(root)["beyond"]).baselines.fit_seed
 
 
 def recompute(rows: pd.DataFrame, data: Path, fit_seed: int = 0) -> pd.DataFrame:
@@ -191,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--results", type=Path, default=RESULTS, help="the committed beyond results")
     parser.add_argument("--note", default="", help="why the rows were recomputed (kept in provenance.json)")
     parser.add_argument(
-        "--fit-seed", type=int, help=f"the camera fit's seed (default: beyond.baselines.fit_seed of {PARAMETERS})"
+        "--fit-seed", type=int, help="the camera fit's seed (default: beyond.baselines.fit_seed of conf/base)"
     )
     parser.add_argument("--rows", type=Path, help="merge these computed rows instead of recomputing them")
     parser.add_argument("--check", action="store_true", help="compare only; exit 1 if an accuracy differs")
