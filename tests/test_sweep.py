@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import datetime
 import json
 import os
 import signal
@@ -295,17 +296,39 @@ def test_a_dead_workers_running_trial_is_failed_and_its_parameters_retried(tmp_p
     assert sweep_storage.used_budget(optuna.load_study(study_name="XS", storage=storage)) == 4
 
 
-def test_heartbeats_decide_for_trials_of_other_hosts():
-    now = time.time()
+@pytest.mark.process
+def test_a_trial_left_unstamped_by_a_worker_killed_as_it_asked_is_failed_and_retried_before_the_study_ends(tmp_path):
+    """A worker killed between asking a trial and stamping it leaves a RUNNING trial without owner or heartbeat:
+    a later worker waits ``heartbeat_seconds`` for its stamp, then fails it, retries its parameters and ends with
+    no trial RUNNING."""
+    storage, cfg = _journal(tmp_path / "s.journal"), _cfg(n_trials=3, parallel_trials=3, heartbeat_seconds=1.0)
+    study = sweep_storage.open_study(storage, cfg, "XS", "digest")
+    bare = study.ask(sweep_settings.distributions(cfg.search_space))
+    sweep.run_study(storage, cfg, "XS", DATA, "digest")
+    trials = {t.number: t for t in _trials(storage)}
+    assert trials[bare.number].state.name == "FAIL" and "stale" in trials[bare.number].user_attrs
+    assert not [t for t in trials.values() if t.state.name in ("RUNNING", "WAITING")]
+    (retry,) = [t for t in trials.values() if t.user_attrs.get("retry_of") == bare.number]
+    assert retry.params == bare.params and retry.state.name in ("COMPLETE", "PRUNED")
+    assert sweep_storage.used_budget(optuna.load_study(study_name="XS", storage=storage)) == 3
 
-    def trial(**attrs):
-        return optuna.trial.create_trial(state=optuna.trial.TrialState.RUNNING, user_attrs=attrs)
 
-    assert sweep_storage._is_stale(trial(worker_host="elsewhere", heartbeat=now - 400), 300, now)
-    assert not sweep_storage._is_stale(trial(worker_host="elsewhere", heartbeat=now - 200), 300, now)
+def test_heartbeats_decide_for_trials_of_other_hosts_and_for_unstamped_ones():
+    now, cfg = time.time(), _cfg(grace_seconds=300, heartbeat_seconds=30)
+
+    def trial(started=now, **attrs):
+        frozen = optuna.trial.create_trial(state=optuna.trial.TrialState.RUNNING, user_attrs=attrs)
+        frozen.datetime_start = datetime.datetime.fromtimestamp(started)
+        return frozen
+
+    assert sweep_storage._is_stale(trial(worker_host="elsewhere", heartbeat=now - 400), cfg, now)
+    assert not sweep_storage._is_stale(trial(worker_host="elsewhere", heartbeat=now - 200), cfg, now)
     assert not sweep_storage._is_stale(
-        trial(worker_host=os.uname().nodename, worker_pid=os.getpid(), heartbeat=0), 300, now
+        trial(worker_host=os.uname().nodename, worker_pid=os.getpid(), heartbeat=0), cfg, now
     )
+    assert sweep_storage._is_stale(trial(now - 40), cfg, now)  # never stamped: judged after heartbeat_seconds
+    assert not sweep_storage._is_stale(trial(now - 20), cfg, now)
+    assert sweep_storage._is_stale(trial(now - 40, worker_host="elsewhere"), cfg, now)
 
 
 # --- results ----------------------------------------------------------------------------------------------------

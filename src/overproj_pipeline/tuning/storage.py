@@ -102,15 +102,28 @@ def process_owner() -> dict:
     }
 
 
-def _is_stale(trial, grace_seconds: float, now: float) -> bool:
+def _is_stale(trial, cfg: Sweep, now: float) -> bool:
+    """Whether a RUNNING trial's worker is gone: a worker of this host by its process; a trial not yet stamped (its
+    worker asks it, then stamps it at once; one killed in between leaves it bare) after ``heartbeat_seconds``; a
+    trial of another host once its heartbeat is ``grace_seconds`` old."""
     from overproj_pipeline.core.processes import process_alive
 
     attrs = trial.user_attrs
     if attrs.get("worker_host") == socket.gethostname() and isinstance(attrs.get("worker_pid"), int):
         return not process_alive(attrs["worker_pid"], attrs.get("worker_pid_start", ""))
-    beat = attrs.get("heartbeat")
     started = trial.datetime_start.timestamp() if trial.datetime_start else now
-    return now - (beat if isinstance(beat, (int, float)) else started) > grace_seconds
+    beat = attrs.get("heartbeat")
+    if not isinstance(beat, (int, float)):
+        return now - started > cfg.heartbeat_seconds
+    return now - beat > cfg.grace_seconds
+
+
+def unstamped_running(study) -> list[int]:
+    """Numbers of the RUNNING trials that no worker has stamped yet (see :func:`_is_stale`)."""
+    from optuna.trial import TrialState
+
+    running = study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
+    return [t.number for t in running if not isinstance(t.user_attrs.get("heartbeat"), (int, float))]
 
 
 def trial_id(storage, study, number: int) -> int:
@@ -141,7 +154,7 @@ def fail_stale_trials(study, storage, cfg: Sweep) -> list[int]:
 
     now, failed = time.time(), []
     for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-        if _is_stale(trial, cfg.grace_seconds, now):
+        if _is_stale(trial, cfg, now):
             reason = f"stale: worker {trial.user_attrs.get('worker_host')}:{trial.user_attrs.get('worker_pid')} gone"
             if fail_and_retry(study, storage, trial, reason, cfg.max_retries):
                 failed.append(trial.number)

@@ -7,8 +7,9 @@ key (batch size, scheduler) train as one stack, report their validation accuracy
 
 Several workers (processes or machines) may share a study through one storage (a journal file by default, or any
 Optuna storage URL). Each worker stamps its trials with its host, pid and a heartbeat; a RUNNING trial whose
-process is gone (same host) or whose heartbeat is older than ``grace_seconds`` is failed and its parameters are
-queued again. The sampler is reseeded every round from the base seed, the worker and the study's trial count, so a
+process is gone (same host), whose heartbeat is older than ``grace_seconds``, or that was never stamped (its worker was
+killed as it asked it) within ``heartbeat_seconds`` is failed and its parameters are queued again; a worker whose
+study is full waits for such a trial's verdict before it ends. The sampler is reseeded every round from the base seed, the worker and the study's trial count, so a
 run is reproducible and a resumed study does not replay the parameters it already tried.
 """
 
@@ -37,6 +38,7 @@ from overproj_pipeline.tuning.storage import (
     process_owner,
     study_name,
     trial_id,
+    unstamped_running,
     used_budget,
 )
 
@@ -211,7 +213,7 @@ def confirm_best(study, storage, cfg: Sweep, key: str, data: Mapping[str, np.nda
         _confirm_trial(study, cfg, key, trial, seeds, data)
 
 
-WAIT_POLL_S = 5.0  # how often a worker looks whether the confirmations another worker claimed have finished
+WAIT_POLL_S = 5.0  # how often a worker looks again at the trials or confirmations of other workers
 
 
 def _others_running(study, storage, cfg: Sweep) -> bool:
@@ -280,7 +282,8 @@ def ask_round(study, cfg: Sweep, space: dict, key: str) -> list:
     trials = []
     n_trials, parallel = budget(cfg, key)
     for _ in range(parallel):
-        if used_budget(study) >= n_trials:
+        queued = study.get_trials(deepcopy=False, states=(TrialState.WAITING,))  # counted already; asked first
+        if used_budget(study) >= n_trials and not queued:
             break
         trial = study.ask(space)
         for attr, value in {**process_owner(), "heartbeat": time.time(), "worker": cfg.worker}.items():
@@ -319,6 +322,10 @@ def run_study(
             study_name=name, storage=storage, sampler=make_sampler(cfg, name, n_now), pruner=make_pruner(cfg)
         )
         trials = ask_round(study, cfg, space, key)
+        if not trials and unstamped_running(study):  # a worker killed as it asked: its trial is failed and retried
+            time.sleep(min(WAIT_POLL_S, cfg.heartbeat_seconds))
+            fail_stale_trials(study, storage, cfg)
+            continue
         if not trials:
             break
         rounds += 1
