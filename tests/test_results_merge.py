@@ -130,3 +130,24 @@ def test_the_rows_on_other_data_are_told_by_their_run_keys():
     assert fidelity_results._stale(wrong, parts) == set(fresh["run_name"])
     assert fidelity_results._stale(wrong.assign(set="MyCam"), parts) == set()  # an annotation set has no digest here
     assert fidelity_results._stale(wrong, {}) == set()
+
+
+def _zones(*cells):
+    rows = [{"run_name": f"{a}-{s}-{m}-s0", "set": s, "mode": m, "arch": a} for s, m, a in cells]
+    return pd.DataFrame([{**r, "level": level} for r in rows for level in (0.9, 0.95)])
+
+
+def test_a_zones_export_merges_only_with_the_same_settings_and_data():
+    from overproj_pipeline.tools.zones_results import merged
+
+    record = {"epochs": [5000], "zones": {"bins": 3}, "profile": "base", "data_digest": {"Set01/no_dev": "a"}}
+    new = {**record, "commit": "c", "date": "d", "host": "h", "cpu": "p"}
+    committed = _zones(("Set01", "no_dev", "XL"))
+    table, out = merged(committed, record, _zones(("Set01", "no_dev", "XL"), ("Set01", "no_dev", "XS")), new)
+    assert list(table["run_name"]) == ["XS-Set01-no_dev-s0"] * 2 + ["XL-Set01-no_dev-s0"] * 2  # the grid's order
+    assert out["runs"] == 2 and len(out["missing"]) == 98 and out["merged"][0]["runs_added"] == ["XS-Set01-no_dev-s0"]
+    for field, value in (("epochs", [2000]), ("zones", {"bins": 1}), ("profile", "quick")):
+        with pytest.raises(ValueError, match=f"zones export: {field} .* differ from the committed"):
+            merged(committed, record, committed, {**new, field: value})
+    with pytest.raises(ValueError, match="data Set01/no_dev has digest b, the committed results a"):
+        merged(committed, record, committed, {**new, "data_digest": {"Set01/no_dev": "b"}})

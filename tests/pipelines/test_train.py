@@ -5,6 +5,7 @@ test_experiment_stages.py."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import mlflow
 import numpy as np
@@ -114,6 +115,25 @@ def test_train_grid_tracks_every_run_and_writes_tables(simulated, tmp_path):
     assert set(provenance["data_digest"]) == {"Set01/both_dev", "Set02/both_dev"} and len(provenance["missing"]) == 96
     assert provenance["zones"]["levels"] == [0.9, 0.95]
     assert pd.read_csv(written[0]).equals(zones) and written[2].stat().st_size > 10_000
+
+    # merged into results that hold Set01's runs only: Set02's join them, in the grid's order; nothing is dropped
+    part = tmp_path / "part" / "zones"
+    part.mkdir(parents=True)
+    zones[zones["set"] == "Set01"].to_csv(part / "coverage.csv", index=False)
+    first = {**provenance, "data_digest": {"Set01/both_dev": provenance["data_digest"]["Set01/both_dev"]}}
+    (part / "provenance.json").write_text(json.dumps({**first, "runs": 4, "missing": ["..."]}))
+    again = zones_results.export(
+        project, tmp_path / "part", "test", "1" * 40, "train", folder=Path("zones"), merge=True
+    )
+    both = json.loads(again[1].read_text())
+    assert (
+        pd.read_csv(again[0])
+        .sort_values(["set", "run_name", "level"], ignore_index=True)
+        .equals(zones.sort_values(["set", "run_name", "level"], ignore_index=True))
+    )
+    assert (both["runs"], len(both["missing"]), both["commit"]) == (8, 96, "0" * 40)
+    assert both["data_digest"] == provenance["data_digest"] and both["merged"][0]["commit"] == "1" * 40
+    assert both["merged"][0]["runs_added"] == sorted(zones[zones["set"] == "Set02"]["run_name"].unique())
 
 
 def test_same_seed_same_results(simulated):

@@ -26,7 +26,7 @@ import pandas as pd
 
 from overproj_pipeline.core import zones
 from overproj_pipeline.reporting.zones import zone_frame
-from overproj_pipeline.tools import committed
+from overproj_pipeline.tools import committed, results_merge
 
 EXPERIMENT = "zones_grid"
 SETS = ["Set01", "Set02", "Set03", "Set04", "Set05"]
@@ -109,6 +109,42 @@ def figure(project: Path, table: pd.DataFrame, experiment: str = EXPERIMENT) -> 
     return zone_frame(camera, picks, calibration["levels"], title)
 
 
+def merged(committed: pd.DataFrame, record: dict, table: pd.DataFrame, new: dict) -> tuple[pd.DataFrame, dict]:
+    """(table, provenance) of an export merged into the committed ones: every committed row stays, the exported
+    runs not committed yet join them in the grid's order, ``missing`` and ``runs`` are counted again and the
+    export is listed under ``merged``. Refused where the two were made with other epochs, zone settings or data
+    (a set's digest that differs)."""
+    for field in ("epochs", "zones", "profile"):
+        if record.get(field) != new[field]:
+            raise ValueError(
+                f"zones export: {field} {new[field]!r} differ from the committed {record.get(field)!r}; "
+                "an export merges only into results made with the same settings"
+            )
+    digests = dict(record.get("data_digest", {}))
+    for part, digest in new["data_digest"].items():
+        if digests.setdefault(part, digest) != digest:
+            raise ValueError(
+                f"zones export: data {part} has digest {digest}, the committed results {digests[part]}; "
+                "simulate the canonical data (results/data_digests.json) before merging"
+            )
+    rank = {cell: i for i, cell in enumerate((s, m, a) for s in SETS for m in MODES for a in ARCHS)}
+    runs = pd.concat([committed, table]).drop_duplicates("run_name")
+    cells = sorted(runs.itertuples(), key=lambda r: rank.get((r.set, r.mode, r.arch), len(rank)))
+    order = [r.run_name for r in cells]
+    out, added = results_merge.merge(committed, table, order)
+    have = set(zip(out["set"], out["mode"], out["arch"]))
+    entry = {k: new[k] for k in ("commit", "date", "host", "cpu")} | {"runs_added": sorted(set(added))}
+    entry |= {"note": new["note"]} if new.get("note") else {}
+    merged_record = {
+        **record,
+        "runs": int(out["run_name"].nunique()),
+        "missing": [f"{a}-{s}-{m}" for s in SETS for m in MODES for a in ARCHS if (s, m, a) not in have],
+        "data_digest": digests,
+        "merged": [*record.get("merged", []), entry],
+    }
+    return out, merged_record
+
+
 def export(
     project: Path,
     root: Path,
@@ -117,9 +153,12 @@ def export(
     experiment: str = EXPERIMENT,
     note: str = "",
     folder: Path = committed.ZONES,
+    merge: bool = False,
 ) -> list[Path]:
     """Write ``root/<folder>/{coverage.csv,provenance.json,frame.png}`` (``results/zones/``; the paper's epochs in
-    ``results/zones/paper_epochs/``) from ``experiment``'s outputs in ``project``; the paths written."""
+    ``results/zones/paper_epochs/``) from ``experiment``'s outputs in ``project``; the paths written. With
+    ``merge`` the runs join those committed there (:func:`merged`), and the figure is drawn again only where its run
+    is among the exported ones."""
     out = project / "data/07_model_output" / experiment
     table = pd.read_csv(out / "zones.csv")
     results = pd.read_csv(out / "results.csv")
@@ -127,11 +166,18 @@ def export(
     folder.mkdir(parents=True, exist_ok=True)
     paths = [folder / "coverage.csv", folder / "provenance.json", folder / "frame.png"]
     record = {**provenance(project, table, results, profile, commit, experiment), **({"note": note} if note else {})}
-    image = figure(project, table, experiment)
+    exported = table
+    if merge:
+        if not paths[0].exists() or not paths[1].exists():
+            raise FileNotFoundError(f"zones export --merge: nothing committed in {folder} to merge into")
+        table, record = merged(pd.read_csv(paths[0]), json.loads(paths[1].read_text()), exported, record)
+    chosen = (exported[list(FIGURE_RUN)] == pd.Series(FIGURE_RUN)).all(axis=1).any()
+    image = figure(project, exported, experiment) if chosen or not merge else None  # else the committed one stays
     _write(paths[0], lambda p: table.to_csv(p, index=False))
     _write(paths[1], lambda p: p.write_text(json.dumps(record, indent=1) + "\n"))
-    _write(paths[2], lambda p: _imwrite(p, image))
-    return paths
+    if image is not None:
+        _write(paths[2], lambda p: _imwrite(p, image))
+    return paths if image is not None else paths[:2]
 
 
 def main(argv=None) -> None:
@@ -144,6 +190,11 @@ def main(argv=None) -> None:
     ex.add_argument("--note", default="", help="a line on how the runs were made, kept in provenance.json")
     ex.add_argument("--experiment", default=EXPERIMENT, help=f"the experiment whose zones to export ({EXPERIMENT})")
     ex.add_argument(
+        "--merge",
+        action="store_true",
+        help="add the runs to those committed in --folder (never dropping one) instead of replacing them",
+    )
+    ex.add_argument(
         "--folder",
         type=Path,
         default=committed.ZONES,
@@ -152,7 +203,7 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     commit = args.commit or subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     project = args.project.resolve()
-    for path in export(project, Path("."), args.profile, commit, args.experiment, args.note, args.folder):
+    for path in export(project, Path("."), args.profile, commit, args.experiment, args.note, args.folder, args.merge):
         print(f"wrote {path}")
 
 
