@@ -8,7 +8,19 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from overproj_pipeline.core import portable
+from overproj_pipeline.core import portable, portable_c
+
+BUILT = portable_c.library  # the C loop's loader (the fixture below replaces it for the numpy path)
+
+
+@pytest.fixture(autouse=True, params=["c", "numpy"])
+def arithmetic(request, monkeypatch):
+    """Every test on both paths: the C loop (built where a compiler is, as on CI) and numpy's ufuncs."""
+    if request.param == "numpy":
+        monkeypatch.setattr(portable_c, "library", lambda: None)
+    else:
+        assert portable_c.library() is not None or portable_c._compiler() is None, "a compiler is here: no C loop"
+    return request.param
 
 
 def _exact_fma(a: float, b: float, c: float) -> float:
@@ -151,3 +163,27 @@ def test_transcendentals_are_libm_value_by_value():
     assert z[0] == 20.0 and z[-1] == 50.0 and np.allclose(z, np.geomspace(20.0, 50.0, 25), rtol=1e-15)
     with pytest.raises(ValueError, match="positive"):
         portable.geomspace(0.0, 1.0, 3)
+
+
+def test_the_c_loop_gives_the_bits_of_numpys_ufuncs(monkeypatch, arithmetic):
+    """fma, matmul (small and large) and matmul_each through the C loop and through numpy: the same bits, for hard
+    triples and for inputs outside fma's guarantee (non-finite, huge, subnormal)."""
+    rng = np.random.default_rng(21)
+    a, b, c = _hard_triples(6000, rng)
+    odd = [np.inf, -np.inf, np.nan, 0.0, -0.0, 1e308, -1e308, 5e-324, 2.0**-1060, 1e200]
+    with np.errstate(all="ignore"):
+        a, b, c = (
+            np.concatenate([v, rng.choice(odd, 900), rng.choice(odd, 900) * rng.standard_normal(900)])
+            for v in (a, b, c)
+        )
+        m = a[: 900 * 3].reshape(900, 3)
+        cases = [
+            lambda: portable.fma(a, b, c),
+            lambda: portable.fma(a[:40, None], b[None, :30], c[:30]),
+            lambda: portable.matmul(m, b[:12].reshape(3, 4)),
+            lambda: portable.matmul(m[:3], c[:9].reshape(3, 3)),
+            lambda: portable.matmul_each(m.reshape(9, 100, 3), c[:81].reshape(9, 3, 3)),
+        ]
+        first = [f().tobytes() for f in cases]
+        monkeypatch.setattr(portable_c, "library", (lambda: None) if arithmetic == "c" else BUILT)
+        assert (BUILT() is not None or portable_c._compiler() is None) and [f().tobytes() for f in cases] == first

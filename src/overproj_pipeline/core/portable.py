@@ -25,6 +25,8 @@ import struct
 
 import numpy as np
 
+from overproj_pipeline.core import portable_c
+
 _DOUBLE, _INT64 = struct.Struct("<d"), struct.Struct("<q")  # a float64 and its bits (the lowest: its last)
 _SPLITTER = 134217729.0  # 2**27 + 1: Veltkamp's split of a float64 into two 26-bit halves
 
@@ -83,7 +85,8 @@ def fma(a, b, c) -> np.ndarray:
             values = zip(a.ravel().tolist(), b.ravel().tolist(), c.ravel().tolist(), strict=True)
             out = np.array([_fma_scalar(*v) for v in values], dtype=np.float64).reshape(a.shape)
             return out[()] if out.ndim == 0 else out
-    out = _fma_blocks(a, b, c, np.broadcast_shapes(a.shape, b.shape, c.shape))
+    shape = np.broadcast_shapes(a.shape, b.shape, c.shape)
+    out = portable_c.fma(a, b, c, shape) if portable_c.library() else _fma_blocks(a, b, c, shape)
     return out[()] if out.ndim == 0 else out
 
 
@@ -169,6 +172,8 @@ def matmul(a, b) -> np.ndarray:
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     if b.ndim != 2 or a.shape[-1] != b.shape[0]:
         raise ValueError(f"matmul: shapes {a.shape} and {b.shape} do not chain")
+    if b.shape[0] > 0 and portable_c.library():
+        return portable_c.matmul(a.reshape(1, -1, b.shape[0]), b[None]).reshape(a.shape[:-1] + b.shape[1:])
     if a.size <= SCALAR_MATMUL_MAX and b.size <= SCALAR_MATMUL_MAX and b.shape[0] > 0:
         columns = b.T.tolist()
         out = [_dot(row, col) for row in a.reshape(-1, b.shape[0]).tolist() for col in columns]
@@ -176,6 +181,19 @@ def matmul(a, b) -> np.ndarray:
     out = a[..., :1] * b[0]
     for k in range(1, b.shape[0]):
         out = fma(a[..., k : k + 1], b[k], out)
+    return out
+
+
+def matmul_each(a, b) -> np.ndarray:
+    """``a[g] @ b[g]`` for ``a [G, n, k]`` and ``b [G, k, m]``, each entry in :func:`matmul`'s order."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if a.ndim != 3 or b.ndim != 3 or a.shape[0] != b.shape[0] or a.shape[2] != b.shape[1]:
+        raise ValueError(f"matmul_each: shapes {a.shape} and {b.shape} do not chain")
+    if b.shape[1] > 0 and portable_c.library():
+        return portable_c.matmul(a, b)
+    out = a[..., :1] * b[:, None, 0]
+    for k in range(1, b.shape[1]):
+        out = fma(a[..., k : k + 1], b[:, None, k], out)
     return out
 
 

@@ -48,14 +48,6 @@ class _Cameras:
         )
 
 
-def _matmul_each(a: np.ndarray, bt: np.ndarray) -> np.ndarray:
-    """``a[i] @ bt[i]`` for ``a [B, r, 3]`` and ``bt [B, 3, 3]``, in :func:`portable.matmul`'s order and ops."""
-    out = a[..., :1] * bt[:, None, 0]
-    for k in range(1, bt.shape[1]):
-        out = portable.fma(a[..., k : k + 1], bt[:, None, k], out)
-    return out
-
-
 def _offsets(objects, rot_deg: np.ndarray):
     """:func:`simulation.corner_offsets` of each object along its rows: (ox, oz) ``[B, n, 4]``, dy ``[B, 2]``."""
     half = lambda key: np.array([o[key] / 2.0 for o in objects], dtype=np.float64)[:, None, None]  # noqa: E731
@@ -92,7 +84,7 @@ def render_many(cameras, objects, poses: np.ndarray, tau: float = 0.0) -> tuple[
         points[..., :8, 1] = y[..., None] + np.repeat(dy, 4, axis=-1)[:, None, :]
         points[..., :8, 2] = z[..., None] + np.tile(oz, 2)
         points[..., 8, :] = np.stack([x, np.zeros_like(x), z], axis=-1)
-        hom = _matmul_each((points - cams.C).reshape(b, n * 9, 3), cams.PT)
+        hom = portable.matmul_each((points - cams.C).reshape(b, n * 9, 3), cams.PT)
         pixels = _pixels(cams, hom, (b, n, 9, 3))
         box = smooth_box(pixels.reshape(b * n, 9, 2), tau).reshape(b, n, 4)
         return box, pixels[..., 8, :]
@@ -103,7 +95,7 @@ def render_many(cameras, objects, poses: np.ndarray, tau: float = 0.0) -> tuple[
     offsets[..., 4:8, 0], offsets[..., 4:8, 1], offsets[..., 4:8, 2] = ox, dy[:, None, 1:2], oz
     offsets[..., 8, 1] = -y
     offsets += centre[..., None, :]
-    pixels = _pixels(cams, _matmul_each(offsets.reshape(b, n * 9, 3), cams.PT), (b, n, 9, 3))
+    pixels = _pixels(cams, portable.matmul_each(offsets.reshape(b, n * 9, 3), cams.PT), (b, n, 9, 3))
     px, py = pixels[..., 0], pixels[..., 1]
     box = np.stack(
         [px[..., :8].min(axis=-1), py[..., :4].min(axis=-1), px[..., :8].max(axis=-1), py[..., 4:8].max(axis=-1)],
