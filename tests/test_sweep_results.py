@@ -84,3 +84,37 @@ def test_a_sweep_made_with_other_settings_is_refused(root):
     with pytest.raises(ValueError, match="other settings than the committed one.*\n  new: .*50 epochs per trial"):
         sweep_results.merge_into(folder, studies.iloc[:1], other, trials.iloc[:0], {}, None, {})
     assert (folder / "table3.md").read_text() == table3
+
+
+def test_restored_choices_are_the_hyperparameters_of_the_committed_sweep_runs(root):
+    """`restore` writes the committed choices as a sweep version that the presets take: each study's values are
+    those of its committed sweep-preset runs to the last bit (so their run keys), and a version is written once."""
+    from overproj_pipeline.core.presets import presets
+
+    folder, studies, _, runs, _ = _committed(root)
+    written = sweep_results.restore(folder, root)
+    version = written.parent.name
+    got, label = presets("sweep", {}, {f"{version}/best_hyperparameters": json.loads(written.read_text())}, ["Set02"])
+    assert label == f"sweep {version} on Set01, 96 trials of 5000 epochs" and version == "2026-12-24T20.01.00.000Z"
+    assert set(got) == set(studies["study"])
+    swept = runs[runs["hyperparameters"] == "sweep"]
+    assert len(swept) and {sweep_vs_paper.study_key(a, lo) for a, lo in zip(swept.arch, swept.loss)} <= set(got)
+    fields = ["batch_size", "lr", "scheduler", "eps", "weight_decay"]
+    for row in swept.to_dict("records"):
+        assert got[sweep_vs_paper.study_key(row["arch"], row["loss"])] == {f: row[f] for f in fields}, row["run_name"]
+    with pytest.raises(FileExistsError, match="this version exists already"):
+        sweep_results.restore(folder, root)
+
+
+def test_paired_runs_alone_join_the_committed_ones_and_leave_the_studies(root):
+    """A store with `sweep_vs_paper` runs but no new sweep (its presets restored): the runs of their study join the
+    paired table; studies, trials and Table 3 stay as committed; the merge says whose paired runs it added."""
+    folder, studies, trials, runs, table3 = _committed(root)
+    new_runs = runs[runs["arch"] == "L"].assign(arch="XL", run_name=lambda f: f["run_name"].str.replace("L-", "XL-"))
+    sweep_results.merge_into(folder, studies.iloc[0:0], None, trials.iloc[0:0], {}, new_runs, {"note": "XL"})
+    assert pd.read_csv(folder / "studies.csv").equals(studies) and (folder / "table3.md").read_text() == table3
+    assert len(pd.read_csv(folder / "trials.csv")) == len(trials)
+    paired = pd.read_csv(folder / "sweep_vs_paper_runs.csv")
+    assert len(paired) == len(runs) + len(new_runs) and "XL" in set(pd.read_csv(folder / "sweep_vs_paper.csv")["arch"])
+    last = json.loads((folder / "provenance.json").read_text())["merged"][-1]
+    assert (last["studies"], last["paired_runs_of"], last["note"]) == ([], ["XL"], "XL")

@@ -50,6 +50,8 @@ def export(db: Path, folder: Path, note: str | None = None, merge: bool = False)
         images, _ = store.pipeline_images(experiment_id, "sweep", "sweep")
         paired, paired_run = store.pipeline_tables(experiment_id, "sweep_vs_paper", "tables")
         runs, _ = store.pipeline_tables(experiment_id, "sweep_vs_paper", "results")
+        if merge and not sweep_run and "results" in runs:  # paired runs alone (presets from `restore`)
+            return _merge(db, folder, None, None, None, {}, runs["results"], None, paired_run, note)
         if "studies" not in tables or "trials" not in trials:
             raise ValueError(f"{db}: no FINISHED `sweep` run with tables/studies.csv and sweep/trials.csv")
         if ("sweep_vs_paper" not in paired or "results" not in runs) and not merge:
@@ -96,12 +98,15 @@ def _merge(db, folder, tables, texts, trials, images, runs, sweep_run, paired_ru
     client = mlflow.MlflowClient()
     record = {
         "source_commit": source_commit(db),
-        "sweep_run": _span(client.get_run(sweep_run)),
+        **({"sweep_run": _span(client.get_run(sweep_run))} if sweep_run else {}),
         **({"sweep_vs_paper_run": _span(client.get_run(paired_run))} if runs is not None else {}),
         **machine(),
         "exported": utc_now(time.time() * 1000),
         **({"note": note} if note else {}),
     }
+    if tables is None:  # no new sweep: the committed studies stay, the paired runs join theirs
+        studies = pd.read_csv(folder / "studies.csv").iloc[0:0]
+        return merge_into(folder, studies, None, pd.read_csv(folder / "trials.csv").iloc[0:0], {}, runs, record)
     return merge_into(folder, tables["studies"], texts["table3"], trials["trials"], images, runs, record)
 
 
@@ -125,13 +130,13 @@ def merge_into(
 
     if not (folder / "studies.csv").exists():
         raise ValueError(f"{folder}: nothing committed to merge into (no studies.csv); export without --merge")
-    ours, theirs = _settings_line(table3), _settings_line((folder / "table3.md").read_text())
+    theirs = _settings_line((folder / "table3.md").read_text())
+    ours = theirs if table3 is None else _settings_line(table3)  # None: paired runs alone, no new sweep
     if ours != theirs:
         raise ValueError(
             "the new sweep was made with other settings than the committed one, so its studies cannot join the same "
             f"Table 3:\n  new:       {ours}\n  committed: {theirs}"
         )
-    names = list(new_studies["study"])
     merged = _replace_rows(pd.read_csv(folder / "studies.csv"), new_studies, lambda f: f["study"])
     all_trials = _replace_rows(pd.read_csv(folder / "trials.csv"), new_trials, lambda f: f["study"])
     paired = pd.read_csv(folder / "sweep_vs_paper_runs.csv")
@@ -144,7 +149,10 @@ def merge_into(
     provenance["budget"].update(
         {r["study"]: {k: _native(r[k]) for k in BUDGET if k in r} for r in new_studies.to_dict("records")}
     )
-    provenance["merged"] = [*provenance.get("merged", []), {"studies": names, **record}]
+    if runs is not None and table3 is None:
+        names = sorted({sweep_vs_paper.study_key(a, lo) for a, lo in zip(runs.arch, runs.loss)})
+        record = {"paired_runs_of": names, **record}
+    provenance["merged"] = [*provenance.get("merged", []), {"studies": list(new_studies["study"]), **record}]
     paper_tables = json.loads((folder.parents[1] / "data/01_raw/paper_tables.json").read_text())
     text = summary.table3_markdown({"hyperparameters": _presets(merged)}, merged, paper_tables)
     text = text.rsplit("\n\n", 1)[0] + "\n\n" + theirs + "\n"  # the committed sweep's settings, checked equal
@@ -165,6 +173,46 @@ def merge_into(
 
 
 BUDGET = ("epochs", "n_trials", "parallel_trials", "pruner")
+HYPERPARAMETERS = "data/06_models/sweep/best_hyperparameters.json"  # the catalog's versioned sweep.best_hyperparameters
+
+
+def restore(folder: Path, project: Path) -> Path:
+    """The committed sweep's choices (``studies.csv``'s ``best_*`` columns) written into ``project`` as a version of
+    the sweep's best hyperparameters, so that ``hyperparameter_source: sweep`` (``sweep_vs_paper``) trains a fresh
+    clone's runs with them, under the run keys of the committed runs, without sweeping again. The version is the
+    newest committed sweep's end; an existing version is never overwritten. Returns the file written."""
+    from overproj_pipeline.core.config import validate
+    from overproj_pipeline.core.experiment import Hyperparameters
+
+    studies = pd.read_csv(folder / "studies.csv")
+    provenance = json.loads((folder / "provenance.json").read_text())
+    swept = _settings_line((folder / "table3.md").read_text()).removeprefix("Ours: ").split(" ")[0]
+    presets = {
+        key: validate(Hyperparameters, value, f"{folder / 'studies.csv'} study {key}").model_dump()
+        for key, value in _presets(studies).items()
+    }
+    ends = [
+        provenance["sweep_run"]["ended"],
+        *(m["sweep_run"]["ended"] for m in provenance.get("merged", []) if "sweep_run" in m),
+    ]
+    version = max(ends).replace(" UTC", "").replace(" ", "T").replace(":", ".") + ".00.000Z"
+    target = project / HYPERPARAMETERS / version / "best_hyperparameters.json"
+    if target.exists():
+        raise FileExistsError(f"{target}: this version exists already; restore writes a version once")
+    budget = provenance["budget"]
+    record = {
+        "hyperparameters": presets,
+        "studies": {k: budget.get(k, {}) for k in presets},
+        "sweep": {
+            "set": swept,
+            "n_trials": max(int(b["n_trials"]) for b in budget.values()),
+            "epochs": max(int(b["epochs"]) for b in budget.values()),
+            "restored_from": f"{folder.as_posix()}/studies.csv",
+        },
+    }
+    target.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(target, json.dumps(record, indent=1) + "\n")
+    return target
 
 
 def _replace_rows(old: pd.DataFrame, new: pd.DataFrame, key) -> pd.DataFrame:
@@ -215,15 +263,22 @@ def _native(value):
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description="export the newest sweep and sweep_vs_paper runs into results/sweep/")
+    parser = argparse.ArgumentParser(
+        description="export the newest sweep and sweep_vs_paper runs into results/sweep/, or restore its choices"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     ex = sub.add_parser("export", help="export from an MLflow SQLite store")
     ex.add_argument("--store", type=Path, required=True, help="the mlflow.db of the checkout that ran the sweep")
     ex.add_argument("--root", type=Path, default=Path.cwd(), help="the project folder (default: here)")
     ex.add_argument("--note", default=None, help="what the provenance should say about how the runs were made")
     ex.add_argument("--merge", action="store_true", help="merge a sweep of some studies into the committed files")
+    rs = sub.add_parser("restore", help="write the committed sweep's choices as a sweep version of this project")
+    rs.add_argument("--root", type=Path, default=Path.cwd(), help="the project folder (default: here)")
     args = parser.parse_args(argv)
     folder = args.root / committed.SWEEP
+    if args.command == "restore":
+        print(f"wrote {restore(folder, args.root)}")
+        return
     files = export(args.store, folder, args.note, args.merge)
     print(f"{folder}: {', '.join(files)}")
 
