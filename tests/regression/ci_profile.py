@@ -36,10 +36,11 @@ PIPELINES = ("simulate", "sweep", *registry.pipelines(ci_only=True), "report")
 SIMULATED = Path("data/01_raw/OverheadSimIntenseye")  # what the profile's simulate writes (the catalog's path)
 
 
-def copy_project(folder: Path, simulated: Path | None = None) -> Path:
-    """conf/ (without local/), pyproject.toml and the paper's tables in ``folder``, with its own MLflow store; with
-    ``simulated`` (another copy of the project), that copy's simulated sets as well, so that the profile's later
-    pipelines run without simulating again (the sets are the same bits in any numerics: core/portable.py)."""
+def copy_project(folder: Path, simulated: Path | None = None, store: Path | None = None) -> Path:
+    """conf/ (without local/), pyproject.toml and the paper's tables in ``folder``, with its own MLflow store (a copy
+    of the empty ``store``, where given: making and migrating one costs seconds); with ``simulated`` (another copy of
+    the project), that copy's simulated sets as well, so that the profile's later pipelines run without simulating
+    again (the sets are the same bits in any numerics: core/portable.py)."""
     shutil.copytree(ROOT / "conf", folder / "conf", ignore=shutil.ignore_patterns("local"))
     (folder / "conf/local").mkdir()
     (folder / "conf/local/mlflow.yml").write_text(f"server:\n  mlflow_tracking_uri: sqlite:///{folder / 'mlflow.db'}\n")
@@ -48,6 +49,8 @@ def copy_project(folder: Path, simulated: Path | None = None) -> Path:
     shutil.copy(ROOT / "data/01_raw/paper_tables.json", folder / "data/01_raw/paper_tables.json")
     if simulated is not None:
         shutil.copytree(simulated / SIMULATED, folder / SIMULATED)
+    if store is not None:
+        shutil.copy(store, folder / "mlflow.db")
     return folder
 
 
@@ -115,6 +118,7 @@ def main(argv=None) -> None:
         metavar="PROJECT",
         help="take the simulated sets of this copy (the part without simulate)",
     )
+    parser.add_argument("--store", type=Path, help="an empty MLflow store to start from (copied, not written)")
     args = parser.parse_args(argv)
     if args.measure:
         base = json.loads(BASELINE.read_text())["metrics"]
@@ -123,7 +127,7 @@ def main(argv=None) -> None:
         return
     with tempfile.TemporaryDirectory() as tmp:
         start = time.monotonic()
-        project = copy_project(Path(tmp), args.simulated)
+        project = copy_project(Path(tmp), args.simulated, args.store)
         metrics = run_profile(project, seed_params(args.seed) if args.seed else None, args.pipelines)
         seconds = time.monotonic() - start
     record = {"fingerprint": regression.fingerprint(), "metrics": metrics, "seconds": round(seconds, 1)}

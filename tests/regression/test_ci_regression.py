@@ -8,6 +8,7 @@ import os
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -29,9 +30,9 @@ TRAIN = ["train"]
 
 
 @pytest.fixture(scope="module")
-def ci_run(tmp_path_factory):
+def ci_run(tmp_path_factory, empty_mlflow_store):
     """The whole ci profile, run once for this module: (project folder, its metrics)."""
-    project = copy_project(tmp_path_factory.mktemp("ci"))
+    project = copy_project(tmp_path_factory.mktemp("ci"), store=empty_mlflow_store)
     return project, run_profile(project)
 
 
@@ -74,10 +75,10 @@ def _scaled_lr(original, factor):
 
 
 @pytest.mark.slow
-def test_a_learning_rate_times_1_1_is_a_regression(ci_run, tmp_path, monkeypatch):
+def test_a_learning_rate_times_1_1_is_a_regression(ci_run, tmp_path, empty_mlflow_store, monkeypatch):
     for cls in (adamw.VectorAdamW, adamw.FusedAdamW):
         monkeypatch.setattr(cls, "prepare_epoch", _scaled_lr(cls.prepare_epoch, 1.1))
-    changed = run_profile(copy_project(tmp_path, ci_run[0]), pipelines=TRAIN)
+    changed = run_profile(copy_project(tmp_path, ci_run[0], empty_mlflow_store), pipelines=TRAIN)
     reference = {"fingerprint": regression.fingerprint(), "tolerances": {}, "metrics": _part(ci_run[1])}
     mode, differences = regression.compare(reference, changed, regression.fingerprint())
     names = {d.metric for d in differences}
@@ -85,13 +86,23 @@ def test_a_learning_rate_times_1_1_is_a_regression(ci_run, tmp_path, monkeypatch
     assert "train/M-Set01-both_dev-s0/test_acc" in regression.table(differences)
 
 
-def _part_elsewhere(tmp_path, env: dict, simulated=None) -> dict:
+def _part_elsewhere(tmp_path, env: dict, store: Path, simulated=None) -> dict:
     """The profile's :data:`PART` run in a process of its own with ``env``: its metrics and fingerprint; with
     ``simulated`` (a copy of the project), only its train, on that copy's simulated sets."""
     out = tmp_path / "metrics.json"
     part = PART if simulated is None else [*TRAIN, "--simulated", str(simulated)]
     subprocess.run(
-        [sys.executable, "-m", "tests.regression.ci_profile", "--out", str(out), "--pipelines", *part],
+        [
+            sys.executable,
+            "-m",
+            "tests.regression.ci_profile",
+            "--out",
+            str(out),
+            "--store",
+            str(store),
+            "--pipelines",
+            *part,
+        ],
         cwd=ROOT,
         env=env | {"PYTHONPATH": f"{ROOT / 'src'}{os.pathsep}{ROOT}"},
         check=True,
@@ -102,13 +113,15 @@ def _part_elsewhere(tmp_path, env: dict, simulated=None) -> dict:
 
 @pytest.mark.slow
 @pytest.mark.process
-def test_native_numerics_on_other_kernels_stay_within_the_tolerances(ci_run, tmp_path):
+def test_native_numerics_on_other_kernels_stay_within_the_tolerances(ci_run, tmp_path, empty_mlflow_store):
     """The tolerance path, kept for native runs: native numerics with MKL_CBWR=COMPATIBLE (MKL's code path of
     another CPU) move some numbers against the portable profile; the fingerprint differs, so the comparison takes
     the baseline's tolerances, and the metrics stay inside them."""
     env = {k: v for k, v in os.environ.items() if k not in numerics.PORTABLE_ENV}
     native = env | {"MKL_CBWR": "COMPATIBLE", "OVERPROJ_NUMERICS": "native"}
-    other = _part_elsewhere(tmp_path, native, simulated=ci_run[0])  # simulate's numbers are numpy's: portable
+    other = _part_elsewhere(
+        tmp_path, native, empty_mlflow_store, simulated=ci_run[0]
+    )  # simulate's numbers are numpy's: portable
     ambient = {k: native[k] for k in regression.NUMERIC_ENV if k in native}  # what the machine sets (OPENBLAS_CORETYPE)
     assert other["fingerprint"]["env"] == ambient and other["fingerprint"]["numerics"] == "native"
     assert ambient["MKL_CBWR"] == "COMPATIBLE"
@@ -124,9 +137,9 @@ def test_native_numerics_on_other_kernels_stay_within_the_tolerances(ci_run, tmp
 
 @pytest.mark.slow
 @pytest.mark.process
-def test_portable_numerics_are_exact_under_other_kernels(ci_run, tmp_path):
+def test_portable_numerics_are_exact_under_other_kernels(ci_run, tmp_path, empty_mlflow_store):
     # the power check's stand-in for another x86-64 CPU: what this machine can change of numpy, OpenBLAS, MKL and glibc
-    other = _part_elsewhere(tmp_path, {**os.environ, **power.STAND_IN})
+    other = _part_elsewhere(tmp_path, {**os.environ, **power.STAND_IN}, empty_mlflow_store)
     assert (
         other["fingerprint"]["numerics"] == "portable"
         and other["fingerprint"]["env"] != regression.fingerprint()["env"]
@@ -138,13 +151,13 @@ def test_portable_numerics_are_exact_under_other_kernels(ci_run, tmp_path):
 
 
 @pytest.mark.slow
-def test_a_looser_accuracy_criterion_is_caught_on_another_machine(ci_run, tmp_path, monkeypatch):
+def test_a_looser_accuracy_criterion_is_caught_on_another_machine(ci_run, tmp_path, empty_mlflow_store, monkeypatch):
     """The finding that made the ci profile portable: a 10 % looser accuracy threshold passed off the baseline's
     CPU under the tolerance path. Portable numerics compare exactly on any machine, so it fails there too."""
     from overproj_pipeline.core import metrics
 
     monkeypatch.setattr(metrics, "ACC_SHARE", metrics.ACC_SHARE * 1.1)
-    changed = run_profile(copy_project(tmp_path, ci_run[0]), pipelines=TRAIN)
+    changed = run_profile(copy_project(tmp_path, ci_run[0], empty_mlflow_store), pipelines=TRAIN)
     elsewhere = {**regression.fingerprint(), "cpu_model": "another CPU", "cpu_flags": ["avx512f"]}
     reference = {"fingerprint": elsewhere, "tolerances": {"test_acc": 0.1}, "metrics": _part(ci_run[1])}
     mode, differences = regression.compare(reference, changed, regression.fingerprint())
