@@ -172,12 +172,16 @@ def matmul(a, b) -> np.ndarray:
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     if b.ndim != 2 or a.shape[-1] != b.shape[0]:
         raise ValueError(f"matmul: shapes {a.shape} and {b.shape} do not chain")
-    shape = a.shape[:-1] + b.shape[1:]
-    if a.size <= SCALAR_MATMUL_MAX and b.size <= SCALAR_MATMUL_MAX and b.shape[0] > 0 and not portable_c.library():
+    if b.shape[0] > 0 and portable_c.library():
+        return portable_c.matmul(a.reshape(1, -1, b.shape[0]), b[None]).reshape(a.shape[:-1] + b.shape[1:])
+    if a.size <= SCALAR_MATMUL_MAX and b.size <= SCALAR_MATMUL_MAX and b.shape[0] > 0:
         columns = b.T.tolist()
         out = [_dot(row, col) for row in a.reshape(-1, b.shape[0]).tolist() for col in columns]
-        return np.array(out, dtype=np.float64).reshape(shape)
-    return matmul_each(a.reshape(1, -1, b.shape[0]), b[None]).reshape(shape)
+        return np.array(out, dtype=np.float64).reshape(a.shape[:-1] + b.shape[1:])
+    out = a[..., :1] * b[0]
+    for k in range(1, b.shape[0]):
+        out = fma(a[..., k : k + 1], b[k], out)
+    return out
 
 
 def matmul_each(a, b) -> np.ndarray:

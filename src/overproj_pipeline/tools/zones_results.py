@@ -32,7 +32,6 @@ EXPERIMENT = "zones_grid"
 SETS = ["Set01", "Set02", "Set03", "Set04", "Set05"]
 MODES = ["no_dev", "bbox_dev", "proj_dev", "both_dev"]
 ARCHS = ["XS", "S", "M", "L", "XL"]
-CELLS = [(s, m, a) for s in SETS for m in MODES for a in ARCHS]  # the 5 x 4 x 5 grid, in its order
 FIGURE_RUN = {"set": "Set01", "mode": "both_dev", "arch": "M"}
 FIGURE_SAMPLES = 6
 
@@ -62,12 +61,6 @@ def _imwrite(path: Path, image: np.ndarray) -> None:
         raise OSError(f"{path}: OpenCV could not write the figure")
 
 
-def _missing(table: pd.DataFrame) -> list[str]:
-    """The cells of the grid (``arch-set-mode``) without a row in ``table``."""
-    have = set(zip(table["set"], table["mode"], table["arch"]))
-    return [f"{a}-{s}-{m}" for s, m, a in CELLS if (s, m, a) not in have]
-
-
 def provenance(
     project: Path, table: pd.DataFrame, results: pd.DataFrame, profile: str, commit: str, experiment: str = EXPERIMENT
 ) -> dict:
@@ -78,6 +71,8 @@ def provenance(
         with np.load(npz, allow_pickle=False) as data:
             meta = json.loads(str(data["meta"]))
         digests[f"{npz.parent.parent.name}/{npz.parent.name}"] = meta["digest"]
+    have = set(zip(table["set"], table["mode"], table["arch"]))
+    missing = [f"{a}-{s}-{m}" for s in SETS for m in MODES for a in ARCHS if (s, m, a) not in have]
     settings = committed.parameters(project)["zones"]
     return {
         "experiment": experiment,
@@ -88,7 +83,7 @@ def provenance(
         "profile": profile,
         "epochs": sorted({int(e) for e in results["epochs"]}),
         "runs": int(table["run_name"].nunique()),
-        "missing": _missing(table),
+        "missing": missing,
         "zones": settings,
         "data_digest": digests,
     }
@@ -132,17 +127,18 @@ def merged(committed: pd.DataFrame, record: dict, table: pd.DataFrame, new: dict
                 f"zones export: data {part} has digest {digest}, the committed results {digests[part]}; "
                 "simulate the canonical data (results/data_digests.json) before merging"
             )
-    rank = {cell: i for i, cell in enumerate(CELLS)}
+    rank = {cell: i for i, cell in enumerate((s, m, a) for s in SETS for m in MODES for a in ARCHS)}
     runs = pd.concat([committed, table]).drop_duplicates("run_name")
     cells = sorted(runs.itertuples(), key=lambda r: rank.get((r.set, r.mode, r.arch), len(rank)))
     order = [r.run_name for r in cells]
     out, added = results_merge.merge(committed, table, order)
+    have = set(zip(out["set"], out["mode"], out["arch"]))
     entry = {k: new[k] for k in ("commit", "date", "host", "cpu")} | {"runs_added": sorted(set(added))}
     entry |= {"note": new["note"]} if new.get("note") else {}
     merged_record = {
         **record,
         "runs": int(out["run_name"].nunique()),
-        "missing": _missing(out),
+        "missing": [f"{a}-{s}-{m}" for s in SETS for m in MODES for a in ARCHS if (s, m, a) not in have],
         "data_digest": digests,
         "merged": [*record.get("merged", []), entry],
     }

@@ -111,14 +111,11 @@ def _is_stale(trial, cfg: Sweep, now: float) -> bool:
     attrs = trial.user_attrs
     if attrs.get("worker_host") == socket.gethostname() and isinstance(attrs.get("worker_pid"), int):
         return not process_alive(attrs["worker_pid"], attrs.get("worker_pid_start", ""))
-    if not _stamped(trial):
-        started = trial.datetime_start.timestamp() if trial.datetime_start else now
+    started = trial.datetime_start.timestamp() if trial.datetime_start else now
+    beat = attrs.get("heartbeat")
+    if not isinstance(beat, (int, float)):
         return now - started > cfg.heartbeat_seconds
-    return now - attrs["heartbeat"] > cfg.grace_seconds
-
-
-def _stamped(trial) -> bool:
-    return isinstance(trial.user_attrs.get("heartbeat"), (int, float))
+    return now - beat > cfg.grace_seconds
 
 
 def unstamped_running(study) -> list[int]:
@@ -126,7 +123,7 @@ def unstamped_running(study) -> list[int]:
     from optuna.trial import TrialState
 
     running = study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
-    return [t.number for t in running if not _stamped(t)]
+    return [t.number for t in running if not isinstance(t.user_attrs.get("heartbeat"), (int, float))]
 
 
 def trial_id(storage, study, number: int) -> int:

@@ -282,8 +282,9 @@ def ask_round(study, cfg: Sweep, space: dict, key: str) -> list:
     trials = []
     n_trials, parallel = budget(cfg, key)
     for _ in range(parallel):
-        if used_budget(study) >= n_trials and not study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
-            break  # a queued retry is counted already, and asked first
+        queued = study.get_trials(deepcopy=False, states=(TrialState.WAITING,))  # counted already; asked first
+        if used_budget(study) >= n_trials and not queued:
+            break
         trial = study.ask(space)
         for attr, value in {**process_owner(), "heartbeat": time.time(), "worker": cfg.worker}.items():
             trial.set_user_attr(attr, value)
